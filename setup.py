@@ -1,0 +1,40 @@
+"""rtm3d_ros: one ament_python package holding rtm3d_core, msg_adapters and the rclpy node."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "rtm3d_ros"
+
+# (console script name, module:function). `ros2 run rtm3d_ros <name>` finds these in lib/rtm3d_ros.
+CONSOLE_SCRIPTS = [
+    ("rtm3d-solve-sample", "rtm3d_core.cli.solve_sample:main"),
+]
+
+
+def _data_files():
+    files = [
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ]
+    for folder in ("launch", "config"):
+        found = sorted(p for p in glob(f"{folder}/*") if not p.endswith("~"))
+        if found:
+            files.append((f"share/{PACKAGE}/{folder}", found))
+    return files
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=["rtm3d_core", "rtm3d_core.*", "msg_adapters", "msg_adapters.*",
+                                    "rtm3d_ros", "rtm3d_ros.*"]),
+    data_files=_data_files(),
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="rtm3d maintainers",
+    maintainer_email="maintainers@rtm3d.dev",
+    description="RTM3D monocular 3D detection as a ROS 2 Jazzy node",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": [f"{name} = {target}" for name, target in CONSOLE_SCRIPTS]},
+)
