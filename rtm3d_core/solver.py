@@ -1,0 +1,359 @@
+"""The paper's 3D box estimate (§3.2): keypoint reprojection + dimension and rotation priors.
+
+For each object i the energy is
+
+    E_i = sum_j w_ij |pi(P, X_j(ry, T, D)) - kp_ij|^2 + w_d |D - D_prior|^2 + w_r wrap(ry - ry_prior)^2
+
+with w_ij = softmax(confidences) over the object's usable keypoints (the paper's
+Sigma = diag(softmax(V(kp), M(kp)))). The paper parametrises the pose on SE(3) and solves with g2o;
+in the driving scene the rotation is yaw only, so we optimise the 7 parameters (ry, T, D) directly:
+the same minimum, with a smaller Jacobian. The residual of the rotation prior is then the wrapped yaw
+difference, which is the se(3) log of R^-1 R(prior) restricted to yaw.
+
+The solve is Levenberg-Marquardt with analytic Jacobians, batched over all objects of a frame: every
+iteration is a handful of numpy array operations on [N, ...] arrays, no Python loop over objects.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+
+from .geometry import KEYPOINT_UNIT, backproject, wrap_angle
+
+NUM_PARAMS = 7  # ry, Tx, Ty, Tz, h, w, l
+MIN_USABLE_KEYPOINTS = 3
+_MIN_DEPTH = 0.1  # homogeneous depth below which a keypoint counts as behind the camera
+_MIN_DIMENSION = 0.05  # metres; boxes may not collapse
+_FALLBACK_DIMENSIONS = np.array([1.53, 1.62, 3.89])  # the paper's KITTI Car means (h, w, l)
+_FALLBACK_DEPTH = 20.0
+
+
+@dataclass
+class SolverConfig:
+    dimension_weight: float = 1.0  # paper's omega_d
+    rotation_weight: float = 1.0  # paper's omega_r
+    max_iterations: int = 30
+    # Converged when the relative energy decrease and the step are both tiny.
+    tolerance: float = 1e-10
+    initial_damping: float = 1e-5
+
+
+@dataclass
+class SolveResult:
+    """Per-object solution; every array has N rows. dimensions are (h, w, l)."""
+
+    location: np.ndarray  # [N, 3] bottom-face centre
+    dimensions: np.ndarray  # [N, 3]
+    rotation_y: np.ndarray  # [N]
+    cost: np.ndarray  # [N] final energy E_i
+    iterations: np.ndarray  # [N] LM iterations used
+    converged: np.ndarray  # [N] bool
+    weights: np.ndarray  # [N, 9] keypoint weights actually used (0 = unusable)
+
+    def __len__(self) -> int:
+        return len(self.rotation_y)
+
+
+def keypoint_weights(
+    keypoints: np.ndarray, confidences: np.ndarray, image_size: Optional[Tuple[float, float]] = None
+) -> np.ndarray:
+    """Softmax of the confidences over each object's usable keypoints; 0 for unusable ones.
+
+    Unusable: confidence <= 0 or not finite, a coordinate not finite, or (with image_size = (w, h))
+    outside the image - the paper sends only in-image keypoints to the solver.
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    conf = np.asarray(confidences, dtype=np.float64)
+    usable = np.isfinite(conf) & (conf > 0) & np.isfinite(kp).all(-1)
+    if image_size is not None:
+        w, h = image_size
+        with np.errstate(invalid="ignore"):
+            usable &= (kp[..., 0] >= 0) & (kp[..., 0] <= w - 1) & (kp[..., 1] >= 0) & (kp[..., 1] <= h - 1)
+    c = np.where(usable, conf, -np.inf)
+    cmax = np.max(np.where(usable, conf, 0.0), axis=-1, keepdims=True)
+    e = np.where(usable, np.exp(c - cmax), 0.0)
+    total = e.sum(-1, keepdims=True)
+    return np.divide(e, total, out=np.zeros_like(e), where=total > 0)
+
+
+def _residuals_and_jacobian(
+    params: np.ndarray,
+    kp: np.ndarray,
+    sqrt_w: np.ndarray,
+    P: np.ndarray,
+    with_jacobian: bool = True,
+):
+    """Keypoint residuals r [N, 18] = sqrt(w) (pi(X) - kp), their Jacobian J [N, 18, 7] and
+    ``invalid`` [N] (a weighted keypoint behind the camera). The prior terms are handled apart:
+    their Jacobian is constant, so they go straight into the normal equations."""
+    ry, T, D = params[:, 0], params[:, 1:4], params[:, 4:7]
+    c, s = np.cos(ry)[:, None], np.sin(ry)[:, None]
+    u = KEYPOINT_UNIT  # [9, 3]: unit x (l), y (h), z (w)
+    ox = u[:, 0] * D[:, 2:3]  # [N, 9]
+    oz = u[:, 2] * D[:, 1:2]
+    X = np.empty(ox.shape + (3,))
+    X[..., 0] = c * ox + s * oz + T[:, 0:1]
+    X[..., 1] = u[:, 1] * D[:, 0:1] + T[:, 1:2]
+    X[..., 2] = c * oz - s * ox + T[:, 2:3]
+    M = P[:, :3]
+    q = X @ M.T + P[:, 3]  # [N, 9, 3]
+    z = q[..., 2]
+    behind = ~(z > _MIN_DEPTH)
+    zs = np.where(behind, 1.0, z)
+    proj = q[..., :2] / zs[..., None]
+    n = params.shape[0]
+    r = ((proj - kp) * sqrt_w[..., None]).reshape(n, 18)
+    invalid = (behind & (sqrt_w > 0)).any(-1)
+    if not with_jacobian:
+        return r, None, invalid
+    # dq/dtheta [N, 9, 3, 7], q = M X + p4, column by column from M's columns.
+    mx, my, mz = M[:, 0], M[:, 1], M[:, 2]
+    dq = np.empty((n, 9, 3, NUM_PARAMS))
+    dq[..., 0] = (c * oz - s * ox)[..., None] * mx - (c * ox + s * oz)[..., None] * mz
+    dq[..., 1:4] = M
+    dq[..., 4] = u[:, 1, None] * my
+    dq[..., 5] = u[None, :, 2, None] * (s * mx + c * mz)[:, None, :]
+    dq[..., 6] = u[None, :, 0, None] * (c * mx - s * mz)[:, None, :]
+    J = (dq[..., :2, :] - proj[..., None] * dq[..., 2:3, :]) * (sqrt_w / zs)[..., None, None]
+    return r, J.reshape(n, 18, NUM_PARAMS), invalid
+
+
+class _PriorTerms:
+    """w_d |D - D_prior|^2 + w_r wrap(ry - ry_prior)^2 and its (constant-Jacobian) normal equations."""
+
+    def __init__(self, dims_prior: np.ndarray, yaw_prior: np.ndarray, cfg: "SolverConfig") -> None:
+        self.dims, self.yaw = dims_prior, yaw_prior
+        self.wd, self.wr = cfg.dimension_weight, cfg.rotation_weight
+        self.hessian = np.zeros((NUM_PARAMS, NUM_PARAMS))
+        self.hessian[0, 0] = self.wr
+        self.hessian[4:7, 4:7] = self.wd * np.eye(3)
+
+    def residual(self, params: np.ndarray, idx) -> Tuple[np.ndarray, np.ndarray]:
+        """(dimension residual [n, 3], yaw residual [n]) before weighting."""
+        return params[:, 4:7] - self.dims[idx], wrap_angle(params[:, 0] - self.yaw[idx])
+
+    def cost(self, params: np.ndarray, idx) -> np.ndarray:
+        dd, dr = self.residual(params, idx)
+        return self.wd * np.einsum("ni,ni->n", dd, dd) + self.wr * dr * dr
+
+    def gradient(self, params: np.ndarray, idx) -> np.ndarray:
+        dd, dr = self.residual(params, idx)
+        g = np.zeros((params.shape[0], NUM_PARAMS))
+        g[:, 0] = self.wr * dr
+        g[:, 4:7] = self.wd * dd
+        return g
+
+
+def _initial_parameters(
+    kp: np.ndarray,
+    weights: np.ndarray,
+    P: np.ndarray,
+    dims_prior: np.ndarray,
+    yaw_prior: np.ndarray,
+    depth_prior: Optional[np.ndarray],
+) -> np.ndarray:
+    """Start from the network's priors: D, ry and T back-projected from keypoint 8 at the prior depth.
+
+    keypoint 8 (the projected 3D centre) is used when usable, else the weighted mean of the usable
+    keypoints. Without a depth prior the depth comes from the keypoints' pixel height and the
+    prior height: z = f_y h / (v_bottom - v_top), averaged over usable vertical edges.
+    """
+    n = kp.shape[0]
+    usable = weights > 0
+    kp0 = np.where(usable[..., None], kp, 0.0)
+    mean_kp = kp0.sum(1) / np.maximum(usable.sum(1, keepdims=True), 1)
+    anchor = np.where(usable[:, 8:9], kp0[:, 8], mean_kp)
+    if depth_prior is not None:
+        depth = np.asarray(depth_prior, dtype=np.float64).reshape(n)
+    else:
+        edge_ok = usable[:, :4] & usable[:, 4:8]
+        pix_h = kp0[:, :4, 1] - kp0[:, 4:8, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z_edges = P[1, 1] * dims_prior[:, 0:1] / pix_h
+        ok = edge_ok & np.isfinite(z_edges) & (z_edges > _MIN_DEPTH)
+        depth = np.where(ok.any(1), np.where(ok, z_edges, 0.0).sum(1) / np.maximum(ok.sum(1), 1),
+                         _FALLBACK_DEPTH)
+    depth = np.where(np.isfinite(depth) & (depth > _MIN_DEPTH), depth, _FALLBACK_DEPTH)
+    # The anchor is the 3D centre; the box location is its bottom-face centre, h/2 lower (y down).
+    centre = backproject(P, anchor, depth)
+    params = np.empty((n, NUM_PARAMS))
+    params[:, 0] = yaw_prior
+    params[:, 1:4] = centre
+    params[:, 2] += dims_prior[:, 0] / 2.0
+    params[:, 4:7] = dims_prior
+    return params
+
+
+def _sanitise_priors(n: int, dims_prior, yaw_prior, depth_prior):
+    dims = np.asarray(dims_prior, dtype=np.float64).reshape(n, 3).copy()
+    bad = ~(np.isfinite(dims) & (dims > _MIN_DIMENSION))
+    dims[bad] = np.broadcast_to(_FALLBACK_DIMENSIONS, (n, 3))[bad]
+    yaw = np.asarray(yaw_prior, dtype=np.float64).reshape(n).copy()
+    yaw_ok = np.isfinite(yaw)
+    yaw[~yaw_ok] = 0.0
+    depth = None
+    if depth_prior is not None:
+        depth = np.asarray(depth_prior, dtype=np.float64).reshape(n)
+    return dims, wrap_angle(yaw), depth, yaw_ok
+
+
+def solve(
+    keypoints: np.ndarray,
+    confidences: np.ndarray,
+    P: np.ndarray,
+    dims_prior: np.ndarray,
+    yaw_prior: np.ndarray,
+    depth_prior: Optional[np.ndarray] = None,
+    image_size: Optional[Tuple[float, float]] = None,
+    config: Optional[SolverConfig] = None,
+) -> SolveResult:
+    """Fit rotation_y, location and dimensions of N objects to their 9 keypoints at once.
+
+    keypoints [N, 9, 2] in pixels, confidences [N, 9], P the full 3x4 projection, dims_prior [N, 3]
+    (h, w, l), yaw_prior [N] (rotation_y), depth_prior [N] or None (camera z of the 3D centre),
+    image_size (w, h) or None. Never raises on degenerate objects and never returns a non-finite
+    box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
+    camera keeps its prior-based initial box with ``converged = False``.
+    """
+    cfg = config or SolverConfig()
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (3, 4) or not np.isfinite(P).all():
+        raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
+    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
+    n = kp.shape[0]
+    conf = np.asarray(confidences, dtype=np.float64).reshape(n, 9)
+    dims_p, yaw_p, depth_p, yaw_ok = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
+    weights = keypoint_weights(kp, conf, image_size)
+    kp_clean = np.where(weights[..., None] > 0, kp, 0.0)
+    sqrt_w = np.sqrt(weights)
+    prior = _PriorTerms(dims_p, yaw_p, cfg)
+    everyone = slice(None)
+
+    params = _initial_parameters(kp_clean, weights, P, dims_p, yaw_p, depth_p)
+    initial = params.copy()
+    r, J, invalid = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
+    cost = np.einsum("nr,nr->n", r, r) + prior.cost(params, everyone)
+    solvable = (weights > 0).sum(1) >= MIN_USABLE_KEYPOINTS
+    solvable &= ~invalid & np.isfinite(cost) & np.isfinite(params).all(1) & yaw_ok
+    active = solvable.copy()
+    converged = np.zeros(n, dtype=bool)
+    iterations = np.zeros(n, dtype=np.int64)
+    lam = np.full(n, cfg.initial_damping)
+    eye = np.eye(NUM_PARAMS)
+
+    for _ in range(cfg.max_iterations):
+        n_active = int(active.sum())
+        if n_active == 0:
+            break
+        # Index everyone with a slice while nobody has finished: fancy indexing copies.
+        idx = everyone if n_active == n else np.flatnonzero(active)
+        Ja, ra, pa = J[idx], r[idx], params[idx].copy()
+        Jt = Ja.transpose(0, 2, 1)
+        JtJ = Jt @ Ja + prior.hessian
+        grad = (Jt @ ra[..., None])[..., 0] + prior.gradient(pa, idx)
+        # Marquardt's scaling: damp each parameter relative to its own curvature (metres vs radians).
+        diag = np.einsum("nii->ni", JtJ)
+        A = JtJ + (lam[idx, None] * np.maximum(diag, 1e-9))[:, :, None] * eye
+        step = -np.linalg.solve(A, grad[..., None])[..., 0]
+        # Gauss-Newton's predicted decrease; when even that is negligible we are at the minimum and
+        # need not pay for one more evaluation to find out.
+        predicted = -np.einsum("ni,ni->n", step, grad)
+        at_minimum = predicted <= cfg.tolerance * (1.0 + cost[idx])
+        trial = pa + step
+        np.maximum(trial[:, 4:7], _MIN_DIMENSION, out=trial[:, 4:7])
+        r_t, J_t, inv_t = _residuals_and_jacobian(trial, kp_clean[idx], sqrt_w[idx], P)
+        cost_t = np.einsum("nr,nr->n", r_t, r_t) + prior.cost(trial, idx)
+        cost_a = cost[idx].copy()  # a view when idx is a slice; params[acc] = ... would change it
+        accept = ~inv_t & (cost_t <= cost_a)  # NaN compares False
+        ids = np.arange(n)[idx]
+        acc = ids[accept]
+        params[acc], r[acc], J[acc], cost[acc] = trial[accept], r_t[accept], J_t[accept], cost_t[accept]
+        iterations[ids] += 1
+        lam[ids] = np.where(accept, np.maximum(lam[ids] * 0.1, 1e-12), lam[ids] * 10.0)
+        small_step = np.abs(step).max(1) <= 1e-10 * (1.0 + np.abs(pa).max(1))
+        small_dec = accept & (cost_a - cost_t <= cfg.tolerance * (1.0 + cost_t))
+        finished = small_dec | small_step | at_minimum
+        converged[ids[finished]] = True
+        done = finished | (lam[ids] > 1e10)
+        active[ids[done]] = False
+
+    # Objects still iterating at the cap: count as converged when the gradient is negligible.
+    still = np.flatnonzero(active)
+    if still.size:
+        grad = np.einsum("nri,nr->ni", J[still], r[still]) + prior.gradient(params[still], still)
+        converged[still] = np.abs(grad).max(1) <= 1e-6 * (1.0 + cost[still])
+    params[:, 0] = wrap_angle(params[:, 0])
+    bad = ~solvable | ~np.isfinite(params).all(1)
+    params[bad] = initial[bad]
+    converged[bad] = False
+    # The initial box of a degenerate object may itself be unusable (behind the camera, NaN anchor):
+    # fall back to a box straight ahead at the fallback depth so nothing non-finite leaves here.
+    nonfinite = ~np.isfinite(params).all(1)
+    if nonfinite.any():
+        params[nonfinite, 0] = yaw_p[nonfinite]
+        params[nonfinite, 1:4] = [0.0, 0.0, _FALLBACK_DEPTH]
+        params[nonfinite, 2] += dims_p[nonfinite, 0] / 2.0
+        params[nonfinite, 4:7] = dims_p[nonfinite]
+    final_cost = np.where(np.isfinite(cost) & ~bad, cost, np.inf)
+    return SolveResult(
+        location=params[:, 1:4].copy(),
+        dimensions=params[:, 4:7].copy(),
+        rotation_y=params[:, 0].copy(),
+        cost=final_cost,
+        iterations=iterations,
+        converged=converged,
+        weights=weights,
+    )
+
+
+def energy(
+    params: np.ndarray,
+    keypoints: np.ndarray,
+    weights: np.ndarray,
+    P: np.ndarray,
+    dims_prior: np.ndarray,
+    yaw_prior: np.ndarray,
+    config: Optional[SolverConfig] = None,
+) -> np.ndarray:
+    """E_i for parameter rows (ry, Tx, Ty, Tz, h, w, l): for tests and for comparing solvers."""
+    params = np.asarray(params, dtype=np.float64).reshape(-1, NUM_PARAMS)
+    weights = np.asarray(weights, dtype=np.float64).reshape(-1, 9)
+    kp = np.where(weights[..., None] > 0, np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2), 0.0)
+    r, _, invalid = _residuals_and_jacobian(params, kp, np.sqrt(weights), np.asarray(P, float), False)
+    prior = _PriorTerms(np.asarray(dims_prior, float).reshape(-1, 3),
+                        np.asarray(yaw_prior, float).reshape(-1), config or SolverConfig())
+    e = np.einsum("nr,nr->n", r, r) + prior.cost(params, slice(None))
+    return np.where(invalid, np.inf, e)
+
+
+def residuals_single(
+    theta: np.ndarray, keypoints: np.ndarray, weights: np.ndarray, P: np.ndarray,
+    dims_prior: np.ndarray, yaw_prior: float, config: Optional[SolverConfig] = None,
+) -> np.ndarray:
+    """All 22 residuals of one object, |r|^2 = E: a reference for scipy.optimize.least_squares."""
+    cfg = config or SolverConfig()
+    w = np.asarray(weights, dtype=np.float64)
+    kp = np.where(w[..., None] > 0, keypoints, 0.0)[None]
+    theta = np.asarray(theta, dtype=np.float64)
+    r, _, _ = _residuals_and_jacobian(theta[None], kp, np.sqrt(w)[None], np.asarray(P, float), False)
+    return np.concatenate([
+        r[0],
+        np.sqrt(cfg.dimension_weight) * (theta[4:7] - dims_prior),
+        [np.sqrt(cfg.rotation_weight) * wrap_angle(theta[0] - yaw_prior)],
+    ])
+
+
+def initial_parameters(
+    keypoints: np.ndarray, confidences: np.ndarray, P: np.ndarray, dims_prior: np.ndarray,
+    yaw_prior: np.ndarray, depth_prior: Optional[np.ndarray] = None,
+    image_size: Optional[Tuple[float, float]] = None,
+) -> Tuple[np.ndarray, np.ndarray]:
+    """(initial parameter rows [N, 7], keypoint weights [N, 9]) exactly as ``solve`` starts."""
+    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
+    n = kp.shape[0]
+    dims_p, yaw_p, depth_p, _ = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
+    w = keypoint_weights(kp, confidences, image_size)
+    return _initial_parameters(np.where(w[..., None] > 0, kp, 0.0), w, np.asarray(P, float),
+                               dims_p, yaw_p, depth_p), w

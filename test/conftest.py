@@ -1,0 +1,54 @@
+"""Shared fixtures: the real KITTI sample (skipped where absent) and a KITTI-like camera."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Keep the suite polite on small machines: tests are many and tiny, threads would only contend.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+KITTI_SAMPLE = Path(os.environ.get("RTM3D_KITTI_SAMPLE", REPO.parent / "shared" / "kitti_sample"))
+
+# P2 of KITTI's frame 000000 (note the non-zero fourth column).
+KITTI_P2 = np.array(
+    [
+        [7.070493e02, 0.0, 6.040814e02, 4.575831e01],
+        [0.0, 7.070493e02, 1.805066e02, -3.454157e-01],
+        [0.0, 0.0, 1.0, 4.981016e-03],
+    ]
+)
+
+
+@pytest.fixture
+def kitti_sample() -> Path:
+    if not (KITTI_SAMPLE / "training" / "label_2").is_dir():
+        pytest.skip(f"KITTI sample not found at {KITTI_SAMPLE}")
+    return KITTI_SAMPLE
+
+
+@pytest.fixture
+def P2() -> np.ndarray:
+    return KITTI_P2.copy()
+
+
+def read_sample_frame(root: Path, frame: str):
+    """(P2, image size (w, h), list of (type, fields ndarray)) of one sample frame, parsed minimally
+    so the geometry tests do not depend on the KITTI IO module."""
+    import cv2
+
+    calib = {}
+    for line in (root / "training" / "calib" / f"{frame}.txt").read_text().splitlines():
+        if ":" in line:
+            key, values = line.split(":", 1)
+            calib[key] = np.array(values.split(), dtype=float)
+    image = cv2.imread(str(root / "training" / "image_2" / f"{frame}.png"))
+    objects = []
+    for line in (root / "training" / "label_2" / f"{frame}.txt").read_text().splitlines():
+        parts = line.split()
+        if parts:
+            objects.append((parts[0], np.array(parts[1:], dtype=float)))
+    return calib["P2"].reshape(3, 4), (image.shape[1], image.shape[0]), objects

@@ -1,0 +1,148 @@
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from rtm3d_core.geometry import project_keypoints, projected_box2d, wrap_angle
+from rtm3d_core.solver import (
+    SolverConfig,
+    energy,
+    initial_parameters,
+    keypoint_weights,
+    residuals_single,
+    solve,
+)
+
+
+def _scene(rng, n, P, z_range=(5.0, 50.0)):
+    z = rng.uniform(*z_range, n)
+    loc = np.stack([rng.uniform(-0.35, 0.35, n) * z, rng.uniform(1.4, 1.8, n), z], 1)
+    dims = np.stack([rng.normal(1.53, 0.13, n), rng.normal(1.62, 0.1, n), rng.normal(3.89, 0.41, n)], 1)
+    ry = rng.uniform(-np.pi, np.pi, n)
+    return loc, dims, ry, project_keypoints(P, loc, dims, ry)
+
+
+def _centre_depth(loc, dims):
+    return loc[:, 2]  # rotation about y keeps the 3D centre at the bottom centre's z
+
+
+def test_noiseless_exact_priors_recovers_location(P2):
+    rng = np.random.default_rng(0)
+    loc, dims, ry, kp = _scene(rng, 60, P2)
+    conf = rng.uniform(0.2, 1.0, (60, 9))
+    start = _centre_depth(loc, dims) * rng.choice([0.85, 1.15], 60)  # depth prior off by 15 %
+    res = solve(kp, conf, P2, dims, ry, start)
+    assert res.converged.all()
+    assert np.abs(res.location - loc).max() < 1e-5
+    assert np.abs(res.dimensions - dims).max() < 1e-5
+    assert np.abs(wrap_angle(res.rotation_y - ry)).max() < 1e-6
+    # the start really was off: the initial location errs by metres
+    p0, _ = initial_parameters(kp, conf, P2, dims, ry, start)
+    assert np.abs(p0[:, 1:4] - loc).max() > 0.5
+
+
+def test_without_depth_prior_uses_pixel_height(P2):
+    rng = np.random.default_rng(3)
+    loc, dims, ry, kp = _scene(rng, 30, P2)
+    res = solve(kp, np.ones((30, 9)), P2, dims, ry, None)
+    assert res.converged.all() and np.abs(res.location - loc).max() < 1e-5
+
+
+def test_matches_or_beats_scipy_least_squares(P2):
+    rng = np.random.default_rng(7)
+    n = 120
+    loc, dims, ry, kp = _scene(rng, n, P2)
+    kp = kp + rng.normal(0.0, 2.0, kp.shape)
+    conf = rng.uniform(0.1, 1.0, (n, 9))
+    dims_p = dims + rng.normal(0.0, 0.1, dims.shape)
+    ry_p = wrap_angle(ry + rng.normal(0.0, 0.1, n))
+    z_p = loc[:, 2] * rng.uniform(0.85, 1.15, n)
+    res = solve(kp, conf, P2, dims_p, ry_p, z_p)
+    p0, w = initial_parameters(kp, conf, P2, dims_p, ry_p, z_p)
+    ours = np.concatenate([res.rotation_y[:, None], res.location, res.dimensions], 1)
+    e_ours = energy(ours, kp, w, P2, dims_p, ry_p)
+    assert np.allclose(e_ours, res.cost)
+    for i in range(n):
+        ref = least_squares(residuals_single, p0[i], args=(kp[i], w[i], P2, dims_p[i], ry_p[i]),
+                            method="lm", xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        e_ref = energy(ref.x, kp[i], w[i], P2, dims_p[i], ry_p[i])[0]
+        assert e_ours[i] <= e_ref * (1 + 1e-7) + 1e-10, (i, e_ours[i], e_ref)
+        assert np.abs(ref.x[1:4] - res.location[i]).max() < 1e-3, i
+
+
+def test_energy_definition_matches_residuals(P2):
+    rng = np.random.default_rng(2)
+    loc, dims, ry, kp = _scene(rng, 5, P2)
+    kp += rng.normal(0, 3, kp.shape)
+    w = keypoint_weights(kp, rng.uniform(0.1, 1, (5, 9)))
+    params = np.concatenate([ry[:, None] + 0.2, loc + 0.3, dims * 1.1], 1)
+    cfg = SolverConfig(dimension_weight=2.0, rotation_weight=0.5)
+    e = energy(params, kp, w, P2, dims, ry, cfg)
+    for i in range(5):
+        r = residuals_single(params[i], kp[i], w[i], P2, dims[i], ry[i], cfg)
+        proj = project_keypoints(P2, params[i, 1:4], params[i, 4:7], params[i, 0])[0]
+        by_hand = (w[i] * ((proj - kp[i]) ** 2).sum(1)).sum() + 2.0 * ((params[i, 4:7] - dims[i]) ** 2).sum() \
+            + 0.5 * wrap_angle(params[i, 0] - ry[i]) ** 2
+        assert np.isclose(r @ r, by_hand) and np.isclose(e[i], by_hand)
+
+
+def test_weights_softmax_over_usable_keypoints():
+    kp = np.full((1, 9, 2), 50.0)
+    kp[0, 1] = [-5.0, 10.0]  # outside the image
+    kp[0, 2] = [np.nan, 1.0]
+    conf = np.array([[0.9, 0.9, 0.9, 0.0, 0.5, 0.5, 0.5, 0.5, 0.7]])
+    w = keypoint_weights(kp, conf, image_size=(100, 100))[0]
+    assert w[1] == 0 and w[2] == 0 and w[3] == 0
+    usable = [0, 4, 5, 6, 7, 8]
+    expected = np.exp(conf[0, usable]) / np.exp(conf[0, usable]).sum()
+    assert np.allclose(w[usable], expected) and np.isclose(w.sum(), 1.0)
+
+
+def test_degenerate_inputs_never_raise_or_return_nonfinite(P2):
+    empty = solve(np.zeros((0, 9, 2)), np.zeros((0, 9)), P2, np.zeros((0, 3)), np.zeros(0), None)
+    assert len(empty) == 0 and empty.location.shape == (0, 3)
+    rng = np.random.default_rng(5)
+    loc, dims, ry, kp = _scene(rng, 6, P2)
+    conf = np.ones((6, 9))
+    conf[0, 2:] = 0.0  # only two usable keypoints
+    kp[1, :] = np.nan  # nothing usable
+    dims_p = dims.copy()
+    dims_p[2] = np.nan  # NaN prior
+    ry_p = ry.copy()
+    ry_p[3] = np.nan
+    z_p = loc[:, 2].copy()
+    z_p[4] = -8.0  # depth prior behind the camera: falls back
+    # object 5: keypoints whose back-projection sits behind the camera cannot be fitted
+    behind = project_keypoints(P2, np.array([[0.0, 1.5, 15.0]]), dims[5:6], 0.0)
+    kp[5] = behind
+    P_behind = P2.copy()
+    res = solve(kp, conf, P_behind, dims_p, ry_p, z_p, image_size=(1242, 375))
+    for arr in (res.location, res.dimensions, res.rotation_y):
+        assert np.isfinite(arr).all()
+    assert not res.converged[0] and not res.converged[1] and not res.converged[3]
+    assert res.converged[4]  # a bad depth prior only changes the start
+    # unconverged objects keep their prior-based initial box
+    p0, _ = initial_parameters(kp, conf, P2, dims_p, ry_p, z_p, image_size=(1242, 375))
+    assert np.allclose(res.location[0], p0[0, 1:4]) and np.allclose(res.dimensions[0], dims[0])
+
+
+def test_box_behind_camera_is_flagged(P2):
+    # keypoints of a box in front, but a depth prior and geometry that put every start behind
+    kp = project_keypoints(P2, np.array([[1.0, 1.5, 20.0]]), np.array([[1.5, 1.6, 3.9]]), 0.3)
+    flipped_P = P2.copy()
+    flipped_P[2, 2] = -1.0  # a camera looking backwards: back-projection lands at z < 0
+    res = solve(kp, np.ones((1, 9)), flipped_P, np.array([[1.5, 1.6, 3.9]]), np.array([0.3]), np.array([20.0]))
+    assert np.isfinite(res.location).all() and not res.converged[0]
+
+
+def test_rejects_bad_projection():
+    with pytest.raises(ValueError):
+        solve(np.zeros((1, 9, 2)), np.ones((1, 9)), np.eye(3), np.ones((1, 3)), np.zeros(1))
+
+
+def test_recovered_boxes_reproduce_2d_boxes(P2):
+    rng = np.random.default_rng(11)
+    loc, dims, ry, kp = _scene(rng, 20, P2, z_range=(8, 40))
+    res = solve(kp + rng.normal(0, 1.0, kp.shape), np.ones((20, 9)), P2, dims, ry, loc[:, 2])
+    a = projected_box2d(P2, loc, dims, ry)
+    b = projected_box2d(P2, res.location, res.dimensions, res.rotation_y)
+    assert np.abs(a - b).max() < 5.0
