@@ -1,0 +1,212 @@
+"""The one configuration of the project, as plain dataclasses.
+
+Read top-down: :class:`ModelConfig` (network), :class:`LossConfig` (paper loss weights),
+:class:`TargetConfig` (training-target drawing), :class:`DecodeConfig` (heatmap decoding),
+:class:`SolverConfig` (3D box fitting), :class:`TrainConfig` (optimiser and augmentation) and the
+top :class:`RTM3DConfig` holding them all.
+
+``RTM3DConfig.to_dict()`` gives nested plain python types (lists, not tuples) so a checkpoint can
+store it and be loaded with ``torch.load(weights_only=True)``; ``RTM3DConfig.from_dict`` reverses
+it. Unknown keys raise :class:`ConfigError` naming the section and the key (``strict=False`` logs a
+warning and ignores them instead, e.g. to read a newer file with an older release). Missing keys
+take their defaults, so files written before a field was added still load.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Dict, Tuple
+
+logger = logging.getLogger(__name__)
+
+BACKBONES = ("resnet18", "dla34")
+# Heads the paper (Table 5 / Sec. 3.1) calls optional; main_center, vertex_heatmap and
+# vertex_coords are fundamental and always built.
+OPTIONAL_HEADS = ("center_offset", "vertex_offset", "dimensions", "orientation", "depth")
+FUNDAMENTAL_HEADS = ("main_center", "vertex_heatmap", "vertex_coords")
+
+
+class ConfigError(ValueError):
+    """A configuration value or a configuration file is invalid."""
+
+
+@dataclass
+class ModelConfig:
+    """Network layout (paper Sec. 3.1)."""
+
+    # resnet18 is the default because it is the paper's real-time variant and the one that runs
+    # acceptably on CPU; dla34 is the paper's more accurate variant.
+    backbone: str = "resnet18"
+    # Width of the 3x3 conv in every head. CenterNet used 64 for ResNet and 256 for DLA; on CPU
+    # it is a large part of the run time at 1280x384.
+    head_width: int = 64
+    class_names: Tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
+    # Network input (width, height); the paper pads KITTI images to 1280x384. Multiples of 32.
+    input_size: Tuple[int, int] = (1280, 384)
+    use_kfpn: bool = True
+    # Optional heads (paper Table 5); fundamental heads cannot be switched off.
+    center_offset: bool = True
+    vertex_offset: bool = True
+    dimensions: bool = True
+    orientation: bool = True
+    depth: bool = True
+
+    def __post_init__(self) -> None:
+        self.class_names = tuple(str(c) for c in self.class_names)
+        self.input_size = tuple(int(v) for v in self.input_size)  # type: ignore[assignment]
+        if self.backbone not in BACKBONES:
+            raise ConfigError(f"model.backbone must be one of {BACKBONES}, got {self.backbone!r}")
+        if self.head_width < 1:
+            raise ConfigError(f"model.head_width must be positive, got {self.head_width}")
+        if not self.class_names:
+            raise ConfigError("model.class_names must name at least one class")
+        if len(self.input_size) != 2 or any(v <= 0 or v % 32 for v in self.input_size):
+            raise ConfigError(f"model.input_size must be (width, height), multiples of 32, got {self.input_size}")
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.class_names)
+
+    def enabled_heads(self) -> Tuple[str, ...]:
+        """Names of the heads the network builds, fundamental ones first."""
+        return FUNDAMENTAL_HEADS + tuple(h for h in OPTIONAL_HEADS if getattr(self, h))
+
+
+@dataclass
+class LossConfig:
+    """Loss weights of the paper's multi-task loss (Sec. 3.1, 'Training')."""
+
+    main_center: float = 1.0  # omega_main
+    vertex_heatmap: float = 1.0  # omega_kpver
+    vertex_coords: float = 1.0  # omega_ver
+    dimensions: float = 1.0  # omega_dim
+    orientation: float = 0.5  # omega_ori
+    depth: float = 0.1  # omega_Z
+    center_offset: float = 0.5  # omega_off^m
+    vertex_offset: float = 0.5  # omega_off^v
+    focal_alpha: float = 2.0
+    focal_beta: float = 4.0
+
+
+@dataclass
+class TargetConfig:
+    """How training targets are drawn (see rtm3d_core.targets)."""
+
+    sigma_min: float = 3.0
+    sigma_max: float = 19.0
+    # 2D box area range (input pixels^2) mapped linearly onto [sigma_min, sigma_max]. The paper
+    # takes them from the training set; these defaults are roughly KITTI's range at 1280x384
+    # (a ~10x10 px far pedestrian up to a ~600x375 px close car). Recompute with
+    # rtm3d_core.targets.box_area_range for another data set.
+    area_min: float = 100.0
+    area_max: float = 225000.0
+    max_objects: int = 64
+    # Objects whose 3D centre is closer than this (camera z, metres) get no target.
+    min_depth: float = 0.5
+
+
+@dataclass
+class DecodeConfig:
+    """Heatmap decoding (paper Sec. 4.1, 'In the inference step')."""
+
+    center_threshold: float = 0.4
+    vertex_threshold: float = 0.1
+    top_k: int = 100
+    # Max-pool window of the peak extraction.
+    pool_kernel: int = 3
+    # A vertex-heatmap peak is snapped to a regressed keypoint only within this distance
+    # (output-map pixels).
+    snap_radius: float = 8.0
+
+
+@dataclass
+class SolverConfig:
+    """3D box estimation by nonlinear least squares (paper Sec. 3.2)."""
+
+    w_d: float = 1.0  # weight of the dimension prior
+    w_r: float = 1.0  # weight of the rotation prior
+    max_iterations: int = 50
+    tolerance: float = 1e-6
+
+
+@dataclass
+class TrainConfig:
+    """Optimiser and augmentation (paper Sec. 4.1)."""
+
+    learning_rate: float = 2e-4
+    epochs: int = 300
+    lr_steps: Tuple[int, ...] = (150, 180)
+    lr_gamma: float = 0.1
+    batch_size: int = 16
+    flip: bool = True
+    flip_probability: float = 0.5
+    # The paper also trains on the right image (labels projected with P3).
+    right_image: bool = True
+    right_image_probability: float = 0.5
+    # Random scale/shift (not in the paper; off by default).
+    random_affine: bool = False
+    scale_range: float = 0.2
+    shift_range: float = 0.1
+    num_workers: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.lr_steps = tuple(int(s) for s in self.lr_steps)
+
+
+@dataclass
+class RTM3DConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    decode: DecodeConfig = field(default_factory=DecodeConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> Dict[str, Any]:
+        return _to_plain(self)
+
+    @classmethod
+    def from_dict(cls, data: Dict[str, Any], strict: bool = True) -> "RTM3DConfig":
+        return _from_plain(cls, data, "config", strict)
+
+
+def _to_plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _from_plain(cls: type, data: Any, where: str, strict: bool) -> Any:
+    if isinstance(data, cls):
+        return data
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        msg = f"{where}: unknown key(s) {', '.join(map(repr, unknown))} (known: {', '.join(sorted(known))})"
+        if strict:
+            raise ConfigError(msg)
+        logger.warning("%s; ignored", msg)
+    kwargs = {}
+    for name in known & set(data):
+        value, hint = data[name], hints[name]
+        if dataclasses.is_dataclass(hint):
+            value = _from_plain(hint, value, f"{where}.{name}", strict)
+        elif typing.get_origin(hint) is tuple:
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"{where}.{name}: expected a list, got {value!r}")
+            value = tuple(value)
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None

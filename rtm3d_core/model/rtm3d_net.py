@@ -1,0 +1,116 @@
+"""The RTM3D keypoint detection network: backbone -> up-sampling neck -> (KFPN) heads.
+
+Output contract (the decoder and the losses rely on it)
+-------------------------------------------------------
+``RTM3DNet(images)`` takes ``images`` [B, 3, H, W] float32, RGB, normalised with
+``rtm3d_core.encoding.normalize_image`` (ImageNet mean/std), H and W multiples of 32, and
+returns a dict name -> tensor [B, ch, H/4, W/4] (channels first, output stride 4). Only enabled
+heads are present (``ModelConfig.enabled_heads()``):
+
+================  ===  ===========================================================================
+name              ch   meaning
+================  ===  ===========================================================================
+main_center       C    main-centre (2D box centre) heatmap per class, RAW LOGITS
+vertex_heatmap    9    heatmap of the 9 projected keypoints (0-3 bottom, 4-7 top, 8 3D centre),
+                       RAW LOGITS. Apply ``torch.sigmoid(x).clamp(1e-4, 1 - 1e-4)`` for scores.
+vertex_coords     18   at a main-centre cell (x, y): keypoint k is at (x + [2k], y + [2k+1]) in
+                       continuous output-map coordinates (dx, dy per keypoint, k = 0..8)
+center_offset     2    (dx, dy) sub-pixel offset of the main centre from its cell, in [-0.5, 0.5)
+vertex_offset     2    (dx, dy) sub-pixel offset of a keypoint from its vertex-heatmap peak cell
+dimensions        3    encoded (h, w, l): ``encoding.decode_dimensions`` (standardised residual)
+orientation       8    multi-bin observation angle alpha: ``encoding.decode_alpha`` (channels last)
+depth             1    log of camera-z of the 3D centre: ``encoding.decode_depth``
+================  ===  ===========================================================================
+
+Output-map coordinates convert to input pixels with ``encoding.output_to_input_coords``
+(u = 4 (u_out + 0.5) - 0.5); a cell index j is the coordinate of that cell's centre.
+"""
+from __future__ import annotations
+
+from typing import Dict, List, Tuple
+
+import torch
+from torch import nn
+
+from rtm3d_core.config import ModelConfig
+from rtm3d_core.encoding import ORIENTATION_CHANNELS, OUTPUT_STRIDE
+
+from .dla import DLA34
+from .resnet import ResNet18
+from .heads import Head
+from .kfpn import KFPNHead
+from .neck import UpsampleNeck
+
+NUM_KEYPOINTS = 9
+REGRESSION_CHANNELS = {
+    "vertex_coords": 2 * NUM_KEYPOINTS,
+    "center_offset": 2,
+    "vertex_offset": 2,
+    "dimensions": 3,
+    "orientation": ORIENTATION_CHANNELS,
+    "depth": 1,
+}
+HEATMAP_HEADS = ("main_center", "vertex_heatmap")
+
+
+def build_backbone(name: str) -> nn.Module:
+    if name == "resnet18":
+        return ResNet18()
+    if name == "dla34":
+        return DLA34()
+    raise ValueError(f"unknown backbone {name!r} (expected resnet18 or dla34)")
+
+
+class RTM3DNet(nn.Module):
+    """See the module docstring for the output contract."""
+
+    stride = OUTPUT_STRIDE
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.backbone = build_backbone(config.backbone)
+        self.neck = UpsampleNeck(self.backbone.out_channels)
+        neck_channels = self.neck.channels  # strides 16, 8, 4
+        width = config.head_width
+        self.head_names: Tuple[str, ...] = config.enabled_heads()
+        heatmap_channels = {"main_center": config.num_classes, "vertex_heatmap": NUM_KEYPOINTS}
+        heads: Dict[str, nn.Module] = {}
+        for name in self.head_names:
+            if name in heatmap_channels:
+                if config.use_kfpn:
+                    heads[name] = KFPNHead(neck_channels, heatmap_channels[name], width)
+                else:
+                    heads[name] = Head(neck_channels[-1], heatmap_channels[name], width, heatmap=True)
+            else:
+                heads[name] = Head(neck_channels[-1], REGRESSION_CHANNELS[name], width)
+        self.heads = nn.ModuleDict(heads)
+
+    def _check_input(self, images: torch.Tensor) -> None:
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"RTM3DNet expects images [B, 3, H, W], got {tuple(images.shape)}")
+        h, w = images.shape[-2:]
+        if h % 32 or w % 32:
+            raise ValueError(f"RTM3DNet input height and width must be multiples of 32, got {h}x{w}")
+
+    def _features(self, images: torch.Tensor) -> List[torch.Tensor]:
+        self._check_input(images)
+        return self.neck(self.backbone(images))
+
+    def forward(self, images: torch.Tensor) -> Dict[str, torch.Tensor]:
+        return self.forward_with_kfpn_weights(images)[0]
+
+    def forward_with_kfpn_weights(
+        self, images: torch.Tensor
+    ) -> Tuple[Dict[str, torch.Tensor], Dict[str, torch.Tensor]]:
+        """Like forward, plus the KFPN scale weights [F, B, K, H/4, W/4] of each heatmap head
+        (empty without KFPN)."""
+        feats = self._features(images)
+        out: Dict[str, torch.Tensor] = {}
+        weights: Dict[str, torch.Tensor] = {}
+        for name, head in self.heads.items():
+            if isinstance(head, KFPNHead):
+                out[name], weights[name] = head.forward_with_weights(feats)
+            else:
+                out[name] = head(feats[-1])
+        return out, weights
