@@ -1,0 +1,61 @@
+"""One detected 3D object: what the Detector returns, what the adapters and KITTI writer consume."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List, Sequence
+
+import numpy as np
+
+from .geometry import Boxes3D, box_keypoints
+
+
+@dataclass
+class Detection:
+    """A 3D box in the camera frame of the input image (KITTI conventions, see geometry.py).
+
+    ``box2d`` is the projected 3D box clipped to the image (x1, y1, x2, y2) in the original image's
+    pixels; ``keypoints`` [9, 2] are the network's keypoints handed to the solver (same pixels) with
+    their ``keypoint_confidences`` [9] (0 = not used).
+    """
+
+    class_name: str
+    score: float
+    box2d: np.ndarray  # [4]
+    location: np.ndarray  # [3] bottom-face centre, metres
+    dimensions: np.ndarray  # [3] (h, w, l), metres
+    rotation_y: float
+    alpha: float
+    keypoints: np.ndarray = field(default_factory=lambda: np.full((9, 2), np.nan))
+    keypoint_confidences: np.ndarray = field(default_factory=lambda: np.zeros(9))
+    solver_cost: float = float("nan")
+    converged: bool = False
+
+    @property
+    def center(self) -> np.ndarray:
+        """Geometric centre of the box (bottom centre raised by h/2; camera y points down)."""
+        c = np.asarray(self.location, dtype=np.float64).copy()
+        c[1] -= float(self.dimensions[0]) / 2.0
+        return c
+
+    def corners(self) -> np.ndarray:
+        """The 9 keypoints of the fitted box in the camera frame, [9, 3] (8 corners + centre)."""
+        return box_keypoints(self.location, self.dimensions, self.rotation_y)[0]
+
+
+def detections_to_boxes(detections: Sequence[Detection]) -> Boxes3D:
+    """Stack detections into the vectorised box type."""
+    if not detections:
+        return Boxes3D.empty()
+    return Boxes3D(
+        np.stack([d.location for d in detections]),
+        np.stack([d.dimensions for d in detections]),
+        np.array([d.rotation_y for d in detections]),
+    )
+
+
+def filter_detections(
+    detections: Sequence[Detection], score_threshold: float = 0.0, classes: Sequence[str] = ()
+) -> List[Detection]:
+    """Detections at or above a score, optionally only of the named classes (empty = all)."""
+    wanted = set(classes)
+    return [d for d in detections if d.score >= score_threshold and (not wanted or d.class_name in wanted)]
