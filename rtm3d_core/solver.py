@@ -36,8 +36,8 @@ class SolverConfig:
     rotation_weight: float = 1.0  # paper's omega_r
     max_iterations: int = 30
     # Converged when the relative energy decrease and the step are both tiny.
-    tolerance: float = 1e-10
-    initial_damping: float = 1e-5
+    tolerance: float = 1e-9
+    initial_damping: float = 1e-4
 
 
 @dataclass
@@ -108,15 +108,17 @@ def _residuals_and_jacobian(
     invalid = (behind & (sqrt_w > 0)).any(-1)
     if not with_jacobian:
         return r, None, invalid
-    # dq/dtheta [N, 9, 3, 7], q = M X + p4, column by column from M's columns.
-    mx, my, mz = M[:, 0], M[:, 1], M[:, 2]
-    dq = np.empty((n, 9, 3, NUM_PARAMS))
-    dq[..., 0] = (c * oz - s * ox)[..., None] * mx - (c * ox + s * oz)[..., None] * mz
-    dq[..., 1:4] = M
-    dq[..., 4] = u[:, 1, None] * my
-    dq[..., 5] = u[None, :, 2, None] * (s * mx + c * mz)[:, None, :]
-    dq[..., 6] = u[None, :, 0, None] * (c * mx - s * mz)[:, None, :]
-    J = (dq[..., :2, :] - proj[..., None] * dq[..., 2:3, :]) * (sqrt_w / zs)[..., None, None]
+    # d(pixel)/dX = (M_row(u or v) - pixel * M_row(depth)) / depth, with sqrt(w) folded in; the
+    # chain rule through X(ry, T, D) then needs only G's x/y/z components.
+    G = (M[:2] - proj[..., None] * M[2]) * (sqrt_w / zs)[..., None, None]  # [N, 9, 2, 3]
+    gx, gy, gz = G[..., 0], G[..., 1], G[..., 2]
+    c2, s2 = c[..., None], s[..., None]
+    J = np.empty((n, 9, 2, NUM_PARAMS))
+    J[..., 0] = gx * (c * oz - s * ox)[..., None] - gz * (c * ox + s * oz)[..., None]
+    J[..., 1:4] = G
+    J[..., 4] = gy * u[:, 1, None]
+    J[..., 5] = (gx * s2 + gz * c2) * u[:, 2, None]
+    J[..., 6] = (gx * c2 - gz * s2) * u[:, 0, None]
     return r, J.reshape(n, 18, NUM_PARAMS), invalid
 
 
