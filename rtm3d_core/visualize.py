@@ -101,7 +101,7 @@ def birds_eye_view(
         if len(boxes) == 0:
             continue
         corners = box_keypoints(boxes.location, boxes.dimensions, boxes.rotation_y)[:, :4]  # bottom face
-        px = np.round(to_px(corners[..., 0], corners[..., 2])).astype(np.int32)
+        px = np.ascontiguousarray(np.round(to_px(corners[..., 0], corners[..., 2])), dtype=np.int32)
         for quad in px:
             cv2.polylines(img, [quad.reshape(-1, 1, 2)], True, color, 1, cv2.LINE_AA)
             cv2.line(img, tuple(quad[0]), tuple(quad[1]), color, 3, cv2.LINE_AA)  # front edge
