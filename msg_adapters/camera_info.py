@@ -1,0 +1,132 @@
+"""``sensor_msgs/CameraInfo`` <-> the 3x4 projection matrix the detector and solver use.
+
+The detector works on the image it is *given*, so the P it needs is the one that maps camera-frame
+points into the delivered (binned / ROI-cropped) image, not into the sensor's full resolution. This
+follows image_geometry's ``PinholeCameraModel`` ("reduced resolution" model): the ROI offset is
+removed from the principal point, then x is divided by ``binning_x`` and y by ``binning_y``
+(fx, cx and Tx; fy, cy and Ty). We apply it as a left multiplication ``P' = A P`` with
+``A = [[1/bx, 0, -x_off/bx], [0, 1/by, -y_off/by], [0, 0, 1]]``, which equals image_geometry's edit of
+the entries for a ROS-style P (third row ``[0 0 1 0]``) and stays exact for KITTI-style Ps whose
+third row has a non-zero translation. Like image_geometry it ignores the half-pixel shift of
+binned pixel centres.
+
+The images the detector gets are rectified (``image_rect``): P (not K) is the right matrix, and
+distortion ``d`` is not used.
+"""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import numpy as np
+from sensor_msgs.msg import CameraInfo, RegionOfInterest
+from std_msgs.msg import Header
+
+from .common import copy_header
+
+__all__ = [
+    "CameraInfoError",
+    "camera_info_to_projection",
+    "camera_info_size",
+    "projection_to_camera_info",
+]
+
+
+class CameraInfoError(ValueError):
+    """A CameraInfo that does not describe a usable pinhole camera."""
+
+
+def _binning(value: int) -> int:
+    # CameraInfo: "binning_x = 0 and 1 are considered the same (no subsampling)".
+    return max(1, int(value))
+
+
+def _raw_projection(msg: CameraInfo) -> np.ndarray:
+    p = np.asarray(msg.p, dtype=np.float64).reshape(-1)
+    k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
+    if p.size != 12 or k.size != 9:
+        raise CameraInfoError(f"CameraInfo p/k have {p.size}/{k.size} values, expected 12/9")
+    if not (np.isfinite(p).all() and np.isfinite(k).all()):
+        raise CameraInfoError("CameraInfo p or k contains NaN or infinity")
+    if np.any(p != 0.0):
+        return p.reshape(3, 4).copy()
+    if np.any(k != 0.0):
+        # Uncalibrated-for-rectification drivers publish only K; an unrectified pinhole is [K | 0].
+        return np.concatenate([k.reshape(3, 3), np.zeros((3, 1))], axis=1)
+    raise CameraInfoError("CameraInfo is uncalibrated: p and k are all zero")
+
+
+def camera_info_to_projection(msg: CameraInfo) -> np.ndarray:
+    """The 3x4 float64 P that maps camera-optical-frame points into the *delivered* image.
+
+    Uses ``p``; if ``p`` is all zero, falls back to ``[k | 0]``. Binning and ROI are then applied as
+    image_geometry does (see the module docstring), so the result matches images of size
+    :func:`camera_info_size`. Raises :class:`CameraInfoError` when both matrices are zero, any entry
+    is non-finite, a focal length is not positive, or the left 3x3 block is singular.
+    """
+    P = _raw_projection(msg)
+    bx, by = _binning(msg.binning_x), _binning(msg.binning_y)
+    roi = msg.roi
+    A = np.array(
+        [
+            [1.0 / bx, 0.0, -float(roi.x_offset) / bx],
+            [0.0, 1.0 / by, -float(roi.y_offset) / by],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    P = A @ P
+    if not (P[0, 0] > 0.0 and P[1, 1] > 0.0):
+        raise CameraInfoError(f"CameraInfo focal lengths must be positive, got fx={P[0, 0]}, fy={P[1, 1]}")
+    if abs(np.linalg.det(P[:, :3])) < 1e-12 * abs(P[0, 0] * P[1, 1]):
+        raise CameraInfoError("CameraInfo projection has a singular left 3x3 block")
+    return P
+
+
+def camera_info_size(msg: CameraInfo) -> Tuple[int, int]:
+    """(width, height) of the image this CameraInfo describes, after ROI and binning.
+
+    An all-zero ROI means the full ``width x height``; a ROI width/height of 0 means "to the edge".
+    Binned sizes are floored, as image_geometry's ``reducedResolution`` does. Raises
+    :class:`CameraInfoError` when the size comes out as zero (an unset CameraInfo).
+    """
+    width, height = int(msg.width), int(msg.height)
+    roi = msg.roi
+    w = int(roi.width) if roi.width else width - int(roi.x_offset)
+    h = int(roi.height) if roi.height else height - int(roi.y_offset)
+    w //= _binning(msg.binning_x)
+    h //= _binning(msg.binning_y)
+    if w <= 0 or h <= 0:
+        raise CameraInfoError(
+            f"CameraInfo describes an empty image: {width}x{height}, roi offset "
+            f"({roi.x_offset}, {roi.y_offset}) size {roi.width}x{roi.height}, "
+            f"binning {msg.binning_x}x{msg.binning_y}"
+        )
+    return w, h
+
+
+def projection_to_camera_info(
+    P: np.ndarray,
+    width: int,
+    height: int,
+    header: Optional[Header] = None,
+    frame_id: Optional[str] = None,
+) -> CameraInfo:
+    """A rectified-camera CameraInfo for a known P (e.g. KITTI's P2) to put into bags.
+
+    ``k = P[:3, :3]``, ``p = P``, ``plumb_bob`` with zero distortion, identity ``r``, no binning or
+    ROI. ``frame_id`` overrides the header's when given (the header is copied).
+    """
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (3, 4) or not np.isfinite(P).all():
+        raise CameraInfoError(f"projection must be a finite 3x4 matrix, got shape {P.shape}")
+    msg = CameraInfo()
+    msg.header = copy_header(header, frame_id)
+    msg.width, msg.height = int(width), int(height)
+    msg.distortion_model = "plumb_bob"
+    msg.d = [0.0] * 5
+    msg.k = P[:, :3].reshape(-1).copy()
+    msg.r = np.eye(3).reshape(-1)
+    msg.p = P.reshape(-1).copy()
+    msg.binning_x = 0
+    msg.binning_y = 0
+    msg.roi = RegionOfInterest()
+    return msg
