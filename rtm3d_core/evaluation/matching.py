@@ -1,0 +1,216 @@
+"""The devkit's ``computeStatistics`` for every frame and every score threshold at once.
+
+The devkit walks each frame's ground truth in order and lets each pick a
+detection (highest score when collecting thresholds; largest overlap, ignored
+detections only as a fallback, when counting TP/FP/FN at a threshold), once per
+frame and per threshold. Running that literally in Python costs
+frames x thresholds x configurations loops, far too slow for KITTI val.
+
+Here the *candidate graph* (edges: overlap > minimum, both ends not of state -1)
+is split into connected components. A gt only ever looks at its own
+neighbours and a detection is only taken by a neighbour, so components are
+independent and the frame-wise greedy equals the component-wise greedy.
+
+* A lone gt or lone detection, or a gt with exactly one candidate that has no
+  other gt (by far the common case): the outcome at threshold ``t`` is a fixed
+  function of ``score >= t``, so all frames are counted with one ``searchsorted``.
+* Any other component (duplicates, crowds) is replayed exactly with the
+  devkit's rules in Python, once per distinct set of detections above the
+  thresholds, which is at most the component's detection count plus one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from . import devkit_rules as rules
+from .overlaps import Edges
+
+_NO_DETECTION = -10000000.0
+
+
+@dataclass(frozen=True, eq=False)
+class PRCounts:
+    """Totals over all frames at each threshold (``thresholds`` descending, as the devkit produces them)."""
+
+    thresholds: np.ndarray
+    tp: np.ndarray
+    fp: np.ndarray
+    fn: np.ndarray
+    similarity: np.ndarray  # sum over TPs of (1 + cos(delta alpha)) / 2; FPs add 0
+    n_gt: int
+
+
+def get_thresholds(scores: np.ndarray, n_gt: int, n_sample_pts: int = rules.N_SAMPLE_PTS) -> np.ndarray:
+    """The devkit's ``getThresholds``: TP scores closest to ``n_sample_pts`` evenly spaced recalls.
+
+    Reproduces the devkit's running sum ``current_recall += 1/(N-1)`` (not ``k/(N-1)``)
+    so that floating-point ties go the same way.
+    """
+    v = np.sort(np.asarray(scores, dtype=np.float64))[::-1]
+    out: List[float] = []
+    if n_gt <= 0 or len(v) == 0:
+        return np.zeros(0)
+    step = 1.0 / (n_sample_pts - 1.0)
+    current = 0.0
+    last = len(v) - 1
+    for i in range(len(v)):
+        l_recall = (i + 1) / n_gt
+        r_recall = (i + 2) / n_gt if i < last else l_recall
+        if (r_recall - current) < (current - l_recall) and i < last:
+            continue
+        out.append(v[i])
+        current += step
+    return np.asarray(out[:n_sample_pts], dtype=np.float64)
+
+
+def _count_at_least(sorted_values: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    return len(sorted_values) - np.searchsorted(sorted_values, thresholds, side="left")
+
+
+class _Component:
+    """One non-trivial connected component, replayed with the devkit's per-frame loop."""
+
+    __slots__ = ("gts", "dets", "adj", "scores")
+
+    def __init__(self, gts: List[int], dets: List[int], adj: Dict[int, List[Tuple[int, float]]],
+                 scores: Dict[int, float]):
+        self.gts, self.dets, self.adj, self.scores = gts, dets, adj, scores
+
+    def first_pass(self, ig_gt: np.ndarray, ig_det: np.ndarray) -> List[float]:
+        """TP scores when every detection is allowed and each gt takes its best-scored candidate."""
+        assigned = set()
+        tp_scores: List[float] = []
+        for g in self.gts:
+            best, best_score = -1, _NO_DETECTION
+            for d, _ in self.adj[g]:
+                if d in assigned:
+                    continue
+                if self.scores[d] > best_score:
+                    best, best_score = d, self.scores[d]
+            if best < 0:
+                continue
+            assigned.add(best)
+            if ig_gt[g] != 1 and ig_det[best] != 1:
+                tp_scores.append(self.scores[best])
+        return tp_scores
+
+    def at_threshold(self, thresh: float, ig_gt: np.ndarray, ig_det: np.ndarray, swallowed: np.ndarray,
+                     similarity: Optional[Dict[Tuple[int, int], float]]) -> Tuple[int, int, int, float]:
+        """(tp, fp, fn, similarity) of this component with detections scoring below ``thresh`` removed."""
+        assigned = set()
+        tp = fn = 0
+        sim = 0.0
+        for g in self.gts:
+            best, max_overlap, took_ignored = -1, 0.0, False
+            for d, ov in self.adj[g]:
+                if d in assigned or self.scores[d] < thresh:
+                    continue
+                if ig_det[d] == 0 and (ov > max_overlap or took_ignored):
+                    best, max_overlap, took_ignored = d, ov, False
+                elif ig_det[d] == 1 and best < 0:
+                    best, took_ignored = d, True
+            if best < 0:
+                if ig_gt[g] == 0:
+                    fn += 1
+                continue
+            assigned.add(best)
+            if ig_gt[g] == 0 and ig_det[best] == 0:
+                tp += 1
+                if similarity is not None:
+                    sim += similarity[(g, best)]
+        fp = sum(1 for d in self.dets
+                 if ig_det[d] == 0 and self.scores[d] >= thresh and d not in assigned and not swallowed[d])
+        return tp, fp, fn, sim
+
+
+def _components(g: np.ndarray, d: np.ndarray, ov: np.ndarray, det_score: np.ndarray, n_gt_total: int,
+                n_det_total: int) -> List[_Component]:
+    if len(g) == 0:
+        return []
+    n_nodes = n_gt_total + n_det_total
+    graph = coo_matrix((np.ones(len(g)), (g, n_gt_total + d)), shape=(n_nodes, n_nodes))
+    _, labels = connected_components(graph, directed=False)
+    lab = labels[g]
+    order = np.argsort(lab, kind="stable")  # edges arrive sorted by (gt, det); keep that inside a component
+    lab, g, d, ov = lab[order], g[order], d[order], ov[order]
+    cuts = np.flatnonzero(np.diff(lab)) + 1
+    comps: List[_Component] = []
+    for gs, ds, os_ in zip(np.split(g, cuts), np.split(d, cuts), np.split(ov, cuts)):
+        adj: Dict[int, List[Tuple[int, float]]] = {}
+        for gi, di, oi in zip(gs.tolist(), ds.tolist(), os_.tolist()):
+            adj.setdefault(gi, []).append((di, oi))
+        dets = sorted(set(ds.tolist()))
+        comps.append(_Component(sorted(adj), dets, adj, {k: float(det_score[k]) for k in dets}))
+    return comps
+
+
+def pr_counts(edges: Edges, ig_gt: np.ndarray, ig_det: np.ndarray, det_score: np.ndarray,
+              min_overlap: float, swallowed: np.ndarray, gt_alpha: Optional[np.ndarray] = None,
+              det_alpha: Optional[np.ndarray] = None) -> PRCounts:
+    """TP/FP/FN (and orientation similarity when alphas are given) at the devkit's thresholds.
+
+    ``swallowed[d]``: the detection lies in a DontCare area (only used for the 2D
+    metric by the caller; pass all-False otherwise).
+    """
+    n_gt_total, n_det_total = len(ig_gt), len(ig_det)
+    keep = (edges.overlap > min_overlap) & (ig_gt[edges.gt] != -1) & (ig_det[edges.det] != -1)
+    g, d, ov = edges.gt[keep], edges.det[keep], edges.overlap[keep]
+    deg_g = np.bincount(g, minlength=n_gt_total)
+    deg_d = np.bincount(d, minlength=n_det_total)
+    simple = (deg_g[g] == 1) & (deg_d[d] == 1)
+    n_valid = int(np.count_nonzero(ig_gt == 0))
+    compute_sim = gt_alpha is not None and det_alpha is not None
+
+    # Simple pairs: the gt takes its only candidate whenever that candidate is above the threshold.
+    sg, sd = g[simple], d[simple]
+    s_score = det_score[sd]
+    tp_mask = (ig_gt[sg] == 0) & (ig_det[sd] == 0)
+    tp_scores = s_score[tp_mask]
+    covered_scores = np.sort(s_score[ig_gt[sg] == 0])  # valid gt: FN exactly when its detection is cut
+    fn_always = int(np.count_nonzero((ig_gt == 0) & (deg_g == 0)))
+    lone_fp = (ig_det == 0) & (deg_d == 0) & ~swallowed
+    fp_scores = np.sort(det_score[lone_fp])
+
+    comps = _components(g[~simple], d[~simple], ov[~simple], det_score, n_gt_total, n_det_total)
+    sim_lookup: Optional[Dict[Tuple[int, int], float]] = None
+    if compute_sim and comps:
+        cg, cd = g[~simple], d[~simple]
+        sims = (1.0 + np.cos(gt_alpha[cg] - det_alpha[cd])) / 2.0  # type: ignore[index]
+        sim_lookup = dict(zip(zip(cg.tolist(), cd.tolist()), sims.tolist()))
+
+    v = [tp_scores]
+    for comp in comps:
+        v.append(np.asarray(comp.first_pass(ig_gt, ig_det), dtype=np.float64))
+    thresholds = get_thresholds(np.concatenate(v), n_valid)
+
+    order = np.argsort(tp_scores, kind="stable")
+    tp_sorted = tp_scores[order]
+    tp = _count_at_least(tp_sorted, thresholds).astype(np.int64)
+    fp = _count_at_least(fp_scores, thresholds).astype(np.int64)
+    fn = (fn_always + len(covered_scores) - _count_at_least(covered_scores, thresholds)).astype(np.int64)
+    sim = np.zeros(len(thresholds))
+    if compute_sim and len(tp_sorted):
+        s = (1.0 + np.cos(gt_alpha[sg[tp_mask]] - det_alpha[sd[tp_mask]])) / 2.0  # type: ignore[index]
+        # suffix sums over ascending scores: total similarity of TPs with score >= t
+        suffix = np.concatenate([np.cumsum(s[order][::-1])[::-1], [0.0]])
+        sim = suffix[np.searchsorted(tp_sorted, thresholds, side="left")]
+
+    for comp in comps:
+        cs = np.sort(np.fromiter(comp.scores.values(), dtype=np.float64))
+        state = _count_at_least(cs, thresholds)  # which detections are active; equal state -> equal outcome
+        done: Dict[int, Tuple[int, int, int, float]] = {}
+        for k, t in enumerate(thresholds.tolist()):
+            key = int(state[k])
+            if key not in done:
+                done[key] = comp.at_threshold(t, ig_gt, ig_det, swallowed, sim_lookup)
+            ctp, cfp, cfn, csim = done[key]
+            tp[k] += ctp
+            fp[k] += cfp
+            fn[k] += cfn
+            sim[k] += csim
+    return PRCounts(thresholds=thresholds, tp=tp, fp=fp, fn=fn, similarity=sim, n_gt=n_valid)
