@@ -116,19 +116,25 @@ class DecodeConfig:
     top_k: int = 100
     # Max-pool window of the peak extraction.
     pool_kernel: int = 3
-    # A vertex-heatmap peak is snapped to a regressed keypoint only within this distance
-    # (output-map pixels).
-    snap_radius: float = 8.0
+    # A regressed keypoint is snapped to the nearest peak of its vertex-heatmap channel when that
+    # peak is within snap_fraction of the larger side of the box its regressed keypoints span, and
+    # always within snap_min_radius (output-map cells): CenterNet's multi-pose grouping rule.
+    snap_fraction: float = 0.3
+    snap_min_radius: float = 2.0
+    # Detections are returned best first, at most this many per image.
+    max_detections: int = 100
 
 
 @dataclass
 class SolverConfig:
-    """3D box estimation by nonlinear least squares (paper Sec. 3.2)."""
+    """3D box estimation by nonlinear least squares (paper Sec. 3.2), see rtm3d_core.solver."""
 
-    w_d: float = 1.0  # weight of the dimension prior
-    w_r: float = 1.0  # weight of the rotation prior
-    max_iterations: int = 50
-    tolerance: float = 1e-6
+    dimension_weight: float = 1.0  # the paper's omega_d
+    rotation_weight: float = 1.0  # the paper's omega_r
+    max_iterations: int = 30
+    # Converged when the relative energy decrease (or Gauss-Newton's predicted one) is below this.
+    tolerance: float = 1e-9
+    initial_damping: float = 1e-4
 
 
 @dataclass

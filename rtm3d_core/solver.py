@@ -20,6 +20,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from .config import SolverConfig
 from .geometry import KEYPOINT_UNIT, backproject, wrap_angle
 
 NUM_PARAMS = 7  # ry, Tx, Ty, Tz, h, w, l
@@ -28,16 +29,6 @@ _MIN_DEPTH = 0.1  # homogeneous depth below which a keypoint counts as behind th
 _MIN_DIMENSION = 0.05  # metres; boxes may not collapse
 _FALLBACK_DIMENSIONS = np.array([1.53, 1.62, 3.89])  # the paper's KITTI Car means (h, w, l)
 _FALLBACK_DEPTH = 20.0
-
-
-@dataclass
-class SolverConfig:
-    dimension_weight: float = 1.0  # paper's omega_d
-    rotation_weight: float = 1.0  # paper's omega_r
-    max_iterations: int = 30
-    # Converged when the relative energy decrease and the step are both tiny.
-    tolerance: float = 1e-9
-    initial_damping: float = 1e-4
 
 
 @dataclass

@@ -1,0 +1,192 @@
+"""From network outputs to 3D boxes: peaks, keypoint grouping, priors, then the solver (paper §3.2).
+
+Per image:
+ 1. Main-centre peaks: sigmoid, 3x3 max-pool non-maximum suppression, top-K over all classes,
+    score >= ``center_threshold`` (0.4, paper).
+ 2. Each object's 9 keypoints start at the positions regressed from its main centre
+    (``vertex_coords``). Each is then snapped to the nearest peak of its own vertex heatmap channel
+    (3x3 max-pool peaks scoring >= ``vertex_threshold``, 0.1, paper, refined by ``vertex_offset``)
+    when that peak is *close*: within ``snap_fraction`` (0.3) of the larger side of the box that
+    the object's regressed keypoints span, and at least ``snap_min_radius`` output cells. This is
+    CenterNet's multi-pose grouping rule: heatmap peaks are sharper than regressed offsets, but a
+    peak farther than a third of the object's size away belongs to another object.
+ 3. Keypoint confidences for the solver: a snapped keypoint gets its peak's score, an unsnapped one
+    the vertex-heatmap score at its regressed cell (0 when below the vertex threshold: the solver
+    then ignores it). Keypoint 8 (the 3D centre) gets the object's main-centre score, as in the
+    paper's Sigma = diag(softmax(V(kp_1:8), M(kp_9))). Keypoints outside the image get weight 0
+    in the solver (paper: only keypoints within the image are used).
+ 4. Priors: dimensions (per-class statistics), depth (camera-z of the 3D centre), and the yaw
+    prior rotation_y = alpha + azimuth of the ray through keypoint 8 back-projected at the depth
+    prior. Then ``solver.solve`` for all objects of the image at once.
+
+Keypoints are mapped back to the *original* image's pixels before solving, so the solver works with
+the caller's own P and image size; ``InputTransform`` records how the image was resized and padded.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .config import DecodeConfig, SolverConfig
+from .detection import Detection
+from .encoding import DimensionStats, decode_alpha, decode_depth, decode_dimensions, output_to_input_coords
+from .geometry import alpha_to_rotation_y, backproject, projected_box2d, rotation_y_to_alpha
+from .solver import solve
+
+NUM_KEYPOINTS = 9
+_HEATMAP_EPS = 1e-4
+
+
+@dataclass(frozen=True)
+class InputTransform:
+    """Original image -> network input: u_in = scale * (u + 0.5) - 0.5 (cv2.resize's pixel-centre
+    convention), then padding on the right and bottom up to the input size."""
+
+    scale: float
+    original_size: Tuple[int, int]  # (w, h) of the caller's image
+    input_size: Tuple[int, int]  # (W, H) of the network input
+
+    def matrix(self) -> np.ndarray:
+        s = self.scale
+        return np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
+
+    def projection_to_input(self, P: np.ndarray) -> np.ndarray:
+        return self.matrix() @ np.asarray(P, dtype=np.float64)
+
+    def input_to_original(self, uv: np.ndarray) -> np.ndarray:
+        return (np.asarray(uv, dtype=np.float64) + 0.5) / self.scale - 0.5
+
+
+def _peaks(heat: torch.Tensor, kernel: int) -> torch.Tensor:
+    """Zero every value that is not the maximum of its kernel x kernel neighbourhood."""
+    pooled = F.max_pool2d(heat, kernel, stride=1, padding=kernel // 2)
+    return heat * (pooled == heat)
+
+
+def _gather(feature: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> np.ndarray:
+    """feature [C, H, W] at cells (ys, xs) -> numpy [N, C]."""
+    return feature[:, ys, xs].transpose(0, 1).float().cpu().numpy().astype(np.float64)
+
+
+def _snap_keypoints(
+    regressed: np.ndarray,
+    peak_xy: np.ndarray,
+    peak_score: np.ndarray,
+    cfg: DecodeConfig,
+) -> Tuple[np.ndarray, np.ndarray]:
+    """Snap regressed keypoints [N, 9, 2] to vertex peaks [9, K, 2] (scores [9, K], 0 = none).
+
+    Returns the keypoints and a boolean [N, 9] of which were snapped.
+    """
+    n = regressed.shape[0]
+    if n == 0 or peak_xy.shape[1] == 0:
+        return regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool)
+    d = np.linalg.norm(regressed[:, :, None, :] - peak_xy[None], axis=-1)  # [N, 9, K]
+    d = np.where(peak_score[None] > 0, d, np.inf)
+    best = d.argmin(-1)  # [N, 9]
+    best_d = np.take_along_axis(d, best[..., None], -1)[..., 0]
+    span = regressed.max(1) - regressed.min(1)  # [N, 2]
+    radius = np.maximum(cfg.snap_fraction * span.max(1), cfg.snap_min_radius)  # [N]
+    snapped = best_d <= radius[:, None]
+    chosen = peak_xy[np.arange(NUM_KEYPOINTS)[None, :], best]  # [N, 9, 2]
+    return np.where(snapped[..., None], chosen, regressed), snapped
+
+
+def decode_image(
+    outputs: Dict[str, torch.Tensor],
+    P: np.ndarray,
+    transform: InputTransform,
+    class_names: Sequence[str],
+    dim_stats: DimensionStats,
+    decode_config: Optional[DecodeConfig] = None,
+    solver_config: Optional[SolverConfig] = None,
+) -> List[Detection]:
+    """Detections of ONE image from its outputs (each [ch, H/4, W/4] or [1, ch, H/4, W/4]).
+
+    ``P`` is the caller's projection for the original image; boxes come back in that camera and in
+    the original image's pixels.
+    """
+    cfg = decode_config or DecodeConfig()
+    out = {k: (v[0] if v.dim() == 4 else v) for k, v in outputs.items()}
+    heat = torch.sigmoid(out["main_center"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+    c, ho, wo = heat.shape
+    peaks = _peaks(heat[None], cfg.pool_kernel)[0]
+    k = min(cfg.top_k, peaks.numel())
+    scores, flat = torch.topk(peaks.reshape(-1), k)
+    keep = scores >= cfg.center_threshold
+    scores, flat = scores[keep], flat[keep]
+    n = int(scores.numel())
+    if n == 0:
+        return []
+    cls = (flat // (ho * wo)).cpu().numpy()
+    ys, xs = (flat % (ho * wo)) // wo, flat % wo
+    cell = np.stack([xs.cpu().numpy(), ys.cpu().numpy()], 1).astype(np.float64)
+    score = scores.float().cpu().numpy().astype(np.float64)
+
+    regressed = cell[:, None, :] + _gather(out["vertex_coords"], ys, xs).reshape(n, NUM_KEYPOINTS, 2)
+    vheat = torch.sigmoid(out["vertex_heatmap"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+    vpeaks = _peaks(vheat[None], cfg.pool_kernel)[0]
+    kv = min(cfg.top_k, ho * wo)
+    vscore, vflat = torch.topk(vpeaks.reshape(NUM_KEYPOINTS, -1), kv, dim=1)  # [9, K]
+    vys, vxs = vflat // wo, vflat % wo
+    peak_xy = torch.stack([vxs, vys], -1).float()
+    if "vertex_offset" in out:
+        off = out["vertex_offset"].float()
+        peak_xy = peak_xy + torch.stack([off[0, vys, vxs], off[1, vys, vxs]], -1)
+    vscore_np = vscore.float().cpu().numpy().astype(np.float64)
+    vscore_np = np.where(vscore_np >= cfg.vertex_threshold, vscore_np, 0.0)
+    peak_np = peak_xy.cpu().numpy().astype(np.float64)
+    keypoints, snapped = _snap_keypoints(regressed, peak_np, vscore_np, cfg)
+
+    # Confidences: the snapped peak's score, else the vertex heatmap at the regressed cell.
+    best_score = np.zeros((n, NUM_KEYPOINTS))
+    if snapped.any():
+        d = np.linalg.norm(keypoints[:, :, None, :] - peak_np[None], axis=-1)
+        best_score = np.take_along_axis(np.broadcast_to(vscore_np[None], d.shape), d.argmin(-1)[..., None], -1)[..., 0]
+    rc = np.clip(np.round(regressed), [0, 0], [wo - 1, ho - 1]).astype(np.int64)
+    vh = vheat.cpu().numpy()
+    at_regressed = vh[np.arange(NUM_KEYPOINTS)[None, :], rc[..., 1], rc[..., 0]].astype(np.float64)
+    at_regressed = np.where(at_regressed >= cfg.vertex_threshold, at_regressed, 0.0)
+    confidence = np.where(snapped, best_score, at_regressed)
+    confidence[:, 8] = score  # paper: the centre keypoint's confidence comes from M
+
+    # Output-map coordinates -> network-input pixels -> original image pixels.
+    kp_orig = transform.input_to_original(output_to_input_coords(keypoints))
+    names = [class_names[i] for i in cls]
+    if "dimensions" in out:
+        dims = decode_dimensions(_gather(out["dimensions"], ys, xs), cls, dim_stats)
+    else:
+        dims = dim_stats.mean[cls].copy()
+    if "depth" in out:
+        # depth is camera-z of the 3D centre, invariant to the resize (a resize changes pixels,
+        # not metres) as long as the network's focal matches training; no rescaling here.
+        depth = decode_depth(_gather(out["depth"], ys, xs)[:, 0])
+    else:
+        depth = None
+    if "orientation" in out:
+        alpha = decode_alpha(_gather(out["orientation"], ys, xs))
+    else:
+        alpha = np.zeros(n)
+    P = np.asarray(P, dtype=np.float64)
+    ray_depth = depth if depth is not None else np.full(n, 20.0)
+    centre_guess = backproject(P, kp_orig[:, 8], ray_depth)
+    yaw_prior = alpha_to_rotation_y(alpha, centre_guess)
+    w, h = transform.original_size
+    res = solve(kp_orig, confidence, P, dims, yaw_prior, depth, image_size=(w, h), config=solver_config)
+    box2d = projected_box2d(P, res.location, res.dimensions, res.rotation_y, image_size=(w, h))
+    alpha_out = rotation_y_to_alpha(res.rotation_y, res.location)
+    # A box the solver could only place wholly behind the camera has no 2D extent: not a detection.
+    visible = np.isfinite(box2d).all(1) & (box2d[:, 2] > box2d[:, 0]) & (box2d[:, 3] > box2d[:, 1])
+    return [
+        Detection(
+            class_name=names[i], score=float(score[i]), box2d=box2d[i], location=res.location[i],
+            dimensions=res.dimensions[i], rotation_y=float(res.rotation_y[i]), alpha=float(alpha_out[i]),
+            keypoints=kp_orig[i], keypoint_confidences=np.where(res.weights[i] > 0, confidence[i], 0.0),
+            solver_cost=float(res.cost[i]), converged=bool(res.converged[i]),
+        )
+        for i in np.flatnonzero(visible)[: cfg.max_detections]
+    ]

@@ -1,0 +1,100 @@
+"""targets -> (perfect network output) -> decode -> solve gives the labelled boxes back."""
+import numpy as np
+import pytest
+import torch
+
+from conftest import read_sample_frame
+from rtm3d_core.config import DecodeConfig, TargetConfig
+from rtm3d_core.decode import InputTransform, decode_image
+from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.geometry import wrap_angle
+from rtm3d_core.oracle import oracle_outputs
+from rtm3d_core.targets import ObjectLabels, build_targets
+
+CLASSES = ("Car", "Pedestrian", "Cyclist")
+INPUT = (1280, 384)
+
+
+def _labels(objects):
+    rows = [(CLASSES.index(k), v) for k, v in objects if k in CLASSES]
+    return ObjectLabels(
+        class_index=np.array([c for c, _ in rows]), dimensions=np.array([v[7:10] for _, v in rows]),
+        location=np.array([v[10:13] for _, v in rows]), rotation_y=np.array([v[13] for _, v in rows]),
+        box2d=np.array([v[3:7] for _, v in rows]),
+    )
+
+
+def _decode_truth(labels, P, size, stats, cfg=None, transform=None):
+    transform = transform or InputTransform(1.0, size, INPUT)
+    targets = build_targets(labels, transform.projection_to_input(P), INPUT, stats, TargetConfig(), len(CLASSES))
+    return decode_image(oracle_outputs(targets), P, transform, CLASSES, stats, cfg)
+
+
+def _match(dets, labels):
+    """Pairs (detection, label index), nearest first."""
+    assert len(dets) == len(labels)
+    used = set()
+    for i in range(len(labels)):
+        j = min((j for j in range(len(dets)) if j not in used),
+                key=lambda j: np.linalg.norm(dets[j].location - labels.location[i]))
+        used.add(j)
+        yield dets[j], i
+
+
+@pytest.mark.parametrize("frame", ["000000", "000001", "000002"])
+def test_perfect_outputs_recover_kitti_labels(kitti_sample, frame):
+    P, size, objects = read_sample_frame(kitti_sample, frame)
+    labels = _labels(objects)
+    stats = DimensionStats.defaults(CLASSES)
+    dets = _decode_truth(labels, P, size, stats)
+    for det, i in _match(dets, labels):
+        assert det.class_name == CLASSES[labels.class_index[i]]
+        assert det.score > 0.99
+        # Exact up to one thing: the paper's vertex offset is a single 2-channel map, so two keypoints
+        # of a small, far object sharing an output cell share one offset (up to half a cell, 2 px).
+        far = max(1.0, labels.location[i, 2] / 10)
+        assert np.linalg.norm(det.location - labels.location[i]) < 0.05 * far
+        assert np.abs(det.dimensions - labels.dimensions[i]).max() < 0.02 * far
+        assert abs(wrap_angle(det.rotation_y - labels.rotation_y[i])) < 0.01 * far
+        assert det.converged and np.isfinite(det.box2d).all()
+        assert np.all(det.box2d >= 0) and det.box2d[2] <= size[0] - 1 and det.box2d[3] <= size[1] - 1
+
+
+def test_perfect_outputs_recover_many_objects_and_resized_input(P2):
+    rng = np.random.default_rng(0)
+    n = 12
+    z = rng.uniform(8, 45, n)
+    loc = np.stack([np.linspace(-12, 12, n) * z / 45, np.full(n, 1.65), z], 1)
+    dims = np.tile([1.53, 1.62, 3.89], (n, 1)) * rng.uniform(0.9, 1.1, (n, 3))
+    labels = ObjectLabels(np.zeros(n, int), dims, loc, rng.uniform(-np.pi, np.pi, n))
+    stats = DimensionStats.defaults(CLASSES)
+    # A larger camera image (2484x750) is resized by 0.5 into the network input.
+    big_P = np.diag([2.0, 2.0, 1.0]) @ P2
+    big_P[:2, 2] += 0.5
+    transform = InputTransform(0.5, (2484, 750), INPUT)
+    dets = _decode_truth(labels, big_P, (2484, 750), stats, transform=transform)
+    assert len(dets) >= n - 1  # two centres may share a cell in a crowded row
+    errors = np.array([min(np.linalg.norm(d.location - loc[i]) for d in dets) for i in range(n)])
+    # Objects overlapping in the image can snap a keypoint to a neighbour's peak; most are exact.
+    assert np.median(errors) < 0.01 and (errors < 0.2).mean() >= 0.75
+    # 2D boxes come back in the big image's pixels, not the network input's
+    boxes = np.array([d.box2d for d in dets])
+    assert boxes[:, [2, 3]].max(0).tolist() <= [2483, 749] and boxes[:, 2].max() > 1280
+
+
+def test_thresholds_and_empty_output():
+    stats = DimensionStats.defaults(CLASSES)
+    empty = {k: torch.full((1, c, 96, 320), -9.0) for k, c in
+             [("main_center", 3), ("vertex_heatmap", 9), ("vertex_coords", 18), ("vertex_offset", 2),
+              ("dimensions", 3), ("orientation", 8), ("depth", 1)]}
+    P = np.array([[700.0, 0, 640, 0], [0, 700, 190, 0], [0, 0, 1, 0]])
+    assert decode_image(empty, P, InputTransform(1.0, (1280, 384), INPUT), CLASSES, stats) == []
+    # one peak at 0.5 passes the paper's 0.4 main-centre threshold, not a 0.6 one
+    empty["main_center"][0, 0, 48, 160] = 0.0
+    empty["depth"][0, 0] = np.log(20.0)
+    one = decode_image(empty, P, InputTransform(1.0, (1280, 384), INPUT), CLASSES, stats)
+    assert len(one) == 1 and abs(one[0].score - 0.5) < 1e-6
+    assert decode_image(empty, P, InputTransform(1.0, (1280, 384), INPUT), CLASSES, stats,
+                        DecodeConfig(center_threshold=0.6)) == []
+
+
