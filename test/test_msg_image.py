@@ -156,7 +156,7 @@ def test_yuv422_known_values(encoding):
     np.testing.assert_array_equal(out[0], out[1])
 
 
-CASES = {  # encoding -> (channels x bytes per sample, pixel bytes generator)
+CASES = {  # encoding -> bytes per pixel
     "bgr8": 3, "8UC3": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4, "mono8": 1, "8UC1": 1, "mono16": 2,
     "16UC1": 2, "bayer_rggb8": 1, "bayer_bggr8": 1, "bayer_gbrg8": 1, "bayer_grbg8": 1,
     "yuv422": 2, "yuv422_yuy2": 2,
@@ -312,22 +312,31 @@ def _timed(fn) -> float:
     return time.perf_counter() - t
 
 
-ENCODINGS = st.sampled_from(
-    list(SUPPORTED_ENCODINGS) + ["8UC3", "8UC1", "16UC1", "32FC1", "16UC3", "8UC4", "rgb16", "", "jpeg"]
-) | st.text(max_size=12)
+BYTES_PER_PIXEL = {name.lower(): bpp for name, bpp in CASES.items()}
+GOOD_ENCODINGS = sorted(CASES) + ["MONO8", "Bgr8"]
+BAD_ENCODINGS = st.sampled_from(["32FC1", "16UC3", "8UC4", "rgb16", "", "jpeg"]) | st.text(max_size=12)
 
 
 @st.composite
 def fuzzed_images(draw):
-    width = draw(st.integers(0, 24))
-    height = draw(st.integers(0, 24))
-    step = draw(st.one_of(st.integers(0, 120), st.integers(width, width * 4 + 8)))
+    # Weighted by hand so that roughly half the examples are convertible: the fuzz should exercise
+    # the success path (shapes, strides, endianness) as hard as the error paths.
+    encoding = draw(st.sampled_from(GOOD_ENCODINGS)) if draw(st.integers(0, 9)) < 8 else draw(BAD_ENCODINGS)
+    # Zero now and then (zero sizes have their own tests; hypothesis favours range ends, so a
+    # plain integers(0, n) would spend most examples on them).
+    width = 0 if draw(st.integers(0, 20)) == 7 else draw(st.integers(1, 24))
+    height = 0 if draw(st.integers(0, 20)) == 7 else draw(st.integers(1, 24))
+    bpp = BYTES_PER_PIXEL.get(encoding.lower(), draw(st.integers(1, 4)))
+    if draw(st.booleans()):
+        step = width * bpp + draw(st.integers(0, 5))  # plausible, maybe padded
+    else:
+        step = draw(st.integers(0, 120))  # anything, often too small
     # Mostly around step * height (where the interesting edge cases are), sometimes anything.
     exact = step * height
-    length = draw(st.one_of(st.integers(max(0, exact - 3), exact + 3), st.integers(0, 600)))
+    length = draw(st.one_of(st.just(exact), st.integers(max(0, exact - 3), exact + 3), st.integers(0, 600)))
     data = draw(st.binary(min_size=length, max_size=length))
     msg = Image()
-    msg.encoding = draw(ENCODINGS)
+    msg.encoding = encoding
     msg.width, msg.height, msg.step = width, height, step
     msg.is_bigendian = draw(st.integers(0, 255))
     msg.data = array.array("B", data)
@@ -343,6 +352,11 @@ def test_fuzzed_images_convert_or_raise_cleanly(msg):
         return
     assert isinstance(out, np.ndarray) and out.dtype == np.uint8
     assert out.shape == (msg.height, msg.width, 3)
+    if msg.encoding.lower() in ("bgr8", "8uc3"):  # pixels too, read row by row through step
+        raw = bytes(msg.data)
+        rows = [raw[r * msg.step:r * msg.step + 3 * msg.width] for r in range(msg.height)]
+        expected = np.frombuffer(b"".join(rows), np.uint8).reshape(msg.height, msg.width, 3)
+        np.testing.assert_array_equal(out, expected)
 
 
 @settings(max_examples=100, deadline=None)
