@@ -26,7 +26,9 @@ def make_debug_image(
     the delivered image's projection). The input is never modified."""
     image_bgr = np.asarray(image_bgr)
     if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
-        raise ValueError(f"make_debug_image needs an H x W x 3 uint8 image, got {image_bgr.shape} {image_bgr.dtype}")
+        raise ValueError(
+            f"make_debug_image needs an H x W x 3 uint8 image, got {image_bgr.shape} {image_bgr.dtype}"
+        )
     if not detections:
         return image_bgr.copy()
     return draw_boxes(

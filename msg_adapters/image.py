@@ -212,7 +212,9 @@ def bgr_to_image_msg(image: np.ndarray, header: Optional[Header] = None, encodin
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[..., 0]
     if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
-        raise ImageConversionError(f"bgr_to_image_msg needs H x W x 3 (BGR) or H x W, got shape {image.shape}")
+        raise ImageConversionError(
+            f"bgr_to_image_msg needs H x W x 3 (BGR) or H x W, got shape {image.shape}"
+        )
     if image.shape[0] == 0 or image.shape[1] == 0:
         raise ImageConversionError(f"bgr_to_image_msg got a zero-sized image {image.shape}")
     target = encoding.strip().lower()

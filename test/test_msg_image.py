@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import array
 import time
+from typing import Optional
 
 import cv2
 import numpy as np
@@ -17,7 +18,9 @@ from std_msgs.msg import Header
 from msg_adapters import SUPPORTED_ENCODINGS, ImageConversionError, bgr_to_image_msg, image_to_bgr
 
 
-def make_image(encoding: str, width: int, height: int, data: bytes, step: int = None, big_endian: int = 0) -> Image:
+def make_image(
+    encoding: str, width: int, height: int, data: bytes, step: Optional[int] = None, big_endian: int = 0
+) -> Image:
     msg = Image()
     msg.encoding = encoding
     msg.width, msg.height = width, height
