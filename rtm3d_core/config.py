@@ -123,6 +123,9 @@ class DecodeConfig:
     snap_min_radius: float = 2.0
     # Detections are returned best first, at most this many per image.
     max_detections: int = 100
+    # A fitted box farther than this (camera z, metres) is dropped: keypoints collapsed to a point
+    # are best fitted by a box at infinity, which is no detection.
+    max_depth: float = 150.0
 
 
 @dataclass

@@ -181,6 +181,7 @@ def decode_image(
     alpha_out = rotation_y_to_alpha(res.rotation_y, res.location)
     # A box the solver could only place wholly behind the camera has no 2D extent: not a detection.
     visible = np.isfinite(box2d).all(1) & (box2d[:, 2] > box2d[:, 0]) & (box2d[:, 3] > box2d[:, 1])
+    visible &= (res.location[:, 2] > 0) & (res.location[:, 2] <= cfg.max_depth)
     return [
         Detection(
             class_name=names[i], score=float(score[i]), box2d=box2d[i], location=res.location[i],

@@ -1,0 +1,93 @@
+"""The Detector: image + P in, 3D boxes out (network -> decode -> solver).
+
+    detector = Detector.from_checkpoint("model.pt", device="cpu")
+    detections = detector(image_bgr, P)   # list of rtm3d_core.detection.Detection
+
+Any image size is accepted (see preprocess.py); boxes come back in the caller's camera frame and
+image pixels. Thresholds can be changed on a live detector (``score_threshold``,
+``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Dict, List, Optional, Tuple, Union
+
+import numpy as np
+import torch
+
+from .checkpoint import load_checkpoint, resolve_device
+from .config import RTM3DConfig
+from .decode import decode_image
+from .detection import Detection
+from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
+from .preprocess import fit_to_input
+
+
+class Detector:
+    """A loaded RTM3D model with its decode and solver settings."""
+
+    def __init__(self, model: torch.nn.Module, config: RTM3DConfig, dim_stats: DimensionStats,
+                 device: Union[str, torch.device] = "cpu") -> None:
+        self.device = resolve_device(device)
+        self.model = model.to(self.device).eval()
+        self.config = config
+        self.dim_stats = dim_stats
+        self.class_names = tuple(config.model.class_names)
+        self.input_size = tuple(config.model.input_size)
+        self._mean = torch.tensor(IMAGE_MEAN, device=self.device).view(1, 3, 1, 1) * 255.0
+        self._std = torch.tensor(IMAGE_STD, device=self.device).view(1, 3, 1, 1) * 255.0
+        self.last_timing: Dict[str, float] = {}
+
+    @classmethod
+    def from_checkpoint(cls, path, device: str = "cpu") -> "Detector":
+        """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device."""
+        model, config, dim_stats, _ = load_checkpoint(path, device=device)
+        return cls(model, config, dim_stats, device)
+
+    # ----------------------------------------------------------------- run-time settings
+    @property
+    def score_threshold(self) -> float:
+        return self.config.decode.center_threshold
+
+    @score_threshold.setter
+    def score_threshold(self, value: float) -> None:
+        self.config.decode = replace(self.config.decode, center_threshold=float(value))
+
+    @property
+    def keypoint_threshold(self) -> float:
+        return self.config.decode.vertex_threshold
+
+    @keypoint_threshold.setter
+    def keypoint_threshold(self, value: float) -> None:
+        self.config.decode = replace(self.config.decode, vertex_threshold=float(value))
+
+    # ----------------------------------------------------------------- inference
+    def preprocess(self, image_bgr: np.ndarray) -> Tuple[torch.Tensor, "object"]:
+        """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used."""
+        fitted, transform = fit_to_input(np.asarray(image_bgr), self.input_size)
+        x = torch.from_numpy(fitted[..., ::-1].copy()).to(self.device).permute(2, 0, 1)[None].float()
+        return (x - self._mean) / self._std, transform
+
+    @torch.inference_mode()
+    def detect(self, image_bgr: np.ndarray, P: np.ndarray) -> Tuple[List[Detection], Dict[str, float]]:
+        """(detections, timings in ms: preprocess, network, decode) for one image."""
+        P = np.asarray(P, dtype=np.float64)
+        if P.shape != (3, 4) or not np.isfinite(P).all():
+            raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
+        t0 = time.perf_counter()
+        x, transform = self.preprocess(image_bgr)
+        t1 = time.perf_counter()
+        outputs = self.model(x)
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        t2 = time.perf_counter()
+        dets = decode_image(outputs, P, transform, self.class_names, self.dim_stats,
+                            self.config.decode, self.config.solver)
+        t3 = time.perf_counter()
+        timing = {"preprocess": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "decode": (t3 - t2) * 1e3}
+        self.last_timing = timing
+        return dets, timing
+
+    def __call__(self, image_bgr: np.ndarray, P: np.ndarray) -> List[Detection]:
+        return self.detect(image_bgr, P)[0]

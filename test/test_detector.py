@@ -1,0 +1,84 @@
+"""Detector: checkpoint in, any image size, boxes in the caller's pixels; errors are one line."""
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from rtm3d_core.checkpoint import CheckpointError, save_checkpoint
+from rtm3d_core.config import RTM3DConfig
+from rtm3d_core.decode import InputTransform
+from rtm3d_core.detector import Detector
+from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.model.build import build_model
+from rtm3d_core.preprocess import PAD_BGR, fit_to_input, fit_transform
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    cfg = RTM3DConfig()
+    cfg.model.head_width = 16
+    cfg.model.input_size = (320, 96)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
+    return path
+
+
+def test_fit_to_input_pads_and_shrinks_consistently(P2):
+    img = np.full((375, 1242, 3), 7, np.uint8)
+    out, t = fit_to_input(img, (1280, 384))
+    assert out.shape == (384, 1280, 3) and t.scale == 1.0
+    assert (out[:375, :1242] == 7).all() and (out[375:] == PAD_BGR).all() and (out[:, 1242:] == PAD_BGR).all()
+    big = np.zeros((768, 2560, 3), np.uint8)
+    big[300:302, 1000:1002] = 255  # a bright 2x2 block
+    small, t2 = fit_to_input(big, (1280, 384))
+    assert t2.scale == pytest.approx(0.5)
+    # the block's centre (1000.5, 300.5) lands where the transform says it does
+    u = t2.matrix() @ np.array([1000.5, 300.5, 1.0])
+    ys, xs = np.nonzero(small[..., 0] > 0)
+    assert abs(xs.mean() - u[0]) < 0.6 and abs(ys.mean() - u[1]) < 0.6
+    assert np.allclose(t2.input_to_original(u[:2]), [1000.5, 300.5])
+    # P follows the image: a 3D point projects to the same place before and after fitting
+    X = np.array([2.0, 1.0, 15.0, 1.0])
+    big_P = np.diag([2.0, 2.0, 1.0]) @ P2
+    a = big_P @ X
+    b = t2.projection_to_input(big_P) @ X
+    assert np.allclose(t2.input_to_original(b[:2] / b[2]), a[:2] / a[2])
+    with pytest.raises(ValueError):
+        fit_transform((0, 10), (1280, 384))
+
+
+@pytest.mark.parametrize("size", [(1224, 370), (1242, 375), (640, 480), (200, 100)])
+def test_detector_any_image_size(tiny_checkpoint, P2, size):
+    det = Detector.from_checkpoint(tiny_checkpoint)
+    img = np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+    det.score_threshold = 0.0  # untrained: take the top peaks whatever their score
+    det.keypoint_threshold = 0.0
+    dets, timing = det.detect(img, P2)
+    assert set(timing) == {"preprocess", "network", "decode"}
+    assert 0 < len(dets) <= det.config.decode.max_detections
+    for d in dets:
+        assert d.class_name in det.class_names
+        assert np.isfinite(d.location).all() and np.isfinite(d.dimensions).all()
+        assert 0 <= d.box2d[0] <= d.box2d[2] <= size[0] - 1 and 0 <= d.box2d[1] <= d.box2d[3] <= size[1] - 1
+        assert d.keypoints.shape == (9, 2) and d.keypoint_confidences.shape == (9,)
+
+
+def test_default_thresholds_give_empty_list_for_untrained_model(tiny_checkpoint, P2):
+    det = Detector.from_checkpoint(tiny_checkpoint)
+    assert det.score_threshold == 0.4 and det.keypoint_threshold == 0.1  # the paper's
+    # focal-loss bias init: every heatmap score starts near 0.1, below the main threshold
+    assert det(np.zeros((375, 1242, 3), np.uint8), P2) == []
+
+
+def test_detector_errors(tiny_checkpoint, tmp_path, P2):
+    with pytest.raises(CheckpointError, match="nope.pt"):
+        Detector.from_checkpoint(tmp_path / "nope.pt")
+    if not torch.cuda.is_available():
+        with pytest.raises(CheckpointError, match="CUDA"):
+            Detector.from_checkpoint(tiny_checkpoint, device="cuda")
+    det = Detector.from_checkpoint(tiny_checkpoint)
+    with pytest.raises(ValueError):
+        det(np.zeros((10, 10), np.uint8), P2)
+    with pytest.raises(ValueError):
+        det(np.zeros((10, 10, 3), np.uint8), np.eye(3))
