@@ -166,6 +166,10 @@ CASES = {  # encoding -> bytes per pixel
 }
 
 
+def test_every_supported_encoding_is_exercised():
+    assert {e.lower() for e in CASES} == set(SUPPORTED_ENCODINGS)
+
+
 @pytest.mark.parametrize("encoding", sorted(CASES))
 @pytest.mark.parametrize("pad", [1, 3, 13])
 def test_padded_step_ignores_garbage(encoding, pad):
