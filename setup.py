@@ -8,6 +8,7 @@ PACKAGE = "rtm3d_ros"
 # (console script name, module:function). `ros2 run rtm3d_ros <name>` finds these in lib/rtm3d_ros.
 CONSOLE_SCRIPTS = [
     ("rtm3d-solve-sample", "rtm3d_core.cli.solve_sample:main"),
+    ("rtm3d-eval", "rtm3d_core.cli.eval:main"),
 ]
 
 
