@@ -1,0 +1,270 @@
+"""RTM3D checkpoints: one torch file holding everything needed to run (and resume) a model.
+
+The file is ``torch.save`` of a plain dict, loadable with ``torch.load(weights_only=True)``::
+
+    format        "rtm3d-checkpoint"
+    version       int (CHECKPOINT_VERSION)
+    config        RTM3DConfig.to_dict() (model, loss, target, decode, solver, train)
+    class_names   list of str (== config["model"]["class_names"])
+    dim_stats     DimensionStats.to_dict()
+    state_dict    the network's state_dict (CPU tensors)
+    extra         optional dict, e.g. {"epoch": int, "optimizer": optimizer.state_dict()}
+
+Every problem loading a file (missing, truncated, not a torch file, a torch file of something
+else, a newer version, a state_dict that does not fit its config, an unavailable device) raises
+:class:`CheckpointError` with a one-line message naming the file.
+
+Command line::
+
+    python -m rtm3d_core.checkpoint init --backbone resnet18 [--head-width 64] [--input-size 1280 384] OUT
+    python -m rtm3d_core.checkpoint info CKPT
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import torch
+from torch import nn
+
+from rtm3d_core.config import BACKBONES, ConfigError, ModelConfig, RTM3DConfig
+from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.model import RTM3DNet, build_model
+
+FORMAT = "rtm3d-checkpoint"
+CHECKPOINT_VERSION = 1
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+class CheckpointError(Exception):
+    """A checkpoint file cannot be used; the message is one line and names the file."""
+
+
+class DeviceError(ValueError):
+    """A requested torch device is malformed or not available."""
+
+
+def resolve_device(device: Union[str, torch.device]) -> torch.device:
+    """'cpu', 'cuda' or 'cuda:N' -> torch.device, checking that CUDA (and GPU N) exists."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise DeviceError(f"invalid device {device!r}: {exc}") from None
+    if dev.type == "cpu":
+        return dev
+    if dev.type != "cuda":
+        raise DeviceError(f"unsupported device {device!r} (use 'cpu' or 'cuda[:N]')")
+    if not torch.cuda.is_available():
+        raise DeviceError(f"device {device!r} requested but CUDA is not available (torch {torch.__version__})")
+    count = torch.cuda.device_count()
+    if dev.index is not None and dev.index >= count:
+        raise DeviceError(f"device {device!r} requested but only {count} CUDA device(s) exist")
+    return dev
+
+
+def save_checkpoint(
+    path: PathLike,
+    model: nn.Module,
+    config: RTM3DConfig,
+    dim_stats: DimensionStats,
+    extra: Optional[Dict[str, Any]] = None,
+) -> None:
+    """Write the checkpoint atomically (a crash mid-write leaves any old file intact)."""
+    path = os.fspath(path)
+    if tuple(dim_stats.class_names) != tuple(config.model.class_names):
+        raise ValueError(f"dim_stats classes {dim_stats.class_names} differ from the config's {config.model.class_names}")
+    payload = {
+        "format": FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "config": config.to_dict(),
+        "class_names": list(config.model.class_names),
+        "dim_stats": dim_stats.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "extra": extra if extra is not None else {},
+    }
+    directory = os.path.dirname(os.path.abspath(path))
+    # A suffix matters: torch names the archive after the file stem, and ".rtm3d-ckpt-x" has none.
+    fd, tmp = tempfile.mkstemp(prefix=".rtm3d-ckpt-", suffix=".tmp", dir=directory)
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+
+
+def _state_dict_problems(model: nn.Module, state: Dict[str, Any]) -> List[str]:
+    own = model.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    shapes = [
+        f"{k} {tuple(state[k].shape)} vs {tuple(own[k].shape)}"
+        for k in own
+        if k in state and (not isinstance(state[k], torch.Tensor) or state[k].shape != own[k].shape)
+    ]
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} missing key(s) (e.g. {missing[0]})")
+    if unexpected:
+        problems.append(f"{len(unexpected)} unexpected key(s) (e.g. {unexpected[0]})")
+    if shapes:
+        problems.append(f"{len(shapes)} shape mismatch(es) (e.g. {shapes[0]})")
+    return problems
+
+
+def read_checkpoint(path: PathLike) -> Dict[str, Any]:
+    """The validated raw dict of a checkpoint (no model built)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    if not os.path.isfile(path):
+        raise CheckpointError(f"checkpoint {path}: not a regular file")
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    if not head:
+        raise CheckpointError(f"checkpoint {path}: empty file")
+    # torch.save writes a zip archive (legacy files: a pickle, starting with the PROTO opcode);
+    # anything else (text, images, ...) gets a plain message instead of an unpickler's riddle.
+    if not (head.startswith(b"PK") or head.startswith(b"\x80")):
+        raise CheckpointError(f"checkpoint {path}: not a readable torch file (neither a zip archive nor a pickle)")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, foreign pickle: many exception types
+        reason = _first_line(exc)
+        if "central directory" in reason or "zip archive" in reason:
+            reason = "truncated or corrupt zip archive"
+        elif "Weights only load failed" in reason or "weights_only" in reason:
+            reason = "holds objects other than tensors and plain python types"
+        raise CheckpointError(f"checkpoint {path}: not a readable torch file ({reason[:200]})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        what = type(data).__name__ if not isinstance(data, dict) else f"dict with keys {sorted(map(str, data))[:6]}"
+        raise CheckpointError(f"checkpoint {path}: not an RTM3D checkpoint (expected format {FORMAT!r}, found a {what})")
+    version = data.get("version")
+    if not isinstance(version, int) or version < 1 or version > CHECKPOINT_VERSION:
+        raise CheckpointError(f"checkpoint {path}: unsupported version {version!r} (this code reads 1..{CHECKPOINT_VERSION})")
+    for key, kind in (("config", dict), ("state_dict", dict), ("dim_stats", dict), ("class_names", list)):
+        if not isinstance(data.get(key), kind):
+            raise CheckpointError(f"checkpoint {path}: missing or malformed {key!r}")
+    return data
+
+
+def load_checkpoint(
+    path: PathLike, device: Union[str, torch.device] = "cpu", strict_config: bool = True
+) -> Tuple[RTM3DNet, RTM3DConfig, DimensionStats, Dict[str, Any]]:
+    """-> (model in eval mode on ``device``, config, dimension statistics, extra).
+
+    ``strict_config=False`` tolerates unknown config keys (written by a newer release).
+    """
+    path = os.fspath(path)
+    try:
+        dev = resolve_device(device)
+    except DeviceError as exc:
+        raise CheckpointError(f"checkpoint {path}: {exc}") from None
+    data = read_checkpoint(path)
+    try:
+        config = RTM3DConfig.from_dict(data["config"], strict=strict_config)
+    except ConfigError as exc:
+        raise CheckpointError(f"checkpoint {path}: bad config: {exc}") from None
+    try:
+        dim_stats = DimensionStats.from_dict(data["dim_stats"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"checkpoint {path}: bad dim_stats: {_first_line(exc)}") from None
+    names = tuple(config.model.class_names)
+    if tuple(data["class_names"]) != names or tuple(dim_stats.class_names) != names:
+        raise CheckpointError(
+            f"checkpoint {path}: class names disagree (config {list(names)}, class_names {data['class_names']}, "
+            f"dim_stats {list(dim_stats.class_names)})"
+        )
+    model = build_model(config.model)
+    state = data["state_dict"]
+    problems = _state_dict_problems(model, state)
+    if problems:
+        raise CheckpointError(
+            f"checkpoint {path}: state_dict does not match its config "
+            f"(backbone {config.model.backbone}, head_width {config.model.head_width}): {'; '.join(problems)}"
+        )
+    model.load_state_dict(state, strict=True)
+    model.to(dev).eval()
+    extra = data.get("extra") or {}
+    return model, config, dim_stats, extra
+
+
+# --------------------------------------------------------------------------- command line
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line (and exit status 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _OneLineParser(prog="python -m rtm3d_core.checkpoint", description="Create or inspect RTM3D checkpoints.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
+    init = sub.add_parser(
+        "init",
+        help="write an untrained checkpoint (tests, smoke runs, or a training start)",
+        description="Write an untrained RTM3D checkpoint with the default config, changed by the options.",
+    )
+    init.add_argument("out", metavar="OUT", help="checkpoint file to write")
+    init.add_argument("--backbone", choices=BACKBONES, required=True, help="network backbone")
+    init.add_argument("--head-width", type=int, default=None, help="channels of each head's 3x3 conv (default: config default, 64)")
+    init.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None, help="network input size, multiples of 32 (default 1280 384)")
+    init.add_argument("--classes", nargs="+", default=None, help="class names (default Car Pedestrian Cyclist)")
+    init.add_argument("--no-kfpn", action="store_true", help="build without the keypoint feature pyramid")
+    init.add_argument("--backbone-weights", default=None, help="ImageNet weights: torchvision resnet18 or dla34-ba72cf86.pth")
+    init.add_argument("--seed", type=int, default=0, help="random seed of the initialisation (default 0)")
+    info = sub.add_parser("info", help="print a checkpoint's summary", description="Print a checkpoint's summary.")
+    info.add_argument("path", metavar="CKPT")
+    return p
+
+
+def _init(args: argparse.Namespace) -> str:
+    kwargs: Dict[str, Any] = {"backbone": args.backbone, "use_kfpn": not args.no_kfpn}
+    if args.head_width is not None:
+        kwargs["head_width"] = args.head_width
+    if args.input_size is not None:
+        kwargs["input_size"] = tuple(args.input_size)
+    if args.classes is not None:
+        kwargs["class_names"] = tuple(args.classes)
+    config = RTM3DConfig(model=ModelConfig(**kwargs))
+    torch.manual_seed(args.seed)
+    model = build_model(config, backbone_weights=args.backbone_weights)
+    save_checkpoint(args.out, model, config, DimensionStats.defaults(config.model.class_names))
+    n = sum(p.numel() for p in model.parameters())
+    return f"wrote {args.out}: untrained {config.model.backbone}, head_width {config.model.head_width}, input {config.model.input_size[0]}x{config.model.input_size[1]}, {n / 1e6:.2f}M parameters"
+
+
+def _info(args: argparse.Namespace) -> str:
+    data = read_checkpoint(args.path)
+    m = data["config"].get("model", {})
+    extra = data.get("extra") or {}
+    epoch = f", epoch {extra['epoch']}" if "epoch" in extra else ""
+    return (
+        f"{args.path}: {FORMAT} v{data['version']}, backbone {m.get('backbone')}, head_width {m.get('head_width')}, "
+        f"input {m.get('input_size')}, classes {data['class_names']}, {len(data['state_dict'])} tensors{epoch}"
+    )
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        line = _init(args) if args.command == "init" else _info(args)
+    except (CheckpointError, ConfigError, ValueError, OSError) as exc:
+        print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        return 1
+    print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
