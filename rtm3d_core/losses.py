@@ -11,7 +11,7 @@ ModelConfig) contributes nothing. Targets are the batched dict of rtm3d_core.tar
 """
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -92,9 +92,9 @@ class RTM3DLoss(nn.Module):
     Parts are the unweighted losses; 'total' is the weighted sum (LossConfig).
     """
 
-    def __init__(self, config: LossConfig = LossConfig()) -> None:
+    def __init__(self, config: Optional[LossConfig] = None) -> None:
         super().__init__()
-        self.config = config
+        self.config = config if config is not None else LossConfig()
 
     def forward(self, outputs: Dict[str, torch.Tensor], targets: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
         cfg = self.config

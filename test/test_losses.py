@@ -1,6 +1,5 @@
 """Losses: focal loss, masked regressions, multi-bin orientation, and overfitting one image."""
 import numpy as np
-import pytest
 import torch
 
 from rtm3d_core import geometry
