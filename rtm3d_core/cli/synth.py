@@ -1,0 +1,108 @@
+"""rtm3d-synth: write a synthetic KITTI-format dataset (stereo road scenes with labelled boxes).
+
+Example::
+
+    rtm3d-synth /tmp/synth --frames 200 --seed 0 --val-fraction 0.2
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+from typing import List, NoReturn, Optional
+
+from ..synth import KITTI_IMAGE_SIZE, generate_dataset
+
+_OWNED_DIRS = ("training/image_2", "training/image_3", "training/calib", "training/label_2")
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """Errors as one line on stderr (no usage dump), exit status 2 like argparse."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
+    return value
+
+
+def _image_side(text: str) -> int:
+    value = int(text)
+    if not 32 <= value <= 8192:
+        raise argparse.ArgumentTypeError(f"must be in [32, 8192] pixels, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _OneLineParser(
+        prog="rtm3d-synth",
+        description=(
+            "Render synthetic road scenes (Cars, Pedestrians, Cyclists as solid boxes with a marked front) "
+            "into KITTI's layout: training/{image_2,image_3,calib,label_2} and ImageSets/{train,val,trainval}.txt. "
+            "Frame k depends only on (seed, k), so the same seed gives byte-identical files."
+        ),
+    )
+    parser.add_argument("out", type=Path, metavar="OUT", help="output folder (created if missing)")
+    parser.add_argument("--frames", type=_positive, required=True, help="number of frames to render")
+    parser.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
+    parser.add_argument("--val-fraction", type=_fraction, default=0.2,
+                        help="share of frames listed in ImageSets/val.txt (default 0.2)")
+    parser.add_argument("--width", type=_image_side, default=KITTI_IMAGE_SIZE[0],
+                        help=f"image width in pixels (default {KITTI_IMAGE_SIZE[0]})")
+    parser.add_argument("--height", type=_image_side, default=KITTI_IMAGE_SIZE[1],
+                        help=f"image height in pixels (default {KITTI_IMAGE_SIZE[1]})")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="if OUT already holds a dataset, delete its image_2/image_3/calib/label_2 first")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _existing_dataset(out: Path) -> bool:
+    return any((out / d).is_dir() and any((out / d).iterdir()) for d in _OWNED_DIRS)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        parser.error(f"OUT {out} exists and is not a folder")
+    if _existing_dataset(out):
+        if not args.overwrite:
+            # Writing over a larger earlier run would leave its extra frames behind, unlisted.
+            parser.error(f"{out} already holds a dataset; pass --overwrite to replace it")
+        for d in _OWNED_DIRS:
+            shutil.rmtree(out / d, ignore_errors=True)
+    try:
+        summary = generate_dataset(out, args.frames, args.seed, args.val_fraction,
+                                   (args.width, args.height), progress=not args.quiet)
+    except OSError as exc:
+        print(f"rtm3d-synth: error: {exc}", file=sys.stderr)
+        return 1
+    counts = ", ".join(f"{n} {name}" for name, n in summary.objects_per_class.items()) or "no objects"
+    print(f"wrote {summary.frames} frames ({len(summary.train_ids)} train, {len(summary.val_ids)} val; {counts}) "
+          f"to {out} at {summary.frames_per_second:.1f} frames/s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
