@@ -7,6 +7,7 @@ from typing import List, Sequence
 import numpy as np
 
 from .geometry import Boxes3D, box_keypoints
+from .kitti import KittiObjects
 
 
 @dataclass
@@ -59,3 +60,16 @@ def filter_detections(
     """Detections at or above a score, optionally only of the named classes (empty = all)."""
     wanted = set(classes)
     return [d for d in detections if d.score >= score_threshold and (not wanted or d.class_name in wanted)]
+
+
+def detections_to_kitti(detections: Sequence[Detection]):
+    """KITTI prediction rows (with the 16th score field) of one frame's detections."""
+    if not detections:
+        return KittiObjects.empty(with_score=True)
+    n = len(detections)
+    return KittiObjects(
+        type=np.array([d.class_name for d in detections]), truncated=np.zeros(n), occluded=np.zeros(n, np.int64),
+        alpha=np.array([d.alpha for d in detections]), bbox=np.stack([d.box2d for d in detections]),
+        dimensions=np.stack([d.dimensions for d in detections]), location=np.stack([d.location for d in detections]),
+        rotation_y=np.array([d.rotation_y for d in detections]), score=np.array([d.score for d in detections]),
+    )

@@ -1,0 +1,104 @@
+"""rtm3d-train: train RTM3D on a KITTI-layout dataset (real KITTI or rtm3d-synth output).
+
+Defaults are the paper's: Adam, lr 2e-4, 300 epochs with x0.1 steps at 150 and 180, flip and
+right-image augmentation, 1280x384 input. Each epoch writes OUT/last.pt (resumable), OUT/log.csv
+and OUT/curves.png; validation (every --val-every epochs) scores the val split with the KITTI
+evaluator and keeps OUT/best.pt by loose Car moderate AP_BEV (R40).
+
+Multi-GPU: torchrun --nproc_per_node 2 -m rtm3d_core.cli.train --device cuda ...
+(on CPU the same with gloo, e.g. for a test).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from ..checkpoint import CheckpointError, DeviceError
+from ..config import ConfigError, RTM3DConfig
+from ..kitti import KittiFormatError
+from ..train import TrainOptions, train
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rtm3d-train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", type=Path, required=True, help="KITTI root: training/{image_2,calib,label_2}, ImageSets/")
+    p.add_argument("--train-split", default="train", help="split name (ImageSets/NAME.txt) or file (default train)")
+    p.add_argument("--val-split", default="val", help="split for validation; 'none' to skip (default val)")
+    p.add_argument("--out", type=Path, default=Path("runs/rtm3d"), help="output folder (default runs/rtm3d)")
+    m = p.add_argument_group("model")
+    m.add_argument("--backbone", choices=["resnet18", "dla34"], default="resnet18")
+    m.add_argument("--head-width", type=int, default=None, help="head conv width (default 64; CenterNet used 256 for DLA)")
+    m.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
+                   help="network input, multiples of 32 (default 1280 384, the paper's)")
+    m.add_argument("--classes", nargs="+", default=None, help="class names (default Car Pedestrian Cyclist)")
+    m.add_argument("--backbone-weights", type=Path, default=None,
+                   help="ImageNet weights: torchvision resnet18 or the public dla34 .pth")
+    t = p.add_argument_group("optimisation")
+    t.add_argument("--epochs", type=int, default=None, help="default 300 (paper)")
+    t.add_argument("--batch-size", type=int, default=None, help="default 16 (paper, ResNet-18)")
+    t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 2e-4, paper)")
+    t.add_argument("--lr-steps", type=int, nargs="*", default=None, help="epochs of the x0.1 steps (default 150 180)")
+    t.add_argument("--no-flip", action="store_true", help="disable horizontal flip augmentation")
+    t.add_argument("--no-right-image", action="store_true", help="disable the right-image (P3) augmentation")
+    t.add_argument("--random-affine", action="store_true", help="random scale/shift augmentation (not in the paper)")
+    t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    t.add_argument("--workers", type=int, default=None, help="DataLoader workers (default 2)")
+    r = p.add_argument_group("run")
+    r.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    r.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
+    r.add_argument("--resume", type=Path, default=None, help="continue from OUT/last.pt (config, optimiser, epoch)")
+    r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (default 1)")
+    r.add_argument("--val-frames", type=int, default=None, help="validate on the first N val frames only")
+    r.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps (smoke runs)")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> RTM3DConfig:
+    cfg = RTM3DConfig()
+    cfg.model.backbone = args.backbone
+    if args.head_width is not None:
+        cfg.model.head_width = args.head_width
+    if args.input_size is not None:
+        cfg.model.input_size = tuple(args.input_size)
+    if args.classes is not None:
+        cfg.model.class_names = tuple(args.classes)
+    t = cfg.train
+    for name, value in (("epochs", args.epochs), ("batch_size", args.batch_size), ("learning_rate", args.lr),
+                        ("seed", args.seed), ("num_workers", args.workers)):
+        if value is not None:
+            setattr(t, name, value)
+    if args.lr_steps is not None:
+        t.lr_steps = tuple(args.lr_steps)
+    t.flip = not args.no_flip
+    t.right_image = not args.no_right_image
+    t.random_affine = args.random_affine
+    # Re-run validation of the whole config (e.g. input size multiple of 32).
+    return RTM3DConfig.from_dict(cfg.to_dict())
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="[rtm3d-train] %(message)s")
+    try:
+        config = config_from_args(args)
+        options = TrainOptions(
+            data=args.data, out=args.out, train_split=args.train_split,
+            val_split=None if str(args.val_split).lower() == "none" else args.val_split,
+            device=args.device, resume=args.resume, backbone_weights=args.backbone_weights,
+            val_every=args.val_every, amp=not args.no_amp, max_steps=args.max_steps,
+            progress=not args.quiet, val_frames=args.val_frames,
+        )
+        last = train(config, options)
+    except (KittiFormatError, CheckpointError, DeviceError, ConfigError, OSError, ValueError) as exc:
+        print(f"rtm3d-train: {exc}", file=sys.stderr)
+        return 1
+    print(f"rtm3d-train: done, {last.get('epoch', 0)} epochs; checkpoints in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

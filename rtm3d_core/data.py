@@ -1,0 +1,159 @@
+"""KITTI object data straight from the benchmark's own layout - no conversion step.
+
+    ROOT/training/image_2/000123.png   (and image_3/ for the paper's right-image augmentation)
+    ROOT/training/calib/000123.txt
+    ROOT/training/label_2/000123.txt
+    ROOT/ImageSets/train.txt, val.txt  (frame ids, one a line)
+
+The official code converts KITTI to COCO json first; that detour is users' most common stumbling
+block, so we read the files directly. A sample is the network input (augmented for training, then
+fitted into the input size exactly as the Detector does at inference) with its training targets.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple, Union
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from .augment import random_augment
+from .config import RTM3DConfig
+from .encoding import DimensionStats, normalize_image
+from .kitti import KittiFileNotFoundError, KittiObjects, read_calib, read_label, read_split
+from .preprocess import fit_to_input
+from .targets import ObjectLabels, box_area_range, build_targets, collate_targets
+
+PathLike = Union[str, Path]
+
+
+def resolve_split(root: PathLike, split: Optional[str]) -> List[str]:
+    """Frame ids of a split given by name (ROOT/ImageSets/NAME.txt) or path; None = every label."""
+    root = Path(root)
+    if split is None:
+        label_dir = root / "training" / "label_2"
+        if not label_dir.is_dir():
+            raise KittiFileNotFoundError(label_dir, "no label_2 folder")
+        return sorted(p.stem for p in label_dir.glob("*.txt"))
+    path = Path(split)
+    if not path.is_file():
+        path = root / "ImageSets" / f"{split}.txt"
+    return read_split(path)
+
+
+def labels_to_objects(objects: KittiObjects, class_names: Sequence[str]) -> ObjectLabels:
+    """The trainable objects of a label file: classes in ``class_names`` (DontCare, Van, Misc,
+    ... are not trained on), with their labelled 2D boxes."""
+    index = {c: i for i, c in enumerate(class_names)}
+    keep = np.array([t in index for t in objects.type], dtype=bool)
+    sel = objects[keep]
+    return ObjectLabels(
+        class_index=np.array([index[t] for t in sel.type], dtype=np.int64),
+        dimensions=sel.dimensions, location=sel.location, rotation_y=sel.rotation_y, box2d=sel.bbox,
+    )
+
+
+def _transform_boxes(box2d: Optional[np.ndarray], A: np.ndarray, size: Tuple[int, int]) -> Optional[np.ndarray]:
+    if box2d is None:
+        return None
+    pts = np.stack([box2d[:, [0, 1]], box2d[:, [2, 3]]], 1)  # [N, 2, 2]
+    out = (pts * A[[0, 1], [0, 1]] + A[:2, 2]).reshape(-1, 4)
+    out[:, [0, 2]] = np.clip(out[:, [0, 2]], 0, size[0] - 1)
+    out[:, [1, 3]] = np.clip(out[:, [1, 3]], 0, size[1] - 1)
+    return out
+
+
+@dataclass
+class FrameMeta:
+    """What validation needs to turn a sample's outputs back into boxes of the original frame."""
+
+    frame_id: str
+    P: np.ndarray  # P2 of the original image
+    image_size: Tuple[int, int]  # (w, h) of the original image
+
+
+class KittiDataset(Dataset):
+    """Samples (image [3, H, W] float32, targets dict, FrameMeta) of one split."""
+
+    def __init__(self, root: PathLike, split: Optional[str], config: RTM3DConfig,
+                 dim_stats: Optional[DimensionStats] = None, train: bool = False, seed: int = 0) -> None:
+        self.root = Path(root)
+        self.frames = resolve_split(self.root, split)
+        if not self.frames:
+            raise KittiFileNotFoundError(self.root / "ImageSets" / f"{split}.txt", "split lists no frames")
+        self.config = config
+        self.class_names = tuple(config.model.class_names)
+        self.input_size = tuple(config.model.input_size)
+        self.train = train
+        self.seed = seed
+        self.epoch = 0
+        self.dim_stats = dim_stats or DimensionStats.defaults(self.class_names)
+        self._has_right = (self.root / "training" / "image_3").is_dir()
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Different augmentation each epoch, yet reproducible for a given seed."""
+        self.epoch = epoch
+
+    def _path(self, folder: str, frame: str, ext: str) -> Path:
+        return self.root / "training" / folder / f"{frame}.{ext}"
+
+    def labels(self, index: int) -> KittiObjects:
+        return read_label(self._path("label_2", self.frames[index], "txt"))
+
+    def _image(self, folder: str, frame: str) -> np.ndarray:
+        path = self._path(folder, frame, "png")
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise KittiFileNotFoundError(path, "missing or unreadable image")
+        return image
+
+    def __getitem__(self, index: int):
+        frame = self.frames[index]
+        image = self._image("image_2", frame)
+        calib = read_calib(self._path("calib", frame, "txt"))
+        objects = labels_to_objects(self.labels(index), self.class_names)
+        h, w = image.shape[:2]
+        meta = FrameMeta(frame, calib.P2.copy(), (w, h))
+        P = calib.P2
+        if self.train:
+            rng = np.random.default_rng([self.seed, self.epoch, index])
+            right = None
+            if self._has_right and self.config.train.right_image and self._path("image_3", frame, "png").is_file():
+                right = (self._image("image_3", frame), calib.P3)
+            image, objects, P = random_augment(image, objects, P, self.config.train, rng, right)
+        fitted, transform = fit_to_input(image, self.input_size)
+        A = transform.matrix()
+        objects = ObjectLabels(objects.class_index, objects.dimensions, objects.location, objects.rotation_y,
+                               _transform_boxes(objects.box2d, A, self.input_size))
+        targets = build_targets(objects, A @ P, self.input_size, self.dim_stats, self.config.target,
+                                len(self.class_names))
+        x = torch.from_numpy(normalize_image(fitted[..., ::-1]))
+        return x, targets, meta
+
+    def statistics(self) -> Tuple[DimensionStats, Tuple[float, float]]:
+        """(per-class dimension statistics, (A_min, A_max) of 2D boxes) over this split's labels:
+        the paper's D-bar / D-sigma and the areas its sigma rule is defined by."""
+        classes, dims, boxes = [], [], []
+        for i in range(len(self)):
+            objs = labels_to_objects(self.labels(i), self.class_names)
+            classes.append(objs.class_index)
+            dims.append(objs.dimensions)
+            boxes.append(objs.box2d)
+        idx = np.concatenate(classes) if classes else np.zeros(0, np.int64)
+        stats = DimensionStats.from_labels(self.class_names, idx, np.concatenate(dims) if dims else np.zeros((0, 3)))
+        try:
+            area = box_area_range(boxes)
+        except ValueError:
+            area = (self.config.target.area_min, self.config.target.area_max)
+        return stats, area
+
+
+def collate(batch) -> Tuple[torch.Tensor, Dict[str, torch.Tensor], List[FrameMeta]]:
+    images = torch.stack([b[0] for b in batch])
+    return images, collate_targets([b[1] for b in batch]), [b[2] for b in batch]

@@ -1,0 +1,274 @@
+"""Training: the paper's recipe (Adam 2e-4, x0.1 steps, flip augmentation) with the tools users expect.
+
+Progress bar, periodic validation with the KITTI evaluator, a CSV log and a PNG of loss and AP
+curves, single-file checkpoints (``last.pt`` every epoch, ``best.pt`` on the validation metric) with
+resume, seeding, AMP on CUDA, DataLoader workers, ImageNet backbone weights, and multi-GPU through
+DistributedDataParallel when launched with ``torchrun`` (gloo on CPU, nccl on CUDA).
+"""
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler
+from tqdm import tqdm
+
+from .checkpoint import load_checkpoint, resolve_device, save_checkpoint
+from .config import RTM3DConfig
+from .data import KittiDataset, collate
+from .decode import decode_image
+from .detection import detections_to_kitti
+from .evaluation import evaluate_objects
+from .losses import RTM3DLoss
+from .model.build import build_model
+from .preprocess import fit_transform
+
+log = logging.getLogger("rtm3d.train")
+
+# The validation figure that picks best.pt: the demo target's metric.
+BEST_METRIC = ("loose", "Car", "bev", "R40", 1)
+
+
+@dataclass
+class TrainOptions:
+    """Where and how to train; the model/loss/target/train hyper-parameters live in RTM3DConfig."""
+
+    data: Path
+    out: Path
+    train_split: Optional[str] = "train"
+    val_split: Optional[str] = "val"
+    device: str = "cpu"
+    resume: Optional[Path] = None
+    backbone_weights: Optional[Path] = None
+    val_every: int = 1
+    amp: bool = True
+    max_steps: Optional[int] = None  # stop early (smoke runs, tests)
+    progress: bool = True
+    val_frames: Optional[int] = None  # validate on the first N frames only
+
+
+@dataclass
+class TrainHistory:
+    rows: List[Dict[str, float]] = field(default_factory=list)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+
+
+def _distributed() -> bool:
+    return int(os.environ.get("WORLD_SIZE", "1")) > 1
+
+
+def _rank() -> int:
+    return dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
+
+
+def _metric(result, key=BEST_METRIC) -> float:
+    setting, cls, metric, recall, difficulty = key
+    value = result[setting][cls][metric][recall][difficulty]
+    return float(value) if value is not None else 0.0
+
+
+@torch.inference_mode()
+def validate(model: torch.nn.Module, dataset: KittiDataset, config: RTM3DConfig, dim_stats,
+             device: torch.device, batch_size: int = 4, limit: Optional[int] = None, progress: bool = False):
+    """Detect on a split and score it with the KITTI evaluator: the evaluator's result dict."""
+    model.eval()
+    n = len(dataset) if limit is None else min(limit, len(dataset))
+    gts, preds = [], []
+    indices = list(range(n))
+    bar = tqdm(total=n, desc="validate", leave=False, disable=not progress)
+    for start in range(0, n, batch_size):
+        items = [dataset[i] for i in indices[start:start + batch_size]]
+        images = torch.stack([it[0] for it in items]).to(device)
+        outputs = model(images)
+        for j, (_, _, meta) in enumerate(items):
+            single = {k: v[j:j + 1] for k, v in outputs.items()}
+            transform = fit_transform(meta.image_size, tuple(config.model.input_size))
+            dets = decode_image(single, meta.P, transform, config.model.class_names, dim_stats,
+                                config.decode, config.solver)
+            preds.append(detections_to_kitti(dets))
+            gts.append(dataset.labels(indices[start + j]))
+        bar.update(len(items))
+    bar.close()
+    return evaluate_objects(gts, preds)
+
+
+def _plot(history: List[Dict[str, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    epochs = [r["epoch"] for r in history]
+    for key in sorted(k for k in history[-1] if k.startswith("loss/")):
+        ax1.plot(epochs, [r.get(key, math.nan) for r in history], label=key[5:])
+    ax1.set_yscale("log")
+    ax1.set_xlabel("epoch")
+    ax1.set_title("training loss (epoch mean)")
+    ax1.legend(fontsize=7)
+    val = [r for r in history if "val/loose_Car_bev_R40_mod" in r]
+    for key in sorted({k for r in val for k in r if k.startswith("val/")}):
+        ax2.plot([r["epoch"] for r in val], [r[key] for r in val], marker="o", label=key[4:])
+    ax2.set_xlabel("epoch")
+    ax2.set_ylabel("AP (%)")
+    ax2.set_title("validation")
+    if val:
+        ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _write_csv(history: List[Dict[str, float]], path: Path) -> None:
+    keys = sorted({k for r in history for k in r}, key=lambda k: (k != "epoch", k != "step", k))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        for r in history:
+            writer.writerow(r)
+
+
+def _val_row(result) -> Dict[str, float]:
+    row = {}
+    for cls in ("Car", "Pedestrian", "Cyclist"):
+        for setting, metric in (("loose", "bev"), ("loose", "3d"), ("strict", "3d")):
+            if cls != "Car" and setting == "strict":
+                continue
+            row[f"val/{setting}_{cls}_{metric}_R40_mod"] = _metric(result, (setting, cls, metric, "R40", 1))
+    return row
+
+
+def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
+    """Train; returns the last logged row. Writes everything under ``options.out``."""
+    distributed = _distributed()
+    if distributed:
+        backend = "nccl" if options.device.startswith("cuda") else "gloo"
+        dist.init_process_group(backend=backend)
+        if options.device.startswith("cuda"):
+            local = int(os.environ.get("LOCAL_RANK", "0"))
+            options.device = f"cuda:{local}"
+    rank = _rank()
+    device = resolve_device(options.device)
+    tc = config.train
+    seed_everything(tc.seed + rank)
+    out = Path(options.out)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+
+    start_epoch, history, best, optimizer_state, scheduler_state = 0, [], -1.0, None, None
+    if options.resume is not None:
+        model, config, dim_stats, extra = load_checkpoint(options.resume, device=device)
+        tc = config.train
+        start_epoch = int(extra.get("epoch", -1)) + 1
+        history = list(extra.get("history", []))
+        best = float(extra.get("best", -1.0))
+        optimizer_state, scheduler_state = extra.get("optimizer"), extra.get("scheduler")
+        log.info("resumed %s at epoch %d", options.resume, start_epoch)
+        train_set = KittiDataset(options.data, options.train_split, config, dim_stats, train=True, seed=tc.seed)
+    else:
+        train_set = KittiDataset(options.data, options.train_split, config, train=True, seed=tc.seed)
+        dim_stats, (a_min, a_max) = train_set.statistics()
+        # The paper's sigma rule is defined by the data's 2D box areas, in network-input pixels.
+        first = train_set._image("image_2", train_set.frames[0])
+        s = fit_transform((first.shape[1], first.shape[0]), tuple(config.model.input_size)).scale
+        config.target.area_min, config.target.area_max = a_min * s * s, max(a_max * s * s, a_min * s * s + 1.0)
+        train_set.dim_stats = dim_stats
+        model = build_model(config.model, backbone_weights=options.backbone_weights).to(device)
+    val_set = None
+    if options.val_split:
+        val_set = KittiDataset(options.data, options.val_split, config, dim_stats, train=False)
+
+    criterion = RTM3DLoss(config.loss)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
+    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(tc.lr_steps), gamma=tc.lr_gamma)
+    if optimizer_state is not None:
+        optimizer.load_state_dict(optimizer_state)
+    if scheduler_state is not None:
+        scheduler.load_state_dict(scheduler_state)
+    use_amp = options.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    net = model
+    if distributed:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    sampler = DistributedSampler(train_set, shuffle=True, seed=tc.seed) if distributed else None
+    generator = torch.Generator().manual_seed(tc.seed)
+    loader = DataLoader(
+        train_set, batch_size=tc.batch_size, shuffle=sampler is None, sampler=sampler, collate_fn=collate,
+        num_workers=tc.num_workers, drop_last=len(train_set) >= tc.batch_size * 2, generator=generator,
+        persistent_workers=False, pin_memory=device.type == "cuda",
+    )
+    step = 0  # steps done in this run
+    last: Dict[str, float] = {}
+    for epoch in range(start_epoch, tc.epochs):
+        train_set.set_epoch(epoch)
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        net.train()
+        sums: Dict[str, float] = {}
+        count = 0
+        t0 = time.perf_counter()
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", disable=not options.progress or rank != 0,
+                   dynamic_ncols=True)
+        for images, targets, _ in bar:
+            images = images.to(device, non_blocking=True)
+            targets = {k: v.to(device, non_blocking=True) for k, v in targets.items()}
+            with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
+                outputs = net(images)
+            outputs = {k: v.float() for k, v in outputs.items()}
+            loss, parts = criterion(outputs, targets)
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            count += 1
+            step += 1
+            bar.set_postfix(loss=f"{loss.item():.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
+            if options.max_steps is not None and step >= options.max_steps:
+                break
+        scheduler.step()
+        row = {"epoch": epoch + 1, "step": step, "lr": optimizer.param_groups[0]["lr"],
+               "seconds": time.perf_counter() - t0}
+        row.update({f"loss/{k}": v / max(count, 1) for k, v in sums.items()})
+        stop = options.max_steps is not None and step >= options.max_steps
+        if rank == 0:
+            is_last_epoch = epoch + 1 == tc.epochs or stop
+            if val_set is not None and ((epoch + 1) % options.val_every == 0 or is_last_epoch):
+                result = validate(model, val_set, config, dim_stats, device, limit=options.val_frames,
+                                  progress=options.progress)
+                row.update(_val_row(result))
+                metric = _metric(result)
+                if metric > best:
+                    best = metric
+                    save_checkpoint(out / "best.pt", model, config, dim_stats,
+                                    {"epoch": epoch, "best": best, "metric": list(BEST_METRIC)})
+            history.append(row)
+            extra = {"epoch": epoch, "history": history, "best": best,
+                     "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}
+            save_checkpoint(out / "last.pt", model, config, dim_stats, extra)
+            _write_csv(history, out / "log.csv")
+            _plot(history, out / "curves.png")
+            log.info("epoch %d: %s", epoch + 1, ", ".join(f"{k}={v:.4g}" for k, v in row.items() if k != "epoch"))
+        last = row
+        if stop:
+            break
+    if distributed:
+        dist.barrier()
+        dist.destroy_process_group()
+    return last
