@@ -50,8 +50,13 @@ def _image_boxes(loc: np.ndarray, dims: np.ndarray, ry: np.ndarray) -> np.ndarra
     return np.clip(box, [0, 0, 0, 0], [_IMAGE_W - 1, _IMAGE_H - 1, _IMAGE_W - 1, _IMAGE_H - 1])
 
 
-def synthetic_frame(rng: np.random.Generator, n_objects: int) -> Tuple[KittiObjects, KittiObjects]:
-    """One frame: ground truth and predictions (jittered matches + false positives)."""
+def synthetic_frame(rng: np.random.Generator, n_objects: int, duplicates: float = 0.0,
+                    mean_fp: float = 2.0) -> Tuple[KittiObjects, KittiObjects]:
+    """One frame: ground truth and predictions (jittered matches + false positives).
+
+    ``duplicates``: mean number of extra jittered copies per detected object (a
+    detector without NMS), which exercises the evaluator's slow path.
+    """
     names = [t[0] for t in _TYPES]
     probs = np.array([t[1] for t in _TYPES])
     kinds = rng.choice(len(names), size=n_objects, p=probs / probs.sum())
@@ -72,7 +77,8 @@ def synthetic_frame(rng: np.random.Generator, n_objects: int) -> Tuple[KittiObje
     )
     # predictions: 85% of the real objects, jittered, plus a few false positives
     real = np.flatnonzero(~dc & (rng.uniform(size=n_objects) < 0.85))
-    n_fp = int(rng.poisson(2.0))
+    real = np.repeat(real, 1 + rng.poisson(duplicates, len(real)))
+    n_fp = int(rng.poisson(mean_fp))
     k = len(real)
     p_dims = np.concatenate([dims[real] * rng.normal(1.0, 0.05, (k, 3)),
                              np.array([_TYPES[0][2]] * n_fp).reshape(-1, 3)])
@@ -91,14 +97,15 @@ def synthetic_frame(rng: np.random.Generator, n_objects: int) -> Tuple[KittiObje
     return gt, pred
 
 
-def write_dataset(root: Path, n_frames: int, seed: int = 0) -> Tuple[Path, Path]:
+def write_dataset(root: Path, n_frames: int, seed: int = 0, duplicates: float = 0.0,
+                  mean_fp: float = 2.0) -> Tuple[Path, Path]:
     """Write ``n_frames`` synthetic frames as ``root/label_2`` and ``root/pred``."""
     rng = np.random.default_rng(seed)
     gt_dir, pred_dir = root / "label_2", root / "pred"
     gt_dir.mkdir(parents=True)
     pred_dir.mkdir(parents=True)
     for i in range(n_frames):
-        gt, pred = synthetic_frame(rng, int(rng.integers(6, 15)))
+        gt, pred = synthetic_frame(rng, int(rng.integers(6, 15)), duplicates, mean_fp)
         write_label(gt_dir / f"{i:06d}.txt", gt)
         write_label(pred_dir / f"{i:06d}.txt", pred)
     return gt_dir, pred_dir
@@ -109,11 +116,14 @@ def main(argv: List[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=3769)
     parser.add_argument("--repeat", type=int, default=1, help="runs; the median is reported")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--duplicates", type=float, default=0.0,
+                        help="mean extra copies per detected object (stress test; default 0)")
+    parser.add_argument("--fp", type=float, default=2.0, help="mean false positives per frame (default 2)")
     parser.add_argument("--table", action="store_true", help="print the result table too")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        gt_dir, pred_dir = write_dataset(Path(tmp), args.frames, args.seed)
+        gt_dir, pred_dir = write_dataset(Path(tmp), args.frames, args.seed, args.duplicates, args.fp)
         n_gt = sum(1 for p in gt_dir.iterdir() for _ in p.open())
         n_pred = sum(1 for p in pred_dir.iterdir() for _ in p.open())
         print(f"generated {args.frames} frames ({n_gt} gt, {n_pred} predicted boxes) "

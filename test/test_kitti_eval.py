@@ -480,6 +480,10 @@ def test_vectorised_statistics_equal_a_literal_devkit_port(seed):
                 assert np.allclose(got.similarity, pr[:, 3], atol=1e-9), (cls, k, setting, metric)
                 n_checked_complex += len(thresholds)
     assert n_checked_complex > 100  # the scenes produce real PR curves
+    e = stack.edges["2d"]
+    strong = e.overlap > 0.5
+    # crowded: some gt has several candidates and some detection several gts (the non-trivial components)
+    assert np.bincount(e.gt[strong]).max() > 1 and np.bincount(e.det[strong]).max() > 1
 
 
 # ---------------------------------------------------------------------------------------------

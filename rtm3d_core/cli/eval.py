@@ -53,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="OUT",
                         help='also write the figures to OUT as {"strict": {CLASS: {"2d"|"aos"|"bev"|"3d": '
                              '{"R11": [easy, moderate, hard], "R40": [...]}}}, "loose": {CLASS: {"bev"|"3d": ...}}}')
-    parser.add_argument("--no-progress", action="store_true", help="do not draw progress bars on stderr")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="do not draw progress bars (they are drawn on stderr only when it is a terminal)")
     return parser
 
 
@@ -61,7 +62,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     """Run the evaluation; returns (and exits with) the process status."""
     args = build_parser().parse_args(argv)
     try:
-        result = evaluate(args.gt, args.pred, split=args.split, progress=not args.no_progress)
+        progress = not args.no_progress and sys.stderr.isatty()
+        result = evaluate(args.gt, args.pred, split=args.split, progress=progress)
     except KittiFormatError as err:
         print(f"rtm3d-eval: error: {err}", file=sys.stderr)
         return 1

@@ -61,27 +61,34 @@ def evaluate_stacked(stack: StackedFrames, compute_aos: bool, progress: bool = F
     """Evaluate pre-stacked frames (see :func:`~rtm3d_core.evaluation.overlaps.stack_frames`)."""
     result: Result = rules.empty_result_table()  # type: ignore[assignment]
     jobs = [(c, k) for c in rules.CLASSES for k in range(len(rules.DIFFICULTIES))]
-    for cls, k in tqdm(jobs, desc="evaluating", unit="class x difficulty", disable=not progress,
-                       file=sys.stderr, leave=False):
-        ig_gt, ig_det = rules.ignore_states(stack.gt_type, stack.gt_truncated, stack.gt_occluded,
-                                            stack.gt_height, stack.det_type, stack.det_height, cls, k)
-        for setting, metric in _EVALUATIONS:
-            with_aos = compute_aos and metric == "2d" and setting == "strict"
-            counts = class_pr_counts(stack, cls, setting, metric, ig_gt, ig_det, with_aos)
-            curve = precision_curve(counts)
-            entry = result[setting][cls][metric]
-            entry["R11"].append(average_precision_r11(curve))
-            entry["R40"].append(average_precision_r40(curve))
-            if setting == "strict" and metric == "2d":
-                aos = result[setting][cls]["aos"]
-                if with_aos:
-                    ori = orientation_curve(counts)
-                    aos["R11"].append(average_precision_r11(ori))
-                    aos["R40"].append(average_precision_r40(ori))
-                else:
-                    aos["R11"].append(None)
-                    aos["R40"].append(None)
+    with tqdm(total=len(jobs), desc="evaluating", unit="class x difficulty", disable=not progress,
+              file=sys.stderr, leave=False) as bar:
+        for cls, k in jobs:
+            _evaluate_class_difficulty(stack, cls, k, compute_aos, result)
+            bar.update(1)
     return result
+
+
+def _evaluate_class_difficulty(stack: StackedFrames, cls: str, k: int, compute_aos: bool, result: Result) -> None:
+    """Append the easy/moderate/hard figure of difficulty ``k`` for ``cls`` to every entry of ``result``."""
+    ig_gt, ig_det = rules.ignore_states(stack.gt_type, stack.gt_truncated, stack.gt_occluded,
+                                        stack.gt_height, stack.det_type, stack.det_height, cls, k)
+    for setting, metric in _EVALUATIONS:
+        with_aos = compute_aos and metric == "2d" and setting == "strict"
+        counts = class_pr_counts(stack, cls, setting, metric, ig_gt, ig_det, with_aos)
+        curve = precision_curve(counts)
+        entry = result[setting][cls][metric]
+        entry["R11"].append(average_precision_r11(curve))
+        entry["R40"].append(average_precision_r40(curve))
+        if setting == "strict" and metric == "2d":
+            aos = result[setting][cls]["aos"]
+            if with_aos:
+                ori = orientation_curve(counts)
+                aos["R11"].append(average_precision_r11(ori))
+                aos["R40"].append(average_precision_r40(ori))
+            else:
+                aos["R11"].append(None)
+                aos["R40"].append(None)
 
 
 def evaluate_objects(gt: Sequence[KittiObjects], pred: Sequence[KittiObjects], progress: bool = False) -> Result:
@@ -112,11 +119,15 @@ def load_frames(gt_dir: PathLike, pred_dir: PathLike, frames: Sequence[str],
         raise KittiFileNotFoundError(pred_dir, "prediction folder does not exist")
     gts: List[KittiObjects] = []
     preds: List[KittiObjects] = []
-    for frame in tqdm(frames, desc="reading", unit="frame", disable=not progress, file=sys.stderr, leave=False):
-        gts.append(read_label(gt_dir / f"{frame}.txt"))
-        pred_path = pred_dir / f"{frame}.txt"
-        preds.append(read_label(pred_path, require_score=True) if pred_path.exists()
-                     else KittiObjects.empty(with_score=True))
+    # A context manager, so that the bar is gone before a caller prints an error about a bad file.
+    with tqdm(total=len(frames), desc="reading", unit="frame", disable=not progress, file=sys.stderr,
+              leave=False) as bar:
+        for frame in frames:
+            gts.append(read_label(gt_dir / f"{frame}.txt"))
+            pred_path = pred_dir / f"{frame}.txt"
+            preds.append(read_label(pred_path, require_score=True) if pred_path.exists()
+                         else KittiObjects.empty(with_score=True))
+            bar.update(1)
     return gts, preds
 
 

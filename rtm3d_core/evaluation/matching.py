@@ -99,16 +99,16 @@ class _Component:
                 tp_scores.append(self.scores[best])
         return tp_scores
 
-    def at_threshold(self, thresh: float, ig_gt: np.ndarray, ig_det: np.ndarray, swallowed: np.ndarray,
-                     similarity: Optional[Dict[Tuple[int, int], float]]) -> Tuple[int, int, int, float]:
-        """(tp, fp, fn, similarity) of this component with detections scoring below ``thresh`` removed."""
+    def outcome(self, active: set, ig_gt: np.ndarray, ig_det: np.ndarray, swallowed: np.ndarray,
+                similarity: Optional[Dict[Tuple[int, int], float]]) -> Tuple[int, int, int, float]:
+        """(tp, fp, fn, similarity) of this component when only the ``active`` detections pass the threshold."""
         assigned = set()
         tp = fn = 0
         sim = 0.0
         for g in self.gts:
             best, max_overlap, took_ignored = -1, 0.0, False
             for d, ov in self.adj[g]:
-                if d in assigned or self.scores[d] < thresh:
+                if d in assigned or d not in active:
                     continue
                 if ig_det[d] == 0 and (ov > max_overlap or took_ignored):
                     best, max_overlap, took_ignored = d, ov, False
@@ -123,9 +123,30 @@ class _Component:
                 tp += 1
                 if similarity is not None:
                     sim += similarity[(g, best)]
-        fp = sum(1 for d in self.dets
-                 if ig_det[d] == 0 and self.scores[d] >= thresh and d not in assigned and not swallowed[d])
+        fp = sum(1 for d in active if ig_det[d] == 0 and d not in assigned and not swallowed[d])
         return tp, fp, fn, sim
+
+    def events(self, min_threshold: float, ig_gt: np.ndarray, ig_det: np.ndarray, swallowed: np.ndarray,
+               similarity: Optional[Dict[Tuple[int, int], float]],
+               out: List[Tuple[float, int, int, int, float]]) -> int:
+        """Append ``(score, dtp, dfp, dfn, dsim)`` steps as detections join in descending score order.
+
+        The counts at threshold ``t`` are the no-detection counts plus the steps of
+        scores ``>= t``; tied detections join together, so any split between them
+        telescopes away. Steps below ``min_threshold`` are never read and skipped.
+        Returns the no-detection FN count (this component's valid gts).
+        """
+        active: set = set()
+        prev = self.outcome(active, ig_gt, ig_det, swallowed, similarity)
+        for d in sorted(self.dets, key=lambda k: -self.scores[k]):
+            score = self.scores[d]
+            if score < min_threshold:
+                break
+            active.add(d)
+            cur = self.outcome(active, ig_gt, ig_det, swallowed, similarity)
+            out.append((score, cur[0] - prev[0], cur[1] - prev[1], cur[2] - prev[2], cur[3] - prev[3]))
+            prev = cur
+        return sum(1 for g in self.gts if ig_gt[g] == 0)
 
 
 def _components(g: np.ndarray, d: np.ndarray, ov: np.ndarray, det_score: np.ndarray, n_gt_total: int,
@@ -138,14 +159,16 @@ def _components(g: np.ndarray, d: np.ndarray, ov: np.ndarray, det_score: np.ndar
     lab = labels[g]
     order = np.argsort(lab, kind="stable")  # edges arrive sorted by (gt, det); keep that inside a component
     lab, g, d, ov = lab[order], g[order], d[order], ov[order]
-    cuts = np.flatnonzero(np.diff(lab)) + 1
+    bounds = [0] + (np.flatnonzero(np.diff(lab)) + 1).tolist() + [len(lab)]
+    gl, dl, ol, sl = g.tolist(), d.tolist(), ov.tolist(), det_score[d].tolist()
     comps: List[_Component] = []
-    for gs, ds, os_ in zip(np.split(g, cuts), np.split(d, cuts), np.split(ov, cuts)):
+    for a, b in zip(bounds[:-1], bounds[1:]):
         adj: Dict[int, List[Tuple[int, float]]] = {}
-        for gi, di, oi in zip(gs.tolist(), ds.tolist(), os_.tolist()):
-            adj.setdefault(gi, []).append((di, oi))
-        dets = sorted(set(ds.tolist()))
-        comps.append(_Component(sorted(adj), dets, adj, {k: float(det_score[k]) for k in dets}))
+        scores: Dict[int, float] = {}
+        for k in range(a, b):
+            adj.setdefault(gl[k], []).append((dl[k], ol[k]))
+            scores[dl[k]] = sl[k]
+        comps.append(_Component(sorted(adj), sorted(scores), adj, scores))
     return comps
 
 
@@ -200,17 +223,17 @@ def pr_counts(edges: Edges, ig_gt: np.ndarray, ig_det: np.ndarray, det_score: np
         suffix = np.concatenate([np.cumsum(s[order][::-1])[::-1], [0.0]])
         sim = suffix[np.searchsorted(tp_sorted, thresholds, side="left")]
 
-    for comp in comps:
-        cs = np.sort(np.fromiter(comp.scores.values(), dtype=np.float64))
-        state = _count_at_least(cs, thresholds)  # which detections are active; equal state -> equal outcome
-        done: Dict[int, Tuple[int, int, int, float]] = {}
-        for k, t in enumerate(thresholds.tolist()):
-            key = int(state[k])
-            if key not in done:
-                done[key] = comp.at_threshold(t, ig_gt, ig_det, swallowed, sim_lookup)
-            ctp, cfp, cfn, csim = done[key]
-            tp[k] += ctp
-            fp[k] += cfp
-            fn[k] += cfn
-            sim[k] += csim
+    if comps and len(thresholds):
+        steps: List[Tuple[float, int, int, int, float]] = []
+        for comp in comps:
+            fn += comp.events(float(thresholds[-1]), ig_gt, ig_det, swallowed, sim_lookup, steps)
+        if steps:
+            ev = np.array(steps, dtype=np.float64)
+            ev = ev[np.argsort(ev[:, 0], kind="stable")]
+            suffix = np.vstack([np.cumsum(ev[::-1, 1:], axis=0)[::-1], np.zeros((1, 4))])
+            at = suffix[np.searchsorted(ev[:, 0], thresholds, side="left")]
+            tp += np.rint(at[:, 0]).astype(np.int64)
+            fp += np.rint(at[:, 1]).astype(np.int64)
+            fn += np.rint(at[:, 2]).astype(np.int64)
+            sim += at[:, 3]
     return PRCounts(thresholds=thresholds, tp=tp, fp=fp, fn=fn, similarity=sim, n_gt=n_valid)

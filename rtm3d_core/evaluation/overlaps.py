@@ -16,7 +16,7 @@ import numpy as np
 
 from ..kitti.labels import KittiObjects
 from . import devkit_rules as rules
-from .rotated_iou import bev_intersection_pairs, bev_iou_pairs, image_box_overlap_pairs, iou_3d_pairs, kitti_to_bev
+from .rotated_iou import bev_aabb, bev_intersection_pairs, bev_iou_pairs, image_box_overlap_pairs, iou_3d_pairs, kitti_to_bev
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,9 +107,14 @@ def stack_frames(gt: Sequence[KittiObjects], det: Sequence[KittiObjects]) -> Sta
     edges: Dict[str, Edges] = {"2d": _as_edges(pa, pb, image_box_overlap_pairs(d.bbox[pb], g.bbox[pa]))}
     g3 = np.concatenate([g.location, g.dimensions, g.rotation_y[:, None]], axis=1)
     d3 = np.concatenate([d.location, d.dimensions, d.rotation_y[:, None]], axis=1)
-    inter = bev_intersection_pairs(kitti_to_bev(d3[pb]), kitti_to_bev(g3[pa]))
+    # Cheap per-box footprint bounds first: most same-frame pairs are metres apart.
+    g_box, d_box = bev_aabb(kitti_to_bev(g3)), bev_aabb(kitti_to_bev(d3))
+    lo = np.maximum(g_box[pa, :2], d_box[pb, :2])
+    hi = np.minimum(g_box[pa, 2:], d_box[pb, 2:])
+    near = np.flatnonzero((hi > lo).all(axis=1))
+    inter = bev_intersection_pairs(kitti_to_bev(d3[pb[near]]), kitti_to_bev(g3[pa[near]]))
     touching = inter > 0
-    pa_t, pb_t, inter_t = pa[touching], pb[touching], inter[touching]
+    pa_t, pb_t, inter_t = pa[near][touching], pb[near][touching], inter[touching]
     edges["bev"] = _as_edges(pa_t, pb_t, bev_iou_pairs(kitti_to_bev(d3[pb_t]), kitti_to_bev(g3[pa_t]), inter_t))
     edges["3d"] = _as_edges(pa_t, pb_t, iou_3d_pairs(d3[pb_t], g3[pa_t], inter_t))
 

@@ -138,6 +138,15 @@ def convex_quad_intersection_area(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     return np.where(count >= 3, area, 0.0)
 
 
+def bev_aabb(boxes: np.ndarray) -> np.ndarray:
+    """Axis-aligned ``(x_min, z_min, x_max, z_max)`` of BEV boxes ``(x, z, l, w, ry)``, for cheap prefilters."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    c, s = np.abs(np.cos(boxes[:, 4])), np.abs(np.sin(boxes[:, 4]))
+    hl, hw = np.abs(boxes[:, 2]) / 2, np.abs(boxes[:, 3]) / 2
+    ex, ez = hl * c + hw * s, hl * s + hw * c
+    return np.stack([boxes[:, 0] - ex, boxes[:, 1] - ez, boxes[:, 0] + ex, boxes[:, 1] + ez], axis=1)
+
+
 def _aabb_overlap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
     lo_a, hi_a = ca.min(axis=1), ca.max(axis=1)
     lo_b, hi_b = cb.min(axis=1), cb.max(axis=1)
