@@ -34,8 +34,8 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 __all__ = [
-    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "STORAGES", "bag_storage", "deserialize",
-    "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag", "serialize",
+    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "STORAGES", "bag_custom_data", "bag_storage",
+    "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag", "serialize",
     "stamp_to_ns", "topics_of_type", "typestore", "vision_msgs_definition_dir",
 ]
 
@@ -176,6 +176,16 @@ def bag_storage(path: Union[str, Path]) -> str:
     if storage not in STORAGES:
         raise BagError(path, f"storage {storage!r} is not supported (only {', '.join(STORAGES)})")
     return storage
+
+
+def bag_custom_data(path: Union[str, Path]) -> Dict[str, str]:
+    """The ``custom_data`` key/value strings of a bag's metadata.yaml (rosbag2 metadata v6+); {} if none."""
+    try:
+        info = yaml.safe_load((Path(path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return {}
+    custom = info.get("custom_data") if isinstance(info, dict) else None
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
 
 
 @contextlib.contextmanager
@@ -324,6 +334,10 @@ class BagWriter:
             raise BagError(self.path, f"cannot add topic {topic} [{msgtype}]: {err}") from None
         self._connections[topic] = conn
         self.counts[topic] = 0
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A key/value string stored in metadata.yaml's ``custom_data`` (kept by ros2 bag convert)."""
+        self._writer.set_custom_data(key, value)
 
     def has_topic(self, topic: str) -> bool:
         return topic in self._connections
