@@ -117,19 +117,22 @@ def pedestrian_decorations(colors: Dict[str, Color]) -> List[Decoration]:
 
 
 def cyclist_decorations(colors: Dict[str, Color]) -> List[Decoration]:
-    """Sides: two wheels, frame and rider; front: face and a white lamp; back: a red reflector."""
+    """Sides: two wheels, frame and rider; front: light jersey, handlebar, face and a white lamp;
+    back: dark jersey, backpack and a red reflector."""
     torso, bike, skin, helmet = colors["torso"], colors["bike"], colors["skin"], colors["helmet"]
     base = _mix(bike, (128, 128, 128), 0.5)
     d: List[Decoration] = []
     for face in FACES:
         d.append((face, 0, 1, 0, 1, base, False))
     d += [
-        ("front", 0.15, 0.85, 0.50, 0.84, torso, False),
+        ("front", 0.0, 1.0, 0.40, 0.84, _mix(torso, _WHITE, 0.3), False),
+        ("front", 0.05, 0.95, 0.44, 0.52, (235, 240, 240), False),  # handlebar band
         ("front", 0.30, 0.70, 0.84, 0.97, skin, False),
         ("front", 0.25, 0.75, 0.93, 1.0, helmet, False),
         ("front", 0.42, 0.58, 0.0, 0.36, (25, 25, 25), False),
-        ("front", 0.38, 0.62, 0.30, 0.40, (220, 250, 255), True),
-        ("back", 0.15, 0.85, 0.50, 0.84, _scale(torso, 0.8), False),
+        ("front", 0.34, 0.66, 0.28, 0.40, (220, 250, 255), True),
+        ("back", 0.15, 0.85, 0.50, 0.84, _scale(torso, 0.55), False),
+        ("back", 0.25, 0.75, 0.55, 0.80, (40, 45, 50), False),  # backpack
         ("back", 0.30, 0.70, 0.84, 1.0, helmet, False),
         ("back", 0.42, 0.58, 0.0, 0.36, (25, 25, 25), False),
         ("back", 0.38, 0.62, 0.30, 0.40, (30, 30, 220), True),
