@@ -336,7 +336,8 @@ def _ref_eval_class(gt: List[KittiObjects], det: List[KittiObjects], cls: str, d
             t = g.type[i].lower()
             valid = 1 if t == name else (0 if (name, t) in (("pedestrian", "person_sitting"), ("car", "van")) else -1)
             height = g.bbox[i, 3] - g.bbox[i, 1]
-            ignore = (g.occluded[i] > rules.MAX_OCCLUSION[difficulty] or g.truncated[i] > rules.MAX_TRUNCATION[difficulty]
+            ignore = (g.occluded[i] > rules.MAX_OCCLUSION[difficulty]
+                      or g.truncated[i] > rules.MAX_TRUNCATION[difficulty]
                       or height <= rules.MIN_HEIGHT[difficulty])
             if valid == 1 and not ignore:
                 ig.append(0)

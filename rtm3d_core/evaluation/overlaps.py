@@ -16,7 +16,8 @@ import numpy as np
 
 from ..kitti.labels import KittiObjects
 from . import devkit_rules as rules
-from .rotated_iou import bev_aabb, bev_intersection_pairs, bev_iou_pairs, image_box_overlap_pairs, iou_3d_pairs, kitti_to_bev
+from .rotated_iou import (bev_aabb, bev_intersection_pairs, bev_iou_pairs, image_box_overlap_pairs, iou_3d_pairs,
+                          kitti_to_bev)
 
 
 @dataclass(frozen=True, eq=False)

@@ -9,12 +9,12 @@ _LABELS = {"2d": "AP2D", "aos": "AOS", "bev": "AP_BEV", "3d": "AP3D"}
 
 
 def _fmt(values: Sequence[Optional[float]]) -> str:
-    return " ".join("   n/a " if v is None else f"{v:7.2f}" for v in values)
+    return " ".join(f"{'n/a':>8}" if v is None else f"{v:8.2f}" for v in values)
 
 
 def format_table(result: Mapping) -> str:
     """One block per class and setting: rows = metrics, columns = easy/moderate/hard for R11 and R40."""
-    diff = " ".join(f"{d[:7]:>7}" for d in rules.DIFFICULTIES)
+    diff = " ".join(f"{d:>8}" for d in rules.DIFFICULTIES)
     lines: List[str] = []
     for setting, metrics in rules.SETTING_METRICS.items():
         for cls in rules.CLASSES:
@@ -25,9 +25,9 @@ def format_table(result: Mapping) -> str:
                 f"{m.upper()} {rules.MIN_OVERLAP[setting][m][k]:.2f}" for m in rules.OVERLAP_METRICS
                 if m in metrics or (m == "2d" and "aos" in metrics))
             lines.append(f"{cls} ({setting}; IoU > {ious})")
-            lines.append(f"  {'':8}  R11: {diff}  |  R40: {diff}")
+            lines.append(f"  {'':8} R11 {diff}  |  R40 {diff}")
             for m in metrics:
                 entry = result[setting][cls][m]
-                lines.append(f"  {_LABELS[m]:8}       {_fmt(entry['R11'])}  |       {_fmt(entry['R40'])}")
+                lines.append(f"  {_LABELS[m]:8}     {_fmt(entry['R11'])}  |      {_fmt(entry['R40'])}")
             lines.append("")
     return "\n".join(lines).rstrip() + "\n"
