@@ -1,0 +1,25 @@
+# Parameters of the rtm3d node (rtm3d_ros/params.py has the table with ranges and descriptions).
+# "/**" applies them to the node whatever its namespace or name remap.
+/**:
+  ros__parameters:
+    # RTM3D checkpoint (.pt). "" = the demo model installed as share/rtm3d_ros/models/rtm3d_demo.pt.
+    checkpoint: ""
+    # 'cpu', 'cuda' or 'cuda:N' (read-only: set at start).
+    device: "cpu"
+    # Run-time changeable (ros2 param set /rtm3d score_threshold 0.5):
+    score_threshold: 0.4      # [0, 1] minimum centre-heatmap score
+    keypoint_threshold: 0.1   # [0, 1] minimum keypoint confidence for the 3D solver
+    max_detections: 100       # [1, 1000] per frame, best first
+    # Only these classes (names of the checkpoint's classes). ROS 2 YAML cannot write an empty
+    # string array (it arrives unset), so "all classes" is spelt by leaving this out:
+    # classes: ["Car", "Pedestrian"]
+    marker_lifetime: 0.0      # seconds, 0 = until the next frame's markers replace them
+    publish_debug_image: true # drawn only while debug_image has subscribers
+    # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
+    compressed: false
+    # QoS of the inputs (default: sensor data = best effort, depth 5) can be overridden, e.g.:
+    # qos_overrides:
+    #   /rtm3d/image:
+    #     subscription:
+    #       reliability: reliable
+    #       depth: 1

@@ -1,0 +1,386 @@
+"""Per-frame logic of the rtm3d node, without DDS: CameraInfo cache, image checks, detector, messages.
+
+The node (rtm3d_ros/node.py) is a thin rclpy shell around :class:`FrameProcessor`: it hands over
+CameraInfo and image messages and publishes whatever :meth:`FrameProcessor.process` returns. Keeping
+this part free of rclpy.Node means tests (and benchmarks/node.py) can drive the real per-frame path
+with real message classes and a real or stub detector, with no executor, no threads and no DDS.
+
+Conversions are msg_adapters' (image_to_bgr, camera_info_to_projection, detections_to_*); this
+module only decides *when* to call them and what a bad message costs: it is counted and reported,
+never raised, so one broken frame cannot take the node down.
+"""
+from __future__ import annotations
+
+import enum
+import math
+import statistics
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Deque, Dict, List, Optional, Protocol, Sequence, Tuple, Union
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from visualization_msgs.msg import MarkerArray
+from vision_msgs.msg import Detection2DArray, Detection3DArray
+
+from msg_adapters import (
+    CameraInfoError,
+    ImageConversionError,
+    bgr_to_image_msg,
+    camera_info_size,
+    camera_info_to_projection,
+    detections_to_detection2d_array,
+    detections_to_detection3d_array,
+    detections_to_marker_array,
+    image_to_bgr,
+    make_debug_image,
+)
+from rtm3d_core.detection import Detection, filter_detections
+
+from .params import NodeSettings, validate
+
+__all__ = [
+    "DEMO_MODEL",
+    "DetectorLike",
+    "FrameProcessor",
+    "FrameResult",
+    "FrameStats",
+    "Skip",
+    "SkipReason",
+    "StatsSnapshot",
+    "default_checkpoint",
+    "diagnostic_status",
+]
+
+DEMO_MODEL = "rtm3d_demo.pt"
+PACKAGE = "rtm3d_ros"
+
+
+def default_checkpoint() -> str:
+    """``<share>/models/rtm3d_demo.pt`` (installed) or ``<repo>/models/rtm3d_demo.pt`` (source tree)
+    if that file exists, else "" (the checkpoint parameter must then be given)."""
+    candidates: List[Path] = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory(PACKAGE)) / "models" / DEMO_MODEL)
+    except Exception:  # not installed / AMENT_PREFIX_PATH unset: the source tree is all there is
+        pass
+    candidates.append(Path(__file__).resolve().parents[1] / "models" / DEMO_MODEL)
+    for path in candidates:
+        if path.is_file():
+            return str(path)
+    return ""
+
+
+class DetectorLike(Protocol):
+    """What the processor needs of rtm3d_core.detector.Detector (tests pass stubs)."""
+
+    score_threshold: float
+    keypoint_threshold: float
+    class_names: Sequence[str]
+
+    def detect(self, image_bgr: np.ndarray, P: np.ndarray) -> Tuple[List[Detection], Dict[str, float]]: ...
+
+
+class SkipReason(str, enum.Enum):
+    NO_CAMERA_INFO = "no_camera_info"  # waiting for the first usable CameraInfo
+    BAD_IMAGE = "bad_image"  # unconvertible message (encoding, sizes, bytes)
+    SIZE_MISMATCH = "size_mismatch"  # image size differs from the CameraInfo's delivered size
+    DETECTOR_ERROR = "detector_error"  # the network / solver raised
+
+
+@dataclass(frozen=True)
+class Skip:
+    reason: SkipReason
+    detail: str
+
+
+@dataclass
+class FrameResult:
+    """Everything to publish for one processed frame (headers = the image's header)."""
+
+    detections_3d: Detection3DArray
+    detections_2d: Detection2DArray
+    markers: MarkerArray
+    debug_image: Optional[Image]
+    detections: List[Detection]
+    # ms: conversion (message -> BGR), preprocess/network/decode (the detector's own split; decode
+    # includes the 3D solver), messages (vision_msgs + markers), debug (drawing + Image), total.
+    timings: Dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StatsSnapshot:
+    time: float  # time.monotonic() when taken
+    received: int
+    processed: int
+    dropped: int
+    skipped_no_camera_info: int
+    rejected: int
+    detector_errors: int
+    camera_info_rejected: int
+    latency_ms: Optional[float]  # median over recent frames, arrival -> published
+    stamp_age_ms: Optional[float]  # median over recent frames, header stamp -> published
+    processing_ms: Optional[float]  # median over recent frames, FrameProcessor.process()
+    last_error: str
+
+
+class FrameStats:
+    """Counters and recent latencies, shared by the subscriber callback, the worker and diagnostics
+    (all on different threads in the node, hence the lock)."""
+
+    def __init__(self, window: int = 100) -> None:
+        self._lock = threading.Lock()
+        self._latency: Deque[float] = deque(maxlen=window)
+        self._stamp_age: Deque[float] = deque(maxlen=window)
+        self._processing: Deque[float] = deque(maxlen=window)
+        self.received = self.processed = self.dropped = 0
+        self.skipped_no_camera_info = self.rejected = self.detector_errors = 0
+        self.camera_info_rejected = 0
+        self.last_error = ""
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            setattr(self, name, getattr(self, name) + n)
+
+    def error(self, counter: Optional[str], message: str) -> None:
+        with self._lock:
+            if counter:
+                setattr(self, counter, getattr(self, counter) + 1)
+            self.last_error = message
+
+    def frame_done(self, latency_ms: float, processing_ms: float, stamp_age_ms: Optional[float] = None) -> None:
+        with self._lock:
+            self._latency.append(latency_ms)
+            self._processing.append(processing_ms)
+            if stamp_age_ms is not None and math.isfinite(stamp_age_ms):
+                self._stamp_age.append(stamp_age_ms)
+
+    def snapshot(self) -> StatsSnapshot:
+        def med(values: Deque[float]) -> Optional[float]:
+            return statistics.median(values) if values else None
+
+        with self._lock:
+            return StatsSnapshot(
+                time.monotonic(), self.received, self.processed, self.dropped,
+                self.skipped_no_camera_info, self.rejected, self.detector_errors,
+                self.camera_info_rejected, med(self._latency), med(self._stamp_age),
+                med(self._processing), self.last_error,
+            )
+
+
+class FrameProcessor:
+    """Detector + cached camera + run-time settings -> the messages of one frame.
+
+    ``on_camera_info`` caches the latest *usable* CameraInfo (a bad one is reported and ignored, so
+    a single corrupt message does not stop detection). ``process`` returns a :class:`FrameResult`,
+    or None when the frame is skipped; ``last_skip`` then says why, for the node's log line.
+    Settings may be changed from another thread (the parameter callback) while ``process`` runs:
+    each frame reads one consistent :class:`NodeSettings` snapshot.
+    """
+
+    def __init__(self, detector: DetectorLike, settings: Optional[NodeSettings] = None,
+                 stats: Optional[FrameStats] = None) -> None:
+        self.detector = detector
+        self.stats = stats or FrameStats()
+        self.class_names: Tuple[str, ...] = tuple(getattr(detector, "class_names", ()) or ())
+        self._lock = threading.Lock()
+        self._P: Optional[np.ndarray] = None
+        self._size: Optional[Tuple[int, int]] = None
+        self.last_skip: Optional[Skip] = None
+        # The checkpoint's own decode limits, restored when a class filter needs every candidate.
+        decode = getattr(getattr(detector, "config", None), "decode", None)
+        self._decode_defaults = (decode.top_k, decode.max_detections) if decode is not None else None
+        self._settings = NodeSettings()
+        self.update_settings(**vars(settings or NodeSettings()))
+
+    # ----------------------------------------------------------------- settings
+    @property
+    def settings(self) -> NodeSettings:
+        return self._settings
+
+    def update_settings(self, **values: Any) -> None:
+        """Apply (already validated, see params.validate) setting changes; ValueError if invalid."""
+        for name, value in values.items():
+            reason = validate(name, value, self.class_names)
+            if reason:
+                raise ValueError(reason)
+        with self._lock:
+            self._settings = self._settings.updated(values)
+            s = self._settings
+            self.detector.score_threshold = float(s.score_threshold)
+            self.detector.keypoint_threshold = float(s.keypoint_threshold)
+            self._apply_max_detections(s)
+
+    def _apply_max_detections(self, s: NodeSettings) -> None:
+        # Asking the decoder for fewer boxes saves solver time, so the limit goes into the detector.
+        # With a class filter the best N overall may hold fewer than N of the wanted classes, so
+        # the decoder then returns all its candidates and the cut happens after filtering.
+        config = getattr(self.detector, "config", None)
+        if config is None or self._decode_defaults is None:
+            return  # a stub: the processor's own cut in process() is all there is
+        top_k, default_max = self._decode_defaults
+        if s.classes:
+            limit = max(top_k, default_max, s.max_detections)
+            config.decode = replace(config.decode, top_k=limit, max_detections=limit)
+        else:
+            config.decode = replace(config.decode, top_k=max(top_k, s.max_detections),
+                                    max_detections=int(s.max_detections))
+
+    # ----------------------------------------------------------------- camera
+    @property
+    def has_camera_info(self) -> bool:
+        return self._P is not None
+
+    @property
+    def projection(self) -> Optional[np.ndarray]:
+        return None if self._P is None else self._P.copy()
+
+    @property
+    def image_size(self) -> Optional[Tuple[int, int]]:
+        return self._size
+
+    def on_camera_info(self, msg: CameraInfo) -> Optional[str]:
+        """Cache P and the delivered size; returns None, or a one-line reason the message was ignored."""
+        try:
+            P = camera_info_to_projection(msg)
+            size = camera_info_size(msg)
+        except (CameraInfoError, ValueError, TypeError) as exc:
+            reason = f"ignoring CameraInfo (frame '{getattr(msg.header, 'frame_id', '')}'): {exc}"
+            self.stats.error("camera_info_rejected", reason)
+            return reason
+        with self._lock:
+            self._P, self._size = P, size
+        return None
+
+    # ----------------------------------------------------------------- frames
+    def _skip(self, reason: SkipReason, detail: str) -> None:
+        self.last_skip = Skip(reason, detail)
+        counter = {
+            SkipReason.NO_CAMERA_INFO: "skipped_no_camera_info",
+            SkipReason.BAD_IMAGE: "rejected",
+            SkipReason.SIZE_MISMATCH: "rejected",
+            SkipReason.DETECTOR_ERROR: "detector_errors",
+        }[reason]
+        if reason is SkipReason.NO_CAMERA_INFO:
+            self.stats.count(counter)  # waiting is not an error: keep last_error for real ones
+        else:
+            self.stats.error(counter, detail)
+
+    def process(self, image_msg: Union[Image, CompressedImage], debug_image: bool = False) -> Optional[FrameResult]:
+        """The messages for one image, or None (``last_skip`` says why; counters are updated).
+
+        ``debug_image`` asks for the drawn picture too; the node passes True only while the topic
+        has subscribers and publish_debug_image is set, because drawing costs milliseconds.
+        """
+        t0 = time.perf_counter()
+        self.last_skip = None
+        with self._lock:
+            P, size, s = self._P, self._size, self._settings
+        if P is None or size is None:
+            self._skip(SkipReason.NO_CAMERA_INFO, "waiting for a CameraInfo message")
+            return None
+        # A raw image's size is in its fields: check before paying for the conversion.
+        if isinstance(image_msg, Image) and (int(image_msg.width), int(image_msg.height)) != size:
+            self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(image_msg.width, image_msg.height, size))
+            return None
+        try:
+            bgr = image_to_bgr(image_msg)
+        except (ImageConversionError, ValueError, TypeError) as exc:
+            self._skip(SkipReason.BAD_IMAGE, f"cannot convert image: {exc}")
+            return None
+        if (bgr.shape[1], bgr.shape[0]) != size:  # compressed images: only known after decoding
+            self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(bgr.shape[1], bgr.shape[0], size))
+            return None
+        t1 = time.perf_counter()
+        try:
+            dets, det_timing = self.detector.detect(bgr, P)
+        except Exception as exc:  # noqa: BLE001 -- a failing frame (e.g. CUDA OOM) must not kill the node
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
+            return None
+        t2 = time.perf_counter()
+        dets = filter_detections(dets, s.score_threshold, s.classes)[: s.max_detections]
+        header = image_msg.header
+        try:
+            d3 = detections_to_detection3d_array(dets, header)
+            d2 = detections_to_detection2d_array(dets, header)
+            markers = detections_to_marker_array(dets, header, lifetime_s=s.marker_lifetime)
+        except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
+            self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
+            return None
+        t3 = time.perf_counter()
+        debug = None
+        if debug_image:
+            debug = bgr_to_image_msg(make_debug_image(bgr, P, dets), header)
+        t4 = time.perf_counter()
+        self.stats.count("processed")
+        timings = {
+            "conversion": (t1 - t0) * 1e3,
+            **{k: float(v) for k, v in (det_timing or {}).items()},
+            "detector": (t2 - t1) * 1e3,
+            "messages": (t3 - t2) * 1e3,
+            "debug": (t4 - t3) * 1e3,
+            "total": (t4 - t0) * 1e3,
+        }
+        return FrameResult(d3, d2, markers, debug, list(dets), timings)
+
+    @staticmethod
+    def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:
+        return (f"image is {int(width)}x{int(height)} but the CameraInfo describes {size[0]}x{size[1]} "
+                f"(after ROI/binning); is the image remapped to the right camera?")
+
+
+def _fmt(value: Optional[float], digits: int = 1) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name: str,
+                      hardware_id: str) -> DiagnosticStatus:
+    """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
+
+    Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
+    interval; WARN when waiting for CameraInfo, when some frames were rejected or failed, or when no
+    image arrived at all; OK otherwise. Dropped frames alone are not a warning: under input faster
+    than the detector, dropping all but the newest frame is the design.
+    """
+    dt = (now.time - before.time) if before else 0.0
+
+    def delta(attr: str) -> int:
+        return getattr(now, attr) - (getattr(before, attr) if before else 0)
+
+    received, processed = delta("received"), delta("processed")
+    failed = delta("rejected") + delta("detector_errors")
+    waiting = delta("skipped_no_camera_info")
+    rate = processed / dt if dt > 0 else 0.0
+    if received > 0 and processed == 0 and failed > 0:
+        level, message = DiagnosticStatus.ERROR, "every frame failed: " + (now.last_error or "see log")
+    elif waiting > 0 and processed == 0:
+        level, message = DiagnosticStatus.WARN, "waiting for CameraInfo"
+    elif failed > 0:
+        level, message = DiagnosticStatus.WARN, f"{failed} frame(s) rejected or failed"
+    elif received == 0 and processed == 0:
+        level, message = DiagnosticStatus.WARN, "no images received"
+    else:
+        level, message = DiagnosticStatus.OK, f"processing at {rate:.1f} Hz"
+    values = [
+        ("processing rate (Hz)", f"{rate:.2f}"),
+        ("latency (ms, median)", _fmt(now.latency_ms)),
+        ("processing time (ms, median)", _fmt(now.processing_ms)),
+        ("age of image stamp at publish (ms, median)", _fmt(now.stamp_age_ms)),
+        ("frames received", str(now.received)),
+        ("frames processed", str(now.processed)),
+        ("frames dropped", str(now.dropped)),
+        ("frames skipped (no CameraInfo)", str(now.skipped_no_camera_info)),
+        ("frames rejected", str(now.rejected)),
+        ("detector errors", str(now.detector_errors)),
+        ("CameraInfo rejected", str(now.camera_info_rejected)),
+        ("last error", now.last_error),
+    ]
+    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                            values=[KeyValue(key=k, value=v) for k, v in values])

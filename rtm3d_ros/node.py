@@ -1,0 +1,341 @@
+"""The rclpy node ``rtm3d``: a thin shell wiring topics, parameters, QoS and diagnostics to the
+FrameProcessor (rtm3d_ros/frame_processor.py), which holds all per-frame logic.
+
+Topics (relative names, so ``__ns`` and remaps apply)::
+
+    sub  image            sensor_msgs/Image            (compressed:=true -> <image>/compressed, CompressedImage)
+    sub  camera_info      sensor_msgs/CameraInfo
+    pub  detections       vision_msgs/Detection3DArray (one per processed frame, header = image's)
+    pub  detections_2d    vision_msgs/Detection2DArray
+    pub  markers          visualization_msgs/MarkerArray
+    pub  debug_image      sensor_msgs/Image            (drawn only while someone subscribes)
+    pub  /diagnostics     diagnostic_msgs/DiagnosticArray (~1 Hz)
+
+Threading: the image callback only puts the newest message into a one-slot mailbox (replacing an
+unprocessed one counts as a drop), and one worker thread processes the mailbox. So the node never
+queues frames: when images come faster than the detector, latency stays about one processing time
+and the frames in between are dropped, which is what a perception pipeline wants (yolo_ros and
+image_pipeline's nodes behave the same through depth-1 queues). The executor thread stays free for
+CameraInfo, parameters and diagnostics while the network runs.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import Any, List, Optional, Tuple, Union
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterType, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.time import Time
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from visualization_msgs.msg import MarkerArray
+from vision_msgs.msg import Detection2DArray, Detection3DArray
+
+from .frame_processor import (
+    DetectorLike,
+    FrameProcessor,
+    FrameResult,
+    FrameStats,
+    SkipReason,
+    default_checkpoint,
+    diagnostic_status,
+)
+from .params import NodeSettings, ParamSpec, descriptor, params, validate
+
+__all__ = ["Rtm3dNode", "StartupError", "main"]
+
+NODE_NAME = "rtm3d"
+THROTTLE_S = 5.0  # one line per problem per 5 s: a 30 Hz camera with a bad setting must not flood the log
+DIAGNOSTICS_PERIOD_S = 1.0
+OUTPUT_QOS = QoSProfile(depth=10)  # reliable, like image_pipeline's outputs; overridable per topic
+
+
+class StartupError(RuntimeError):
+    """A configuration the node cannot start with; the message is the single line main() prints."""
+
+
+ImageMsg = Union[Image, CompressedImage]
+
+
+class Rtm3dNode(Node):
+    """``detector`` may be passed in (tests, benchmarks); otherwise the checkpoint parameter is loaded."""
+
+    def __init__(self, detector: Optional[DetectorLike] = None, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._worker: Optional[threading.Thread] = None
+        try:
+            self._setup(detector)
+        except BaseException:
+            super().destroy_node()  # nothing half-built lingers in the context
+            raise
+
+    # ----------------------------------------------------------------- set-up
+    def _setup(self, detector: Optional[DetectorLike]) -> None:
+        values = self._declare_parameters()
+        # "" (e.g. from config/rtm3d.yaml) means the demo model, so the YAML need not know its path.
+        self._checkpoint = str(values["checkpoint"]) or default_checkpoint()
+        self._device = str(values["device"])
+        self._compressed = bool(values["compressed"])
+        if detector is None:
+            detector = self._load_detector(self._checkpoint, self._device)
+        self.stats = FrameStats()
+        settings = NodeSettings().updated({k: v for k, v in values.items() if k in NodeSettings.__dataclass_fields__})
+        try:
+            self.processor = FrameProcessor(detector, settings, self.stats)
+        except ValueError as exc:
+            raise StartupError(f"invalid parameter: {exc}") from None
+
+        # The mailbox: (message, arrival time.monotonic()) of the newest unprocessed image, or None.
+        self._mailbox: Optional[Tuple[ImageMsg, float]] = None
+        self._cv = threading.Condition()
+        self._stop = False
+
+        # CameraInfo and diagnostics on their own groups so a slow handler of one cannot delay the
+        # other under a MultiThreadedExecutor; the heavy work is on the worker thread anyway.
+        image_group = MutuallyExclusiveCallbackGroup()
+        info_group = MutuallyExclusiveCallbackGroup()
+        diag_group = MutuallyExclusiveCallbackGroup()
+        overrides = QoSOverridingOptions.with_default_policies()
+
+        self.pub_detections = self.create_publisher(Detection3DArray, "detections", OUTPUT_QOS,
+                                                    qos_overriding_options=overrides)
+        self.pub_detections_2d = self.create_publisher(Detection2DArray, "detections_2d", OUTPUT_QOS,
+                                                       qos_overriding_options=overrides)
+        self.pub_markers = self.create_publisher(MarkerArray, "markers", OUTPUT_QOS,
+                                                 qos_overriding_options=overrides)
+        self.pub_debug = self.create_publisher(Image, "debug_image", OUTPUT_QOS,
+                                               qos_overriding_options=overrides)
+        self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+
+        if self._compressed:
+            # image_transport's convention: the compressed topic is the (remapped) base topic +
+            # "/compressed", so `image:=image_rect` also moves the compressed subscription.
+            topic, msg_type = self.resolve_topic_name("image") + "/compressed", CompressedImage
+        else:
+            topic, msg_type = "image", Image
+        self.sub_image = self.create_subscription(msg_type, topic, self._on_image, qos_profile_sensor_data,
+                                                  callback_group=image_group, qos_overriding_options=overrides)
+        self.sub_camera_info = self.create_subscription(
+            CameraInfo, "camera_info", self._on_camera_info, qos_profile_sensor_data,
+            callback_group=info_group, qos_overriding_options=overrides)
+
+        self._hardware_id = _hardware_id(detector)
+        self._diag_name = f"{self.get_fully_qualified_name()}: detector"
+        self._last_snapshot = self.stats.snapshot()
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, callback_group=diag_group)
+
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._worker = threading.Thread(target=self._run_worker, name="rtm3d-worker", daemon=True)
+        self._worker.start()
+        self._log_startup(detector, topic, msg_type)
+
+    def _declare_parameters(self) -> dict:
+        values = {}
+        for spec in params(default_checkpoint()):
+            try:
+                value = self._declare(spec)
+            except ParameterException as exc:
+                raise StartupError(f"invalid parameter {spec.name}: {exc}") from None
+            reason = validate(spec.name, value)
+            if reason:
+                raise StartupError(f"invalid parameter: {reason}")
+            values[spec.name] = value
+        return values
+
+    def _declare(self, spec: ParamSpec) -> Any:
+        if spec.type == ParameterType.PARAMETER_STRING_ARRAY and not spec.default:
+            # rclpy cannot infer a type from [], and ROS YAML cannot write an empty list either
+            # (it arrives unset): declare by type, read None back as "empty".
+            value = self.declare_parameter(spec.name, Parameter.Type.STRING_ARRAY, descriptor(spec)).value
+            return list(value) if value is not None else []
+        return self.declare_parameter(spec.name, spec.default, descriptor(spec)).value
+
+    def _load_detector(self, checkpoint: str, device: str) -> DetectorLike:
+        from rtm3d_core.checkpoint import CheckpointError
+        from rtm3d_core.detector import Detector
+
+        if not checkpoint:
+            raise StartupError("cannot load checkpoint '': no checkpoint given and no models/rtm3d_demo.pt "
+                               "installed; pass --ros-args -p checkpoint:=/path/to/model.pt")
+        try:
+            return Detector.from_checkpoint(checkpoint, device=device)
+        except CheckpointError as exc:
+            reason = str(exc)
+            prefix = f"checkpoint {checkpoint}: "
+            reason = reason[len(prefix):] if reason.startswith(prefix) else reason
+            raise StartupError(f"cannot load checkpoint {checkpoint}: {reason}") from None
+
+    def _log_startup(self, detector: DetectorLike, image_topic: str, msg_type: type) -> None:
+        cfg = getattr(detector, "config", None)
+        model = (f"{self._checkpoint} ({cfg.model.backbone}, input {cfg.model.input_size[0]}x"
+                 f"{cfg.model.input_size[1]})" if cfg is not None else f"injected {type(detector).__name__}")
+        s = self.processor.settings
+        outputs = ", ".join(p.topic_name for p in (self.pub_detections, self.pub_detections_2d,
+                                                   self.pub_markers, self.pub_debug, self.pub_diagnostics))
+        self.get_logger().info(
+            f"rtm3d ready: model {model} on {self._hardware_id}, classes {list(self.processor.class_names)}; "
+            f"subscribed {self.sub_image.topic_name} ({msg_type.__name__}) and {self.sub_camera_info.topic_name}; "
+            f"publishing {outputs}; score_threshold {s.score_threshold}, max_detections {s.max_detections}, "
+            f"classes filter {list(s.classes) or 'all'}")
+
+    # ----------------------------------------------------------------- parameters
+    def _validate_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        for p in parameters:
+            reason = validate(p.name, p.value, self.processor.class_names)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: List[Parameter]) -> None:
+        changes = {p.name: (list(p.value) if p.name == "classes" else p.value)
+                   for p in parameters if p.name in NodeSettings.__dataclass_fields__}
+        if changes:
+            self.processor.update_settings(**changes)
+            self.get_logger().info(f"parameters updated: {changes}")
+
+    # ----------------------------------------------------------------- callbacks
+    def _on_image(self, msg: ImageMsg) -> None:
+        arrival = time.monotonic()
+        self.stats.count("received")
+        with self._cv:
+            if self._mailbox is not None:
+                self.stats.count("dropped")  # the worker is busy: the older frame is stale now
+            self._mailbox = (msg, arrival)
+            self._cv.notify()
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        reason = self.processor.on_camera_info(msg)
+        if reason:
+            self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
+
+    def _run_worker(self) -> None:
+        while True:
+            with self._cv:
+                while self._mailbox is None and not self._stop:
+                    self._cv.wait()
+                if self._stop:
+                    return
+                msg, arrival = self._mailbox
+                self._mailbox = None
+            try:
+                self._process(msg, arrival)
+            except Exception as exc:  # noqa: BLE001 -- the worker must outlive any one frame
+                if self._stop or not self.context.ok():
+                    return  # shutting down: publishers are gone
+                self.stats.error(None, f"{type(exc).__name__}: {exc}")
+                self.get_logger().error(f"frame failed: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=THROTTLE_S)
+
+    def _process(self, msg: ImageMsg, arrival: float) -> None:
+        want_debug = self.processor.settings.publish_debug_image and self.pub_debug.get_subscription_count() > 0
+        result = self.processor.process(msg, debug_image=want_debug)
+        if result is None:
+            self._log_skip()
+            return
+        self._publish(result)
+        published = time.monotonic()
+        stamp = Time.from_msg(msg.header.stamp, clock_type=self.get_clock().clock_type)
+        stamp_age_ms = (self.get_clock().now() - stamp).nanoseconds / 1e6 if msg.header.stamp.sec or \
+            msg.header.stamp.nanosec else None
+        self.stats.frame_done((published - arrival) * 1e3, result.timings["total"], stamp_age_ms)
+
+    def _publish(self, result: FrameResult) -> None:
+        self.pub_detections.publish(result.detections_3d)
+        self.pub_detections_2d.publish(result.detections_2d)
+        self.pub_markers.publish(result.markers)
+        if result.debug_image is not None:
+            self.pub_debug.publish(result.debug_image)
+
+    def _log_skip(self) -> None:
+        skip = self.processor.last_skip
+        if skip is None:
+            return
+        log = self.get_logger()
+        # One call site per reason: rclpy throttles per call site, so each problem gets its own line.
+        if skip.reason is SkipReason.NO_CAMERA_INFO:
+            log.warning(f"no CameraInfo yet on {self.sub_camera_info.topic_name}: skipping images",
+                        throttle_duration_sec=THROTTLE_S)
+        elif skip.reason is SkipReason.SIZE_MISMATCH:
+            log.error(f"rejected image: {skip.detail}", throttle_duration_sec=THROTTLE_S)
+        elif skip.reason is SkipReason.BAD_IMAGE:
+            log.error(f"rejected image: {skip.detail}", throttle_duration_sec=THROTTLE_S)
+        else:
+            log.error(skip.detail, throttle_duration_sec=THROTTLE_S)
+
+    def _publish_diagnostics(self) -> None:
+        now = self.stats.snapshot()
+        status = diagnostic_status(now, self._last_snapshot, self._diag_name, self._hardware_id)
+        self._last_snapshot = now
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()  # node clock: follows use_sim_time
+        msg.status.append(status)
+        self.pub_diagnostics.publish(msg)
+
+    # ----------------------------------------------------------------- shutdown
+    def destroy_node(self) -> None:
+        if self._worker is not None:
+            with self._cv:
+                self._stop = True
+                self._cv.notify_all()
+            # A frame in flight finishes first (a network call cannot be interrupted); do not hang.
+            self._worker.join(timeout=5.0)
+            self._worker = None
+        super().destroy_node()
+
+
+def _hardware_id(detector: DetectorLike) -> str:
+    device = getattr(detector, "device", None)
+    if device is None:
+        return "unknown device"
+    text = str(device)
+    if getattr(device, "type", "") == "cuda":
+        try:
+            import torch
+
+            text += f" ({torch.cuda.get_device_name(device)})"
+        except Exception:  # noqa: BLE001 -- the name is cosmetic
+            pass
+    return text
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Entry point of ``rtm3d_node`` / ``ros2 run rtm3d_ros rtm3d_node``; returns the exit status."""
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 -- e.g. malformed --ros-args: one line, not a traceback
+        print(f"[{NODE_NAME}] cannot start: {exc}", file=sys.stderr)
+        return 2
+    node: Optional[Rtm3dNode] = None
+    status = 0
+    try:
+        node = Rtm3dNode()
+        # The worker thread does the heavy lifting; a single-threaded executor is enough for the
+        # light callbacks and cheaper than rclpy's MultiThreadedExecutor.
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except StartupError as exc:
+        print(f"[{NODE_NAME}] {exc}", file=sys.stderr)
+        status = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C / ros2 launch shutdown: a normal exit
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

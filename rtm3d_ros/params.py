@@ -1,0 +1,152 @@
+"""The node's parameters in one table: defaults, ranges, descriptions, which may change at run time.
+
+Kept apart from the node so that the FrameProcessor, the tests and ``config/rtm3d.yaml`` agree on
+one set of names and defaults without importing rclpy.Node. Validation lives here too: the node's
+``add_on_set_parameters_callback`` and the start-up path both call :func:`validate`, so a value that
+is rejected at run time is also rejected on the command line, with the same reason.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+
+__all__ = [
+    "ParamSpec",
+    "PARAMS",
+    "DYNAMIC",
+    "DEVICE_PATTERN",
+    "NodeSettings",
+    "descriptor",
+    "validate",
+]
+
+# 'cpu', 'cuda' or 'cuda:N'; rtm3d_core.checkpoint.resolve_device checks that the GPU exists.
+DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?)$")
+
+MAX_DETECTIONS_LIMIT = 1000  # more boxes than this per frame is a configuration mistake
+MAX_MARKER_LIFETIME = 3600.0  # seconds; FloatingPointRange needs a finite upper end
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: Any
+    type: int  # rcl_interfaces ParameterType
+    description: str
+    dynamic: bool
+    float_range: Optional[Tuple[float, float]] = None
+    int_range: Optional[Tuple[int, int]] = None
+    constraints: str = ""
+
+
+def _specs(default_checkpoint: str) -> List[ParamSpec]:
+    T = ParameterType
+    return [
+        ParamSpec("checkpoint", default_checkpoint, T.PARAMETER_STRING,
+                  "RTM3D checkpoint file (.pt, rtm3d_core.checkpoint format). Empty = the installed "
+                  "demo model models/rtm3d_demo.pt; without one it must be given.", dynamic=False),
+        ParamSpec("device", "cpu", T.PARAMETER_STRING, "torch device the network runs on.",
+                  dynamic=False, constraints="'cpu', 'cuda' or 'cuda:N'"),
+        ParamSpec("score_threshold", 0.4, T.PARAMETER_DOUBLE,
+                  "Minimum centre-heatmap score of a detection.", dynamic=True, float_range=(0.0, 1.0)),
+        ParamSpec("keypoint_threshold", 0.1, T.PARAMETER_DOUBLE,
+                  "Minimum keypoint-heatmap confidence for a keypoint to be used by the 3D solver.",
+                  dynamic=True, float_range=(0.0, 1.0)),
+        ParamSpec("max_detections", 100, T.PARAMETER_INTEGER,
+                  "At most this many detections per frame (best first).", dynamic=True,
+                  int_range=(1, MAX_DETECTIONS_LIMIT)),
+        ParamSpec("classes", [], T.PARAMETER_STRING_ARRAY,
+                  "Publish only these class names (e.g. ['Car']); empty = all classes of the model.",
+                  dynamic=True, constraints="names of the checkpoint's classes"),
+        ParamSpec("compressed", False, T.PARAMETER_BOOL,
+                  "Subscribe to <image>/compressed (sensor_msgs/CompressedImage) instead of <image>.",
+                  dynamic=False),
+        ParamSpec("marker_lifetime", 0.0, T.PARAMETER_DOUBLE,
+                  "Lifetime of the rviz markers in seconds; 0 = until the next frame replaces them.",
+                  dynamic=True, float_range=(0.0, MAX_MARKER_LIFETIME)),
+        ParamSpec("publish_debug_image", True, T.PARAMETER_BOOL,
+                  "Publish debug_image (boxes drawn on the input); it is only drawn while the topic "
+                  "has subscribers.", dynamic=True),
+    ]
+
+
+def params(default_checkpoint: str = "") -> List[ParamSpec]:
+    """The parameter table, with the checkpoint default filled in by the caller."""
+    return _specs(default_checkpoint)
+
+
+PARAMS: List[ParamSpec] = _specs("")
+DYNAMIC = frozenset(p.name for p in PARAMS if p.dynamic)
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The rcl_interfaces descriptor rclpy enforces (type, range, read-only) for one parameter."""
+    d = ParameterDescriptor(name=spec.name, type=spec.type, description=spec.description,
+                            read_only=not spec.dynamic, additional_constraints=spec.constraints)
+    if spec.float_range is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.float_range[0]),
+                                                     to_value=float(spec.float_range[1]), step=0.0)]
+    if spec.int_range is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.int_range[0]), to_value=int(spec.int_range[1]),
+                                        step=1)]
+    return d
+
+
+@dataclass
+class NodeSettings:
+    """The run-time settings the FrameProcessor applies per frame (the dynamic parameters)."""
+
+    score_threshold: float = 0.4
+    keypoint_threshold: float = 0.1
+    max_detections: int = 100
+    classes: Tuple[str, ...] = ()
+    marker_lifetime: float = 0.0
+    publish_debug_image: bool = True
+
+    def updated(self, values: Dict[str, Any]) -> "NodeSettings":
+        out = NodeSettings(**{k: getattr(self, k) for k in self.__dataclass_fields__})
+        for name, value in values.items():
+            if name in self.__dataclass_fields__:
+                setattr(out, name, tuple(value) if name == "classes" else value)
+        return out
+
+
+_SPEC_BY_NAME = {p.name: p for p in PARAMS}
+
+
+def validate(name: str, value: Any, class_names: Sequence[str] = ()) -> Optional[str]:
+    """None if ``value`` is acceptable for parameter ``name``, else a one-line reason.
+
+    rclpy already enforces descriptor ranges and types; this repeats them (so the FrameProcessor and
+    tests get the same answer without rclpy) and adds what a descriptor cannot say: finite floats,
+    device syntax and known class names.
+    """
+    spec = _SPEC_BY_NAME.get(name)
+    if spec is None:
+        return None  # not ours (use_sim_time, qos_overrides.*): rclpy handles it
+    if spec.float_range is not None:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+            return f"{name} must be a finite number, got {value!r}"
+        lo, hi = spec.float_range
+        if not lo <= float(value) <= hi:
+            return f"{name} must be in [{lo:g}, {hi:g}], got {value!r}"
+    if spec.int_range is not None:
+        if isinstance(value, bool) or not isinstance(value, int):
+            return f"{name} must be an integer, got {value!r}"
+        lo, hi = spec.int_range
+        if not lo <= value <= hi:
+            return f"{name} must be in [{lo}, {hi}], got {value!r}"
+    if name == "device" and not DEVICE_PATTERN.match(str(value)):
+        return f"device must be 'cpu', 'cuda' or 'cuda:N', got {value!r}"
+    if name == "classes":
+        values = list(value or [])
+        if not all(isinstance(v, str) for v in values):
+            return f"classes must be a list of strings, got {value!r}"
+        unknown = [v for v in values if class_names and v not in class_names]
+        if unknown:
+            return f"unknown classes {unknown} (the model has {list(class_names)})"
+    return None

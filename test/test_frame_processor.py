@@ -1,0 +1,408 @@
+"""FrameProcessor without DDS: real sensor_msgs/vision_msgs classes, a stub and a tiny real detector.
+
+Also checks the package files that go with the node (config/rtm3d.yaml, launch, rviz) against the
+parameter table, since none of them can be run here (no ros2 launch, no rviz)."""
+from __future__ import annotations
+
+import array
+import math
+import py_compile
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, RegionOfInterest
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker
+from vision_msgs.msg import Detection3DArray
+
+from msg_adapters import bgr_to_image_msg, projection_to_camera_info
+from rtm3d_core.checkpoint import save_checkpoint
+from rtm3d_core.config import RTM3DConfig
+from rtm3d_core.detection import Detection
+from rtm3d_core.detector import Detector
+from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.model.build import build_model
+from rtm3d_ros.frame_processor import (
+    FrameProcessor,
+    FrameStats,
+    SkipReason,
+    default_checkpoint,
+    diagnostic_status,
+)
+from rtm3d_ros.params import PARAMS, NodeSettings, validate
+
+REPO = Path(__file__).resolve().parents[1]
+W, H = 320, 96
+
+
+# ----------------------------------------------------------------------------- helpers
+def header(sec: int = 12, nanosec: int = 345, frame: str = "camera_optical_frame") -> Header:
+    return Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame)
+
+
+def image_msg(width: int = W, height: int = H, seed: int = 0, hdr: Optional[Header] = None) -> Image:
+    img = np.random.default_rng(seed).integers(0, 255, (height, width, 3), dtype=np.uint8)
+    return bgr_to_image_msg(img, hdr or header())
+
+
+def camera_info(P2: np.ndarray, width: int = W, height: int = H) -> CameraInfo:
+    return projection_to_camera_info(P2, width, height, header())
+
+
+def det(name: str, score: float, x: float = 1.0) -> Detection:
+    return Detection(class_name=name, score=score, box2d=np.array([10.0, 20.0, 60.0, 70.0]),
+                     location=np.array([x, 1.6, 12.0]), dimensions=np.array([1.5, 1.6, 3.9]),
+                     rotation_y=0.3, alpha=0.2)
+
+
+class StubDetector:
+    """What FrameProcessor needs of a Detector; records every call."""
+
+    class_names = ("Car", "Pedestrian", "Cyclist")
+
+    def __init__(self, detections: Optional[List[Detection]] = None, fail: bool = False) -> None:
+        self.detections = detections if detections is not None else [
+            det("Car", 0.9), det("Pedestrian", 0.8, 2.0), det("Car", 0.7, 3.0), det("Cyclist", 0.6, 4.0),
+            det("Car", 0.5, 5.0)]
+        self.score_threshold = 0.4
+        self.keypoint_threshold = 0.1
+        self.fail = fail
+        self.calls: List[Tuple[Tuple[int, ...], np.ndarray]] = []
+
+    def detect(self, image, P) -> Tuple[List[Detection], Dict[str, float]]:
+        self.calls.append((image.shape, np.array(P)))
+        if self.fail:
+            raise RuntimeError("CUDA out of memory (simulated)\nsecond line")
+        return list(self.detections), {"preprocess": 1.0, "network": 2.0, "decode": 3.0}
+
+
+@pytest.fixture
+def stub() -> StubDetector:
+    return StubDetector()
+
+
+@pytest.fixture
+def proc(stub, P2) -> FrameProcessor:
+    p = FrameProcessor(stub)
+    assert p.on_camera_info(camera_info(P2)) is None
+    return p
+
+
+@pytest.fixture(scope="module")
+def tiny_detector(tmp_path_factory) -> Detector:
+    torch.manual_seed(0)
+    cfg = RTM3DConfig()
+    cfg.model.head_width = 16
+    cfg.model.input_size = (W, H)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
+    return Detector.from_checkpoint(path)
+
+
+# ----------------------------------------------------------------------------- camera info
+def test_images_before_camera_info_are_skipped_and_counted(stub, P2):
+    p = FrameProcessor(stub)
+    for _ in range(3):
+        assert p.process(image_msg()) is None
+        assert p.last_skip.reason is SkipReason.NO_CAMERA_INFO
+    assert p.stats.skipped_no_camera_info == 3 and not stub.calls
+    assert p.stats.last_error == ""  # waiting is not an error
+    p.on_camera_info(camera_info(P2))
+    assert p.process(image_msg()) is not None
+    assert p.stats.processed == 1 and p.last_skip is None
+    assert np.allclose(stub.calls[0][1], P2)
+
+
+def test_bad_camera_info_is_reported_and_the_last_good_one_kept(proc, P2):
+    bad = camera_info(P2)
+    bad.p = [0.0] * 12
+    bad.k = [0.0] * 9
+    reason = proc.on_camera_info(bad)
+    assert reason and "uncalibrated" in reason
+    assert proc.stats.camera_info_rejected == 1
+    assert np.allclose(proc.projection, P2) and proc.process(image_msg()) is not None
+
+
+def test_camera_info_binning_and_roi_give_the_delivered_size_and_P(stub, P2):
+    p = FrameProcessor(stub)
+    info = camera_info(P2, 2 * W, 2 * H)
+    info.binning_x = info.binning_y = 2
+    p.on_camera_info(info)
+    assert p.image_size == (W, H)
+    assert p.process(image_msg()) is not None
+    assert np.isclose(stub.calls[-1][1][0, 0], P2[0, 0] / 2)
+    info = camera_info(P2, 1000, 400)
+    info.roi = RegionOfInterest(x_offset=100, y_offset=50, width=W, height=H)
+    p.on_camera_info(info)
+    assert p.image_size == (W, H) and p.process(image_msg()) is not None
+    assert np.isclose(stub.calls[-1][1][0, 2], P2[0, 2] - 100)
+
+
+def test_size_mismatch_is_rejected_raw_and_compressed(proc, stub):
+    assert proc.process(image_msg(W + 2, H)) is None
+    assert proc.last_skip.reason is SkipReason.SIZE_MISMATCH and "322x96" in proc.last_skip.detail
+    ok, buf = cv2.imencode(".png", np.zeros((H + 4, W, 3), np.uint8))
+    comp = CompressedImage(header=header(), format="png", data=array.array("B", buf.tobytes()))
+    assert proc.process(comp) is None and proc.last_skip.reason is SkipReason.SIZE_MISMATCH
+    assert proc.stats.rejected == 2 and not stub.calls
+    assert "CameraInfo describes 320x96" in proc.stats.last_error
+    ok, buf = cv2.imencode(".jpg", np.zeros((H, W, 3), np.uint8))
+    good = CompressedImage(header=header(), format="jpeg", data=array.array("B", buf.tobytes()))
+    assert proc.process(good) is not None
+
+
+# ----------------------------------------------------------------------------- bad images
+def test_bad_images_are_counted_and_the_next_good_frame_works(proc, stub):
+    unknown = image_msg()
+    unknown.encoding = "32FC1"
+    short = image_msg()
+    short.data = array.array("B", bytes(100))
+    zero_step = image_msg()
+    zero_step.step = 5
+    for bad in (unknown, short, zero_step):
+        assert proc.process(bad) is None
+        assert proc.last_skip.reason is SkipReason.BAD_IMAGE
+    assert proc.stats.rejected == 3 and "32FC1" not in proc.stats.last_error  # last one wins
+    assert not stub.calls
+    result = proc.process(image_msg())
+    assert result is not None and len(result.detections_3d.detections) == 5
+
+
+def test_detector_failure_is_counted_not_raised(P2):
+    stub = StubDetector(fail=True)
+    p = FrameProcessor(stub)
+    p.on_camera_info(camera_info(P2))
+    assert p.process(image_msg()) is None
+    assert p.last_skip.reason is SkipReason.DETECTOR_ERROR
+    assert p.stats.detector_errors == 1 and "RuntimeError: CUDA out of memory (simulated)" == \
+        p.stats.last_error.split("detector failed: ")[1]
+    stub.fail = False
+    assert p.process(image_msg()) is not None
+
+
+# ----------------------------------------------------------------------------- outputs
+def test_one_detection3d_array_per_frame_with_the_image_header(proc, stub):
+    hdr = header(sec=1700000000, nanosec=123456789, frame="cam_front_optical")
+    result = proc.process(image_msg(hdr=hdr))
+    for msg in (result.detections_3d, result.detections_2d):
+        assert msg.header.stamp.sec == 1700000000 and msg.header.stamp.nanosec == 123456789
+        assert msg.header.frame_id == "cam_front_optical"
+        assert msg.header is not hdr  # copied: a later edit of the image header changes nothing
+    assert isinstance(result.detections_3d, Detection3DArray)
+    assert [d.results[0].hypothesis.class_id for d in result.detections_3d.detections] == \
+        ["Car", "Pedestrian", "Car", "Cyclist", "Car"]
+    assert all(m.header.frame_id == "cam_front_optical" for m in result.markers.markers)
+    assert result.markers.markers[0].action == Marker.DELETEALL
+    assert result.debug_image is None
+    assert {"conversion", "preprocess", "network", "decode", "messages", "debug", "total"} <= set(result.timings)
+    # nothing found -> still exactly one (empty) array, and markers that clear the old boxes
+    stub.detections = []
+    empty = proc.process(image_msg(hdr=hdr))
+    assert empty is not None and empty.detections_3d.detections == [] and empty.detections_2d.detections == []
+    assert empty.detections_3d.header.frame_id == "cam_front_optical"
+    assert [m.action for m in empty.markers.markers] == [Marker.DELETEALL]
+    assert proc.stats.processed == 2
+
+
+def test_debug_image_only_when_asked(proc):
+    result = proc.process(image_msg(), debug_image=True)
+    img = result.debug_image
+    assert img is not None and (img.width, img.height, img.encoding) == (W, H, "bgr8")
+    assert img.header.stamp.sec == 12 and img.header.frame_id == "camera_optical_frame"
+
+
+def test_classes_filter_and_max_detections(proc):
+    proc.update_settings(classes=["Car"])
+    result = proc.process(image_msg())
+    assert [d.class_name for d in result.detections] == ["Car"] * 3
+    proc.update_settings(max_detections=2)
+    assert [d.score for d in proc.process(image_msg()).detections] == [0.9, 0.7]
+    proc.update_settings(classes=[], max_detections=1)
+    assert [d.class_name for d in proc.process(image_msg()).detections] == ["Car"]
+    assert len(proc.process(image_msg()).markers.markers) == 1 + 2  # DELETEALL + box + label
+
+
+def test_threshold_updates_reach_the_detector_and_bad_values_are_rejected(proc, stub):
+    proc.update_settings(score_threshold=0.75, keypoint_threshold=0.3)
+    assert stub.score_threshold == 0.75 and stub.keypoint_threshold == 0.3
+    # the processor applies the threshold too, so a detector that ignores it still obeys
+    assert [d.score for d in proc.process(image_msg()).detections] == [0.9, 0.8]
+    for bad in (dict(score_threshold=1.5), dict(keypoint_threshold=-0.1), dict(max_detections=0),
+                dict(score_threshold=float("nan")), dict(classes=["Truck"]), dict(marker_lifetime=-1.0)):
+        with pytest.raises(ValueError):
+            proc.update_settings(**bad)
+    assert stub.score_threshold == 0.75 and proc.settings.classes == ()
+
+
+def test_marker_lifetime_setting(proc):
+    proc.update_settings(marker_lifetime=1.5)
+    m = proc.process(image_msg()).markers.markers[1]
+    assert (m.lifetime.sec, m.lifetime.nanosec) == (1, 500_000_000)
+
+
+def test_tiny_real_detector(tiny_detector, P2):
+    p = FrameProcessor(tiny_detector, NodeSettings(score_threshold=0.0, keypoint_threshold=0.0, max_detections=7))
+    assert tiny_detector.config.decode.max_detections == 7  # pushed into the decoder: fewer solves
+    assert p.process(image_msg()) is None  # no CameraInfo yet
+    p.on_camera_info(camera_info(P2))
+    result = p.process(image_msg(), debug_image=True)
+    assert result is not None and 0 < len(result.detections_3d.detections) <= 7
+    assert all(math.isfinite(d.bbox.center.position.z) for d in result.detections_3d.detections)
+    assert result.debug_image is not None
+    assert result.timings["network"] > 0
+    p.update_settings(classes=["Pedestrian"], max_detections=3)
+    # a class filter asks the decoder for all candidates, then cuts after filtering
+    assert tiny_detector.config.decode.max_detections >= 100
+    r2 = p.process(image_msg())
+    assert len(r2.detections) <= 3 and all(d.class_name == "Pedestrian" for d in r2.detections)
+    p.update_settings(score_threshold=0.4, classes=[])
+    assert tiny_detector.score_threshold == 0.4
+    r3 = p.process(image_msg())
+    assert r3 is not None and r3.detections_3d.detections == []  # untrained: nothing at 0.4
+
+
+# ----------------------------------------------------------------------------- fuzzing
+ENCODINGS = ["bgr8", "rgb8", "mono8", "mono16", "bgra8", "yuv422", "bayer_rggb8", "32FC1", "", "BGR8", "8UC3",
+             "16UC3", "jpeg"]
+
+
+@st.composite
+def image_msgs(draw):
+    msg = Image()
+    msg.header = header()
+    msg.width = draw(st.sampled_from([0, 1, 3, W, W + 1]) | st.integers(0, 2 ** 32 - 1))
+    msg.height = draw(st.sampled_from([0, 1, H, H - 1]) | st.integers(0, 2 ** 32 - 1))
+    msg.encoding = draw(st.sampled_from(ENCODINGS) | st.text(max_size=8))
+    msg.step = draw(st.sampled_from([0, msg.width, 3 * msg.width % 2 ** 32, 2 * msg.width % 2 ** 32])
+                    | st.integers(0, 2 ** 32 - 1))
+    msg.is_bigendian = draw(st.integers(0, 255))
+    n = draw(st.sampled_from([0, 1, msg.step * msg.height]) | st.integers(0, 4 * W * H))
+    n = min(n, 4 * W * H)  # keep examples small; sizes above still claim huge images
+    msg.data = array.array("B", bytes(n))
+    return msg
+
+
+finite = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@st.composite
+def camera_infos(draw, P2):
+    msg = camera_info(P2)
+    msg.width = draw(st.sampled_from([W, 0, 2 * W]) | st.integers(0, 2 ** 32 - 1))
+    msg.height = draw(st.sampled_from([H, 0, 2 * H]) | st.integers(0, 2 ** 32 - 1))
+    if draw(st.booleans()):
+        msg.k = draw(st.lists(finite, min_size=9, max_size=9))
+    if draw(st.booleans()):
+        msg.p = draw(st.lists(finite | st.sampled_from([0.0, 1.0, 700.0]), min_size=12, max_size=12))
+    msg.binning_x = draw(st.integers(0, 2 ** 32 - 1) | st.sampled_from([0, 1, 2]))
+    msg.binning_y = draw(st.integers(0, 2 ** 32 - 1) | st.sampled_from([0, 1, 2]))
+    msg.roi = RegionOfInterest(x_offset=draw(st.integers(0, 2 ** 32 - 1) | st.just(0)),
+                               y_offset=draw(st.integers(0, 2 ** 32 - 1) | st.just(0)),
+                               width=draw(st.integers(0, 2 ** 32 - 1) | st.just(0)),
+                               height=draw(st.integers(0, 2 ** 32 - 1) | st.just(0)))
+    return msg
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                   HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzzed_messages_never_escape_and_the_next_good_frame_works(P2, data):
+    stub = StubDetector()
+    p = FrameProcessor(stub)
+    good_info = camera_info(P2)
+    p.on_camera_info(good_info)
+    for _ in range(data.draw(st.integers(1, 3))):
+        if data.draw(st.booleans()):
+            p.on_camera_info(data.draw(camera_infos(P2)))
+        else:
+            p.process(data.draw(image_msgs()))
+    # whatever happened, a good CameraInfo + good image gives a result again
+    p.on_camera_info(good_info)
+    result = p.process(image_msg())
+    assert result is not None and len(result.detections_3d.detections) == 5
+    snap = p.stats.snapshot()
+    assert snap.processed >= 1
+
+
+# ----------------------------------------------------------------------------- diagnostics
+def test_diagnostic_status_levels():
+    stats = FrameStats()
+    t0 = stats.snapshot()
+    s = diagnostic_status(stats.snapshot(), t0, "/ns/rtm3d: detector", "cpu")
+    assert s.level == DiagnosticStatus.WARN and s.message == "no images received"
+    assert s.name == "/ns/rtm3d: detector" and s.hardware_id == "cpu"
+    stats.count("received", 3)
+    stats.count("skipped_no_camera_info", 3)
+    t1 = stats.snapshot()
+    assert diagnostic_status(t1, t0, "n", "cpu").message == "waiting for CameraInfo"
+    stats.count("received", 10)
+    stats.count("processed", 8)
+    stats.count("dropped", 2)
+    for _ in range(8):
+        stats.frame_done(120.0, 100.0, 150.0)
+    t2 = stats.snapshot()
+    s = diagnostic_status(t2, t1, "n", "cpu")
+    assert s.level == DiagnosticStatus.OK
+    values = {kv.key: kv.value for kv in s.values}
+    assert values["frames processed"] == "8" and values["frames dropped"] == "2"
+    assert values["latency (ms, median)"] == "120.0" and values["frames skipped (no CameraInfo)"] == "3"
+    assert float(values["processing rate (Hz)"]) > 0
+    stats.count("received", 2)
+    stats.error("rejected", "bad encoding")
+    stats.error("rejected", "bad encoding")
+    s = diagnostic_status(stats.snapshot(), t2, "n", "cpu")
+    assert s.level == DiagnosticStatus.ERROR and "bad encoding" in s.message
+    assert {kv.key: kv.value for kv in s.values}["last error"] == "bad encoding"
+
+
+# ----------------------------------------------------------------------------- package files
+def test_default_checkpoint_is_an_existing_file_or_empty():
+    path = default_checkpoint()
+    assert path == "" or (Path(path).is_file() and path.endswith("rtm3d_demo.pt"))
+
+
+def test_param_validation_table():
+    assert validate("device", "cuda:1") is None and validate("device", "gpu")
+    assert validate("max_detections", True) and validate("max_detections", 5) is None
+    assert validate("classes", ["Car"], ("Car",)) is None and validate("classes", ["Bus"], ("Car",))
+    assert validate("use_sim_time", True) is None  # not ours
+
+
+def test_config_yaml_lists_every_parameter_with_its_default():
+    doc = yaml.safe_load((REPO / "config" / "rtm3d.yaml").read_text())
+    values = doc["/**"]["ros__parameters"]
+    for spec in PARAMS:
+        if spec.name == "classes":
+            # ROS 2 YAML cannot express an empty string array (it arrives unset), so the file
+            # documents it in a comment and the node reads "unset" as "all classes".
+            assert "classes" not in values and "# classes:" in (REPO / "config" / "rtm3d.yaml").read_text()
+        elif spec.name == "checkpoint":
+            assert isinstance(values["checkpoint"], str)
+        else:
+            assert values[spec.name] == spec.default and type(values[spec.name]) is type(spec.default), spec.name
+
+
+def test_launch_file_compiles(tmp_path):
+    py_compile.compile(str(REPO / "launch" / "rtm3d.launch.py"), cfile=str(tmp_path / "l.pyc"), doraise=True)
+    text = (REPO / "launch" / "rtm3d.launch.py").read_text()
+    for arg in ("namespace", "image", "camera_info", "params_file", "log_level"):
+        assert f'"{arg}"' in text
+
+
+def test_rviz_config_is_valid_yaml_with_markers_image_and_grid():
+    doc = yaml.safe_load((REPO / "config" / "rtm3d.rviz").read_text())
+    manager = doc["Visualization Manager"]
+    assert manager["Global Options"]["Fixed Frame"] == "camera_optical_frame"
+    displays = {d["Class"]: d for d in manager["Displays"]}
+    assert displays["rviz_default_plugins/MarkerArray"]["Topic"]["Value"] == "/rtm3d/markers"
+    assert displays["rviz_default_plugins/Image"]["Topic"]["Value"] == "/rtm3d/debug_image"
+    assert "rviz_default_plugins/Grid" in displays
