@@ -172,7 +172,9 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
 
     start_epoch, history, best, optimizer_state, scheduler_state = 0, [], -1.0, None, None
     if options.resume is not None:
+        epochs = config.train.epochs  # the caller's total: resuming may extend a finished run
         model, config, dim_stats, extra = load_checkpoint(options.resume, device=device)
+        config.train.epochs = epochs
         tc = config.train
         start_epoch = int(extra.get("epoch", -1)) + 1
         history = list(extra.get("history", []))
@@ -268,6 +270,10 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
         last = row
         if stop:
             break
+    dump = os.environ.get("RTM3D_DUMP_WEIGHTS")
+    if dump:  # for the DDP test: every rank's final learnable weights, to check they agree
+        # (BatchNorm running statistics stay per rank, as in plain DDP; rank 0's are saved.)
+        torch.save({k: v.detach().cpu() for k, v in model.named_parameters()}, dump.format(rank=rank))
     if distributed:
         dist.barrier()
         dist.destroy_process_group()

@@ -1,0 +1,82 @@
+"""Training end to end on a tiny synthetic set: the loss drops, checkpoints load, resume and DDP work."""
+import csv
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rtm3d_core.checkpoint import load_checkpoint
+from rtm3d_core.cli.train import main as train_main
+from rtm3d_core.detector import Detector
+from rtm3d_core.synth.dataset import generate_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def tiny_synth(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    generate_dataset(root, frames=12, seed=5, val_fraction=0.25, image_size=(320, 96))
+    return root
+
+
+def _args(data, out, *extra):
+    return ["--data", str(data), "--out", str(out), "--input-size", "320", "96", "--head-width", "16",
+            "--batch-size", "4", "--workers", "0", "--quiet", "--lr", "1e-3", *extra]
+
+
+@pytest.mark.slow
+def test_short_training_lowers_loss_and_writes_loadable_checkpoint(tiny_synth, tmp_path, P2):
+    out = tmp_path / "run"
+    assert train_main(_args(tiny_synth, out, "--epochs", "6", "--val-every", "3")) == 0
+    rows = list(csv.DictReader(open(out / "log.csv")))
+    assert len(rows) == 6
+    first, last = float(rows[0]["loss/total"]), float(rows[-1]["loss/total"])
+    assert last < 0.7 * first, (first, last)
+    assert "val/loose_Car_bev_R40_mod" in rows[2] and (out / "curves.png").stat().st_size > 1000
+    det = Detector.from_checkpoint(out / "last.pt")
+    assert det.input_size == (320, 96)
+    assert isinstance(det(np.zeros((96, 320, 3), np.uint8), P2), list)
+    # resume continues at the next epoch with the optimiser state
+    assert train_main(_args(tiny_synth, out, "--epochs", "7", "--resume", str(out / "last.pt"))) == 0
+    rows = list(csv.DictReader(open(out / "log.csv")))
+    assert [int(r["epoch"]) for r in rows] == list(range(1, 8))
+    _, _, _, extra = load_checkpoint(out / "last.pt")
+    assert extra["epoch"] == 6 and "optimizer" in extra
+
+
+def test_bad_data_root_is_one_line(tmp_path, capsys):
+    assert train_main(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing" in err[0]
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_agree_on_weights(tiny_synth, tmp_path):
+    out = tmp_path / "ddp"
+    env = dict(os.environ, OMP_NUM_THREADS="1", MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()))
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+           env["MASTER_PORT"], "-m", "rtm3d_core.cli.train",
+           *_args(tiny_synth, out, "--epochs", "1", "--val-split", "none", "--max-steps", "2")]
+    # each rank also dumps its weights so the test can compare them
+    env["RTM3D_DUMP_WEIGHTS"] = str(tmp_path / "rank{rank}.pt")
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    w0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    w1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    assert w0.keys() == w1.keys()
+    for k in w0:
+        assert torch.equal(w0[k], w1[k]), k
+    saved = dict(load_checkpoint(out / "last.pt")[0].named_parameters())  # written by rank 0
+    assert all(torch.equal(saved[k].detach().cpu(), w0[k]) for k in w0)
