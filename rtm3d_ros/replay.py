@@ -1,0 +1,458 @@
+"""``rtm3d-replay``: run the detector over a recorded camera bag, offline, and record what it finds.
+
+The per-frame work is the node's own :class:`rtm3d_ros.frame_processor.FrameProcessor` (CameraInfo
+cache, image checks, detector, msg_adapters messages), so a replayed bag holds exactly what the
+live node would have published for the same input. Only the plumbing differs: messages come from a
+rosbag2 bag in log-time order instead of DDS, and go to another bag.
+
+Pairing: each image uses the latest usable CameraInfo whose log time is not after the image's
+(messages with equal log times count as simultaneous, whichever the storage returns first, since
+rtm3d-make-bag and many drivers stamp both alike).
+
+Outputs, next to the image topic's namespace ``NS`` (``/camera/image_raw`` -> ``/camera``;
+``.../compressed`` is stripped first), written at the image's log time with the image's header:
+
+* ``NS/detections``     vision_msgs/msg/Detection3DArray (empty array when nothing was found)
+* ``NS/detections_2d``  vision_msgs/msg/Detection2DArray
+* ``NS/markers``        visualization_msgs/msg/MarkerArray (rviz boxes + labels)
+
+A frame that cannot be processed (image before any CameraInfo, undecodable image, size mismatch
+with the CameraInfo, detector failure) gets no output message; it is listed with its reason in the
+summary instead, so every input image is accounted for.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from rtm3d_core.detection import Detection
+
+from .bags import (DEFAULT_QOS, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage,
+                   deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
+from .make_bag import KITTI_IDS_KEY
+
+__all__ = [
+    "CAMERA_INFO_TYPE", "IMAGE_TYPES", "OUTPUT_TOPICS", "ReplayError", "ReplaySummary", "SkippedFrame", "build_parser",
+    "choose_topics", "detections_to_kitti", "main", "output_namespace", "output_topics", "replay",
+]
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+#: role -> (topic name under the output namespace, message type)
+OUTPUT_TOPICS: Dict[str, Tuple[str, str]] = {
+    "detections_3d": ("detections", "vision_msgs/msg/Detection3DArray"),
+    "detections_2d": ("detections_2d", "vision_msgs/msg/Detection2DArray"),
+    "markers": ("markers", "visualization_msgs/msg/MarkerArray"),
+}
+# Reasons a frame can be skipped (the FrameProcessor's SkipReason values, plus our own for CDR).
+UNDECODABLE = "bad_image"
+
+
+class ReplayError(Exception):
+    """A problem with the inputs of a replay (bag topics, checkpoint): one line for the user."""
+
+
+@dataclass(frozen=True)
+class SkippedFrame:
+    index: int  # image index in bag order (0-based)
+    log_time: int  # ns
+    reason: str  # no_camera_info | bad_image | size_mismatch | detector_error
+    detail: str
+
+
+@dataclass
+class ReplaySummary:
+    input_bag: Path
+    output_bag: Path
+    storage: str
+    image_topic: str
+    camera_info_topic: str
+    output_topics: Dict[str, str]
+    frames: int = 0  # images read
+    processed: int = 0  # images with output messages
+    detections: int = 0
+    skipped: List[SkippedFrame] = field(default_factory=list)
+    camera_info_rejected: List[str] = field(default_factory=list)
+    copied: Dict[str, int] = field(default_factory=dict)  # --copy-input: topic -> messages
+    not_copied: Dict[str, str] = field(default_factory=dict)  # topic -> why
+    kitti_names: str = ""  # "" (no --kitti-out), "index" or "kitti ids"
+    seconds: float = 0.0
+    interrupted: bool = False
+    frame_ms: List[float] = field(default_factory=list)  # FrameProcessor time per processed frame
+
+    @property
+    def frames_per_second(self) -> float:
+        """Processed frames per second of wall time (reading, detecting and writing)."""
+        return self.processed / self.seconds if self.seconds > 0 else 0.0
+
+    def skip_counts(self) -> Dict[str, int]:
+        return dict(Counter(s.reason for s in self.skipped))
+
+    def format(self, max_listed: int = 20) -> str:
+        lines = [f"rtm3d-replay: {self.input_bag} -> {self.output_bag} ({self.storage})"
+                 + ("  [INTERRUPTED: output holds the frames so far]" if self.interrupted else ""),
+                 f"  input: {self.image_topic} with {self.camera_info_topic}: {self.frames} images"]
+        ms = f", {float(np.median(self.frame_ms)):.1f} ms/frame median in the detector path" if self.frame_ms else ""
+        lines.append(f"  processed {self.processed} frames, {self.detections} detections, "
+                     f"{self.frames_per_second:.2f} frames/s over {self.seconds:.2f} s{ms}")
+        if self.skipped:
+            counts = ", ".join(f"{n} {reason}" for reason, n in sorted(self.skip_counts().items()))
+            lines.append(f"  skipped {len(self.skipped)} frames (no output message): {counts}")
+            for s in self.skipped[:max_listed]:
+                lines.append(f"    frame {s.index} (log time {s.log_time / 1e9:.9f}): {s.reason}: {s.detail}")
+            if len(self.skipped) > max_listed:
+                lines.append(f"    ... and {len(self.skipped) - max_listed} more")
+        for reason in self.camera_info_rejected[:max_listed]:
+            lines.append(f"  {reason}")
+        lines.append("  wrote " + ", ".join(self.output_topics.values())
+                     + (f"; copied {sum(self.copied.values())} input messages on {len(self.copied)} topics"
+                        if self.copied else ""))
+        for topic, why in self.not_copied.items():
+            lines.append(f"  not copied: {topic}: {why}")
+        if self.kitti_names:
+            lines.append(f"  KITTI files named by {self.kitti_names}")
+        return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ topics
+def output_namespace(image_topic: str) -> str:
+    """``/camera/image_raw`` -> ``/camera``; ``/camera/image_raw/compressed`` -> ``/camera``; ``/image`` -> ``""``."""
+    parts = [p for p in image_topic.split("/") if p]
+    if parts and parts[-1] == "compressed":
+        parts = parts[:-1]
+    return "/" + "/".join(parts[:-1]) if len(parts) > 1 else ""
+
+
+def output_topics(namespace: str) -> Dict[str, str]:
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return {role: f"{ns}/{name}" for role, (name, _) in OUTPUT_TOPICS.items()}
+
+
+def _listing(topics: Sequence[BagTopic]) -> str:
+    return ", ".join(t.describe() for t in topics) or "none"
+
+
+def choose_topics(bag: Path, topics: Dict[str, BagTopic], image_topic: Optional[str] = None,
+                  camera_info_topic: Optional[str] = None) -> Tuple[BagTopic, BagTopic]:
+    """The image and camera-info topics to use; ReplayError listing the candidates when unclear.
+
+    A camera-info topic is found without help when the bag has one, or when one of several sits
+    next to the image (``NS/camera_info``, as image_transport's camera subscribers pair them).
+    """
+    images = topics_of_type(topics, IMAGE_TYPES)
+    infos = topics_of_type(topics, [CAMERA_INFO_TYPE])
+    if image_topic is not None:
+        chosen = topics.get(image_topic)
+        if chosen is None or chosen.msgtype not in IMAGE_TYPES:
+            what = "is not in the bag" if chosen is None else f"is {chosen.msgtype}, not an image"
+            raise ReplayError(f"{bag}: --image-topic {image_topic} {what}; image topics: {_listing(images)}")
+    elif len(images) == 1:
+        chosen = images[0]
+    elif not images:
+        raise ReplayError(f"{bag}: no image topic ({' or '.join(IMAGE_TYPES)}) in the bag; "
+                          f"topics: {_listing(list(topics.values()))}")
+    else:
+        raise ReplayError(f"{bag}: several image topics, choose one with --image-topic: {_listing(images)}")
+    if camera_info_topic is not None:
+        info = topics.get(camera_info_topic)
+        if info is None or info.msgtype != CAMERA_INFO_TYPE:
+            what = "is not in the bag" if info is None else f"is {info.msgtype}, not {CAMERA_INFO_TYPE}"
+            raise ReplayError(f"{bag}: --camera-info-topic {camera_info_topic} {what}; "
+                              f"camera info topics: {_listing(infos)}")
+    elif len(infos) == 1:
+        info = infos[0]
+    elif not infos:
+        raise ReplayError(f"{bag}: no {CAMERA_INFO_TYPE} topic in the bag (the detector needs the camera's P); "
+                          f"topics: {_listing(list(topics.values()))}")
+    else:
+        sibling = f"{output_namespace(chosen.name)}/camera_info"
+        match = [t for t in infos if t.name == sibling]
+        if not match:
+            raise ReplayError(f"{bag}: several camera info topics and none is {sibling}, choose one with "
+                              f"--camera-info-topic: {_listing(infos)}")
+        info = match[0]
+    return chosen, info
+
+
+# ------------------------------------------------------------------------------ exports
+def detections_to_kitti(detections: Sequence[Detection]):
+    """KITTI prediction records (with scores) of one frame's detections."""
+    from rtm3d_core.kitti import KittiObjects
+
+    if not detections:
+        return KittiObjects.empty(with_score=True)
+    return KittiObjects(
+        type=np.array([d.class_name for d in detections]),
+        truncated=np.zeros(len(detections)),  # unknown for predictions; the devkit ignores it there
+        occluded=np.zeros(len(detections), dtype=np.int64),
+        alpha=np.array([d.alpha for d in detections], dtype=np.float64),
+        bbox=np.stack([np.asarray(d.box2d, dtype=np.float64) for d in detections]),
+        dimensions=np.stack([np.asarray(d.dimensions, dtype=np.float64) for d in detections]),
+        location=np.stack([np.asarray(d.location, dtype=np.float64) for d in detections]),
+        rotation_y=np.array([d.rotation_y for d in detections], dtype=np.float64),
+        score=np.array([d.score for d in detections], dtype=np.float64),
+    )
+
+
+def _render(image_bgr: np.ndarray, detections: Sequence[Detection]) -> np.ndarray:
+    """The drawn camera image (the node's debug image) with a bird's-eye view beside it."""
+    from rtm3d_core.detection import detections_to_boxes
+    from rtm3d_core.visualize import birds_eye_view, class_color, side_by_side
+
+    by_class: Dict[str, List[Detection]] = {}
+    for d in detections:
+        by_class.setdefault(d.class_name, []).append(d)
+    bev = birds_eye_view([(detections_to_boxes(ds), class_color(name)) for name, ds in by_class.items()])
+    return side_by_side(image_bgr, bev)
+
+
+def _kitti_ids(bag: Path, image: BagTopic) -> Optional[List[str]]:
+    """rtm3d-make-bag's frame ids, when they describe this image topic's messages one to one."""
+    ids = bag_custom_data(bag).get(KITTI_IDS_KEY, "").split()
+    return ids if ids and len(ids) == image.count and all(i.isdigit() for i in ids) else None
+
+
+# ------------------------------------------------------------------------------ replay
+def _load_detector(checkpoint: Optional[Union[str, Path]], device: str):
+    from rtm3d_core.checkpoint import CheckpointError
+    from rtm3d_core.detector import Detector
+
+    from .frame_processor import DEMO_MODEL, default_checkpoint
+
+    if checkpoint is None:
+        checkpoint = default_checkpoint()
+        if not checkpoint:
+            raise ReplayError(f"no checkpoint given and the demo model models/{DEMO_MODEL} is missing "
+                              f"(pass --checkpoint FILE)")
+    try:
+        return Detector.from_checkpoint(checkpoint, device=device)
+    except CheckpointError as err:
+        raise ReplayError(str(err)) from None
+    except ValueError as err:  # e.g. a malformed device string
+        raise ReplayError(f"{checkpoint}: {err}") from None
+
+
+def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_topic: Optional[str] = None,
+           camera_info_topic: Optional[str] = None, checkpoint: Optional[Union[str, Path]] = None,
+           device: str = "cpu", detector: Any = None, score_threshold: Optional[float] = None,
+           kitti_out: Optional[Union[str, Path]] = None, render: Optional[Union[str, Path]] = None,
+           copy_input: bool = False, storage: Optional[str] = None, namespace: Optional[str] = None,
+           overwrite: bool = False, progress: bool = False) -> ReplaySummary:
+    """Run the detector over ``input_bag`` and write ``output_bag``; see the module docstring.
+
+    ``detector`` (anything with the Detector's interface) overrides ``checkpoint``/``device``, so
+    tests and scripts can reuse one loaded model. Raises BagError / ReplayError (one line) for bad
+    inputs; a KeyboardInterrupt stops the run cleanly (``interrupted`` in the summary).
+    """
+    import cv2
+    from tqdm import tqdm
+
+    from rtm3d_core.kitti import write_label
+
+    from .frame_processor import FrameProcessor
+    from .params import NodeSettings, validate
+
+    input_bag, output_bag = Path(input_bag), Path(output_bag)
+    in_storage = bag_storage(input_bag)
+    storage = storage or in_storage
+    if storage not in STORAGES:
+        raise ReplayError(f"unknown storage {storage!r} (choose {' or '.join(STORAGES)})")
+    if output_bag.resolve() == input_bag.resolve():
+        raise ReplayError(f"{output_bag}: the output bag cannot be the input bag")
+    if output_bag.exists() and not overwrite:  # before loading a model: fail fast
+        raise BagError(output_bag, "output bag exists already (pass --overwrite to replace it)")
+    settings = NodeSettings()
+    if score_threshold is not None:
+        reason = validate("score_threshold", float(score_threshold), ())
+        if reason:
+            raise ReplayError(f"--score-threshold: {reason}")
+        settings = settings.updated({"score_threshold": float(score_threshold)})
+
+    with open_bag(input_bag) as reader:
+        topics = list_topics(reader)
+        image, info = choose_topics(input_bag, topics, image_topic, camera_info_topic)
+        ns = output_namespace(image.name) if namespace is None else namespace
+        outputs = output_topics(ns)
+        if copy_input and (clash := sorted(set(outputs.values()) & set(topics))):
+            raise ReplayError(f"{input_bag}: output topics {', '.join(clash)} already exist in the input; "
+                              f"--copy-input would mix them (choose --output-namespace)")
+        if detector is None:
+            detector = _load_detector(checkpoint, device)
+        processor = FrameProcessor(detector, settings)
+        image_cls = message_class(image.msgtype)
+        info_cls = message_class(CAMERA_INFO_TYPE)
+        kitti_dir = Path(kitti_out) if kitti_out is not None else None
+        render_dir = Path(render) if render is not None else None
+        for folder in (kitti_dir, render_dir):
+            if folder is not None:
+                folder.mkdir(parents=True, exist_ok=True)
+        kitti_ids = _kitti_ids(input_bag, image) if kitti_dir is not None else None
+
+        summary = ReplaySummary(input_bag, output_bag, storage, image.name, info.name, outputs,
+                                kitti_names="" if kitti_dir is None else
+                                ("KITTI frame ids from the bag (rtm3d-make-bag)" if kitti_ids else "image index"))
+        writer = BagWriter(output_bag, storage, overwrite=overwrite)
+        with writer:
+            for role, topic in outputs.items():
+                writer.add_topic(topic, OUTPUT_TOPICS[role][1], qos=(DEFAULT_QOS,))
+            if copy_input:
+                for t in topics.values():
+                    try:
+                        writer.add_topic(t.name, t.msgtype, qos=t.qos or (DEFAULT_QOS,), msgdef=t.msgdef,
+                                         digest=t.digest)
+                    except BagError as err:  # a type neither the bag nor our typestore defines
+                        summary.not_copied[t.name] = err.problem
+            bar = tqdm(total=image.count, desc="rtm3d-replay", unit="frame", file=sys.stderr, disable=not progress)
+
+            def process(pending: List[BagMessage]) -> None:
+                for msg in pending:
+                    index = summary.frames
+                    summary.frames += 1
+                    bar.update(1)
+                    name = kitti_ids[index] if kitti_ids else f"{index:06d}"
+                    result = None
+                    try:
+                        image_msg = deserialize(msg.data, image_cls)
+                    except Exception as exc:  # noqa: BLE001 -- truncated/corrupt CDR: report, go on
+                        detail = f"cannot deserialize {image.msgtype}: {type(exc).__name__}: {exc}"
+                        summary.skipped.append(SkippedFrame(index, msg.log_time, UNDECODABLE, detail))
+                    else:
+                        result = processor.process(image_msg, debug_image=render_dir is not None)
+                        if result is None:
+                            skip = processor.last_skip
+                            reason = skip.reason.value if skip is not None else "unknown"
+                            summary.skipped.append(SkippedFrame(index, msg.log_time, reason,
+                                                                skip.detail if skip is not None else ""))
+                    if kitti_dir is not None:
+                        # Skipped frames get an empty file too: evaluation then counts their objects
+                        # as missed instead of silently dropping the frame.
+                        write_label(kitti_dir / f"{name}.txt", detections_to_kitti(result.detections if result else []))
+                    if result is None:
+                        continue
+                    writer.write(outputs["detections_3d"], msg.log_time, result.detections_3d)
+                    writer.write(outputs["detections_2d"], msg.log_time, result.detections_2d)
+                    writer.write(outputs["markers"], msg.log_time, result.markers)
+                    summary.processed += 1
+                    summary.detections += len(result.detections)
+                    summary.frame_ms.append(float(result.timings.get("total", 0.0)))
+                    if render_dir is not None and result.debug_image is not None:
+                        from msg_adapters import image_to_bgr
+
+                        picture = _render(image_to_bgr(result.debug_image), result.detections)
+                        cv2.imwrite(str(render_dir / f"{name}.png"), picture)
+
+            wanted = None if copy_input else [image.name, info.name]
+            pending: List[BagMessage] = []
+            t0 = time.perf_counter()
+            try:
+                for msg in read_messages(reader, wanted):
+                    if pending and msg.log_time > pending[0].log_time:
+                        process(pending)
+                        pending = []
+                    if msg.topic == info.name:
+                        try:
+                            reason = processor.on_camera_info(deserialize(msg.data, info_cls))
+                        except Exception as exc:  # noqa: BLE001 -- corrupt CDR
+                            reason = f"ignoring CameraInfo: cannot deserialize: {type(exc).__name__}: {exc}"
+                        if reason:
+                            summary.camera_info_rejected.append(f"log time {msg.log_time / 1e9:.9f}: {reason}")
+                    elif msg.topic == image.name:
+                        pending.append(msg)
+                    if copy_input and writer.has_topic(msg.topic):
+                        writer.write(msg.topic, msg.log_time, msg.data)
+                        summary.copied[msg.topic] = summary.copied.get(msg.topic, 0) + 1
+                process(pending)
+            except KeyboardInterrupt:
+                summary.interrupted = True
+            finally:
+                summary.seconds = time.perf_counter() - t0
+                bar.close()
+    return summary
+
+
+# ------------------------------------------------------------------------------ command line
+_DESCRIPTION = """\
+Run RTM3D over the images of a rosbag2 bag (sqlite3 or MCAP, as ros2 bag writes them) and write
+a new bag with the detections, exactly as the rtm3d node would publish them:
+
+  NS/detections     vision_msgs/msg/Detection3DArray   (empty array when nothing is found)
+  NS/detections_2d  vision_msgs/msg/Detection2DArray
+  NS/markers        visualization_msgs/msg/MarkerArray
+
+NS is the image topic's namespace (/camera/image_raw -> /camera). Each output has the image's
+header and log time. The image topic (sensor_msgs/msg/Image or CompressedImage) and the
+CameraInfo topic are found automatically when the bag has one of each; each image uses the latest
+CameraInfo logged at or before it. Images that cannot be processed (before any CameraInfo,
+undecodable, size differing from the CameraInfo) produce no output message and are listed with
+their reason in the summary.
+"""
+
+_EPILOG = """\
+--kitti-out writes one KITTI prediction file per image (also empty ones, and for skipped images),
+named by the frame ids rtm3d-make-bag stored in the bag, else by image index (000000.txt, ...),
+ready for rtm3d-eval. --render writes PNGs: boxes on the image plus a bird's-eye view.
+
+exit status: 0 success, 1 unreadable bag / unclear topics / bad checkpoint (one line on stderr
+naming the file), 2 bad command line, 130 interrupted (the output bag is closed and valid).
+
+example:
+  rtm3d-make-bag data/synth --out bags/synth
+  rtm3d-replay bags/synth --out bags/synth_det --checkpoint models/rtm3d.pt --kitti-out pred/
+  rtm3d-eval --gt data/synth/training/label_2 --pred pred/
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rtm3d-replay", description=_DESCRIPTION, epilog=_EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("input", type=Path, metavar="IN_BAG", help="input bag folder (with metadata.yaml)")
+    parser.add_argument("--out", required=True, type=Path, metavar="OUT_BAG", help="output bag folder to create")
+    parser.add_argument("--image-topic", metavar="TOPIC", help="image topic (default: the bag's only one)")
+    parser.add_argument("--camera-info-topic", metavar="TOPIC",
+                        help="CameraInfo topic (default: the bag's only one, or NS/camera_info)")
+    parser.add_argument("--checkpoint", type=Path, metavar="FILE",
+                        help="RTM3D checkpoint (default: the demo model models/rtm3d_demo.pt)")
+    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N (default: cpu)")
+    parser.add_argument("--score-threshold", type=float, metavar="X",
+                        help="minimum detection score, 0..1 (default: the node's, 0.4)")
+    parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
+    parser.add_argument("--render", type=Path, metavar="DIR", help="also write pictures of the detections here")
+    parser.add_argument("--copy-input", action="store_true",
+                        help="copy every input topic into the output bag too (one bag for rviz / Foxglove)")
+    parser.add_argument("--storage", choices=STORAGES, help="output storage plugin (default: the input's)")
+    parser.add_argument("--output-namespace", metavar="NS", help="namespace of the outputs (default: the image's)")
+    parser.add_argument("--overwrite", action="store_true", help="replace OUT_BAG if it exists (a bag folder only)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (drawn only on a terminal)")
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        summary = replay(args.input, args.out, image_topic=args.image_topic,
+                         camera_info_topic=args.camera_info_topic, checkpoint=args.checkpoint, device=args.device,
+                         score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
+                         copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
+                         overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())
+    except (BagError, ReplayError) as err:
+        print(f"rtm3d-replay: error: {err}", file=sys.stderr)
+        return 1
+    except OSError as err:
+        print(f"rtm3d-replay: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # before the loop (e.g. while loading the model): nothing written
+        print("rtm3d-replay: interrupted", file=sys.stderr)
+        return 130
+    print(summary.format())
+    return 130 if summary.interrupted else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
