@@ -24,41 +24,63 @@ class _OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def _number(text: str, kind: type, what: str):
+    try:
+        return kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+
+
 def _positive(text: str) -> int:
-    value = int(text)
+    value = _number(text, int, "an integer")
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
 
 
 def _non_negative(text: str) -> int:
-    value = int(text)
+    value = _number(text, int, "an integer")
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
 
 
 def _fraction(text: str) -> float:
-    value = float(text)
+    value = _number(text, float, "a number")
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
     return value
 
 
 def _image_side(text: str) -> int:
-    value = int(text)
+    value = _number(text, int, "an integer")
     if not 32 <= value <= 8192:
         raise argparse.ArgumentTypeError(f"must be in [32, 8192] pixels, got {value}")
     return value
 
 
+_EPILOG = """\
+labels (label_2, for image_2 / P2):
+  2D box      projection of the 3D box, cut at the near plane and clipped to the image
+  truncated   share of the unclipped projected 2D box lying outside the image
+  occluded    visible share of the object's own pixels: > 0.8 -> 0, > 0.4 -> 1, else 2
+              (3 "unknown" is never written)
+  dropped     objects with under 12 visible pixels or a centre behind the camera;
+              small boxes keep their class (no DontCare lines)
+image_3 is the right camera (P3, ~0.53 m baseline) of the same scene; it has no labels.
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _OneLineParser(
         prog="rtm3d-synth",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_EPILOG,
         description=(
-            "Render synthetic road scenes (Cars, Pedestrians, Cyclists as solid boxes with a marked front) "
-            "into KITTI's layout: training/{image_2,image_3,calib,label_2} and ImageSets/{train,val,trainval}.txt. "
-            "Frame k depends only on (seed, k), so the same seed gives byte-identical files."
+            "Render synthetic road scenes (Cars, Pedestrians, Cyclists as solid boxes with a\n"
+            "marked front) into KITTI's layout: training/{image_2,image_3,calib,label_2} and\n"
+            "ImageSets/{train,val,trainval}.txt. Frame k depends only on (seed, k), so the\n"
+            "same seed gives byte-identical files."
         ),
     )
     parser.add_argument("out", type=Path, metavar="OUT", help="output folder (created if missing)")

@@ -6,12 +6,12 @@
 from .camera import KITTI_IMAGE_SIZE, camera_centre, kitti_like_calib
 from .dataset import (MIN_VISIBLE_PIXELS, OCCLUSION_THRESHOLDS, DatasetSummary, Frame, frame_rng, generate_dataset,
                       label_objects, occlusion_level, render_frame, split_ids, truncation)
-from .render import FACES, RenderedView, render_view
+from .render import FACES, PreparedScene, RenderedView, prepare_scene, render_view
 from .scene import CLASSES, DIMENSION_STATS, Scene, SceneObject, make_object, sample_scene
 
 __all__ = [
     "CLASSES", "DIMENSION_STATS", "FACES", "KITTI_IMAGE_SIZE", "MIN_VISIBLE_PIXELS", "OCCLUSION_THRESHOLDS",
-    "DatasetSummary", "Frame", "RenderedView", "Scene", "SceneObject", "camera_centre", "frame_rng",
-    "generate_dataset", "kitti_like_calib", "label_objects", "make_object", "occlusion_level", "render_frame",
+    "DatasetSummary", "Frame", "PreparedScene", "RenderedView", "Scene", "SceneObject", "camera_centre", "frame_rng",
+    "generate_dataset", "kitti_like_calib", "label_objects", "make_object", "occlusion_level", "prepare_scene", "render_frame",
     "render_view", "sample_scene", "split_ids", "truncation",
 ]

@@ -236,9 +236,10 @@ def _quantise(location: np.ndarray, dims: np.ndarray, rotation_y: float):
 
 def _truncation_ok(P: np.ndarray, image_size: Tuple[int, int], loc, dims, ry) -> bool:
     full = projected_box2d(P, np.array(loc), np.array(dims), ry)[0]
-    clipped = projected_box2d(P, np.array(loc), np.array(dims), ry, image_size)[0]
     if not np.isfinite(full).all():
         return False
+    w, h = image_size  # clipped the way projected_box2d clips, without projecting twice
+    clipped = np.clip(full, 0.0, [w - 1.0, h - 1.0, w - 1.0, h - 1.0])
     area_full = (full[2] - full[0]) * (full[3] - full[1])
     area = max(clipped[2] - clipped[0], 0.0) * max(clipped[3] - clipped[1], 0.0)
     return area_full > 0 and area / area_full >= 1.0 - MAX_SAMPLED_TRUNCATION
