@@ -1,0 +1,192 @@
+"""rtm3d_ros.bags (rosbags container + rclpy CDR) and rtm3d-make-bag (KITTI folder -> camera bag)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("rosbags")
+pytest.importorskip("rclpy")
+
+from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
+from vision_msgs.msg import Detection3DArray  # noqa: E402
+
+from rtm3d_core.kitti import read_calib  # noqa: E402
+from rtm3d_core.synth import generate_dataset  # noqa: E402
+from rtm3d_ros import bags, make_bag  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def kitti_root(tmp_path_factory) -> Path:
+    """Four synthetic frames at 320x96; frame 000002 re-saved at another size (KITTI's sizes vary)."""
+    root = tmp_path_factory.mktemp("kitti")
+    generate_dataset(root, frames=4, seed=3, image_size=(320, 96))
+    small = root / "training" / "image_2" / "000002.png"
+    cv2.imwrite(str(small), cv2.resize(cv2.imread(str(small)), (300, 90)))
+    return root
+
+
+def _image(stamp_ns: int, width: int = 3, height: int = 2, frame_id: str = "cam") -> Image:
+    msg = Image(height=height, width=width, encoding="bgr8", step=3 * width)
+    msg.data = bytes(range(height * 3 * width))
+    msg.header.stamp = bags.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    return msg
+
+
+# ------------------------------------------------------------------------------ bags.py
+def test_typestore_knows_vision_msgs_and_jazzy_types():
+    store = bags.typestore()
+    for name in ("vision_msgs/msg/Detection3DArray", "vision_msgs/msg/Detection2DArray",
+                 "visualization_msgs/msg/MarkerArray", "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo"):
+        msgdef, _ = store.generate_msgdef(name, ros_version=2)
+        assert msgdef and store.hash_rihs01(name).startswith("RIHS01_")
+    assert bags.message_class("vision_msgs/msg/Detection3DArray") is Detection3DArray
+    assert bags.message_class("sensor_msgs/Image") is Image  # ROS 1 spelling
+    with pytest.raises(LookupError, match="not installed"):
+        bags.message_class("no_such_pkg/msg/Thing")
+
+
+@pytest.mark.parametrize("storage", bags.STORAGES)
+def test_write_read_round_trip(tmp_path, storage):
+    path = tmp_path / "bag"
+    with bags.BagWriter(path, storage) as writer:
+        writer.add_topic("/cam/image", "sensor_msgs/msg/Image")
+        writer.add_topic("/det", "vision_msgs/msg/Detection3DArray")
+        writer.write("/cam/image", 20, _image(7_000_000_123))
+        writer.write("/det", 10, Detection3DArray())
+        writer.write("/cam/image", 30, bags.serialize(_image(8)))  # raw bytes are stored as given
+    assert bags.bag_storage(path) == storage
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == storage and meta["message_count"] == 3
+    topics = bags.list_topics(path)
+    assert [(t.name, t.msgtype, t.count) for t in topics.values()] == [
+        ("/cam/image", "sensor_msgs/msg/Image", 2), ("/det", "vision_msgs/msg/Detection3DArray", 1)]
+    assert topics["/cam/image"].digest == bags.typestore().hash_rihs01("sensor_msgs/msg/Image")
+    with bags.open_bag(path) as reader:
+        msgs = list(bags.read_messages(reader))
+        only_images = list(bags.read_messages(reader, ["/cam/image"]))
+    assert [(m.topic, m.log_time) for m in msgs] == [("/det", 10), ("/cam/image", 20), ("/cam/image", 30)]
+    assert len(only_images) == 2
+    image = bags.deserialize(msgs[1].data, msgs[1].msgtype)
+    assert isinstance(image, Image) and bags.stamp_to_ns(image.header.stamp) == 7_000_000_123
+    assert image.header.frame_id == "cam" and bytes(image.data) == bytes(range(18))
+
+
+def test_writer_refuses_existing_and_overwrite_only_removes_bags(tmp_path):
+    path = tmp_path / "bag"
+    with bags.BagWriter(path) as writer:
+        writer.add_topic("/a", "sensor_msgs/msg/Image")
+    with pytest.raises(bags.BagError, match="exists already.*--overwrite"):
+        bags.BagWriter(path)
+    with bags.BagWriter(path, overwrite=True) as writer:  # a bag folder is replaced
+        writer.add_topic("/b", "sensor_msgs/msg/Image")
+    assert list(bags.list_topics(path)) == ["/b"]
+    precious = tmp_path / "src"
+    precious.mkdir()
+    (precious / "main.py").write_text("x = 1\n")
+    with pytest.raises(bags.BagError, match="not a rosbag2 bag folder; not removing"):
+        bags.BagWriter(precious, overwrite=True)
+    assert (precious / "main.py").exists()
+
+
+def test_bad_bag_paths_are_one_line_errors(tmp_path):
+    (tmp_path / "file.db3").write_bytes(b"junk")
+    (tmp_path / "empty").mkdir()
+    bad_meta = tmp_path / "bad_meta"
+    bad_meta.mkdir()
+    (bad_meta / "metadata.yaml").write_text("rosbag2_bagfile_information: {version: 9}\n")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "metadata.yaml").write_text("rosbag2_bagfile_information: {storage_identifier: foo}\n")
+    cases = {tmp_path / "missing": "no such bag", tmp_path / "file.db3": "not a bag folder",
+             tmp_path / "empty": "no metadata.yaml", bad_meta: "unreadable rosbag2 metadata",
+             other: "storage 'foo' is not supported"}
+    for path, problem in cases.items():
+        with pytest.raises(bags.BagError) as info:
+            with bags.open_bag(path):
+                pass
+        assert problem in str(info.value) and str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_corrupt_storage_file_is_a_bag_error(tmp_path):
+    path = tmp_path / "bag"
+    with bags.BagWriter(path) as writer:
+        writer.add_topic("/a", "sensor_msgs/msg/Image")
+        writer.write("/a", 1, _image(1))
+    (path / "bag.db3").write_bytes(b"this is not sqlite" * 10)
+    with pytest.raises(bags.BagError, match="cannot"):
+        with bags.open_bag(path) as reader:
+            list(bags.read_messages(reader))
+
+
+# ------------------------------------------------------------------------------ make_bag.py
+@pytest.mark.parametrize("storage", bags.STORAGES)
+def test_make_bag_frames_stamps_and_cameras(kitti_root, tmp_path, storage):
+    out = tmp_path / "bag"
+    summary = make_bag.make_bag(kitti_root, out, storage=storage, rate=4.0, frame_id="cam0")
+    assert summary.frames == 4 and summary.frame_ids == ["000000", "000001", "000002", "000003"]
+    assert bags.bag_storage(out) == storage
+    assert bags.bag_custom_data(out)[make_bag.KITTI_IDS_KEY] == "000000 000001 000002 000003"
+    topics = bags.list_topics(out)
+    assert {n: (t.msgtype, t.count) for n, t in topics.items()} == {
+        "/camera/image_raw": ("sensor_msgs/msg/Image", 4), "/camera/camera_info": ("sensor_msgs/msg/CameraInfo", 4)}
+    with bags.open_bag(out) as reader:
+        msgs = [(m, bags.deserialize(m.data, m.msgtype)) for m in bags.read_messages(reader)]
+    images = [(m, x) for m, x in msgs if isinstance(x, Image)]
+    infos = [(m, x) for m, x in msgs if isinstance(x, CameraInfo)]
+    start = make_bag.DEFAULT_START_NS
+    assert [m.log_time for m, _ in images] == [start + i * 250_000_000 for i in range(4)]
+    assert [m.log_time for m, _ in infos] == [m.log_time for m, _ in images]
+    # Each frame: camera info logged first, same header; pixels are the PNG's; P is P2.
+    assert [m.topic for m, _ in msgs[:2]] == ["/camera/camera_info", "/camera/image_raw"]
+    for i, ((m, image), (_, info)) in enumerate(zip(images, infos)):
+        assert bags.stamp_to_ns(image.header.stamp) == m.log_time and image.header.frame_id == "cam0"
+        assert info.header == image.header and image.encoding == "bgr8"
+        png = cv2.imread(str(kitti_root / "training" / "image_2" / f"{i:06d}.png"))
+        assert (image.width, image.height) == (info.width, info.height) == (png.shape[1], png.shape[0])
+        assert np.array_equal(np.frombuffer(bytes(image.data), np.uint8).reshape(png.shape), png)
+        P2 = read_calib(kitti_root / "training" / "calib" / f"{i:06d}.txt").P2
+        assert np.allclose(np.reshape(info.p, (3, 4)), P2)
+    assert (images[2][1].width, images[2][1].height) == (300, 90)  # sizes may differ per frame
+
+
+def test_make_bag_split_by_name_or_file_and_prefix(kitti_root, tmp_path):
+    val = (kitti_root / "ImageSets" / "val.txt").read_text().split()
+    summary = make_bag.make_bag(kitti_root, tmp_path / "a", split="val", topic_prefix="/front/")
+    assert summary.frame_ids == val and summary.image_topic == "/front/image_raw"
+    split = tmp_path / "mine.txt"
+    split.write_text("3\n1\n")
+    summary = make_bag.make_bag(kitti_root / "training", tmp_path / "b", split=str(split))
+    assert summary.frame_ids == ["000003", "000001"]  # split order kept; ROOT may be training/ itself
+
+
+def test_make_bag_cli(kitti_root, tmp_path, capsys):
+    out = tmp_path / "bag"
+    assert make_bag.main([str(kitti_root), "--out", str(out), "--storage", "mcap", "--no-progress"]) == 0
+    assert "wrote 4 frames" in capsys.readouterr().out
+    assert make_bag.main([str(kitti_root), "--out", str(out)]) == 1
+    assert "exists already" in capsys.readouterr().err
+    assert make_bag.main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rtm3d-make-bag: error:") and "nowhere" in err and "\n" not in err
+    assert make_bag.main([str(kitti_root), "--out", str(tmp_path / "y"), "--split", "nosuch"]) == 1
+    assert "no such split file" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
+
+
+def test_make_bag_missing_calib_leaves_no_bag(kitti_root, tmp_path):
+    root = tmp_path / "copy"
+    for sub in ("image_2", "calib"):
+        (root / "training" / sub).mkdir(parents=True)
+    for name in ("000000", "000001"):
+        (root / "training" / "image_2" / f"{name}.png").write_bytes(
+            (kitti_root / "training" / "image_2" / f"{name}.png").read_bytes())
+    (root / "training" / "calib" / "000000.txt").write_text(
+        (kitti_root / "training" / "calib" / "000000.txt").read_text())
+    with pytest.raises(Exception, match="000001.txt"):
+        make_bag.make_bag(root, tmp_path / "bag")
+    assert not (tmp_path / "bag").exists()
