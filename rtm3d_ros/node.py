@@ -85,6 +85,7 @@ class Rtm3dNode(Node):
         self._checkpoint = str(values["checkpoint"]) or default_checkpoint()
         self._device = str(values["device"])
         self._compressed = bool(values["compressed"])
+        self._loaded = detector is None
         if detector is None:
             detector = self._load_detector(self._checkpoint, self._device)
         self.stats = FrameStats()
@@ -178,8 +179,9 @@ class Rtm3dNode(Node):
 
     def _log_startup(self, detector: DetectorLike, image_topic: str, msg_type: type) -> None:
         cfg = getattr(detector, "config", None)
-        model = (f"{self._checkpoint} ({cfg.model.backbone}, input {cfg.model.input_size[0]}x"
-                 f"{cfg.model.input_size[1]})" if cfg is not None else f"injected {type(detector).__name__}")
+        source = self._checkpoint if self._loaded else f"(injected {type(detector).__name__})"
+        model = (f"{source} ({cfg.model.backbone}, input {cfg.model.input_size[0]}x{cfg.model.input_size[1]})"
+                 if cfg is not None else source)
         s = self.processor.settings
         outputs = ", ".join(p.topic_name for p in (self.pub_detections, self.pub_detections_2d,
                                                    self.pub_markers, self.pub_debug, self.pub_diagnostics))

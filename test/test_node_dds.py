@@ -1,0 +1,343 @@
+"""The rtm3d node over real rclpy + Fast DDS, in this process (and the console script as a process).
+
+One private ROS context per module on a domain id derived from the pid, discovery limited to
+localhost, so parallel runs by other people on this machine do not see each other's topics.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+import pytest
+import rclpy
+import torch
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
+from vision_msgs.msg import Detection3DArray
+
+from msg_adapters import bgr_to_image_msg, projection_to_camera_info
+from rtm3d_core.checkpoint import save_checkpoint
+from rtm3d_core.config import RTM3DConfig
+from rtm3d_core.detector import Detector
+from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.model.build import build_model
+from rtm3d_ros.node import Rtm3dNode
+
+pytestmark = pytest.mark.dds
+
+W, H = 320, 96
+DOMAIN_ID = 1 + os.getpid() % 200
+NODE_SCRIPT = Path(sys.executable).with_name("rtm3d_node")
+RELIABLE = QoSProfile(depth=100)
+
+
+def _ros_env() -> Dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", OMP_NUM_THREADS="1",
+               PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
+    return env
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    cfg = RTM3DConfig()
+    cfg.model.head_width = 16
+    cfg.model.input_size = (W, H)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
+    return path
+
+
+@pytest.fixture(scope="module")
+def context():
+    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY")}
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class SlowDetector:
+    """A real detector that also sleeps: slower than a 30 Hz camera, like a big model on a CPU."""
+
+    def __init__(self, inner: Detector, delay_s: float) -> None:
+        self.inner, self.delay_s = inner, delay_s
+        self.durations: List[float] = []
+
+    class_names = property(lambda self: self.inner.class_names)
+    config = property(lambda self: self.inner.config)
+    device = property(lambda self: self.inner.device)
+    score_threshold = property(lambda self: self.inner.score_threshold,
+                               lambda self, v: setattr(self.inner, "score_threshold", v))
+    keypoint_threshold = property(lambda self: self.inner.keypoint_threshold,
+                                  lambda self, v: setattr(self.inner, "keypoint_threshold", v))
+
+    def detect(self, image, P):
+        t0 = time.perf_counter()
+        time.sleep(self.delay_s)
+        out = self.inner.detect(image, P)
+        self.durations.append(time.perf_counter() - t0)
+        return out
+
+
+class Harness:
+    """The node under test plus a 'camera' node publishing images and a recorder of the outputs."""
+
+    def __init__(self, ctx: Context, detector, namespace: str, remaps: List[str], overrides: List[Parameter]) -> None:
+        self.node = Rtm3dNode(detector=detector, context=ctx, namespace=namespace,
+                              cli_args=["--ros-args", *sum((["-r", r] for r in remaps), [])],
+                              parameter_overrides=overrides)
+        self.peer = Node("camera_and_recorder", context=ctx, namespace=namespace)
+        self.lock = threading.Lock()
+        self.detections: List[Tuple[float, Detection3DArray]] = []
+        self.markers: List[MarkerArray] = []
+        self.diagnostics: List[DiagnosticStatus] = []
+        self.pub_image = self.peer.create_publisher(Image, "image_rect", qos_profile_sensor_data)
+        self.pub_info = self.peer.create_publisher(CameraInfo, "camera_info", qos_profile_sensor_data)
+        self.peer.create_subscription(Detection3DArray, "detections", self._on_detections, RELIABLE)
+        self.peer.create_subscription(MarkerArray, "markers", self._on_markers, RELIABLE)
+        self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, RELIABLE)
+        self.executor = MultiThreadedExecutor(num_threads=3, context=ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        self.sent: Dict[int, float] = {}  # stamp nanosec -> monotonic send time
+        rng = np.random.default_rng(0)
+        self.pixels = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=5.0)
+        self.thread.join(timeout=5.0)
+        self.node.destroy_node()
+        self.peer.destroy_node()
+
+    def _on_detections(self, msg: Detection3DArray) -> None:
+        with self.lock:
+            self.detections.append((time.monotonic(), msg))
+
+    def _on_markers(self, msg: MarkerArray) -> None:
+        with self.lock:
+            self.markers.append(msg)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        with self.lock:
+            self.diagnostics.extend(msg.status)
+
+    def wait_for(self, predicate, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if predicate():
+                    return True
+            time.sleep(0.02)
+        with self.lock:
+            return predicate()
+
+    def wait_connected(self) -> None:
+        ok = self.wait_for(lambda: self.pub_image.get_subscription_count() > 0
+                           and self.pub_info.get_subscription_count() > 0
+                           and self.node.pub_detections.get_subscription_count() > 0
+                           and self.node.pub_markers.get_subscription_count() > 0, 10.0)
+        assert ok, "discovery did not connect the test nodes within 10 s"
+
+    def send(self, i: int, P: np.ndarray, bad: bool = False) -> None:
+        header = Header(stamp=Time(sec=1000, nanosec=i), frame_id="cam_front_optical")
+        info = projection_to_camera_info(P, W, H, header)
+        img = bgr_to_image_msg(self.pixels, header)
+        if bad:
+            img.encoding = "32FC1"  # unsupported: must be rejected, not crash the node
+        self.pub_info.publish(info)
+        self.sent[i] = time.monotonic()
+        self.pub_image.publish(img)
+
+
+@pytest.fixture
+def make_harness(context):
+    made: List[Harness] = []
+
+    def make(detector, overrides=(), namespace="/cam_front", remaps=("image:=image_rect",)) -> Harness:
+        h = Harness(context, detector, namespace, list(remaps), list(overrides))
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()
+
+
+def test_namespace_remap_detections_markers_and_diagnostics(make_harness, tiny_checkpoint, P2):
+    detector = Detector.from_checkpoint(tiny_checkpoint)
+    h = make_harness(detector, [Parameter("score_threshold", value=0.0), Parameter("max_detections", value=5)])
+    assert h.node.sub_image.topic_name == "/cam_front/image_rect"
+    assert h.node.pub_detections.topic_name == "/cam_front/detections"
+    # QoS overrides are declared per topic, so users can switch e.g. reliability from YAML
+    qos = h.node.get_parameter("qos_overrides./cam_front/image_rect.subscription.reliability").value
+    assert qos == "best_effort"
+    debug: List[Image] = []
+    h.peer.create_subscription(Image, "debug_image", debug.append, RELIABLE)
+    h.wait_connected()
+    assert h.wait_for(lambda: h.node.pub_debug.get_subscription_count() > 0, 5.0)
+    # images before any CameraInfo are skipped (nothing published) and counted
+    h.pub_image.publish(bgr_to_image_msg(h.pixels, Header(stamp=Time(sec=5), frame_id="cam_front_optical")))
+    assert h.wait_for(lambda: h.node.stats.skipped_no_camera_info >= 1, 5.0)
+    for i in range(1, 6):
+        h.send(i, P2)
+        time.sleep(0.15)
+    assert h.wait_for(lambda: len(h.detections) >= 3 and len(h.markers) >= 3, 10.0)
+    with h.lock:
+        dets = [m for _, m in h.detections]
+        markers = list(h.markers)
+    for msg in dets:
+        assert msg.header.frame_id == "cam_front_optical" and msg.header.stamp.sec == 1000
+        assert 1 <= msg.header.stamp.nanosec <= 5
+        assert 0 < len(msg.detections) <= 5  # untrained model at threshold 0: the top peaks
+    assert {m.header.stamp.nanosec for m in dets} <= set(range(1, 6))
+    assert markers[0].markers[0].action == Marker.DELETEALL
+    assert markers[0].markers[0].header.frame_id == "cam_front_optical"
+    assert len(dets) == len({m.header.stamp.nanosec for m in dets})  # one array per processed frame
+    assert h.wait_for(lambda: len(debug) >= 1, 5.0)  # drawn because someone subscribes
+    assert (debug[0].width, debug[0].height, debug[0].header.frame_id) == (W, H, "cam_front_optical")
+
+    # run-time parameters: a valid change reaches the detector, an out-of-range one is refused
+    result = h.node.set_parameters([Parameter("score_threshold", value=0.25)])[0]
+    assert result.successful and detector.score_threshold == 0.25
+    refused = h.node.set_parameters([Parameter("score_threshold", value=1.5)])[0]
+    assert not refused.successful and detector.score_threshold == 0.25
+    refused = h.node.set_parameters([Parameter("classes", value=["Truck"])])[0]
+    assert not refused.successful and "Truck" in refused.reason
+    assert not h.node.set_parameters([Parameter("device", value="cuda")])[0].successful  # read-only
+
+    name = "/cam_front/rtm3d: detector"
+    assert h.wait_for(lambda: any(s.name == name and any(kv.key == "frames processed" and int(kv.value) >= 3
+                                                         for kv in s.values) for s in h.diagnostics), 5.0)
+    with h.lock:
+        status = [s for s in h.diagnostics if s.name == name][-1]
+    keys = {kv.key for kv in status.values}
+    assert {"processing rate (Hz)", "latency (ms, median)", "frames processed", "frames dropped",
+            "frames skipped (no CameraInfo)", "frames rejected", "last error"} <= keys
+    assert status.hardware_id == "cpu"
+
+
+def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make_harness, tiny_checkpoint, P2):
+    slow = SlowDetector(Detector.from_checkpoint(tiny_checkpoint), delay_s=0.1)
+    h = make_harness(slow, [Parameter("score_threshold", value=0.0), Parameter("max_detections", value=3)])
+    h.wait_connected()
+    period, n = 1.0 / 30.0, 90  # 30 Hz for 3 s, about 3x faster than the detector
+    bad_at = 45
+    start = time.monotonic()
+    for i in range(1, n + 1):
+        h.send(i, P2, bad=(i == bad_at))
+        if i == bad_at:
+            # Leave the bad frame alone in the mailbox long enough to be taken (a 30 Hz successor
+            # would replace it: latest-frame semantics), then carry on at 30 Hz.
+            time.sleep(3 * slow.delay_s + 0.2)
+            start = time.monotonic() - i * period
+        time.sleep(max(0.0, start + i * period - time.monotonic()))
+    settled = h.wait_for(lambda: h.node.stats.snapshot().received >= n - 5 and h.node._mailbox is None
+                         and len(h.detections) == h.node.stats.processed, 5.0)
+    assert settled, (h.node.stats.snapshot(), len(h.detections))
+    with h.lock:
+        received = list(h.detections)
+    stamps = [m.header.stamp.nanosec for _, m in received]
+    latencies = [t - h.sent[m.header.stamp.nanosec] for t, m in received]
+    processing = statistics.median(slow.durations)
+    assert 10 <= len(received) < n // 2, f"{len(received)} frames processed of {n}"
+    assert stamps == sorted(stamps)
+    # With a queue, latency would grow by ~(1 - 30 Hz / rate) s per second of input; with the
+    # one-slot mailbox every frame waits at most one processing time before its own.
+    assert max(latencies) < 3 * processing, (max(latencies), processing)
+    assert any(s > bad_at for s in stamps), "no frame was processed after the bad image"
+    assert bad_at not in stamps
+
+    stats = h.node.stats.snapshot()
+    assert stats.rejected >= 1 and "32FC1" in stats.last_error
+    assert stats.dropped >= n // 2
+
+    def dropped_in_diagnostics() -> bool:
+        for s in h.diagnostics:
+            values = {kv.key: kv.value for kv in s.values}
+            if s.name.startswith("/cam_front/rtm3d") and int(values["frames dropped"]) >= n // 2 \
+                    and int(values["frames rejected"]) >= 1:
+                return True
+        return False
+
+    assert h.wait_for(dropped_in_diagnostics, 3.0)
+    # the node reports its own latency (arrival -> published), which must agree
+    assert stats.latency_ms is not None and stats.latency_ms < 3 * processing * 1e3
+
+
+# ----------------------------------------------------------------------------- the console script
+def _run_node(*ros_args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([str(NODE_SCRIPT), "--ros-args", *ros_args], env=_ros_env(), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_node not installed (pip install -e .)")
+def test_missing_checkpoint_is_one_line_and_non_zero_exit():
+    t0 = time.monotonic()
+    proc = _run_node("-p", "checkpoint:=/nonexistent.pt")
+    assert proc.returncode != 0
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert lines == ["[rtm3d] cannot load checkpoint /nonexistent.pt: no such file"], proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+    assert time.monotonic() - t0 < 30.0
+    bad = _run_node("-p", "checkpoint:=/nonexistent.pt", "-p", "score_threshold:=2.0")
+    assert bad.returncode != 0 and "Traceback" not in bad.stderr
+    assert [line for line in bad.stderr.splitlines() if line.strip()][0].startswith(
+        "[rtm3d] invalid parameter score_threshold")
+
+
+@pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_node not installed (pip install -e .)")
+def test_sigint_is_a_clean_exit(tiny_checkpoint):
+    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", "__ns:=/sigint_test", "-p",
+                             f"checkpoint:={tiny_checkpoint}"], env=_ros_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        lines: List[str] = []
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "rtm3d ready" in line:
+                break
+        assert any("rtm3d ready" in line for line in lines), "".join(lines)
+        ready = next(line for line in lines if "rtm3d ready" in line)
+        assert "/sigint_test/image" in ready and "/sigint_test/detections" in ready and "input 320x96" in ready
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=15.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, "".join(lines) + out
+    assert "Traceback" not in out
