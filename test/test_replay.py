@@ -1,0 +1,275 @@
+"""rtm3d-replay: detector over a bag -> detection bag, KITTI export, renders, skip report, CLI errors.
+
+One tiny untrained model (resnet18, head width 16, input 320x96) is loaded once per module; at
+score threshold 0 it produces boxes, which is all these tests need.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+pytest.importorskip("rclpy")
+
+from sensor_msgs.msg import Image  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+from vision_msgs.msg import Detection2DArray, Detection3DArray  # noqa: E402
+
+from msg_adapters import image_to_bgr, projection_to_camera_info  # noqa: E402
+from rtm3d_core.kitti import read_label  # noqa: E402
+from rtm3d_core.synth import generate_dataset  # noqa: E402
+from rtm3d_ros import bags, replay  # noqa: E402
+from rtm3d_ros.make_bag import DEFAULT_START_NS, make_bag  # noqa: E402
+
+SIZE = (320, 96)
+P = np.array([[250.0, 0.0, 160.0, 0.0], [0.0, 250.0, 48.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    from rtm3d_core.checkpoint import main as checkpoint_main
+
+    path = tmp_path_factory.mktemp("model") / "tiny.pt"
+    assert checkpoint_main(["init", "--backbone", "resnet18", "--head-width", "16", "--input-size", "320", "96",
+                            str(path)]) == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def detector(checkpoint):
+    from rtm3d_core.detector import Detector
+
+    return Detector.from_checkpoint(checkpoint, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("synth")
+    generate_dataset(root, frames=3, seed=5, image_size=SIZE)
+    return root
+
+
+@pytest.fixture(scope="module", params=bags.STORAGES)
+def camera_bag(request, dataset, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp(f"bag_{request.param}") / "camera"
+    make_bag(dataset, out, storage=request.param)
+    return out
+
+
+def _read(path: Path):
+    with bags.open_bag(path) as reader:
+        return [(m, bags.deserialize(m.data, m.msgtype)) for m in bags.read_messages(reader)]
+
+
+def _image(stamp_ns: int, width: int = SIZE[0], height: int = SIZE[1], data_len=None) -> Image:
+    rng = np.random.default_rng(stamp_ns % 1000)
+    msg = Image(height=height, width=width, encoding="bgr8", step=3 * width, is_bigendian=0)
+    n = height * width * 3 if data_len is None else data_len
+    msg.data = rng.integers(0, 255, n, dtype=np.uint8).tobytes()
+    msg.header.stamp = bags.ns_to_stamp(stamp_ns)
+    msg.header.frame_id = "cam"
+    return msg
+
+
+def _info(stamp_ns: int):
+    header = _image(stamp_ns, 1, 1).header
+    return projection_to_camera_info(P, SIZE[0], SIZE[1], header)
+
+
+def _write(path: Path, messages, storage: str = "sqlite3") -> Path:
+    """A bag of (log time, topic, message) in the given write order."""
+    with bags.BagWriter(path, storage) as writer:
+        for _, topic, msg in messages:
+            if not writer.has_topic(topic):
+                writer.add_topic(topic, f"{type(msg).__module__.split('.')[0]}/msg/{type(msg).__name__}")
+        for log_time, topic, msg in messages:
+            writer.write(topic, log_time, msg)
+    return path
+
+
+# ------------------------------------------------------------------------------ happy path
+def test_replay_outputs_match_the_detector(camera_bag, dataset, detector, tmp_path):
+    out, kitti = tmp_path / "out", tmp_path / "pred"
+    summary = replay.replay(camera_bag, out, detector=detector, score_threshold=0.0, kitti_out=kitti)
+    storage = bags.bag_storage(camera_bag)
+    assert bags.bag_storage(out) == storage == summary.storage  # default: the input's storage
+    assert (summary.frames, summary.processed, summary.skipped) == (3, 3, [])
+    assert summary.output_topics == {"detections_3d": "/camera/detections", "detections_2d": "/camera/detections_2d",
+                                     "markers": "/camera/markers"}
+    topics = bags.list_topics(out)
+    assert {n: (t.msgtype, t.count) for n, t in topics.items()} == {
+        "/camera/detections": ("vision_msgs/msg/Detection3DArray", 3),
+        "/camera/detections_2d": ("vision_msgs/msg/Detection2DArray", 3),
+        "/camera/markers": ("visualization_msgs/msg/MarkerArray", 3)}
+    inputs = [(m, x) for m, x in _read(camera_bag) if isinstance(x, Image)]
+    outputs = _read(out)
+    total = 0
+    for i, (m_in, image) in enumerate(inputs):
+        stamp = DEFAULT_START_NS + i * 100_000_000
+        at = [(m, x) for m, x in outputs if m.log_time == m_in.log_time]
+        assert m_in.log_time == stamp and len(at) == 3
+        by_type = {type(x): x for _, x in at}
+        d3, d2, markers = by_type[Detection3DArray], by_type[Detection2DArray], by_type[MarkerArray]
+        for msg in (d3, d2):
+            assert msg.header == image.header
+        assert all(mk.header == image.header for mk in markers.markers)
+        # The same detector, on the same image and P, with the thresholds the replay left it at.
+        dets = [d for d in detector.detect(image_to_bgr(image), _camera_P(dataset, i))[0] if d.score >= 0.0]
+        dets = dets[:100]
+        assert len(d3.detections) == len(d2.detections) == len(dets) > 0
+        total += len(dets)
+        preds = read_label(kitti / f"{i:06d}.txt", require_score=True)
+        assert len(preds) == len(dets)
+        assert np.allclose(preds.score, [d.score for d in dets], atol=1e-4)
+        assert np.allclose(preds.location, [d.location for d in dets], atol=0.01)
+    assert summary.detections == total
+    assert summary.frames_per_second > 0 and "frames/s" in summary.format()
+
+
+def _camera_P(dataset: Path, index: int) -> np.ndarray:
+    from rtm3d_core.kitti import read_calib
+
+    return read_calib(dataset / "training" / "calib" / f"{index:06d}.txt").P2
+
+
+def test_kitti_export_evaluates(camera_bag, dataset, detector, tmp_path):
+    evaluation = pytest.importorskip("rtm3d_core.evaluation.kitti_eval")
+    kitti = tmp_path / "pred"
+    replay.replay(camera_bag, tmp_path / "out", detector=detector, score_threshold=0.5, kitti_out=kitti)
+    files = sorted(p.name for p in kitti.iterdir())
+    assert files == ["000000.txt", "000001.txt", "000002.txt"]
+    result = evaluation.evaluate(dataset / "training" / "label_2", kitti)  # untrained: ~0 AP, but it runs
+    assert "strict" in result
+
+
+def test_kitti_files_named_by_split_ids(dataset, detector, tmp_path):
+    (dataset / "ImageSets" / "odd.txt").write_text("2\n1\n")
+    bag = tmp_path / "bag"
+    make_bag(dataset, bag, split="odd")
+    summary = replay.replay(bag, tmp_path / "out", detector=detector, kitti_out=tmp_path / "pred")
+    assert sorted(p.name for p in (tmp_path / "pred").iterdir()) == ["000001.txt", "000002.txt"]
+    assert "KITTI frame ids" in summary.kitti_names
+
+
+def test_copy_input_render_and_storage_choice(dataset, detector, tmp_path):
+    bag = tmp_path / "bag"
+    make_bag(dataset, bag, storage="sqlite3", rate=5.0)
+    out, render = tmp_path / "out", tmp_path / "render"
+    summary = replay.replay(bag, out, detector=detector, score_threshold=0.0, copy_input=True, render=render,
+                            storage="mcap")
+    assert bags.bag_storage(out) == "mcap"
+    assert summary.copied == {"/camera/camera_info": 3, "/camera/image_raw": 3}
+    topics = bags.list_topics(out)
+    assert topics["/camera/image_raw"].count == 3 and topics["/camera/detections"].count == 3
+    original = {(m.topic, m.log_time): m.data for m, _ in _read(bag)}
+    copied = {(m.topic, m.log_time): m.data for m, _ in _read(out) if m.topic in summary.copied}
+    assert copied == original  # byte-identical copies at the same log times
+    stamps = sorted(t for topic, t in original if topic == "/camera/image_raw")
+    assert np.diff(stamps).tolist() == [200_000_000, 200_000_000]  # 5 Hz
+    pictures = sorted(render.glob("*.png"))
+    assert len(pictures) == 3
+    picture = cv2.imread(str(pictures[0]))
+    assert picture.shape[0] == SIZE[1] and picture.shape[1] > SIZE[0]  # image + bird's-eye view
+
+
+# ------------------------------------------------------------------------------ skipped frames
+def test_skipped_frames_are_reported_with_reasons(detector, tmp_path):
+    t = 5_000_000_000
+    bag = _write(tmp_path / "bag", [
+        (t + 1, "/cam/image_raw", _image(t + 1)),  # before any camera info
+        (t + 2, "/cam/camera_info", _info(t + 2)),
+        (t + 3, "/cam/image_raw", _image(t + 3)),  # fine
+        (t + 4, "/cam/image_raw", _image(t + 4, data_len=100)),  # data shorter than step * height
+        (t + 5, "/cam/image_raw", _image(t + 5, width=160, height=48)),  # not the camera's size
+        (t + 6, "/cam/image_raw", _image(t + 6)),  # fine
+    ])
+    kitti = tmp_path / "pred"
+    summary = replay.replay(bag, tmp_path / "out", detector=detector, score_threshold=0.0, kitti_out=kitti)
+    assert (summary.frames, summary.processed) == (5, 2)
+    assert [(s.index, s.log_time, s.reason) for s in summary.skipped] == [
+        (0, t + 1, "no_camera_info"), (2, t + 4, "bad_image"), (3, t + 5, "size_mismatch")]
+    assert summary.skip_counts() == {"no_camera_info": 1, "bad_image": 1, "size_mismatch": 1}
+    text = summary.format()
+    assert "skipped 3 frames" in text and "frame 3" in text and "160x48" in text
+    out = bags.list_topics(tmp_path / "out")
+    assert out["/cam/detections"].count == 2
+    assert [m.log_time for m, _ in _read(tmp_path / "out") if m.topic == "/cam/detections"] == [t + 3, t + 6]
+    # Every image has a KITTI file; the skipped ones are empty.
+    assert sorted(p.name for p in kitti.iterdir()) == [f"{i:06d}.txt" for i in range(5)]
+    assert len(read_label(kitti / "000000.txt")) == 0 and len(read_label(kitti / "000001.txt")) > 0
+
+
+def test_undecodable_cdr_and_simultaneous_camera_info(detector, tmp_path):
+    t = 7_000_000_000
+    bag = tmp_path / "bag"
+    with bags.BagWriter(bag) as writer:
+        writer.add_topic("/cam/image_raw", "sensor_msgs/msg/Image")
+        writer.add_topic("/cam/camera_info", "sensor_msgs/msg/CameraInfo")
+        # Image logged before its camera info at the same log time: still paired.
+        writer.write("/cam/image_raw", t, _image(t))
+        writer.write("/cam/camera_info", t, _info(t))
+        writer.write("/cam/image_raw", t + 1, b"\x00\x01\x00\x00\x05")  # truncated CDR
+    summary = replay.replay(bag, tmp_path / "out", detector=detector)
+    assert summary.processed == 1
+    assert [(s.index, s.reason) for s in summary.skipped] == [(1, "bad_image")]
+    assert "cannot deserialize" in summary.skipped[0].detail
+
+
+# ------------------------------------------------------------------------------ topic choice / CLI
+def test_topic_choice(detector, tmp_path):
+    t = 1_000
+    both = _write(tmp_path / "two", [
+        (t, "/a/camera_info", _info(t)), (t, "/b/camera_info", _info(t)),
+        (t, "/a/image_raw", _image(t)), (t, "/b/image_raw", _image(t))])
+    with pytest.raises(replay.ReplayError, match=r"several image topics.*--image-topic: /a/image_raw \["):
+        replay.replay(both, tmp_path / "o1", detector=detector)
+    # With the image chosen, its sibling camera_info is the natural pair.
+    summary = replay.replay(both, tmp_path / "o2", detector=detector, image_topic="/b/image_raw")
+    assert summary.camera_info_topic == "/b/camera_info" and summary.output_topics["markers"] == "/b/markers"
+    with pytest.raises(replay.ReplayError, match="--image-topic /b/camera_info is sensor_msgs/msg/CameraInfo"):
+        replay.replay(both, tmp_path / "o3", detector=detector, image_topic="/b/camera_info")
+    assert replay.output_namespace("/cam/front/image_raw/compressed") == "/cam/front"
+    assert replay.output_namespace("/image") == ""
+
+
+def test_cli_errors_are_one_line(detector, checkpoint, tmp_path, capsys):
+    t = 1_000
+    no_images = _write(tmp_path / "noimg", [(t, "/cam/camera_info", _info(t))])
+    good = _write(tmp_path / "good", [(t, "/cam/camera_info", _info(t)), (t, "/cam/image_raw", _image(t))])
+    (tmp_path / "exists").mkdir()
+    (tmp_path / "exists" / "metadata.yaml").write_text("")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    cases = [
+        ([str(tmp_path / "missing"), "--out", str(tmp_path / "o")], ["missing", "no such bag"]),
+        ([str(no_images), "--out", str(tmp_path / "o")], ["no image topic", "/cam/camera_info [sensor_msgs"]),
+        ([str(good), "--out", str(tmp_path / "exists"), "--checkpoint", str(checkpoint)],
+         ["exists", "--overwrite"]),
+        ([str(good), "--out", str(tmp_path / "o"), "--checkpoint", str(junk)], ["junk.pt"]),
+        ([str(good), "--out", str(tmp_path / "o"), "--checkpoint", str(checkpoint), "--score-threshold", "3"],
+         ["score-threshold"]),
+    ]
+    for argv, words in cases:
+        assert replay.main(argv + ["--no-progress"]) == 1, argv
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("rtm3d-replay: error:") and "\n" not in err, err
+        for word in words:
+            assert word in err, (word, err)
+    assert not (tmp_path / "o").exists()
+    assert replay.main([str(good), "--out", str(tmp_path / "ok"), "--checkpoint", str(checkpoint),
+                        "--score-threshold", "0", "--no-progress"]) == 0
+    assert "processed 1 frames" in capsys.readouterr().out
+
+
+def test_missing_demo_model_message(tmp_path, capsys):
+    from rtm3d_ros.frame_processor import default_checkpoint
+
+    if default_checkpoint():
+        pytest.skip("the demo model is installed")
+    t = 1_000
+    good = _write(tmp_path / "good", [(t, "/cam/camera_info", _info(t)), (t, "/cam/image_raw", _image(t))])
+    assert replay.main([str(good), "--out", str(tmp_path / "o"), "--no-progress"]) == 1
+    assert "no checkpoint given and the demo model" in capsys.readouterr().err
