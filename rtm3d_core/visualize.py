@@ -10,6 +10,7 @@ from typing import Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from .detection import Detection, detections_to_boxes
 from .geometry import BOX_EDGES, FRONT_FACE, Boxes3D, box_keypoints, project_points
 
 Color = Tuple[int, int, int]
@@ -113,3 +114,21 @@ def side_by_side(image: np.ndarray, bev: np.ndarray) -> np.ndarray:
     scale = image.shape[0] / bev.shape[0]
     bev_r = cv2.resize(bev, (max(1, int(bev.shape[1] * scale)), image.shape[0]), interpolation=cv2.INTER_AREA)
     return np.concatenate([image, bev_r], axis=1)
+
+
+WHITE: Color = (255, 255, 255)
+
+
+def render_detections(image_bgr: np.ndarray, P: np.ndarray, detections: Sequence[Detection],
+                      truth: Optional[Boxes3D] = None) -> np.ndarray:
+    """The picture rtm3d-detect and rtm3d-replay write: detections ("class score", class colours)
+    drawn on the image, ground truth in thin white when given, and a bird's-eye view beside it."""
+    boxes = detections_to_boxes(detections)
+    picture, sets = image_bgr, []
+    if truth is not None and len(truth):
+        picture = draw_boxes(picture, P, truth, colors=[WHITE] * len(truth), thickness=1)
+        sets.append((truth, WHITE))
+    picture = draw_boxes(picture, P, boxes, labels=[f"{d.class_name} {d.score:.2f}" for d in detections],
+                         colors=[class_color(d.class_name) for d in detections])
+    sets.append((boxes, (0, 200, 255)))
+    return side_by_side(picture, birds_eye_view(sets))

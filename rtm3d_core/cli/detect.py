@@ -1,0 +1,92 @@
+"""rtm3d-detect: run a checkpoint over a KITTI-layout folder and write KITTI prediction files.
+
+    rtm3d-detect --checkpoint CKPT --data ROOT [--split val] --out PRED_DIR [--render DIR]
+
+One file per frame (000123.txt, 16 fields with the score; an empty file when nothing is found),
+ready for rtm3d-eval --gt ROOT/training/label_2 --pred PRED_DIR. With --render, a PNG per frame:
+the boxes drawn on the image (front face crossed) next to a bird's-eye view, ground truth in white
+when labels exist.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cv2
+from tqdm import tqdm
+
+from ..checkpoint import CheckpointError
+from ..data import resolve_split
+from ..detection import detections_to_kitti
+from ..geometry import Boxes3D
+from ..kitti import KittiFormatError, read_calib, read_label, write_label
+from ..visualize import render_detections
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rtm3d-detect", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, required=True, help="model file (rtm3d-train output)")
+    p.add_argument("--data", type=Path, required=True, help="KITTI root with training/{image_2,calib}")
+    p.add_argument("--split", default=None, help="split name (ImageSets/NAME.txt) or file; default every labelled frame")
+    p.add_argument("--out", type=Path, required=True, help="folder for the prediction files")
+    p.add_argument("--render", type=Path, default=None, help="also write PNGs with the boxes drawn here")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="main-centre threshold (default: the checkpoint's, 0.4 as in the paper)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _frames(root: Path, split):
+    if split is not None:
+        return resolve_split(root, split)
+    image_dir = root / "training" / "image_2"
+    frames = sorted(p.stem for p in image_dir.glob("*.png"))
+    if not frames:
+        raise KittiFormatError(image_dir, "no PNG images")
+    return frames
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from ..detector import Detector  # torch import only once the command line is valid
+
+    try:
+        detector = Detector.from_checkpoint(args.checkpoint, device=args.device)
+        if args.score_threshold is not None:
+            detector.score_threshold = args.score_threshold
+        frames = _frames(args.data, args.split)
+        args.out.mkdir(parents=True, exist_ok=True)
+        if args.render:
+            args.render.mkdir(parents=True, exist_ok=True)
+        total, t0 = 0, time.perf_counter()
+        for frame in tqdm(frames, desc="detect", disable=args.quiet, unit="frame"):
+            image_path = args.data / "training" / "image_2" / f"{frame}.png"
+            image = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
+            if image is None:
+                raise KittiFormatError(image_path, "missing or unreadable image")
+            P = read_calib(args.data / "training" / "calib" / f"{frame}.txt").P2
+            dets = detector(image, P)
+            total += len(dets)
+            write_label(args.out / f"{frame}.txt", detections_to_kitti(dets))
+            if args.render:
+                truth = None
+                label_path = args.data / "training" / "label_2" / f"{frame}.txt"
+                if label_path.is_file():
+                    gt = read_label(label_path)
+                    gt = gt[gt.type != "DontCare"]
+                    truth = Boxes3D(gt.location, gt.dimensions, gt.rotation_y)
+                cv2.imwrite(str(args.render / f"{frame}.png"), render_detections(image, P, dets, truth))
+        seconds = time.perf_counter() - t0
+    except (CheckpointError, KittiFormatError, OSError, ValueError) as exc:
+        print(f"rtm3d-detect: {exc}", file=sys.stderr)
+        return 1
+    print(f"rtm3d-detect: {len(frames)} frames, {total} detections, {len(frames) / max(seconds, 1e-9):.1f} "
+          f"frames/s; predictions in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
