@@ -63,6 +63,51 @@ def time_forward(
     return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times), "runs": float(runs)}
 
 
+def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int = 3) -> Dict[str, float]:
+    """Median pre-processing and decode + solve time per frame on a synthetic KITTI-sized frame,
+    with the outputs a perfect network would give (so decoding sees a realistic object count)."""
+    import numpy as np
+
+    from rtm3d_core.config import RTM3DConfig, TargetConfig
+    from rtm3d_core.data import labels_to_objects
+    from rtm3d_core.decode import decode_image
+    from rtm3d_core.detector import Detector
+    from rtm3d_core.encoding import DimensionStats
+    from rtm3d_core.oracle import oracle_outputs
+    from rtm3d_core.synth.dataset import frame_rng, render_frame
+    from rtm3d_core.targets import build_targets
+
+    cfg = RTM3DConfig()
+    cfg.model.input_size = tuple(size)
+    cfg.model.head_width = 16  # the model is only used for its pre-processing here
+    names = cfg.model.class_names
+    stats = DimensionStats.defaults(names)
+    detector = Detector(build_model(cfg.model), cfg, stats)
+    best = None
+    for k in range(20):  # the busiest of a few frames
+        frame = render_frame(frame_rng(seed, k))
+        if best is None or len(frame[2]) > len(best[2]):
+            best = frame
+    image, _, objects, calib = best
+    labels = labels_to_objects(objects, names)
+    h, w = image.shape[:2]
+    _, transform = detector.preprocess(image)
+    targets = build_targets(labels, transform.projection_to_input(calib.P2), tuple(size), stats, TargetConfig(), len(names))
+    outputs = oracle_outputs(targets)
+    pre, dec, n = [], [], 0
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        detector.preprocess(image)
+        t1 = time.perf_counter()
+        dets = decode_image(outputs, calib.P2, transform, names, stats, cfg.decode, cfg.solver)
+        t2 = time.perf_counter()
+        pre.append((t1 - t0) * 1e3)
+        dec.append((t2 - t1) * 1e3)
+        n = len(dets)
+    return {"preprocess_ms": statistics.median(pre), "decode_ms": statistics.median(dec),
+            "objects": float(n), "labelled": float(len(labels))}
+
+
 def main(argv: Sequence[str] = ()) -> int:
     p = argparse.ArgumentParser(description="RTM3D network forward-time benchmark")
     p.add_argument("--size", type=int, nargs=2, default=(1280, 384), metavar=("W", "H"))
@@ -73,11 +118,13 @@ def main(argv: Sequence[str] = ()) -> int:
     p.add_argument("--head-widths", type=int, nargs="+", default=[64, 256])
     p.add_argument("--devices", nargs="+", default=None, help="default: cpu, plus cuda when available")
     p.add_argument("--no-kfpn", action="store_true")
+    p.add_argument("--no-pipeline", action="store_true", help="skip the pre-processing + decode + solve timing")
     args = p.parse_args(list(argv) or None)
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = args.devices or (["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
     w, h = args.size
+    reference = None
     print(f"RTM3D forward, input {w}x{h}, batch 1, KFPN {'off' if args.no_kfpn else 'on'}, "
           f"torch {torch.__version__}, CPU threads {torch.get_num_threads()}, median of {args.runs}")
     if "cuda" in " ".join(devices):
@@ -88,6 +135,16 @@ def main(argv: Sequence[str] = ()) -> int:
             for hw in args.head_widths:
                 r = time_forward(backbone, hw, (w, h), device, args.runs, args.warmup, not args.no_kfpn)
                 print(f"{backbone:<10} {hw:>5} {device:<7} {r['median_ms']:>10.1f} {r['min_ms']:>8.1f} {r['max_ms']:>8.1f}", flush=True)
+                if backbone == "resnet18" and hw == 64 and device == "cpu":
+                    reference = r["median_ms"]
+    if not args.no_pipeline:
+        p = time_pipeline((w, h))
+        print(f"\npre-processing {p['preprocess_ms']:.1f} ms + decode and solve {p['decode_ms']:.1f} ms per frame "
+              f"({p['objects']:.0f} objects decoded of {p['labelled']:.0f} labelled, synthetic 1242x375 frame)")
+        if reference is not None:
+            ratio = (p["preprocess_ms"] + p["decode_ms"]) / reference
+            print(f"ratio to the ResNet-18 / head 64 CPU forward ({reference:.0f} ms): {100 * ratio:.1f} % "
+                  f"(target <= 10 %)")
     return 0
 
 
