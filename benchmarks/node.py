@@ -1,0 +1,213 @@
+"""Per-frame latency of the rtm3d node, end-to-end latency over DDS, and memory growth.
+
+    .venv/bin/python benchmarks/node.py [--input-size 1280 384] [--head-width 64] [--frames 2000]
+    .venv/bin/python benchmarks/node.py --input-size 640 192 --head-width 32 --frames 300   # quick
+
+1. FrameProcessor (no DDS) with an untrained ResNet-18 RTM3D at ``--input-size``, score threshold 0
+   and ``--max-detections`` (20) so the solver and the message builders have a realistic load:
+   medians of conversion (Image -> BGR), preprocess, network, decode + 3D solve, message building
+   (Detection3DArray, Detection2DArray, MarkerArray), total, over ``--frames`` frames of a
+   ``--image-size`` bgr8 camera image (KITTI's 1242x375 by default).
+2. RSS (/proc/self/status VmRSS) after a warm-up and after those frames; target growth <= 5 %.
+3. The node over Fast DDS in this process: a camera publishing Image + CameraInfo at 30 Hz for
+   ``--dds-seconds``; median / p90 / max of (Detection3DArray received - Image published), the
+   processed rate and the frames dropped by the latest-frame mailbox.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Dict, List
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
+from std_msgs.msg import Header  # noqa: E402
+
+from msg_adapters import bgr_to_image_msg, projection_to_camera_info  # noqa: E402
+from rtm3d_core.config import RTM3DConfig  # noqa: E402
+from rtm3d_core.detector import Detector  # noqa: E402
+from rtm3d_core.encoding import DimensionStats  # noqa: E402
+from rtm3d_core.model.build import build_model  # noqa: E402
+from rtm3d_ros.frame_processor import FrameProcessor  # noqa: E402
+from rtm3d_ros.params import NodeSettings  # noqa: E402
+
+P2 = np.array([[7.070493e02, 0.0, 6.040814e02, 4.575831e01], [0.0, 7.070493e02, 1.805066e02, -3.454157e-01],
+               [0.0, 0.0, 1.0, 4.981016e-03]])
+
+
+def rss_mib() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def make_detector(args) -> Detector:
+    torch.manual_seed(0)
+    cfg = RTM3DConfig()
+    cfg.model.backbone = args.backbone
+    cfg.model.head_width = args.head_width
+    cfg.model.input_size = tuple(args.input_size)
+    return Detector(build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names), args.device)
+
+
+def camera(args):
+    w, h = args.image_size
+    img = np.random.default_rng(0).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    # P2 belongs to a 1242x375 image: scale it with the image so the boxes stay plausible.
+    sx, sy = w / 1242.0, h / 375.0
+    P = np.diag([sx, sy, 1.0]) @ P2
+    header = Header(stamp=Time(sec=1, nanosec=0), frame_id="camera_optical_frame")
+    return img, P, header
+
+
+def per_frame(args, detector: Detector) -> Dict[str, float]:
+    img, P, header = camera(args)
+    proc = FrameProcessor(detector, NodeSettings(score_threshold=0.0, keypoint_threshold=0.0,
+                                                 max_detections=args.max_detections))
+    proc.on_camera_info(projection_to_camera_info(P, img.shape[1], img.shape[0], header))
+    msg = bgr_to_image_msg(img, header)
+    for _ in range(5):  # warm-up: allocator, torch kernels
+        proc.process(msg)
+    rss0 = rss_mib()
+    rows: Dict[str, List[float]] = {}
+    n_dets: List[int] = []
+    t0 = time.perf_counter()
+    for i in range(args.frames):
+        msg.header.stamp.nanosec = i  # a new frame each time, as a camera would send
+        result = proc.process(msg)
+        assert result is not None, proc.last_skip
+        n_dets.append(len(result.detections))
+        for k, v in result.timings.items():
+            rows.setdefault(k, []).append(v)
+    wall = time.perf_counter() - t0
+    rss1 = rss_mib()
+    out = {k: statistics.median(v) for k, v in rows.items()}
+    out.update(rss0=rss0, rss1=rss1, fps=args.frames / wall, detections=statistics.median(n_dets))
+    return out
+
+
+def over_dds(args, detector: Detector) -> Dict[str, float]:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from sensor_msgs.msg import CameraInfo, Image
+    from vision_msgs.msg import Detection3DArray
+
+    from rtm3d_ros.node import Rtm3dNode
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=1 + os.getpid() % 200)
+    img, P, header = camera(args)
+    node = Rtm3dNode(detector=detector, context=ctx, namespace="/bench", parameter_overrides=[
+        Parameter("score_threshold", value=0.0), Parameter("keypoint_threshold", value=0.0),
+        Parameter("max_detections", value=args.max_detections)])
+    peer = Node("bench_camera", context=ctx, namespace="/bench")
+    sent: Dict[int, float] = {}
+    got: List[float] = []
+    lock = threading.Lock()
+
+    def on_detections(msg: Detection3DArray) -> None:
+        now = time.monotonic()
+        with lock:
+            got.append(now - sent[msg.header.stamp.nanosec])
+
+    pub_img = peer.create_publisher(Image, "image", qos_profile_sensor_data)
+    pub_info = peer.create_publisher(CameraInfo, "camera_info", qos_profile_sensor_data)
+    peer.create_subscription(Detection3DArray, "detections", on_detections, QoSProfile(depth=100))
+    executor = MultiThreadedExecutor(num_threads=3, context=ctx)
+    executor.add_node(node)
+    executor.add_node(peer)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while (pub_img.get_subscription_count() == 0 or node.pub_detections.get_subscription_count() == 0) \
+                and time.monotonic() < deadline:
+            time.sleep(0.05)
+        info = projection_to_camera_info(P, img.shape[1], img.shape[0], header)
+        msg = bgr_to_image_msg(img, header)
+        n = int(args.dds_seconds * 30)
+        start = time.monotonic()
+        for i in range(1, n + 1):
+            msg.header.stamp.nanosec = info.header.stamp.nanosec = i
+            pub_info.publish(info)
+            with lock:
+                sent[i] = time.monotonic()
+            pub_img.publish(msg)
+            time.sleep(max(0.0, start + i / 30.0 - time.monotonic()))
+        time.sleep(1.0)  # let the last frame through
+        stats = node.stats.snapshot()
+        with lock:
+            lat = sorted(got)
+        wall = time.monotonic() - start
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+        node.destroy_node()
+        peer.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    if not lat:
+        return {"received": 0}
+    return {"sent": n, "received": stats.received, "processed": len(lat), "dropped": stats.dropped,
+            "rate": len(lat) / wall, "median": statistics.median(lat) * 1e3,
+            "p90": lat[int(0.9 * (len(lat) - 1))] * 1e3, "max": lat[-1] * 1e3,
+            "node_latency": stats.latency_ms or float("nan")}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--input-size", type=int, nargs=2, default=[1280, 384], metavar=("W", "H"))
+    parser.add_argument("--image-size", type=int, nargs=2, default=[1242, 375], metavar=("W", "H"))
+    parser.add_argument("--head-width", type=int, default=64)
+    parser.add_argument("--backbone", default="resnet18")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--max-detections", type=int, default=20)
+    parser.add_argument("--frames", type=int, default=2000)
+    parser.add_argument("--dds-seconds", type=float, default=5.0)
+    parser.add_argument("--no-dds", action="store_true", help="skip the DDS part")
+    args = parser.parse_args()
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    detector = make_detector(args)
+    print(f"rtm3d node benchmark: {args.backbone} head {args.head_width}, input {args.input_size[0]}x"
+          f"{args.input_size[1]}, image {args.image_size[0]}x{args.image_size[1]} bgr8, {args.device}, "
+          f"torch threads {torch.get_num_threads()}, {args.frames} frames")
+    r = per_frame(args, detector)
+    print(f"\nper frame (FrameProcessor, no DDS; medians, {r['detections']:.0f} detections/frame, "
+          f"{r['fps']:.1f} frames/s)")
+    print(f"  {'stage':<28}{'ms':>9}")
+    for key, label in [("conversion", "conversion (Image -> BGR)"), ("preprocess", "preprocess (fit, normalise)"),
+                       ("network", "network"), ("decode", "decode + 3D solve"),
+                       ("messages", "message building"), ("total", "total")]:
+        print(f"  {label:<28}{r[key]:>9.2f}")
+    growth = 100.0 * (r["rss1"] - r["rss0"]) / r["rss0"]
+    verdict = "ok" if growth <= 5.0 else "ABOVE TARGET"
+    print(f"\nmemory: RSS {r['rss0']:.1f} MiB after warm-up, {r['rss1']:.1f} MiB after {args.frames} frames: "
+          f"{growth:+.2f} % (target <= 5 %: {verdict})")
+    if not args.no_dds:
+        d = over_dds(args, detector)
+        if not d.get("received"):
+            print("\nDDS: no detections received (discovery failed?)")
+            return 1
+        print(f"\nend to end over DDS, 30 Hz input for {args.dds_seconds:g} s: {d['processed']} of {d['sent']} frames "
+              f"processed ({d['rate']:.1f} Hz), {d['dropped']} dropped by the latest-frame mailbox")
+        print(f"  latency image published -> Detection3DArray received: median {d['median']:.1f} ms, "
+              f"p90 {d['p90']:.1f} ms, max {d['max']:.1f} ms (node's own arrival -> publish median "
+              f"{d['node_latency']:.1f} ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
