@@ -273,3 +273,42 @@ def test_missing_demo_model_message(tmp_path, capsys):
     good = _write(tmp_path / "good", [(t, "/cam/camera_info", _info(t)), (t, "/cam/image_raw", _image(t))])
     assert replay.main([str(good), "--out", str(tmp_path / "o"), "--no-progress"]) == 1
     assert "no checkpoint given and the demo model" in capsys.readouterr().err
+
+
+def test_compressed_images(detector, tmp_path):
+    from sensor_msgs.msg import CompressedImage
+
+    t = 3_000
+    raw = _image(t)
+    ok, png = cv2.imencode(".png", np.frombuffer(bytes(raw.data), np.uint8).reshape(SIZE[1], SIZE[0], 3))
+    compressed = CompressedImage(header=raw.header, format="bgr8; png compressed bgr8", data=png.tobytes())
+    bag = _write(tmp_path / "bag", [(t, "/cam/camera_info", _info(t)), (t, "/cam/image_raw/compressed", compressed)],
+                 storage="mcap")
+    summary = replay.replay(bag, tmp_path / "out", detector=detector, score_threshold=0.0)
+    assert summary.image_topic == "/cam/image_raw/compressed" and summary.processed == 1
+    assert summary.output_topics["detections_3d"] == "/cam/detections"
+    [(_, d3)] = [(m, x) for m, x in _read(tmp_path / "out") if m.topic == "/cam/detections"]
+    assert d3.header == raw.header and len(d3.detections) > 0
+
+
+def test_interrupt_leaves_a_valid_bag(camera_bag, detector, tmp_path):
+    class StopsOnSecondFrame:  # Ctrl-C arriving while the second image is in the detector
+        def __init__(self, inner):
+            self.inner, self.calls = inner, 0
+            self.class_names, self.config = inner.class_names, inner.config
+
+        score_threshold = property(lambda s: s.inner.score_threshold,
+                                   lambda s, v: setattr(s.inner, "score_threshold", v))
+        keypoint_threshold = property(lambda s: s.inner.keypoint_threshold,
+                                      lambda s, v: setattr(s.inner, "keypoint_threshold", v))
+
+        def detect(self, image, P):
+            self.calls += 1
+            if self.calls == 2:
+                raise KeyboardInterrupt
+            return self.inner.detect(image, P)
+
+    out = tmp_path / "out"
+    summary = replay.replay(camera_bag, out, detector=StopsOnSecondFrame(detector))
+    assert summary.interrupted and summary.processed == 1 and "INTERRUPTED" in summary.format()
+    assert bags.list_topics(out)["/camera/detections"].count == 1  # closed: metadata.yaml written
