@@ -35,8 +35,8 @@ from rosbags.typesys.store import Typestore
 
 __all__ = [
     "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "STORAGES", "bag_custom_data", "bag_storage",
-    "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag", "serialize",
-    "stamp_to_ns", "topics_of_type", "typestore", "vision_msgs_definition_dir",
+    "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag",
+    "serialize", "stamp_to_ns", "topics_of_type", "typestore", "vision_msgs_definition_dir",
 ]
 
 #: Storage plugins ``ros2 bag`` ships with in Jazzy (``-s sqlite3|mcap``), in its spelling.
