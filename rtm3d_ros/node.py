@@ -159,7 +159,10 @@ class Rtm3dNode(Node):
             # rclpy cannot infer a type from [], and ROS YAML cannot write an empty list either
             # (it arrives unset): declare by type, read None back as "empty".
             value = self.declare_parameter(spec.name, Parameter.Type.STRING_ARRAY, descriptor(spec)).value
-            return list(value) if value is not None else []
+            if value is None:  # make `ros2 param get` show [] rather than "not set"
+                self.set_parameters([Parameter(spec.name, Parameter.Type.STRING_ARRAY, [])])
+                return []
+            return list(value)
         return self.declare_parameter(spec.name, spec.default, descriptor(spec)).value
 
     def _load_detector(self, checkpoint: str, device: str) -> DetectorLike:

@@ -317,9 +317,11 @@ def test_missing_checkpoint_is_one_line_and_non_zero_exit():
 
 @pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_node not installed (pip install -e .)")
 def test_sigint_is_a_clean_exit(tiny_checkpoint):
-    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", "__ns:=/sigint_test", "-p",
-                             f"checkpoint:={tiny_checkpoint}"], env=_ros_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    # Started the way the launch file does: the package's YAML, then a command-line override.
+    yaml_file = Path(__file__).resolve().parents[1] / "config" / "rtm3d.yaml"
+    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", "__ns:=/sigint_test", "--params-file",
+                             str(yaml_file), "-p", f"checkpoint:={tiny_checkpoint}"], env=_ros_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         lines: List[str] = []
         deadline = time.monotonic() + 30.0
@@ -333,6 +335,7 @@ def test_sigint_is_a_clean_exit(tiny_checkpoint):
         assert any("rtm3d ready" in line for line in lines), "".join(lines)
         ready = next(line for line in lines if "rtm3d ready" in line)
         assert "/sigint_test/image" in ready and "/sigint_test/detections" in ready and "input 320x96" in ready
+        assert "score_threshold 0.4" in ready and "classes filter all" in ready
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=15.0)
     finally:
