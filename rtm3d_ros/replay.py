@@ -32,7 +32,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from rtm3d_core.detection import Detection
+from rtm3d_core.detection import detections_to_kitti
 
 from .bags import (DEFAULT_QOS, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage,
                    deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
@@ -182,37 +182,8 @@ def choose_topics(bag: Path, topics: Dict[str, BagTopic], image_topic: Optional[
 
 
 # ------------------------------------------------------------------------------ exports
-def detections_to_kitti(detections: Sequence[Detection]):
-    """KITTI prediction records (with scores) of one frame's detections."""
-    from rtm3d_core.kitti import KittiObjects
-
-    if not detections:
-        return KittiObjects.empty(with_score=True)
-    return KittiObjects(
-        type=np.array([d.class_name for d in detections]),
-        truncated=np.zeros(len(detections)),  # unknown for predictions; the devkit ignores it there
-        occluded=np.zeros(len(detections), dtype=np.int64),
-        alpha=np.array([d.alpha for d in detections], dtype=np.float64),
-        bbox=np.stack([np.asarray(d.box2d, dtype=np.float64) for d in detections]),
-        dimensions=np.stack([np.asarray(d.dimensions, dtype=np.float64) for d in detections]),
-        location=np.stack([np.asarray(d.location, dtype=np.float64) for d in detections]),
-        rotation_y=np.array([d.rotation_y for d in detections], dtype=np.float64),
-        score=np.array([d.score for d in detections], dtype=np.float64),
-    )
-
-
-def _render(image_bgr: np.ndarray, detections: Sequence[Detection]) -> np.ndarray:
-    """The drawn camera image (the node's debug image) with a bird's-eye view beside it."""
-    from rtm3d_core.detection import detections_to_boxes
-    from rtm3d_core.visualize import birds_eye_view, class_color, side_by_side
-
-    by_class: Dict[str, List[Detection]] = {}
-    for d in detections:
-        by_class.setdefault(d.class_name, []).append(d)
-    bev = birds_eye_view([(detections_to_boxes(ds), class_color(name)) for name, ds in by_class.items()])
-    return side_by_side(image_bgr, bev)
-
-
+# KITTI rows and pictures are rtm3d_core's (shared with rtm3d-detect), so a replayed bag's
+# predictions and renders match what rtm3d-detect writes for the same images.
 def _kitti_ids(bag: Path, image: BagTopic) -> Optional[List[str]]:
     """rtm3d-make-bag's frame ids, when they describe this image topic's messages one to one."""
     ids = bag_custom_data(bag).get(KITTI_IDS_KEY, "").split()
@@ -254,7 +225,9 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     import cv2
     from tqdm import tqdm
 
+    from msg_adapters import image_to_bgr
     from rtm3d_core.kitti import write_label
+    from rtm3d_core.visualize import render_detections
 
     from .frame_processor import FrameProcessor
     from .params import NodeSettings, validate
@@ -324,7 +297,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                         detail = f"cannot deserialize {image.msgtype}: {type(exc).__name__}: {exc}"
                         summary.skipped.append(SkippedFrame(index, msg.log_time, UNDECODABLE, detail))
                     else:
-                        result = processor.process(image_msg, debug_image=render_dir is not None)
+                        result = processor.process(image_msg)
                         if result is None:
                             skip = processor.last_skip
                             reason = skip.reason.value if skip is not None else "unknown"
@@ -342,10 +315,10 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                     summary.processed += 1
                     summary.detections += len(result.detections)
                     summary.frame_ms.append(float(result.timings.get("total", 0.0)))
-                    if render_dir is not None and result.debug_image is not None:
-                        from msg_adapters import image_to_bgr
-
-                        picture = _render(image_to_bgr(result.debug_image), result.detections)
+                    if render_dir is not None:
+                        # Converting again costs a little, only with --render; P is the one the
+                        # processor just used (camera infos are applied between frames only).
+                        picture = render_detections(image_to_bgr(image_msg), processor.projection, result.detections)
                         cv2.imwrite(str(render_dir / f"{name}.png"), picture)
 
             wanted = None if copy_input else [image.name, info.name]
