@@ -11,11 +11,13 @@ CONSOLE_SCRIPTS = [
     ("rtm3d-eval", "rtm3d_core.cli.eval:main"),
     ("rtm3d_node", "rtm3d_ros.node:main"),
     ("rtm3d-train", "rtm3d_core.cli.train:main"),
+    ("rtm3d-detect", "rtm3d_core.cli.detect:main"),
     ("rtm3d-checkpoint", "rtm3d_core.checkpoint:main"),
     ("rtm3d-replay", "rtm3d_ros.replay:main"),
     ("rtm3d-make-bag", "rtm3d_ros.make_bag:main"),
     ("rtm3d-play", "rtm3d_ros.play:main"),
     ("rtm3d-synth", "rtm3d_core.cli.synth:main"),
+    ("rtm3d-demo", "rtm3d_ros.demo:main"),
 ]
 
 
