@@ -98,3 +98,25 @@ def test_thresholds_and_empty_output():
                         DecodeConfig(center_threshold=0.6)) == []
 
 
+
+
+def test_perfect_outputs_recover_synthetic_scenes():
+    from rtm3d_core.data import labels_to_objects
+    from rtm3d_core.synth.dataset import frame_rng, render_frame
+
+    stats = DimensionStats.defaults(CLASSES)
+    errors, found, total = [], 0, 0
+    for k in range(6):
+        _, _, objects, calib = render_frame(frame_rng(77, k))
+        labels = labels_to_objects(objects, CLASSES)
+        if len(labels) == 0:
+            continue
+        dets = _decode_truth(labels, calib.P2, (1242, 375), stats)
+        total += len(labels)
+        found += len(dets)
+        for i in range(len(labels)):
+            errors.append(min((np.linalg.norm(d.location - labels.location[i]) for d in dets), default=np.inf))
+    errors = np.array(errors)
+    assert total > 10 and found >= 0.9 * total
+    # occluded neighbours can steal a keypoint; nearly every box comes back within 30 cm
+    assert np.median(errors) < 0.05 and (errors < 0.3).mean() > 0.85
