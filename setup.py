@@ -26,7 +26,8 @@ def _data_files():
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
     ]
-    for folder in ("launch", "config"):
+    # models/ holds the demo checkpoint, the node's and replay's default `checkpoint`.
+    for folder in ("launch", "config", "models"):
         found = sorted(p for p in glob(f"{folder}/*") if not p.endswith("~"))
         if found:
             files.append((f"share/{PACKAGE}/{folder}", found))
