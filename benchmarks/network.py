@@ -66,7 +66,6 @@ def time_forward(
 def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int = 3) -> Dict[str, float]:
     """Median pre-processing and decode + solve time per frame on a synthetic KITTI-sized frame,
     with the outputs a perfect network would give (so decoding sees a realistic object count)."""
-    import numpy as np
 
     from rtm3d_core.config import RTM3DConfig, TargetConfig
     from rtm3d_core.data import labels_to_objects

@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
-from typing import Dict, List, Optional, Tuple, Union
+from typing import Dict, List, Tuple, Union
 
 import numpy as np
 import torch
 
 from .checkpoint import load_checkpoint, resolve_device
 from .config import RTM3DConfig
-from .decode import decode_image
+from .decode import InputTransform, decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .preprocess import fit_to_input
@@ -63,7 +63,7 @@ class Detector:
         self.config.decode = replace(self.config.decode, vertex_threshold=float(value))
 
     # ----------------------------------------------------------------- inference
-    def preprocess(self, image_bgr: np.ndarray) -> Tuple[torch.Tensor, "object"]:
+    def preprocess(self, image_bgr: np.ndarray) -> Tuple[torch.Tensor, InputTransform]:
         """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used."""
         fitted, transform = fit_to_input(np.asarray(image_bgr), self.input_size)
         x = torch.from_numpy(fitted[..., ::-1].copy()).to(self.device).permute(2, 0, 1)[None].float()

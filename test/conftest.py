@@ -52,3 +52,20 @@ def read_sample_frame(root: Path, frame: str):
         if parts:
             objects.append((parts[0], np.array(parts[1:], dtype=float)))
     return calib["P2"].reshape(3, 4), (image.shape[1], image.shape[0]), objects
+
+
+def make_tiny_checkpoint(path: Path, input_size=(320, 96), head_width: int = 16, seed: int = 0) -> Path:
+    """An untrained checkpoint small enough for CPU tests (ResNet-18, narrow heads)."""
+    import torch
+
+    from rtm3d_core.checkpoint import save_checkpoint
+    from rtm3d_core.config import RTM3DConfig
+    from rtm3d_core.encoding import DimensionStats
+    from rtm3d_core.model.build import build_model
+
+    torch.manual_seed(seed)
+    cfg = RTM3DConfig()
+    cfg.model.head_width = head_width
+    cfg.model.input_size = tuple(input_size)
+    save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
+    return Path(path)

@@ -2,22 +2,14 @@
 import json
 
 import pytest
-import torch
 
-from rtm3d_core.checkpoint import save_checkpoint
-from rtm3d_core.config import RTM3DConfig
-from rtm3d_core.encoding import DimensionStats
-from rtm3d_core.model.build import build_model
 from rtm3d_ros.demo import main as demo_main
+from conftest import make_tiny_checkpoint
 
 
 @pytest.mark.slow
 def test_demo_runs_end_to_end(tmp_path, capsys):
-    torch.manual_seed(0)
-    cfg = RTM3DConfig()
-    cfg.model.head_width, cfg.model.input_size = 16, (320, 96)
-    ckpt = tmp_path / "m.pt"
-    save_checkpoint(ckpt, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
+    ckpt = make_tiny_checkpoint(tmp_path / "m.pt")
     out = tmp_path / "demo"
     assert demo_main(["--out", str(out), "--frames", "3", "--checkpoint", str(ckpt), "--quiet"]) == 0
     report = json.loads((out / "summary.json").read_text())

@@ -1,27 +1,19 @@
 """rtm3d-detect writes one KITTI prediction file per frame that rtm3d-eval reads; errors are one line."""
-from pathlib import Path
 
 import pytest
-import torch
 
-from rtm3d_core.checkpoint import save_checkpoint
 from rtm3d_core.cli.detect import main as detect_main
 from rtm3d_core.cli.eval import main as eval_main
-from rtm3d_core.config import RTM3DConfig
-from rtm3d_core.encoding import DimensionStats
 from rtm3d_core.kitti import read_label
-from rtm3d_core.model.build import build_model
 from rtm3d_core.synth.dataset import generate_dataset
+from conftest import make_tiny_checkpoint
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("detect")
     generate_dataset(root / "data", frames=4, seed=2, val_fraction=0.5, image_size=(320, 96))
-    torch.manual_seed(0)
-    cfg = RTM3DConfig()
-    cfg.model.head_width, cfg.model.input_size = 16, (320, 96)
-    save_checkpoint(root / "m.pt", build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
+    make_tiny_checkpoint(root / "m.pt")
     return root
 
 

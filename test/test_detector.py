@@ -1,27 +1,17 @@
 """Detector: checkpoint in, any image size, boxes in the caller's pixels; errors are one line."""
-import cv2
 import numpy as np
 import pytest
 import torch
 
-from rtm3d_core.checkpoint import CheckpointError, save_checkpoint
-from rtm3d_core.config import RTM3DConfig
-from rtm3d_core.decode import InputTransform
+from rtm3d_core.checkpoint import CheckpointError
 from rtm3d_core.detector import Detector
-from rtm3d_core.encoding import DimensionStats
-from rtm3d_core.model.build import build_model
 from rtm3d_core.preprocess import PAD_BGR, fit_to_input, fit_transform
+from conftest import make_tiny_checkpoint
 
 
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    cfg = RTM3DConfig()
-    cfg.model.head_width = 16
-    cfg.model.input_size = (320, 96)
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
-    return path
+    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
 
 
 def test_fit_to_input_pads_and_shrinks_consistently(P2):

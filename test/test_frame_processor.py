@@ -13,7 +13,6 @@ from typing import Dict, List, Optional, Tuple
 import cv2
 import numpy as np
 import pytest
-import torch
 import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -25,12 +24,8 @@ from visualization_msgs.msg import Marker
 from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
-from rtm3d_core.checkpoint import save_checkpoint
-from rtm3d_core.config import RTM3DConfig
 from rtm3d_core.detection import Detection
 from rtm3d_core.detector import Detector
-from rtm3d_core.encoding import DimensionStats
-from rtm3d_core.model.build import build_model
 from rtm3d_ros.frame_processor import (
     FrameProcessor,
     FrameStats,
@@ -39,6 +34,7 @@ from rtm3d_ros.frame_processor import (
     diagnostic_status,
 )
 from rtm3d_ros.params import PARAMS, NodeSettings, validate
+from conftest import make_tiny_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 W, H = 320, 96
@@ -99,13 +95,7 @@ def proc(stub, P2) -> FrameProcessor:
 
 @pytest.fixture(scope="module")
 def tiny_detector(tmp_path_factory) -> Detector:
-    torch.manual_seed(0)
-    cfg = RTM3DConfig()
-    cfg.model.head_width = 16
-    cfg.model.input_size = (W, H)
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
-    return Detector.from_checkpoint(path)
+    return Detector.from_checkpoint(make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", (W, H)))
 
 
 # ----------------------------------------------------------------------------- camera info

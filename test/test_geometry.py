@@ -9,7 +9,6 @@ from rtm3d_core.geometry import (
     backproject,
     box_keypoints,
     mirror_projection,
-    project_keypoints,
     project_points,
     projected_box2d,
     rotation_y_to_alpha,

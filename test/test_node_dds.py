@@ -13,12 +13,11 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Tuple
 
 import numpy as np
 import pytest
 import rclpy
-import torch
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.context import Context
@@ -32,12 +31,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
-from rtm3d_core.checkpoint import save_checkpoint
-from rtm3d_core.config import RTM3DConfig
 from rtm3d_core.detector import Detector
-from rtm3d_core.encoding import DimensionStats
-from rtm3d_core.model.build import build_model
 from rtm3d_ros.node import Rtm3dNode
+from conftest import make_tiny_checkpoint
 
 pytestmark = pytest.mark.dds
 
@@ -57,13 +53,7 @@ def _ros_env() -> Dict[str, str]:
 
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory) -> Path:
-    torch.manual_seed(0)
-    cfg = RTM3DConfig()
-    cfg.model.head_width = 16
-    cfg.model.input_size = (W, H)
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
-    return path
+    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", (W, H))
 
 
 @pytest.fixture(scope="module")
