@@ -15,7 +15,7 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -55,6 +55,8 @@ class TrainOptions:
     max_steps: Optional[int] = None  # stop early (smoke runs, tests)
     progress: bool = True
     val_frames: Optional[int] = None  # validate on the first N frames only
+    # TrainConfig fields set explicitly by the caller; with ``resume`` they replace the saved ones.
+    schedule_overrides: Tuple[str, ...] = ("epochs",)
 
 
 @dataclass
@@ -170,16 +172,19 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
 
-    start_epoch, history, best, optimizer_state, scheduler_state = 0, [], -1.0, None, None
+    start_epoch, history, best, optimizer_state = 0, [], -1.0, None
     if options.resume is not None:
-        epochs = config.train.epochs  # the caller's total: resuming may extend a finished run
+        caller = config.train
         model, config, dim_stats, extra = load_checkpoint(options.resume, device=device)
-        config.train.epochs = epochs
+        # The schedule fields given on the command line (epochs, lr, lr steps) override the
+        # checkpoint's, so a finished run can be extended; everything else continues as saved.
+        for name in options.schedule_overrides:
+            setattr(config.train, name, getattr(caller, name))
         tc = config.train
         start_epoch = int(extra.get("epoch", -1)) + 1
         history = list(extra.get("history", []))
         best = float(extra.get("best", -1.0))
-        optimizer_state, scheduler_state = extra.get("optimizer"), extra.get("scheduler")
+        optimizer_state = extra.get("optimizer")
         log.info("resumed %s at epoch %d", options.resume, start_epoch)
         train_set = KittiDataset(options.data, options.train_split, config, dim_stats, train=True, seed=tc.seed)
     else:
@@ -197,11 +202,16 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
 
     criterion = RTM3DLoss(config.loss)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
-    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(tc.lr_steps), gamma=tc.lr_gamma)
     if optimizer_state is not None:
         optimizer.load_state_dict(optimizer_state)
-    if scheduler_state is not None:
-        scheduler.load_state_dict(scheduler_state)
+    # The learning rate is a function of the epoch alone (x gamma at each of lr_steps), so a resumed
+    # run - even with a changed schedule - picks up exactly where that schedule says it is.
+    for group in optimizer.param_groups:
+        group["initial_lr"] = tc.learning_rate
+        # (milestones before start_epoch; the scheduler applies one at start_epoch itself on creation)
+        group["lr"] = tc.learning_rate * tc.lr_gamma ** sum(start_epoch > m for m in tc.lr_steps)
+    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(tc.lr_steps), gamma=tc.lr_gamma,
+                                                     last_epoch=start_epoch - 1)
     use_amp = options.amp and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     net = model
@@ -262,7 +272,7 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
                                     {"epoch": epoch, "best": best, "metric": list(BEST_METRIC)})
             history.append(row)
             extra = {"epoch": epoch, "history": history, "best": best,
-                     "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}
+                     "optimizer": optimizer.state_dict()}
             save_checkpoint(out / "last.pt", model, config, dim_stats, extra)
             _write_csv(history, out / "log.csv")
             _plot(history, out / "curves.png")

@@ -42,10 +42,12 @@ def test_short_training_lowers_loss_and_writes_loadable_checkpoint(tiny_synth, t
     det = Detector.from_checkpoint(out / "last.pt")
     assert det.input_size == (320, 96)
     assert isinstance(det(np.zeros((96, 320, 3), np.uint8), P2), list)
-    # resume continues at the next epoch with the optimiser state
-    assert train_main(_args(tiny_synth, out, "--epochs", "7", "--resume", str(out / "last.pt"))) == 0
+    # resume continues at the next epoch with the optimiser state; a schedule given with it
+    # (here a x0.1 step at epoch 6) replaces the saved one
+    assert train_main(_args(tiny_synth, out, "--epochs", "7", "--lr-steps", "6", "--resume", str(out / "last.pt"))) == 0
     rows = list(csv.DictReader(open(out / "log.csv")))
     assert [int(r["epoch"]) for r in rows] == list(range(1, 8))
+    assert float(rows[5]["lr"]) == pytest.approx(1e-3) and float(rows[6]["lr"]) == pytest.approx(1e-4)
     _, _, _, extra = load_checkpoint(out / "last.pt")
     assert extra["epoch"] == 6 and "optimizer" in extra
 

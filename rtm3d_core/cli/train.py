@@ -49,7 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     r = p.add_argument_group("run")
     r.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
     r.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
-    r.add_argument("--resume", type=Path, default=None, help="continue from OUT/last.pt (config, optimiser, epoch)")
+    r.add_argument("--resume", type=Path, default=None,
+                   help="continue from OUT/last.pt (config, optimiser, epoch); --epochs, --lr and --lr-steps "
+                        "given with it replace the saved schedule")
     r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (default 1)")
     r.add_argument("--val-frames", type=int, default=None, help="validate on the first N val frames only")
     r.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps (smoke runs)")
@@ -91,6 +93,8 @@ def main(argv=None) -> int:
             device=args.device, resume=args.resume, backbone_weights=args.backbone_weights,
             val_every=args.val_every, amp=not args.no_amp, max_steps=args.max_steps,
             progress=not args.quiet, val_frames=args.val_frames,
+            schedule_overrides=tuple(name for name, value in (
+                ("epochs", args.epochs), ("learning_rate", args.lr), ("lr_steps", args.lr_steps)) if value is not None),
         )
         last = train(config, options)
     except (KittiFormatError, CheckpointError, DeviceError, ConfigError, OSError, ValueError) as exc:
