@@ -9,5 +9,5 @@ data="${1:-$root/runs/synth_train}"
 out="${2:-$root/runs/demo}"
 [ -d "$data/training" ] || "$root/.venv/bin/rtm3d-synth" "$data" --frames 3000 --seed 1000 --val-fraction 0.05
 exec "$root/.venv/bin/rtm3d-train" --data "$data" --out "$out" --backbone resnet18 --head-width 64 \
-  --input-size 640 192 --batch-size 8 --epochs 4 --lr 5e-4 --lr-steps 3 --workers 1 --seed 0 \
+  --input-size 640 192 --batch-size 8 --epochs 7 --lr 5e-4 --lr-steps 6 --workers 1 --seed 0 \
   --val-every 1 --val-frames 100
