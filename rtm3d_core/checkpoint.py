@@ -91,6 +91,10 @@ def save_checkpoint(
     os.close(fd)
     try:
         torch.save(payload, tmp)
+        # mkstemp makes the file private (0600); a checkpoint gets the usual umask-based mode.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
