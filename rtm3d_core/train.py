@@ -52,7 +52,7 @@ class TrainOptions:
     backbone_weights: Optional[Path] = None
     val_every: int = 1
     amp: bool = True
-    max_steps: Optional[int] = None  # stop early (smoke runs, tests)
+    max_steps: Optional[int] = None  # stop after this many steps of this run (smoke runs, tests)
     progress: bool = True
     val_frames: Optional[int] = None  # validate on the first N frames only
     # TrainConfig fields set explicitly by the caller; with ``resume`` they replace the saved ones.
@@ -224,7 +224,8 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
         num_workers=tc.num_workers, drop_last=len(train_set) >= tc.batch_size * 2, generator=generator,
         persistent_workers=False, pin_memory=device.type == "cuda",
     )
-    step = 0  # steps done in this run
+    step = int(history[-1].get("step", 0)) if history else 0  # optimiser steps, over resumes too
+    steps_at_start = step
     last: Dict[str, float] = {}
     for epoch in range(start_epoch, tc.epochs):
         train_set.set_epoch(epoch)
@@ -252,13 +253,13 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
             count += 1
             step += 1
             bar.set_postfix(loss=f"{loss.item():.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
-            if options.max_steps is not None and step >= options.max_steps:
+            if options.max_steps is not None and step - steps_at_start >= options.max_steps:
                 break
         scheduler.step()
         row = {"epoch": epoch + 1, "step": step, "lr": optimizer.param_groups[0]["lr"],
                "seconds": time.perf_counter() - t0}
         row.update({f"loss/{k}": v / max(count, 1) for k, v in sums.items()})
-        stop = options.max_steps is not None and step >= options.max_steps
+        stop = options.max_steps is not None and step - steps_at_start >= options.max_steps
         if rank == 0:
             is_last_epoch = epoch + 1 == tc.epochs or stop
             if val_set is not None and ((epoch + 1) % options.val_every == 0 or is_last_epoch):

@@ -54,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
                         "given with it replace the saved schedule")
     r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (default 1)")
     r.add_argument("--val-frames", type=int, default=None, help="validate on the first N val frames only")
-    r.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps (smoke runs)")
+    r.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps of this run (smoke runs)")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
