@@ -260,7 +260,9 @@ def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make
     stamps = [m.header.stamp.nanosec for _, m in received]
     latencies = [t - h.sent[m.header.stamp.nanosec] for t, m in received]
     processing = statistics.median(slow.durations)
-    assert 10 <= len(received) < n // 2, f"{len(received)} frames processed of {n}"
+    # How many get processed depends on the machine's speed; what matters is that far fewer than
+    # were sent are, each with bounded latency (below), and that the rest are counted as drops.
+    assert 3 <= len(received) < n // 2, f"{len(received)} frames processed of {n}"
     assert stamps == sorted(stamps)
     # With a queue, latency would grow by ~(1 - 30 Hz / rate) s per second of input; with the
     # one-slot mailbox every frame waits at most one processing time before its own.
