@@ -13,7 +13,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .errors import KittiFileNotFoundError, KittiFormatError, PathLike
+from .errors import KittiFormatError, PathLike, read_text_file
 
 #: Canonical key -> matrix shape.
 CALIB_SHAPES: Dict[str, Tuple[int, int]] = {
@@ -55,12 +55,7 @@ class KittiCalib:
 def read_calib(path: PathLike) -> KittiCalib:
     """Read a calib file; raise :class:`KittiFormatError` naming file, line and key if bad."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise KittiFileNotFoundError(path) from None
-    except (IsADirectoryError, UnicodeDecodeError):
-        raise KittiFormatError(path, "is not a readable text calib file") from None
+    text = read_text_file(path, "calib")
     found: Dict[str, np.ndarray] = {}
     extra: Dict[str, np.ndarray] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):

@@ -42,3 +42,16 @@ class KittiFileNotFoundError(KittiFormatError, FileNotFoundError):
 
     def __str__(self) -> str:  # OSError would otherwise format "[Errno None] ..."
         return self.args[0]
+
+
+def read_text_file(path: PathLike, kind: str) -> str:
+    """The text of a KITTI file of ``kind`` ("label", "calib", "split"), or the typed error."""
+    path = Path(path)
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise KittiFileNotFoundError(path) from None
+    except IsADirectoryError:
+        raise KittiFormatError(path, f"is a directory, expected a {kind} file") from None
+    except UnicodeDecodeError:
+        raise KittiFormatError(path, f"is not a text {kind} file") from None

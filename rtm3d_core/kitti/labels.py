@@ -18,7 +18,7 @@ from typing import Iterable, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from .errors import KittiFileNotFoundError, KittiFormatError, PathLike
+from .errors import KittiFormatError, PathLike, read_text_file
 
 #: Field names of a label line, in file order (bbox, dimensions, location span several columns).
 FIELD_NAMES: Tuple[str, ...] = (
@@ -269,14 +269,7 @@ def read_label(path: PathLike, require_score: bool = False) -> KittiObjects:
     :class:`KittiFormatError` naming the file and line.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise KittiFileNotFoundError(path) from None
-    except IsADirectoryError:
-        raise KittiFormatError(path, "is a directory, expected a label file") from None
-    except UnicodeDecodeError:
-        raise KittiFormatError(path, "is not a text file") from None
+    text = read_text_file(path, "label")
     records: List[LabelRecord] = []
     first_with_score: Optional[bool] = None
     for lineno, line in enumerate(text.splitlines(), start=1):

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Iterable, List
 
-from .errors import KittiFileNotFoundError, KittiFormatError, PathLike
+from .errors import KittiFormatError, PathLike, read_text_file
 
 FRAME_ID_DIGITS = 6
 
@@ -17,12 +17,7 @@ FRAME_ID_DIGITS = 6
 def read_split(path: PathLike) -> List[str]:
     """Frame ids in file order; blank lines skipped; a non-numeric id is an error."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise KittiFileNotFoundError(path) from None
-    except (IsADirectoryError, UnicodeDecodeError):
-        raise KittiFormatError(path, "is not a readable text split file") from None
+    text = read_text_file(path, "split")
     ids: List[str] = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         item = line.strip()
