@@ -266,7 +266,9 @@ def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make
     assert stamps == sorted(stamps)
     # With a queue, latency would grow by ~(1 - 30 Hz / rate) s per second of input; with the
     # one-slot mailbox every frame waits at most one processing time before its own.
-    assert max(latencies) < 3 * processing, (max(latencies), processing)
+    # The first inference is slower (allocator and kernel warm-up), so bound by the slowest one seen.
+    slowest = max(slow.durations)
+    assert max(latencies) < 2 * slowest + 0.25, (max(latencies), processing, slowest)
     assert any(s > bad_at for s in stamps), "no frame was processed after the bad image"
     assert bad_at not in stamps
 
