@@ -89,5 +89,15 @@ class Detector:
         self.last_timing = timing
         return dets, timing
 
+    @torch.inference_mode()
+    def warm_up(self) -> float:
+        """One untimed forward on a blank input, so the first real frame does not pay for allocator
+        and kernel set-up (several times a normal frame on CPU). Returns its milliseconds."""
+        t0 = time.perf_counter()
+        self.model(torch.zeros(1, 3, self.input_size[1], self.input_size[0], device=self.device))
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        return (time.perf_counter() - t0) * 1e3
+
     def __call__(self, image_bgr: np.ndarray, P: np.ndarray) -> List[Detection]:
         return self.detect(image_bgr, P)[0]

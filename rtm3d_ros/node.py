@@ -173,7 +173,10 @@ class Rtm3dNode(Node):
             raise StartupError("cannot load checkpoint '': no checkpoint given and no models/rtm3d_demo.pt "
                                "installed; pass --ros-args -p checkpoint:=/path/to/model.pt")
         try:
-            return Detector.from_checkpoint(checkpoint, device=device)
+            detector = Detector.from_checkpoint(checkpoint, device=device)
+            # Before subscribing: the first camera frame should not wait for the warm-up.
+            self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
+            return detector
         except CheckpointError as exc:
             reason = str(exc)
             prefix = f"checkpoint {checkpoint}: "

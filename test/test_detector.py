@@ -72,3 +72,8 @@ def test_detector_errors(tiny_checkpoint, tmp_path, P2):
         det(np.zeros((10, 10), np.uint8), P2)
     with pytest.raises(ValueError):
         det(np.zeros((10, 10, 3), np.uint8), np.eye(3))
+
+
+def test_warm_up_runs_one_forward(tiny_checkpoint):
+    det = Detector.from_checkpoint(tiny_checkpoint)
+    assert det.warm_up() > 0
