@@ -77,14 +77,14 @@ def _snap_keypoints(
     peak_xy: np.ndarray,
     peak_score: np.ndarray,
     cfg: DecodeConfig,
-) -> Tuple[np.ndarray, np.ndarray]:
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Snap regressed keypoints [N, 9, 2] to vertex peaks [9, K, 2] (scores [9, K], 0 = none).
 
-    Returns the keypoints and a boolean [N, 9] of which were snapped.
+    Returns the keypoints, a boolean [N, 9] of which were snapped, and each one's nearest-peak score.
     """
     n = regressed.shape[0]
     if n == 0 or peak_xy.shape[1] == 0:
-        return regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool)
+        return regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool), np.zeros((n, NUM_KEYPOINTS))
     d = np.linalg.norm(regressed[:, :, None, :] - peak_xy[None], axis=-1)  # [N, 9, K]
     d = np.where(peak_score[None] > 0, d, np.inf)
     best = d.argmin(-1)  # [N, 9]
@@ -92,8 +92,9 @@ def _snap_keypoints(
     span = regressed.max(1) - regressed.min(1)  # [N, 2]
     radius = np.maximum(cfg.snap_fraction * span.max(1), cfg.snap_min_radius)  # [N]
     snapped = best_d <= radius[:, None]
-    chosen = peak_xy[np.arange(NUM_KEYPOINTS)[None, :], best]  # [N, 9, 2]
-    return np.where(snapped[..., None], chosen, regressed), snapped
+    channel = np.arange(NUM_KEYPOINTS)[None, :]
+    chosen = peak_xy[channel, best]  # [N, 9, 2]
+    return np.where(snapped[..., None], chosen, regressed), snapped, peak_score[channel, best]
 
 
 def decode_image(
@@ -140,13 +141,9 @@ def decode_image(
     vscore_np = vscore.float().cpu().numpy().astype(np.float64)
     vscore_np = np.where(vscore_np >= cfg.vertex_threshold, vscore_np, 0.0)
     peak_np = peak_xy.cpu().numpy().astype(np.float64)
-    keypoints, snapped = _snap_keypoints(regressed, peak_np, vscore_np, cfg)
+    keypoints, snapped, best_score = _snap_keypoints(regressed, peak_np, vscore_np, cfg)
 
     # Confidences: the snapped peak's score, else the vertex heatmap at the regressed cell.
-    best_score = np.zeros((n, NUM_KEYPOINTS))
-    if snapped.any():
-        d = np.linalg.norm(keypoints[:, :, None, :] - peak_np[None], axis=-1)
-        best_score = np.take_along_axis(np.broadcast_to(vscore_np[None], d.shape), d.argmin(-1)[..., None], -1)[..., 0]
     rc = np.clip(np.round(regressed), [0, 0], [wo - 1, ho - 1]).astype(np.int64)
     vh = vheat.cpu().numpy()
     at_regressed = vh[np.arange(NUM_KEYPOINTS)[None, :], rc[..., 1], rc[..., 0]].astype(np.float64)

@@ -13,7 +13,7 @@ import math
 import os
 import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -57,11 +57,6 @@ class TrainOptions:
     val_frames: Optional[int] = None  # validate on the first N frames only
     # TrainConfig fields set explicitly by the caller; with ``resume`` they replace the saved ones.
     schedule_overrides: Tuple[str, ...] = ("epochs",)
-
-
-@dataclass
-class TrainHistory:
-    rows: List[Dict[str, float]] = field(default_factory=list)
 
 
 def seed_everything(seed: int) -> None:
