@@ -43,6 +43,7 @@ class PlaySummary:
     loops: int = 0
     seconds: float = 0.0
     interrupted: bool = False
+    unacked: list = field(default_factory=list)  # reliable topics whose last messages were not acknowledged
 
     def format(self) -> str:
         total = sum(self.published.values())
@@ -53,6 +54,7 @@ class PlaySummary:
         if self.clock_messages:
             lines.append(f"  /clock: {self.clock_messages}")
         lines += [f"  not played: {topic}: {why}" for topic, why in self.not_played.items()]
+        lines += [f"  not acknowledged by every subscriber before exit: {topic}" for topic in self.unacked]
         return "\n".join(lines)
 
 
@@ -71,8 +73,15 @@ def publisher_qos(topic: BagTopic):
 
 def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: Optional[Sequence[str]] = None,
          clock: bool = True, clock_hz: float = 100.0, delay: float = 0.0,
-         node_name: str = "rtm3d_play") -> PlaySummary:
+         node_name: str = "rtm3d_play", wait_for_acked: float = 5.0) -> PlaySummary:
     """Publish the bag; returns when it has been played (forever with ``loop``) or on Ctrl-C.
+
+    Before exiting, waits up to ``wait_for_acked`` seconds until every reliable subscriber has
+    acknowledged what was published: destroying the publishers right after the last ``publish``
+    drops whatever DDS has not delivered yet, so the last frames of a bag would be lost on a
+    loaded machine (``ros2 bag play --wait-for-all-acked`` exists for the same reason). Fast DDS
+    readers acknowledge on the writer's heartbeat (about every 3 s), so this usually takes up to
+    3 s; a best-effort or absent subscriber costs nothing. 0 skips it.
 
     Raises BagError (one line) for an unreadable bag or unknown ``topics``. Uses its own rclpy
     context, so it can run inside a process that has one already (tests).
@@ -117,6 +126,8 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
                 clock_pub = node.create_publisher(Clock, "/clock", QoSProfile(
                     depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
             _run(reader, publishers, clock_pub, summary, rate, loop, clock_hz, delay)
+            if wait_for_acked > 0:
+                summary.unacked = _wait_for_acked(publishers, wait_for_acked)
         except KeyboardInterrupt:
             summary.interrupted = True
         finally:
@@ -124,6 +135,19 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
                 node.destroy_node()
             context.try_shutdown()
     return summary
+
+
+def _wait_for_acked(publishers: Dict[str, object], timeout: float) -> list:
+    """Topics whose reliable publisher is still waiting for acknowledgements after ``timeout`` s in all."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout
+    unacked = []
+    for topic, pub in publishers.items():
+        left = max(0.0, deadline - time.monotonic())
+        if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            unacked.append(topic)
+    return unacked
 
 
 def _run(reader, publishers: Dict[str, object], clock_pub, summary: PlaySummary, rate: float, loop: bool,
@@ -205,6 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="/clock rate between messages (default: 100)")
     parser.add_argument("--delay", "-d", type=float, default=0.0, metavar="SEC",
                         help="wait this long after creating the publishers, so subscribers can match (default: 0)")
+    parser.add_argument("--wait-for-acked", type=float, default=5.0, metavar="SEC",
+                        help="at the end, wait up to this long for reliable subscribers to acknowledge the last "
+                             "messages, so they are not lost when the player exits (Fast DDS acknowledges on "
+                             "its heartbeat, about every 3 s); 0: do not wait (default: 5)")
     return parser
 
 
@@ -215,7 +243,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     try:
         summary = play(args.bag, rate=args.rate, loop=args.loop, topics=args.topics, clock=args.clock,
-                       clock_hz=args.clock_hz, delay=args.delay)
+                       clock_hz=args.clock_hz, delay=args.delay, wait_for_acked=args.wait_for_acked)
     except BagError as err:
         print(f"rtm3d-play: error: {err}", file=sys.stderr)
         return 1

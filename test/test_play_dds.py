@@ -90,7 +90,7 @@ def test_play_delivers_bag_over_dds(tmp_path, monkeypatch):
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        proc = subprocess.Popen([sys.executable, "-m", "rtm3d_ros.play", str(bag), "--rate", "5", "--delay", "2"],
+        proc = subprocess.Popen([sys.executable, "-m", "rtm3d_ros.play", str(bag), "--rate", "5", "--delay", "3"],
                                 cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         deadline = time.monotonic() + 40
         while time.monotonic() < deadline and (proc.poll() is None or len(images) < FRAMES):
@@ -104,6 +104,7 @@ def test_play_delivers_bag_over_dds(tmp_path, monkeypatch):
     finally:
         context.try_shutdown()
     assert "published 10 messages on 2 topics" in output, output
+    assert "not acknowledged" not in output, output
     assert [bags.stamp_to_ns(m.header.stamp) for _, m in images] == [START + i * PERIOD for i in range(FRAMES)]
     assert [bytes(m.data) for _, m in images] == [bytes([i]) * 96 for i in range(FRAMES)]
     assert images[0][1].header.frame_id == "camera_optical_frame"
