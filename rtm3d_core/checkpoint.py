@@ -85,6 +85,28 @@ def save_checkpoint(
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "extra": extra if extra is not None else {},
     }
+    _write_atomic(path, payload)
+
+
+# Training state in ``extra`` that inference never reads: the bulk of a resumable checkpoint.
+TRAINING_STATE_KEYS = ("optimizer", "scaler")
+
+
+def strip_checkpoint(src: PathLike, dst: PathLike) -> List[str]:
+    """Copy ``src`` to ``dst`` without its training state (optimiser, AMP scaler): what one ships
+    for deployment. Weights, config and statistics are copied bit for bit; epoch and history stay.
+    Returns the names of the entries removed."""
+    data = read_checkpoint(src)
+    extra = dict(data.get("extra") or {})
+    removed = [k for k in TRAINING_STATE_KEYS if k in extra]
+    for k in removed:
+        del extra[k]
+    data["extra"] = extra
+    _write_atomic(os.fspath(dst), data)
+    return removed
+
+
+def _write_atomic(path: str, payload: Dict[str, Any]) -> None:
     directory = os.path.dirname(os.path.abspath(path))
     # A suffix matters: torch names the archive after the file stem, and ".rtm3d-ckpt-x" has none.
     fd, tmp = tempfile.mkstemp(prefix=".rtm3d-ckpt-", suffix=".tmp", dir=directory)
@@ -229,7 +251,21 @@ def _parser() -> argparse.ArgumentParser:
     init.add_argument("--seed", type=int, default=0, help="random seed of the initialisation (default 0)")
     info = sub.add_parser("info", help="print a checkpoint's summary", description="Print a checkpoint's summary.")
     info.add_argument("path", metavar="CKPT")
+    strip = sub.add_parser(
+        "strip", help="copy a checkpoint without its optimiser state (for deployment)",
+        description="Copy a training checkpoint (e.g. last.pt) without its optimiser and AMP state: "
+                    "about a third of the size, same weights and config. The copy cannot resume "
+                    "the optimiser (a --resume from it starts a fresh Adam).")
+    strip.add_argument("src", metavar="CKPT")
+    strip.add_argument("dst", metavar="OUT")
     return p
+
+
+def _strip(args: argparse.Namespace) -> str:
+    removed = strip_checkpoint(args.src, args.dst)
+    size = lambda f: os.path.getsize(f) / 1e6  # noqa: E731
+    what = ", ".join(removed) if removed else "nothing (no training state)"
+    return f"wrote {args.dst}: {size(args.dst):.1f} MB (from {size(args.src):.1f} MB), removed {what}"
 
 
 def _init(args: argparse.Namespace) -> str:
@@ -252,7 +288,7 @@ def _info(args: argparse.Namespace) -> str:
     data = read_checkpoint(args.path)
     m = data["config"].get("model", {})
     extra = data.get("extra") or {}
-    epoch = f", epoch {extra['epoch']}" if "epoch" in extra else ""
+    epoch = f", {int(extra['epoch']) + 1} epochs trained" if "epoch" in extra else ""  # saved 0-based
     return (
         f"{args.path}: {FORMAT} v{data['version']}, backbone {m.get('backbone')}, head_width {m.get('head_width')}, "
         f"input {m.get('input_size')}, classes {data['class_names']}, {len(data['state_dict'])} tensors{epoch}"
@@ -262,7 +298,7 @@ def _info(args: argparse.Namespace) -> str:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        line = _init(args) if args.command == "init" else _info(args)
+        line = {"init": _init, "info": _info, "strip": _strip}[args.command](args)
     except (CheckpointError, ConfigError, ValueError, OSError) as exc:
         print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 1

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from rtm3d_core import checkpoint as ckpt
-from rtm3d_core.checkpoint import CheckpointError, load_checkpoint, resolve_device, save_checkpoint
+from rtm3d_core.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, resolve_device, save_checkpoint
 from rtm3d_core.config import ModelConfig, RTM3DConfig
 from rtm3d_core.encoding import DimensionStats
 from rtm3d_core.model import build_model
@@ -162,3 +162,24 @@ def test_cli_help_and_bad_args():
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "vgg16" in r.stderr
     r = run()
     assert r.returncode == 2 and r.stderr.count("\n") == 1
+
+
+def test_strip_drops_optimizer_keeps_weights(tmp_path, capsys):
+    cfg = RTM3DConfig(model=ModelConfig(backbone="resnet18", head_width=8, input_size=(128, 64)))
+    model = build_model(cfg)
+    optimizer = torch.optim.Adam(model.parameters())
+    model(torch.zeros(1, 3, 64, 128))["main_center"].sum().backward()
+    optimizer.step()
+    src, dst = tmp_path / "last.pt", tmp_path / "deploy.pt"
+    save_checkpoint(src, model, cfg, DimensionStats.defaults(cfg.model.class_names),
+                    {"epoch": 4, "history": [{"epoch": 1}], "optimizer": optimizer.state_dict()})
+    assert ckpt.main(["strip", str(src), str(dst)]) == 0
+    assert "removed optimizer" in capsys.readouterr().out
+    assert dst.stat().st_size < src.stat().st_size
+    _, _, _, extra = load_checkpoint(dst)
+    assert extra == {"epoch": 4, "history": [{"epoch": 1}]}
+    a, b = read_checkpoint(src)["state_dict"], read_checkpoint(dst)["state_dict"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert ckpt.main(["info", str(dst)]) == 0 and "5 epochs trained" in capsys.readouterr().out
+    assert ckpt.main(["strip", str(tmp_path / "missing.pt"), str(dst)]) == 1
+    assert "missing.pt" in capsys.readouterr().err
