@@ -89,11 +89,11 @@ def save_checkpoint(
 
 
 # Training state in ``extra`` that inference never reads: the bulk of a resumable checkpoint.
-TRAINING_STATE_KEYS = ("optimizer", "scaler")
+TRAINING_STATE_KEYS = ("optimizer",)
 
 
 def strip_checkpoint(src: PathLike, dst: PathLike) -> List[str]:
-    """Copy ``src`` to ``dst`` without its training state (optimiser, AMP scaler): what one ships
+    """Copy ``src`` to ``dst`` without its training state (the optimiser): what one ships
     for deployment. Weights, config and statistics are copied bit for bit; epoch and history stay.
     Returns the names of the entries removed."""
     data = read_checkpoint(src)
@@ -253,7 +253,7 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("path", metavar="CKPT")
     strip = sub.add_parser(
         "strip", help="copy a checkpoint without its optimiser state (for deployment)",
-        description="Copy a training checkpoint (e.g. last.pt) without its optimiser and AMP state: "
+        description="Copy a training checkpoint (e.g. last.pt) without its optimiser state: "
                     "about a third of the size, same weights and config. The copy cannot resume "
                     "the optimiser (a --resume from it starts a fresh Adam).")
     strip.add_argument("src", metavar="CKPT")
