@@ -250,9 +250,10 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
             bar.set_postfix(loss=f"{loss.item():.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
             if options.max_steps is not None and step - steps_at_start >= options.max_steps:
                 break
-        scheduler.step()
+        # The lr this epoch trained with (read before the step, which sets the next epoch's).
         row = {"epoch": epoch + 1, "step": step, "lr": optimizer.param_groups[0]["lr"],
                "seconds": time.perf_counter() - t0}
+        scheduler.step()
         row.update({f"loss/{k}": v / max(count, 1) for k, v in sums.items()})
         stop = options.max_steps is not None and step - steps_at_start >= options.max_steps
         if rank == 0:

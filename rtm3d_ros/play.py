@@ -25,7 +25,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Optional, Sequence, Union
+from typing import Dict, List, Optional, Sequence, Union
 
 from .bags import BagError, BagTopic, list_topics, message_class, ns_to_stamp, open_bag, read_messages
 
@@ -43,7 +43,7 @@ class PlaySummary:
     loops: int = 0
     seconds: float = 0.0
     interrupted: bool = False
-    unacked: list = field(default_factory=list)  # reliable topics whose last messages were not acknowledged
+    unacked: List[str] = field(default_factory=list)  # reliable topics whose last messages were not acknowledged
 
     def format(self) -> str:
         total = sum(self.published.values())
@@ -137,7 +137,7 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
     return summary
 
 
-def _wait_for_acked(publishers: Dict[str, object], timeout: float) -> list:
+def _wait_for_acked(publishers: Dict[str, object], timeout: float) -> List[str]:
     """Topics whose reliable publisher is still waiting for acknowledgements after ``timeout`` s in all."""
     from rclpy.duration import Duration
 

@@ -3,8 +3,8 @@
 # rtm3d-synth, then rtm3d-train at a CPU-friendly input size. Paper defaults except where noted:
 # 640x192 input (half of 1280x384) and lr 5e-4, so a from-scratch model learns within the CPU hours
 # available; the paper trained 300 epochs from ImageNet weights on GPUs.
-# Two stages, as it was run in two sessions: 7 epochs (x0.1 at epoch 6), then a resume that raises
-# the lr back to 5e-4 for epochs 8-11 and steps it down from epoch 12 to 14. The shipped file is the
+# Two stages, as it was run in two sessions: 7 epochs (x0.1 after epoch 6), then a resume that raises
+# the lr back to 5e-4 for epochs 8-12 and steps it down for epochs 13-14. The shipped file is the
 # final epoch's weights without the optimiser state (rtm3d_core.checkpoint strip).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -40,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, default=None, help="default 300 (paper)")
     t.add_argument("--batch-size", type=int, default=None, help="default 16 (paper, ResNet-18)")
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 2e-4, paper)")
-    t.add_argument("--lr-steps", type=int, nargs="*", default=None, help="epochs of the x0.1 steps (default 150 180)")
+    t.add_argument("--lr-steps", type=int, nargs="*", default=None, help="x0.1 after each of these epochs (default 150 180)")
     t.add_argument("--no-flip", action="store_true", help="disable horizontal flip augmentation")
     t.add_argument("--no-right-image", action="store_true", help="disable the right-image (P3) augmentation")
     t.add_argument("--random-affine", action="store_true", help="random scale/shift augmentation (not in the paper)")
