@@ -82,7 +82,9 @@ def save_checkpoint(
         "config": config.to_dict(),
         "class_names": list(config.model.class_names),
         "dim_stats": dim_stats.to_dict(),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        # fp32, NCHW-contiguous on disk whatever precision and memory layout trained the model.
+        "state_dict": {k: (v.detach().cpu().float() if v.is_floating_point() else v.detach().cpu()).contiguous()
+                       for k, v in model.state_dict().items()},
         "extra": extra if extra is not None else {},
     }
     _write_atomic(path, payload)
@@ -197,8 +199,12 @@ def load_checkpoint(
     except DeviceError as exc:
         raise CheckpointError(f"checkpoint {path}: {exc}") from None
     data = read_checkpoint(path)
+    raw = data["config"]
+    if isinstance(raw.get("model"), dict) and "vertex_offset_per_keypoint" not in raw["model"]:
+        # written before the option existed: the paper's shared 2-channel vertex offset
+        raw = {**raw, "model": {**raw["model"], "vertex_offset_per_keypoint": False}}
     try:
-        config = RTM3DConfig.from_dict(data["config"], strict=strict_config)
+        config = RTM3DConfig.from_dict(raw, strict=strict_config)
     except ConfigError as exc:
         raise CheckpointError(f"checkpoint {path}: bad config: {exc}") from None
     try:

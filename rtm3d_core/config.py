@@ -49,6 +49,12 @@ class ModelConfig:
     # Optional heads (paper Table 5); fundamental heads cannot be switched off.
     center_offset: bool = True
     vertex_offset: bool = True
+    # One (dx, dy) offset map per keypoint channel (18 channels) instead of the paper's one shared
+    # 2-channel map. Not the paper's: with one shared map, keypoints of different channels that fall
+    # in the same output cell (30 % of them at 640x192) collide in training and each reads the
+    # other's offset when snapped. False = the paper's head. Checkpoints written before this option
+    # existed load as False.
+    vertex_offset_per_keypoint: bool = True
     dimensions: bool = True
     orientation: bool = True
     depth: bool = True
@@ -83,7 +89,11 @@ class LossConfig:
     vertex_coords: float = 1.0  # omega_ver
     dimensions: float = 1.0  # omega_dim
     orientation: float = 0.5  # omega_ori
-    depth: float = 0.1  # omega_Z
+    # omega_Z. The paper's 0.1 makes the depth head the least-trained one (L2 on log depth: a 12 %
+    # error gives 0.0015 of a total near 2), yet depth dominates the 3D error budget (an oracle
+    # depth alone lifts Car AP_BEV from 17 to 89 on synthetic frames); 1.0 is our default, 0.1 the
+    # paper's.
+    depth: float = 1.0
     center_offset: float = 0.5  # omega_off^m
     vertex_offset: float = 0.5  # omega_off^v
     focal_alpha: float = 2.0

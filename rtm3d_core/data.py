@@ -24,7 +24,7 @@ from .augment import random_augment
 from .config import RTM3DConfig
 from .encoding import DimensionStats, normalize_image
 from .kitti import KittiFileNotFoundError, KittiObjects, read_calib, read_label, read_split
-from .preprocess import fit_to_input
+from .preprocess import fit_to_input, fit_transform
 from .targets import ObjectLabels, box_area_range, build_targets, collate_targets
 
 PathLike = Union[str, Path]
@@ -92,6 +92,9 @@ class KittiDataset(Dataset):
         self.epoch = 0
         self.dim_stats = dim_stats or DimensionStats.defaults(self.class_names)
         self._has_right = (self.root / "training" / "image_3").is_dir()
+        # cache_images(): folder -> (uint8 [N, H, W, 3] images shrunk to the input scale, their
+        # sizes [N, 2] (w, h), the original sizes [N, 2]); rows of absent images stay empty.
+        self._cache: Dict[str, Tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -113,19 +116,66 @@ class KittiDataset(Dataset):
             raise KittiFileNotFoundError(path, "missing or unreadable image")
         return image
 
+    def cache_images(self, progress: bool = False) -> int:
+        """Decode every image once and keep it in memory, already shrunk to the network input's
+        scale (the first step of fit_to_input), so a training step does not wait for PNG decoding
+        and resizing. Shared with DataLoader workers (fork, copy-on-write). Returns the bytes held.
+
+        Equivalent to reading the files: a sample is drawn from the shrunk image with P and the 2D
+        boxes mapped by the same transform, so fit_to_input has nothing left to scale.
+        """
+        from tqdm import tqdm
+
+        folders = ["image_2"] + (["image_3"] if self.train and self._has_right and self.config.train.right_image else [])
+        W, H = self.input_size
+        total = 0
+        for folder in folders:
+            images = np.zeros((len(self.frames), H, W, 3), np.uint8)
+            sizes = np.zeros((len(self.frames), 2), np.int64)
+            original = np.zeros((len(self.frames), 2), np.int64)
+            for i, frame in enumerate(tqdm(self.frames, desc=f"cache {folder}", disable=not progress, leave=False)):
+                if folder != "image_2" and not self._path(folder, frame, "png").is_file():
+                    continue
+                image = self._image(folder, frame)
+                fitted, t = fit_to_input(image, self.input_size)
+                w, h = min(W, round(image.shape[1] * t.scale)), min(H, round(image.shape[0] * t.scale))
+                images[i, :h, :w] = fitted[:h, :w]
+                sizes[i] = (w, h)
+                original[i] = (image.shape[1], image.shape[0])
+            self._cache[folder] = (images, sizes, original)
+            total += images.nbytes
+        return total
+
+    def _load(self, folder: str, index: int) -> Tuple[np.ndarray, np.ndarray]:
+        """(image, A): the image of ``folder`` and the pixel transform A from the file's pixels to
+        the returned image's (identity without a cache)."""
+        if folder in self._cache:
+            images, sizes, original = self._cache[folder]
+            w, h = sizes[index]
+            if w > 0:
+                A = fit_transform(tuple(original[index]), self.input_size).matrix()
+                return images[index, :h, :w], A
+        return self._image(folder, self.frames[index]), np.eye(3)
+
     def __getitem__(self, index: int):
         frame = self.frames[index]
-        image = self._image("image_2", frame)
+        image, A0 = self._load("image_2", index)
         calib = read_calib(self._path("calib", frame, "txt"))
         objects = labels_to_objects(self.labels(index), self.class_names)
-        h, w = image.shape[:2]
-        meta = FrameMeta(frame, calib.P2.copy(), (w, h))
-        P = calib.P2
+        if "image_2" in self._cache:
+            meta = FrameMeta(frame, calib.P2.copy(), tuple(int(v) for v in self._cache["image_2"][2][index]))
+        else:
+            meta = FrameMeta(frame, calib.P2.copy(), (image.shape[1], image.shape[0]))
+        P = A0 @ calib.P2
+        objects = ObjectLabels(objects.class_index, objects.dimensions, objects.location, objects.rotation_y,
+                               _transform_boxes(objects.box2d, A0, (image.shape[1], image.shape[0])))
         if self.train:
             rng = np.random.default_rng([self.seed, self.epoch, index])
             right = None
-            if self._has_right and self.config.train.right_image and self._path("image_3", frame, "png").is_file():
-                right = (self._image("image_3", frame), calib.P3)
+            if self._has_right and self.config.train.right_image and (
+                    "image_3" in self._cache or self._path("image_3", frame, "png").is_file()):
+                right_image, A1 = self._load("image_3", index)
+                right = (right_image, A1 @ calib.P3)
             image, objects, P = random_augment(image, objects, P, self.config.train, rng, right)
         fitted, transform = fit_to_input(image, self.input_size)
         A = transform.matrix()

@@ -137,7 +137,11 @@ def decode_image(
     peak_xy = torch.stack([vxs, vys], -1).float()
     if "vertex_offset" in out:
         off = out["vertex_offset"].float()
-        peak_xy = peak_xy + torch.stack([off[0, vys, vxs], off[1, vys, vxs]], -1)
+        if off.shape[0] == 2 * NUM_KEYPOINTS:  # one (dx, dy) map per keypoint channel
+            ch = torch.arange(NUM_KEYPOINTS, device=off.device)[:, None]
+            peak_xy = peak_xy + torch.stack([off[2 * ch, vys, vxs], off[2 * ch + 1, vys, vxs]], -1)
+        else:  # the paper's shared map
+            peak_xy = peak_xy + torch.stack([off[0, vys, vxs], off[1, vys, vxs]], -1)
     vscore_np = vscore.float().cpu().numpy().astype(np.float64)
     vscore_np = np.where(vscore_np >= cfg.vertex_threshold, vscore_np, 0.0)
     peak_np = peak_xy.cpu().numpy().astype(np.float64)

@@ -114,7 +114,10 @@ class RTM3DLoss(nn.Module):
         if "vertex_offset" in outputs:
             vidx = targets["vertex_indices"]
             b, m, k = vidx.shape
-            pred = gather_at(outputs["vertex_offset"], vidx.reshape(b, m * k)).reshape(b, m, k, 2)
+            offsets = outputs["vertex_offset"]
+            pred = gather_at(offsets, vidx.reshape(b, m * k)).reshape(b, m, k, -1)
+            if offsets.shape[1] == 2 * k:  # per-keypoint maps: keypoint j reads channels 2j, 2j+1
+                pred = pred.reshape(b, m, k, k, 2).diagonal(dim1=2, dim2=3).permute(0, 1, 3, 2)
             vmask = (targets["vertex_mask"] * mask[..., None])[..., None]
             parts["vertex_offset"] = masked_l1(pred, targets["vertex_offset"], vmask)
         if "dimensions" in outputs:

@@ -20,9 +20,12 @@ def _logit(p: np.ndarray) -> np.ndarray:
     return np.log(p / (1 - p))
 
 
-def oracle_outputs(targets: Dict[str, np.ndarray]) -> Dict[str, torch.Tensor]:
+def oracle_outputs(targets: Dict[str, np.ndarray], per_keypoint_offsets: bool = True) -> Dict[str, torch.Tensor]:
     """Network-output dict [1, ch, H/4, W/4] (heatmaps as logits) reproducing ``targets`` exactly
-    at the object cells (regressions) and everywhere (heatmaps)."""
+    at the object cells (regressions) and everywhere (heatmaps).
+
+    ``per_keypoint_offsets=False`` gives the paper's shared 2-channel vertex offset, where keypoints
+    sharing a cell overwrite each other (the last written wins), as in training."""
     ho, wo = targets["main_center"].shape[-2:]
     mask = targets["mask"] > 0
     idx = targets["indices"][mask]
@@ -35,11 +38,18 @@ def oracle_outputs(targets: Dict[str, np.ndarray]) -> Dict[str, torch.Tensor]:
         return out
 
     alpha = targets["alpha"][mask]
-    vo = np.zeros((2, ho, wo), np.float32)
+    k = targets["vertex_mask"].shape[1]
     vmask = targets["vertex_mask"][mask] > 0
     vidx = targets["vertex_indices"][mask][vmask]
     vy, vx = np.divmod(vidx, wo)
-    vo[:, vy, vx] = targets["vertex_offset"][mask][vmask].T
+    if per_keypoint_offsets:
+        vo = np.zeros((2 * k, ho, wo), np.float32)
+        channel = np.nonzero(vmask)[1]
+        vo[2 * channel, vy, vx] = targets["vertex_offset"][mask][vmask][:, 0]
+        vo[2 * channel + 1, vy, vx] = targets["vertex_offset"][mask][vmask][:, 1]
+    else:
+        vo = np.zeros((2, ho, wo), np.float32)
+        vo[:, vy, vx] = targets["vertex_offset"][mask][vmask].T
     outputs = {
         "main_center": _logit(targets["main_center"]).astype(np.float32),
         "vertex_heatmap": _logit(targets["vertex_heatmap"]).astype(np.float32),

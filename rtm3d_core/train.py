@@ -2,8 +2,17 @@
 
 Progress bar, periodic validation with the KITTI evaluator, a CSV log and a PNG of loss and AP
 curves, single-file checkpoints (``last.pt`` every epoch, ``best.pt`` on the validation metric) with
-resume, seeding, AMP on CUDA, DataLoader workers, ImageNet backbone weights, and multi-GPU through
+resume, seeding, DataLoader workers, ImageNet backbone weights, and multi-GPU through
 DistributedDataParallel when launched with ``torchrun`` (gloo on CPU, nccl on CUDA).
+
+Precision (``TrainOptions.precision``, rtm3d_core.precision): ``auto`` trains in bf16 autocast with
+channels_last on a CPU with native bf16 (AMX / AVX512-BF16; about 4x fp32 on the development machine)
+and in the CUDA device's AMP dtype on a GPU. Weights, optimiser state and checkpoints stay fp32; the
+losses are computed from fp32 outputs; a GradScaler is used for fp16 only (bf16 has fp32's range).
+
+Data: a step must not wait for its batch. ``cache_images`` decodes and resizes every image once to
+the network input's scale into shared memory (what the 2-core machine needs once the network runs in
+bf16); each epoch logs the share of the step time spent waiting for data (``data_wait``).
 """
 from __future__ import annotations
 
@@ -23,7 +32,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from .checkpoint import load_checkpoint, resolve_device, save_checkpoint
+from .checkpoint import load_checkpoint, read_checkpoint, resolve_device, save_checkpoint
 from .config import RTM3DConfig
 from .data import KittiDataset, collate
 from .decode import decode_image
@@ -31,6 +40,7 @@ from .detection import detections_to_kitti
 from .evaluation import evaluate_objects
 from .losses import RTM3DLoss
 from .model.build import build_model
+from .precision import Precision, resolve_precision
 from .preprocess import fit_transform
 
 log = logging.getLogger("rtm3d.train")
@@ -51,7 +61,11 @@ class TrainOptions:
     resume: Optional[Path] = None
     backbone_weights: Optional[Path] = None
     val_every: int = 1
-    amp: bool = True
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16 (rtm3d_core.precision)
+    # Start from these weights (matching names and shapes; the rest stays freshly initialised), with
+    # a fresh optimiser and schedule: fine-tuning or a changed head, unlike ``resume``.
+    init_from: Optional[Path] = None
+    cache_images: bool = True
     max_steps: Optional[int] = None  # stop after this many steps of this run (smoke runs, tests)
     progress: bool = True
     val_frames: Optional[int] = None  # validate on the first N frames only
@@ -81,9 +95,11 @@ def _metric(result, key=BEST_METRIC) -> float:
 
 @torch.inference_mode()
 def validate(model: torch.nn.Module, dataset: KittiDataset, config: RTM3DConfig, dim_stats,
-             device: torch.device, batch_size: int = 4, limit: Optional[int] = None, progress: bool = False):
+             device: torch.device, batch_size: int = 4, limit: Optional[int] = None, progress: bool = False,
+             precision: Optional[Precision] = None):
     """Detect on a split and score it with the KITTI evaluator: the evaluator's result dict."""
     model.eval()
+    precision = precision or resolve_precision("fp32", device)
     n = len(dataset) if limit is None else min(limit, len(dataset))
     gts, preds = [], []
     indices = list(range(n))
@@ -91,7 +107,7 @@ def validate(model: torch.nn.Module, dataset: KittiDataset, config: RTM3DConfig,
     for start in range(0, n, batch_size):
         items = [dataset[i] for i in indices[start:start + batch_size]]
         images = torch.stack([it[0] for it in items]).to(device)
-        outputs = model(images)
+        outputs = precision.run(model, images)
         for j, (_, _, meta) in enumerate(items):
             single = {k: v[j:j + 1] for k, v in outputs.items()}
             transform = fit_transform(meta.image_size, tuple(config.model.input_size))
@@ -150,6 +166,19 @@ def _val_row(result) -> Dict[str, float]:
     return row
 
 
+def load_matching_weights(model: torch.nn.Module, path: Path) -> Tuple[int, int]:
+    """Copy the tensors of checkpoint ``path`` whose names and shapes match ``model``'s; logs one
+    line with what was taken and what was left at its initialisation. Returns (loaded, left)."""
+    state = read_checkpoint(path)["state_dict"]
+    own = model.state_dict()
+    take = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    left = sorted(set(own) - set(take))
+    model.load_state_dict(take, strict=False)
+    log.info("init from %s: %d tensors loaded, %d left initialised%s", path, len(take), len(left),
+             f" (e.g. {left[0]})" if left else "")
+    return len(take), len(left)
+
+
 def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
     """Train; returns the last logged row. Writes everything under ``options.out``."""
     distributed = _distributed()
@@ -190,7 +219,15 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
         s = fit_transform((first.shape[1], first.shape[0]), tuple(config.model.input_size)).scale
         config.target.area_min, config.target.area_max = a_min * s * s, max(a_max * s * s, a_min * s * s + 1.0)
         train_set.dim_stats = dim_stats
-        model = build_model(config.model, backbone_weights=options.backbone_weights).to(device)
+        model = build_model(config.model, backbone_weights=options.backbone_weights)
+        if options.init_from is not None:
+            load_matching_weights(model, options.init_from)
+        model = model.to(device)
+    if options.cache_images:
+        train_set.cache_images(progress=options.progress and rank == 0)
+    precision = resolve_precision(options.precision, device)
+    precision.prepare_model(model)
+    log.info("precision %s", precision.describe())
     val_set = None
     if options.val_split:
         val_set = KittiDataset(options.data, options.val_split, config, dim_stats, train=False)
@@ -207,8 +244,8 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
         group["lr"] = tc.learning_rate * tc.lr_gamma ** sum(start_epoch > m for m in tc.lr_steps)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(tc.lr_steps), gamma=tc.lr_gamma,
                                                      last_epoch=start_epoch - 1)
-    use_amp = options.amp and device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    # bf16 has fp32's exponent range: only fp16 needs loss scaling.
+    scaler = torch.amp.GradScaler(device.type, enabled=precision.name == "fp16")
     net = model
     if distributed:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -217,6 +254,7 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
     loader = DataLoader(
         train_set, batch_size=tc.batch_size, shuffle=sampler is None, sampler=sampler, collate_fn=collate,
         num_workers=tc.num_workers, drop_last=len(train_set) >= tc.batch_size * 2, generator=generator,
+        # Not persistent: workers hold a copy of the dataset, and set_epoch must reach them.
         persistent_workers=False, pin_memory=device.type == "cuda",
     )
     step = int(history[-1].get("step", 0)) if history else 0  # optimiser steps, over resumes too
@@ -229,15 +267,16 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
         net.train()
         sums: Dict[str, float] = {}
         count = 0
+        data_wait = 0.0
         t0 = time.perf_counter()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", disable=not options.progress or rank != 0,
                    dynamic_ncols=True)
+        t_ready = time.perf_counter()
         for images, targets, _ in bar:
+            data_wait += time.perf_counter() - t_ready  # time this step waited for its batch
             images = images.to(device, non_blocking=True)
             targets = {k: v.to(device, non_blocking=True) for k, v in targets.items()}
-            with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
-                outputs = net(images)
-            outputs = {k: v.float() for k, v in outputs.items()}
+            outputs = precision.run(net, images)  # fp32 outputs: the losses are computed in fp32
             loss, parts = criterion(outputs, targets)
             optimizer.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
@@ -248,11 +287,14 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
             count += 1
             step += 1
             bar.set_postfix(loss=f"{loss.item():.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
+            t_ready = time.perf_counter()
             if options.max_steps is not None and step - steps_at_start >= options.max_steps:
                 break
+        seconds = time.perf_counter() - t0
         # The lr this epoch trained with (read before the step, which sets the next epoch's).
         row = {"epoch": epoch + 1, "step": step, "lr": optimizer.param_groups[0]["lr"],
-               "seconds": time.perf_counter() - t0}
+               "seconds": seconds, "data_wait": data_wait / max(seconds, 1e-9),
+               "images_per_s": count * tc.batch_size / max(seconds, 1e-9)}
         scheduler.step()
         row.update({f"loss/{k}": v / max(count, 1) for k, v in sums.items()})
         stop = options.max_steps is not None and step - steps_at_start >= options.max_steps
@@ -260,7 +302,7 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
             is_last_epoch = epoch + 1 == tc.epochs or stop
             if val_set is not None and ((epoch + 1) % options.val_every == 0 or is_last_epoch):
                 result = validate(model, val_set, config, dim_stats, device, limit=options.val_frames,
-                                  progress=options.progress)
+                                  progress=options.progress, precision=precision)
                 row.update(_val_row(result))
                 metric = _metric(result)
                 if metric > best:

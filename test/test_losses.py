@@ -111,7 +111,7 @@ def test_rtm3d_loss_perfect_prediction_and_disabled_heads():
     out2 = dict(out, depth=out["depth"] + 1.0)
     total2, parts2 = crit(out2, t)
     assert abs(parts2["depth"] - 1.0) < 1e-4
-    assert abs(parts2["total"] - parts["total"] - 0.1 * 1.0) < 1e-3
+    assert abs(parts2["total"] - parts["total"] - crit.config.depth * 1.0) < 1e-3
     # Disabled heads (absent from the outputs) contribute nothing.
     fundamental = {k: out2[k] for k in ("main_center", "vertex_heatmap", "vertex_coords")}
     _, parts3 = crit(fundamental, t)

@@ -19,7 +19,7 @@ EXPECTED = {
     "vertex_heatmap": 9,
     "vertex_coords": 18,
     "center_offset": 2,
-    "vertex_offset": 2,
+    "vertex_offset": 18,  # per keypoint (ModelConfig.vertex_offset_per_keypoint)
     "dimensions": 3,
     "orientation": 8,
     "depth": 1,
@@ -202,7 +202,8 @@ def test_config_roundtrip_and_unknown_keys(caplog):
     with pytest.raises(ConfigError, match="config.model"):
         RTM3DConfig.from_dict({"model": {"backbone": "vgg"}})
     defaults = RTM3DConfig()
-    assert (defaults.loss.orientation, defaults.loss.depth, defaults.loss.center_offset) == (0.5, 0.1, 0.5)
+    # Paper weights, except the depth weight (1.0; the paper's 0.1, see LossConfig.depth).
+    assert (defaults.loss.orientation, defaults.loss.depth, defaults.loss.center_offset) == (0.5, 1.0, 0.5)
     assert (defaults.target.sigma_min, defaults.target.sigma_max) == (3.0, 19.0)
     assert (defaults.decode.center_threshold, defaults.decode.vertex_threshold, defaults.decode.top_k) == (0.4, 0.1, 100)
     assert defaults.train.learning_rate == 2e-4 and defaults.model.input_size == (1280, 384)

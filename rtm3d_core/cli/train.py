@@ -33,6 +33,9 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--head-width", type=int, default=None, help="head conv width (default 64; CenterNet used 256 for DLA)")
     m.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="network input, multiples of 32 (default 1280 384, the paper's)")
+    m.add_argument("--shared-vertex-offset", action="store_true",
+                   help="the paper's single 2-channel vertex offset map (default: one per keypoint)")
+    m.add_argument("--depth-weight", type=float, default=None, help="depth loss weight (default 1.0; paper 0.1)")
     m.add_argument("--classes", nargs="+", default=None, help="class names (default Car Pedestrian Cyclist)")
     m.add_argument("--backbone-weights", type=Path, default=None,
                    help="ImageNet weights: torchvision resnet18 or the public dla34 .pth")
@@ -48,7 +51,16 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--workers", type=int, default=None, help="DataLoader workers (default 2)")
     r = p.add_argument_group("run")
     r.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
-    r.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
+    r.add_argument("--precision", choices=["auto", "fp32", "bf16", "fp16"], default="auto",
+                   help="network precision (default auto: bf16 + channels_last on a CPU with AMX/AVX512-BF16, "
+                        "the GPU's AMP dtype on CUDA, else fp32); weights and checkpoints stay fp32")
+    r.add_argument("--no-amp", action="store_true", help="same as --precision fp32")
+    r.add_argument("--no-cache", action="store_true",
+                   help="read and resize each image from disk every step instead of caching them in memory "
+                        "at the input scale (the cache needs about N x W x H x 3 bytes per camera)")
+    r.add_argument("--init-from", type=Path, default=None,
+                   help="start from this checkpoint's weights where names and shapes match (fresh optimiser "
+                        "and schedule; e.g. fine-tune with a changed head)")
     r.add_argument("--resume", type=Path, default=None,
                    help="continue from OUT/last.pt (config, optimiser, epoch); --epochs, --lr and --lr-steps "
                         "given with it replace the saved schedule")
@@ -68,6 +80,9 @@ def config_from_args(args: argparse.Namespace) -> RTM3DConfig:
         cfg.model.input_size = tuple(args.input_size)
     if args.classes is not None:
         cfg.model.class_names = tuple(args.classes)
+    cfg.model.vertex_offset_per_keypoint = not args.shared_vertex_offset
+    if args.depth_weight is not None:
+        cfg.loss.depth = args.depth_weight
     t = cfg.train
     for name, value in (("epochs", args.epochs), ("batch_size", args.batch_size), ("learning_rate", args.lr),
                         ("seed", args.seed), ("num_workers", args.workers)):
@@ -91,7 +106,8 @@ def main(argv=None) -> int:
             data=args.data, out=args.out, train_split=args.train_split,
             val_split=None if str(args.val_split).lower() == "none" else args.val_split,
             device=args.device, resume=args.resume, backbone_weights=args.backbone_weights,
-            val_every=args.val_every, amp=not args.no_amp, max_steps=args.max_steps,
+            val_every=args.val_every, precision="fp32" if args.no_amp else args.precision,
+            init_from=args.init_from, cache_images=not args.no_cache, max_steps=args.max_steps,
             progress=not args.quiet, val_frames=args.val_frames,
             schedule_overrides=tuple(name for name, value in (
                 ("epochs", args.epochs), ("learning_rate", args.lr), ("lr_steps", args.lr_steps)) if value is not None),

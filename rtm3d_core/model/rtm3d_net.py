@@ -16,7 +16,9 @@ vertex_heatmap    9    heatmap of the 9 projected keypoints (0-3 bottom, 4-7 top
 vertex_coords     18   at a main-centre cell (x, y): keypoint k is at (x + [2k], y + [2k+1]) in
                        continuous output-map coordinates (dx, dy per keypoint, k = 0..8)
 center_offset     2    (dx, dy) sub-pixel offset of the main centre from its cell, in [-0.5, 0.5)
-vertex_offset     2    (dx, dy) sub-pixel offset of a keypoint from its vertex-heatmap peak cell
+vertex_offset     18   (dx, dy) sub-pixel offset of keypoint k from a peak cell of vertex-heatmap channel
+                       k: channels [2k, 2k+1] (``ModelConfig.vertex_offset_per_keypoint``; the paper's
+                       head has 2 channels shared by all keypoints)
 dimensions        3    encoded (h, w, l): ``encoding.decode_dimensions`` (standardised residual)
 orientation       8    multi-bin observation angle alpha: ``encoding.decode_alpha`` (channels last)
 depth             1    log of camera-z of the 3D centre: ``encoding.decode_depth``
@@ -83,7 +85,10 @@ class RTM3DNet(nn.Module):
                 else:
                     heads[name] = Head(neck_channels[-1], heatmap_channels[name], width, heatmap=True)
             else:
-                heads[name] = Head(neck_channels[-1], REGRESSION_CHANNELS[name], width)
+                channels = REGRESSION_CHANNELS[name]
+                if name == "vertex_offset" and config.vertex_offset_per_keypoint:
+                    channels = 2 * NUM_KEYPOINTS
+                heads[name] = Head(neck_channels[-1], channels, width)
         self.heads = nn.ModuleDict(heads)
 
     def _check_input(self, images: torch.Tensor) -> None:
