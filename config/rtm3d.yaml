@@ -6,6 +6,9 @@
     checkpoint: ""
     # 'cpu', 'cuda' or 'cuda:N' (read-only: set at start).
     device: "cpu"
+    # auto = bf16 + channels_last on a CPU with AMX/AVX512-BF16, the GPU's AMP dtype on CUDA,
+    # else fp32; or fp32 / bf16 / fp16 (CUDA) (read-only: set at start).
+    precision: "auto"
     # Run-time changeable (ros2 param set /rtm3d score_threshold 0.5):
     score_threshold: 0.4      # [0, 1] minimum centre-heatmap score
     keypoint_threshold: 0.1   # [0, 1] minimum keypoint confidence for the 3D solver

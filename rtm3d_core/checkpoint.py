@@ -30,7 +30,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import torch
 from torch import nn
 
-from rtm3d_core.config import BACKBONES, ConfigError, ModelConfig, RTM3DConfig
+from rtm3d_core.config import BACKBONES, ConfigError, ModelConfig, RTM3DConfig, SolverConfig
 from rtm3d_core.encoding import DimensionStats
 from rtm3d_core.model import RTM3DNet, build_model
 
@@ -106,6 +106,17 @@ def strip_checkpoint(src: PathLike, dst: PathLike) -> List[str]:
     data["extra"] = extra
     _write_atomic(os.fspath(dst), data)
     return removed
+
+
+def update_solver_config(src: PathLike, solver: "SolverConfig", dst: PathLike) -> None:
+    """Copy ``src`` to ``dst`` (may be the same file) with its config's solver section replaced:
+    how rtm3d_core.calibrate stores measured sigmas. Weights and everything else are kept."""
+    from dataclasses import asdict
+
+    data = read_checkpoint(src)
+    data["config"] = {**data["config"], "solver": {k: list(v) if isinstance(v, tuple) else v
+                                                   for k, v in asdict(solver).items()}}
+    _write_atomic(os.fspath(dst), data)
 
 
 def _write_atomic(path: str, payload: Dict[str, Any]) -> None:

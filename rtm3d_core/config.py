@@ -129,6 +129,7 @@ class DecodeConfig:
     # A regressed keypoint is snapped to the nearest peak of its vertex-heatmap channel when that
     # peak is within snap_fraction of the larger side of the box its regressed keypoints span, and
     # always within snap_min_radius (output-map cells): CenterNet's multi-pose grouping rule.
+    snap: bool = True
     snap_fraction: float = 0.3
     snap_min_radius: float = 2.0
     # Detections are returned best first, at most this many per image.
@@ -142,8 +143,34 @@ class DecodeConfig:
 class SolverConfig:
     """3D box estimation by nonlinear least squares (paper Sec. 3.2), see rtm3d_core.solver."""
 
-    dimension_weight: float = 1.0  # the paper's omega_d
-    rotation_weight: float = 1.0  # the paper's omega_r
+    # "calibrated" (default): every residual divided by its measured standard deviation, plus a
+    # log-depth prior; "paper": the paper's energy as written (softmax keypoint weights, omega_d =
+    # omega_r = 1, no depth term). See rtm3d_core.solver.
+    energy: str = "calibrated"
+    depth_term: bool = True  # calibrated energy only: the network's depth as a prior on log depth
+    dimension_weight: float = 1.0  # the paper's omega_d (paper energy)
+    rotation_weight: float = 1.0  # the paper's omega_r (paper energy)
+    # Standard deviations of the calibrated energy, per class in ModelConfig.class_names order,
+    # measured on validation data by rtm3d_core.calibrate (stored in the checkpoint). Empty = the
+    # uncalibrated defaults below. keypoint_sigma is in NETWORK-INPUT pixels (the decoder rescales
+    # it to the caller's image); dimension_sigma holds (h, w, l) per class, flattened.
+    keypoint_sigma: Tuple[float, ...] = ()
+    dimension_sigma: Tuple[float, ...] = ()
+    yaw_sigma: Tuple[float, ...] = ()
+    log_depth_sigma: Tuple[float, ...] = ()
+    default_keypoint_sigma: float = 2.0
+    default_dimension_sigma: Tuple[float, ...] = (0.1, 0.1, 0.2)
+    default_yaw_sigma: float = 0.2
+    default_log_depth_sigma: float = 0.1
+    calibration: str = ""  # where the sigmas were measured (empty: not calibrated)
+
+    def __post_init__(self) -> None:
+        for name in ("keypoint_sigma", "dimension_sigma", "yaw_sigma", "log_depth_sigma", "default_dimension_sigma"):
+            setattr(self, name, tuple(float(v) for v in getattr(self, name)))
+        if self.energy not in ("calibrated", "paper"):
+            raise ConfigError(f"solver.energy must be 'calibrated' or 'paper', got {self.energy!r}")
+        if len(self.default_dimension_sigma) != 3:
+            raise ConfigError("solver.default_dimension_sigma must hold (h, w, l)")
     max_iterations: int = 30
     # Converged when the relative energy decrease (or Gauss-Newton's predicted one) is below this.
     tolerance: float = 1e-9

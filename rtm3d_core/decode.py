@@ -9,7 +9,9 @@ Per image:
     when that peak is *close*: within ``snap_fraction`` (0.3) of the larger side of the box that
     the object's regressed keypoints span, and at least ``snap_min_radius`` output cells. This is
     CenterNet's multi-pose grouping rule: heatmap peaks are sharper than regressed offsets, but a
-    peak farther than a third of the object's size away belongs to another object.
+    peak farther than a third of the object's size away belongs to another object. Added here: the
+    peak must also be *mutually* nearest (no other object's regressed keypoint is closer to it), so
+    two objects never share a peak.
  3. Keypoint confidences for the solver: a snapped keypoint gets its peak's score, an unsnapped one
     the vertex-heatmap score at its regressed cell (0 when below the vertex threshold: the solver
     then ignores it). Keypoint 8 (the 3D centre) gets the object's main-centre score, as in the
@@ -17,7 +19,11 @@ Per image:
     in the solver (paper: only keypoints within the image are used).
  4. Priors: dimensions (per-class statistics), depth (camera-z of the 3D centre), and the yaw
     prior rotation_y = alpha + azimuth of the ray through keypoint 8 back-projected at the depth
-    prior. Then ``solver.solve`` for all objects of the image at once.
+    prior (``decode_objects`` returns these as :class:`DecodedObjects`).
+ 5. ``solver.solve`` for all objects of the image at once, with the calibrated sigmas of each
+    object's class (``solve_objects``).
+
+Snapping (step 2) is ``DecodeConfig.snap``.
 
 Keypoints are mapped back to the *original* image's pixels before solving, so the solver works with
 the caller's own P and image size; ``InputTransform`` records how the image was resized and padded.
@@ -35,7 +41,7 @@ from .config import DecodeConfig, SolverConfig
 from .detection import Detection
 from .encoding import DimensionStats, decode_alpha, decode_depth, decode_dimensions, output_to_input_coords
 from .geometry import alpha_to_rotation_y, backproject, projected_box2d, rotation_y_to_alpha
-from .solver import solve
+from .solver import prior_sigmas, solve
 
 NUM_KEYPOINTS = 9
 _HEATMAP_EPS = 1e-4
@@ -91,10 +97,35 @@ def _snap_keypoints(
     best_d = np.take_along_axis(d, best[..., None], -1)[..., 0]
     span = regressed.max(1) - regressed.min(1)  # [N, 2]
     radius = np.maximum(cfg.snap_fraction * span.max(1), cfg.snap_min_radius)  # [N]
-    snapped = best_d <= radius[:, None]
     channel = np.arange(NUM_KEYPOINTS)[None, :]
+    # Mutual nearest: a peak goes only to the object whose regressed keypoint is nearest to it. A
+    # keypoint whose own peak was swallowed by a neighbour's (max-drawn Gaussians, 3x3 NMS) would
+    # otherwise take the neighbour's peak, which that neighbour also takes.
+    owner = d.argmin(0)  # [9, K]: the object nearest to each peak
+    snapped = (best_d <= radius[:, None]) & (owner[channel, best] == np.arange(n)[:, None])
     chosen = peak_xy[channel, best]  # [N, 9, 2]
     return np.where(snapped[..., None], chosen, regressed), snapped, peak_score[channel, best]
+
+
+@dataclass
+class DecodedObjects:
+    """What the network says about each object of one image, before the solver (N rows each).
+
+    Keypoints are in the caller's image pixels; priors in its camera frame.
+    """
+
+    class_index: np.ndarray  # [N] int
+    score: np.ndarray  # [N] main-centre score
+    centre_cell: np.ndarray  # [N, 2] output-map cell (x, y) of the main-centre peak
+    keypoints: np.ndarray  # [N, 9, 2]
+    confidence: np.ndarray  # [N, 9]
+    snapped: np.ndarray  # [N, 9] bool
+    dimensions: np.ndarray  # [N, 3] (h, w, l) prior
+    yaw: np.ndarray  # [N] rotation_y prior
+    depth: Optional[np.ndarray]  # [N] camera-z of the 3D centre, or None without a depth head
+
+    def __len__(self) -> int:
+        return len(self.score)
 
 
 def decode_image(
@@ -111,6 +142,18 @@ def decode_image(
     ``P`` is the caller's projection for the original image; boxes come back in that camera and in
     the original image's pixels.
     """
+    objects = decode_objects(outputs, P, transform, dim_stats, decode_config)
+    return solve_objects(objects, P, transform, class_names, decode_config, solver_config)
+
+
+def decode_objects(
+    outputs: Dict[str, torch.Tensor],
+    P: np.ndarray,
+    transform: InputTransform,
+    dim_stats: DimensionStats,
+    decode_config: Optional[DecodeConfig] = None,
+) -> Optional[DecodedObjects]:
+    """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object)."""
     cfg = decode_config or DecodeConfig()
     out = {k: (v[0] if v.dim() == 4 else v) for k, v in outputs.items()}
     heat = torch.sigmoid(out["main_center"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
@@ -122,7 +165,7 @@ def decode_image(
     scores, flat = scores[keep], flat[keep]
     n = int(scores.numel())
     if n == 0:
-        return []
+        return None
     cls = (flat // (ho * wo)).cpu().numpy()
     ys, xs = (flat % (ho * wo)) // wo, flat % wo
     cell = np.stack([xs.cpu().numpy(), ys.cpu().numpy()], 1).astype(np.float64)
@@ -145,7 +188,10 @@ def decode_image(
     vscore_np = vscore.float().cpu().numpy().astype(np.float64)
     vscore_np = np.where(vscore_np >= cfg.vertex_threshold, vscore_np, 0.0)
     peak_np = peak_xy.cpu().numpy().astype(np.float64)
-    keypoints, snapped, best_score = _snap_keypoints(regressed, peak_np, vscore_np, cfg)
+    if cfg.snap:
+        keypoints, snapped, best_score = _snap_keypoints(regressed, peak_np, vscore_np, cfg)
+    else:
+        keypoints, snapped, best_score = regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool), np.zeros((n, NUM_KEYPOINTS))
 
     # Confidences: the snapped peak's score, else the vertex heatmap at the regressed cell.
     rc = np.clip(np.round(regressed), [0, 0], [wo - 1, ho - 1]).astype(np.int64)
@@ -157,7 +203,6 @@ def decode_image(
 
     # Output-map coordinates -> network-input pixels -> original image pixels.
     kp_orig = transform.input_to_original(output_to_input_coords(keypoints))
-    names = [class_names[i] for i in cls]
     if "dimensions" in out:
         dims = decode_dimensions(_gather(out["dimensions"], ys, xs), cls, dim_stats)
     else:
@@ -176,8 +221,29 @@ def decode_image(
     ray_depth = depth if depth is not None else np.full(n, 20.0)
     centre_guess = backproject(P, kp_orig[:, 8], ray_depth)
     yaw_prior = alpha_to_rotation_y(alpha, centre_guess)
+    return DecodedObjects(cls, score, cell, kp_orig, confidence, snapped, dims, yaw_prior, depth)
+
+
+def solve_objects(
+    objects: Optional[DecodedObjects],
+    P: np.ndarray,
+    transform: InputTransform,
+    class_names: Sequence[str],
+    decode_config: Optional[DecodeConfig] = None,
+    solver_config: Optional[SolverConfig] = None,
+) -> List[Detection]:
+    """Step 5: the solver for all objects at once, then the boxes that are detections."""
+    if objects is None or len(objects) == 0:
+        return []
+    cfg = decode_config or DecodeConfig()
+    scfg = solver_config or SolverConfig()
+    P = np.asarray(P, dtype=np.float64)
+    cls, score, kp_orig, confidence = objects.class_index, objects.score, objects.keypoints, objects.confidence
+    names = [class_names[i] for i in cls]
     w, h = transform.original_size
-    res = solve(kp_orig, confidence, P, dims, yaw_prior, depth, image_size=(w, h), config=solver_config)
+    sigmas = prior_sigmas(scfg, cls, 1.0 / transform.scale)
+    res = solve(kp_orig, confidence, P, objects.dimensions, objects.yaw, objects.depth, image_size=(w, h),
+                config=scfg, sigmas=sigmas)
     box2d = projected_box2d(P, res.location, res.dimensions, res.rotation_y, image_size=(w, h))
     alpha_out = rotation_y_to_alpha(res.rotation_y, res.location)
     # A box the solver could only place wholly behind the camera has no 2D extent: not a detection.

@@ -4,7 +4,9 @@
     detections = detector(image_bgr, P)   # list of rtm3d_core.detection.Detection
 
 Any image size is accepted (see preprocess.py); boxes come back in the caller's camera frame and
-image pixels. Thresholds can be changed on a live detector (``score_threshold``,
+image pixels. ``precision`` (rtm3d_core.precision: auto | fp32 | bf16 | fp16) sets how the network
+runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). Decoding and
+the solver always work in fp32/fp64. Thresholds can be changed on a live detector (``score_threshold``,
 ``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
 """
 from __future__ import annotations
@@ -21,6 +23,7 @@ from .config import RTM3DConfig
 from .decode import InputTransform, decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
+from .precision import Precision, resolve_precision
 from .preprocess import fit_to_input
 
 
@@ -28,9 +31,10 @@ class Detector:
     """A loaded RTM3D model with its decode and solver settings."""
 
     def __init__(self, model: torch.nn.Module, config: RTM3DConfig, dim_stats: DimensionStats,
-                 device: Union[str, torch.device] = "cpu") -> None:
+                 device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto") -> None:
         self.device = resolve_device(device)
-        self.model = model.to(self.device).eval()
+        self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
+        self.model = self.precision.prepare_model(model.to(self.device).eval())
         self.config = config
         self.dim_stats = dim_stats
         self.class_names = tuple(config.model.class_names)
@@ -40,10 +44,11 @@ class Detector:
         self.last_timing: Dict[str, float] = {}
 
     @classmethod
-    def from_checkpoint(cls, path, device: str = "cpu") -> "Detector":
-        """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device."""
+    def from_checkpoint(cls, path, device: str = "cpu", precision: str = "auto") -> "Detector":
+        """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device,
+        precision.PrecisionError on a precision the device cannot run."""
         model, config, dim_stats, _ = load_checkpoint(path, device=device)
-        return cls(model, config, dim_stats, device)
+        return cls(model, config, dim_stats, device, precision)
 
     # ----------------------------------------------------------------- run-time settings
     @property
@@ -78,7 +83,7 @@ class Detector:
         t0 = time.perf_counter()
         x, transform = self.preprocess(image_bgr)
         t1 = time.perf_counter()
-        outputs = self.model(x)
+        outputs = self.precision.run(self.model, x)
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         t2 = time.perf_counter()
@@ -94,7 +99,7 @@ class Detector:
         """One untimed forward on a blank input, so the first real frame does not pay for allocator
         and kernel set-up (several times a normal frame on CPU). Returns its milliseconds."""
         t0 = time.perf_counter()
-        self.model(torch.zeros(1, 3, self.input_size[1], self.input_size[0], device=self.device))
+        self.precision.run(self.model, torch.zeros(1, 3, self.input_size[1], self.input_size[0], device=self.device))
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         return (time.perf_counter() - t0) * 1e3

@@ -2,10 +2,24 @@
 
 For each object i the energy is
 
-    E_i = sum_j w_ij |pi(P, X_j(ry, T, D)) - kp_ij|^2 + w_d |D - D_prior|^2 + w_r wrap(ry - ry_prior)^2
+    E_i = sum_j w_ij |pi(P, X_j(ry, T, D)) - kp_ij|^2 + sum_d w_d,d (D_d - D_prior,d)^2
+          + w_r wrap(ry - ry_prior)^2 + w_z (log T_z - log z_prior)^2
 
-with w_ij = softmax(confidences) over the object's usable keypoints (the paper's
-Sigma = diag(softmax(V(kp), M(kp)))). The paper parametrises the pose on SE(3) and solves with g2o;
+in one of two settings (``SolverConfig.energy``):
+
+* ``"paper"`` - the paper's energy as written: w_ij = softmax(confidences) over the object's usable
+  keypoints (Sigma = diag(softmax(V(kp), M(kp)))), w_d = omega_d = 1, w_r = omega_r = 1, no depth
+  term (w_z = 0). Pixels, metres and radians are summed with weights that sum to 1 for the
+  keypoints: at a few pixels of keypoint noise the size prior is worth less than the keypoints, so
+  the solver resizes boxes to fit noise and the depth follows the scale.
+* ``"calibrated"`` (default) - the same terms as a Gaussian negative log-likelihood: every residual
+  divided by its standard deviation, measured on validation data (rtm3d_core.calibrate) and passed
+  per object as :class:`PriorSigmas`. Keypoint j's information is the paper's softmax normalised to
+  mean 1 over the usable keypoints, divided by sigma_kp^2 (so Sigma stays the paper's relative
+  covariance, in pixels^2); w_d = 1 / sigma_D^2 per class and dimension; w_r = 1 / sigma_yaw^2; and the
+  network's depth enters as a prior on log depth, w_z = 1 / sigma_logz^2 (``depth_term``).
+
+The paper parametrises the pose on SE(3) and solves with g2o;
 in the driving scene the rotation is yaw only, so we optimise the 7 parameters (ry, T, D) directly:
 the same minimum, with a smaller Jacobian. The residual of the rotation prior is then the wrapped yaw
 difference, which is the se(3) log of R^-1 R(prior) restricted to yaw.
@@ -32,6 +46,99 @@ _FALLBACK_DEPTH = 20.0
 
 
 @dataclass
+class PriorSigmas:
+    """Per-object standard deviations of the calibrated energy; every array has N rows.
+
+    keypoint: pixels of the image P projects into; dimensions: metres (h, w, l); yaw: radians;
+    log_depth: of log camera-z (0.1 is about a 10 % depth error).
+    """
+
+    keypoint: np.ndarray  # [N]
+    dimensions: np.ndarray  # [N, 3]
+    yaw: np.ndarray  # [N]
+    log_depth: np.ndarray  # [N]
+
+    @classmethod
+    def uniform(cls, n: int, keypoint: float = 2.0, dimensions=(0.1, 0.1, 0.2), yaw: float = 0.2,
+                log_depth: float = 0.1) -> "PriorSigmas":
+        """The same sigmas for N objects (uncalibrated defaults unless given)."""
+        return cls(np.full(n, float(keypoint)), np.tile(np.asarray(dimensions, dtype=np.float64), (n, 1)),
+                   np.full(n, float(yaw)), np.full(n, float(log_depth)))
+
+    def __post_init__(self) -> None:
+        self.keypoint = np.asarray(self.keypoint, dtype=np.float64).reshape(-1)
+        n = len(self.keypoint)
+        self.dimensions = np.asarray(self.dimensions, dtype=np.float64).reshape(n, 3)
+        self.yaw = np.asarray(self.yaw, dtype=np.float64).reshape(n)
+        self.log_depth = np.asarray(self.log_depth, dtype=np.float64).reshape(n)
+
+
+def prior_sigmas(config: SolverConfig, class_index: np.ndarray, pixels_per_input_pixel: float = 1.0) -> PriorSigmas:
+    """The calibrated sigmas of objects of classes ``class_index`` [N] (SolverConfig's per-class
+    values, or its defaults where a value is missing); the keypoint sigma, stored in network-input
+    pixels, is converted to the caller's pixels (``pixels_per_input_pixel`` = 1 / resize scale)."""
+    cls = np.asarray(class_index, dtype=np.int64).reshape(-1)
+
+    def per_class(values, default, width=1):
+        table = np.asarray(values, dtype=np.float64).reshape(-1, width) if len(values) else np.zeros((0, width))
+        out = np.tile(np.asarray(default, dtype=np.float64).reshape(1, width), (len(cls), 1))
+        ok = cls < len(table)
+        out[ok] = table[cls[ok]]
+        return out if width > 1 else out[:, 0]
+
+    return PriorSigmas(
+        per_class(config.keypoint_sigma, config.default_keypoint_sigma) * pixels_per_input_pixel,
+        per_class(config.dimension_sigma, config.default_dimension_sigma, 3),
+        per_class(config.yaw_sigma, config.default_yaw_sigma),
+        per_class(config.log_depth_sigma, config.default_log_depth_sigma),
+    )
+
+
+@dataclass
+class EnergyWeights:
+    """The weights of each term of E_i (see the module docstring); N rows each."""
+
+    keypoint: np.ndarray  # [N, 9], 0 for unusable keypoints
+    dimensions: np.ndarray  # [N, 3]
+    yaw: np.ndarray  # [N]
+    depth: np.ndarray  # [N], 0 = no depth term
+    log_depth_prior: np.ndarray  # [N] (0 where there is no depth prior)
+
+    def row(self, i: int) -> "EnergyWeights":
+        return EnergyWeights(self.keypoint[i:i + 1], self.dimensions[i:i + 1], self.yaw[i:i + 1],
+                             self.depth[i:i + 1], self.log_depth_prior[i:i + 1])
+
+    def select(self, idx) -> "EnergyWeights":
+        return EnergyWeights(self.keypoint[idx], self.dimensions[idx], self.yaw[idx], self.depth[idx],
+                             self.log_depth_prior[idx])
+
+
+def energy_weights(
+    softmax: np.ndarray, config: SolverConfig, depth_prior: Optional[np.ndarray] = None,
+    sigmas: Optional[PriorSigmas] = None,
+) -> EnergyWeights:
+    """The weights of E_i from the keypoints' softmax weights [N, 9] (``keypoint_weights``)."""
+    n = softmax.shape[0]
+    log_z = np.zeros(n)
+    has_depth = np.zeros(n, dtype=bool)
+    if depth_prior is not None:
+        z = np.asarray(depth_prior, dtype=np.float64).reshape(n)
+        has_depth = np.isfinite(z) & (z > _MIN_DEPTH)
+        log_z = np.log(np.where(has_depth, z, 1.0))
+    if config.energy == "paper":
+        return EnergyWeights(softmax, np.full((n, 3), config.dimension_weight), np.full(n, config.rotation_weight),
+                             np.zeros(n), log_z)
+    if config.energy != "calibrated":
+        raise ValueError(f"SolverConfig.energy must be 'calibrated' or 'paper', got {config.energy!r}")
+    sig = sigmas if sigmas is not None else PriorSigmas.uniform(n)
+    usable = (softmax > 0).sum(1, keepdims=True)
+    kp_w = softmax * usable / np.maximum(sig.keypoint, 1e-6)[:, None] ** 2
+    wz = np.where(has_depth, 1.0 / np.maximum(sig.log_depth, 1e-6) ** 2, 0.0) if config.depth_term else np.zeros(n)
+    return EnergyWeights(kp_w, 1.0 / np.maximum(sig.dimensions, 1e-6) ** 2, 1.0 / np.maximum(sig.yaw, 1e-6) ** 2,
+                         wz, log_z)
+
+
+@dataclass
 class SolveResult:
     """Per-object solution; every array has N rows. dimensions are (h, w, l)."""
 
@@ -41,7 +148,7 @@ class SolveResult:
     cost: np.ndarray  # [N] final energy E_i
     iterations: np.ndarray  # [N] LM iterations used
     converged: np.ndarray  # [N] bool
-    weights: np.ndarray  # [N, 9] keypoint weights actually used (0 = unusable)
+    weights: np.ndarray  # [N, 9] softmax keypoint weights (the paper's Sigma; 0 = unusable)
 
     def __len__(self) -> int:
         return len(self.rotation_y)
@@ -114,29 +221,38 @@ def _residuals_and_jacobian(
 
 
 class _PriorTerms:
-    """w_d |D - D_prior|^2 + w_r wrap(ry - ry_prior)^2 and its (constant-Jacobian) normal equations."""
+    """sum_d w_d (D - D_prior)^2 + w_r wrap(ry - ry_prior)^2 + w_z (log T_z - log z_prior)^2 and their
+    Gauss-Newton normal equations (constant Jacobian but for the depth term's 1 / T_z)."""
 
-    def __init__(self, dims_prior: np.ndarray, yaw_prior: np.ndarray, cfg: "SolverConfig") -> None:
+    def __init__(self, dims_prior: np.ndarray, yaw_prior: np.ndarray, weights: EnergyWeights) -> None:
         self.dims, self.yaw = dims_prior, yaw_prior
-        self.wd, self.wr = cfg.dimension_weight, cfg.rotation_weight
-        self.hessian = np.zeros((NUM_PARAMS, NUM_PARAMS))
-        self.hessian[0, 0] = self.wr
-        self.hessian[4:7, 4:7] = self.wd * np.eye(3)
+        self.wd, self.wr, self.wz, self.log_z = weights.dimensions, weights.yaw, weights.depth, weights.log_depth_prior
 
-    def residual(self, params: np.ndarray, idx) -> Tuple[np.ndarray, np.ndarray]:
-        """(dimension residual [n, 3], yaw residual [n]) before weighting."""
-        return params[:, 4:7] - self.dims[idx], wrap_angle(params[:, 0] - self.yaw[idx])
+    def residual(self, params: np.ndarray, idx) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(dimension residual [n, 3], yaw residual [n], log-depth residual [n], T_z [n]) unweighted."""
+        tz = np.maximum(params[:, 3], _MIN_DEPTH)
+        return (params[:, 4:7] - self.dims[idx], wrap_angle(params[:, 0] - self.yaw[idx]),
+                np.log(tz) - self.log_z[idx], tz)
 
     def cost(self, params: np.ndarray, idx) -> np.ndarray:
-        dd, dr = self.residual(params, idx)
-        return self.wd * np.einsum("ni,ni->n", dd, dd) + self.wr * dr * dr
+        dd, dr, dz, _ = self.residual(params, idx)
+        return np.einsum("ni,ni,ni->n", self.wd[idx], dd, dd) + self.wr[idx] * dr * dr + self.wz[idx] * dz * dz
 
     def gradient(self, params: np.ndarray, idx) -> np.ndarray:
-        dd, dr = self.residual(params, idx)
+        dd, dr, dz, tz = self.residual(params, idx)
         g = np.zeros((params.shape[0], NUM_PARAMS))
-        g[:, 0] = self.wr * dr
-        g[:, 4:7] = self.wd * dd
+        g[:, 0] = self.wr[idx] * dr
+        g[:, 3] = self.wz[idx] * dz / tz
+        g[:, 4:7] = self.wd[idx] * dd
         return g
+
+    def hessian(self, params: np.ndarray, idx) -> np.ndarray:
+        tz = np.maximum(params[:, 3], _MIN_DEPTH)
+        H = np.zeros((params.shape[0], NUM_PARAMS, NUM_PARAMS))
+        H[:, 0, 0] = self.wr[idx]
+        H[:, 3, 3] = self.wz[idx] / (tz * tz)
+        H[:, 4, 4], H[:, 5, 5], H[:, 6, 6] = self.wd[idx].T
+        return H
 
 
 def _initial_parameters(
@@ -201,12 +317,14 @@ def solve(
     depth_prior: Optional[np.ndarray] = None,
     image_size: Optional[Tuple[float, float]] = None,
     config: Optional[SolverConfig] = None,
+    sigmas: Optional[PriorSigmas] = None,
 ) -> SolveResult:
     """Fit rotation_y, location and dimensions of N objects to their 9 keypoints at once.
 
     keypoints [N, 9, 2] in pixels, confidences [N, 9], P the full 3x4 projection, dims_prior [N, 3]
     (h, w, l), yaw_prior [N] (rotation_y), depth_prior [N] or None (camera z of the 3D centre),
-    image_size (w, h) or None. Never raises on degenerate objects and never returns a non-finite
+    image_size (w, h) or None, sigmas the calibrated energy's standard deviations (None: the
+    uncalibrated ``PriorSigmas.uniform``; ignored by the paper's energy). Never raises on degenerate objects and never returns a non-finite
     box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
     camera keeps its prior-based initial box with ``converged = False``.
     """
@@ -220,8 +338,9 @@ def solve(
     dims_p, yaw_p, depth_p, yaw_ok = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
     weights = keypoint_weights(kp, conf, image_size)
     kp_clean = np.where(weights[..., None] > 0, kp, 0.0)
-    sqrt_w = np.sqrt(weights)
-    prior = _PriorTerms(dims_p, yaw_p, cfg)
+    ew = energy_weights(weights, cfg, depth_p, sigmas)
+    sqrt_w = np.sqrt(ew.keypoint)
+    prior = _PriorTerms(dims_p, yaw_p, ew)
     everyone = slice(None)
 
     params = _initial_parameters(kp_clean, weights, P, dims_p, yaw_p, depth_p)
@@ -244,7 +363,7 @@ def solve(
         idx = everyone if n_active == n else np.flatnonzero(active)
         Ja, ra, pa = J[idx], r[idx], params[idx].copy()
         Jt = Ja.transpose(0, 2, 1)
-        JtJ = Jt @ Ja + prior.hessian
+        JtJ = Jt @ Ja + prior.hessian(pa, idx)
         grad = (Jt @ ra[..., None])[..., 0] + prior.gradient(pa, idx)
         # Marquardt's scaling: damp each parameter relative to its own curvature (metres vs radians).
         diag = np.einsum("nii->ni", JtJ)
@@ -304,49 +423,50 @@ def solve(
 def energy(
     params: np.ndarray,
     keypoints: np.ndarray,
-    weights: np.ndarray,
+    weights: EnergyWeights,
     P: np.ndarray,
     dims_prior: np.ndarray,
     yaw_prior: np.ndarray,
-    config: Optional[SolverConfig] = None,
 ) -> np.ndarray:
     """E_i for parameter rows (ry, Tx, Ty, Tz, h, w, l): for tests and for comparing solvers."""
     params = np.asarray(params, dtype=np.float64).reshape(-1, NUM_PARAMS)
-    weights = np.asarray(weights, dtype=np.float64).reshape(-1, 9)
-    kp = np.where(weights[..., None] > 0, np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2), 0.0)
-    r, _, invalid = _residuals_and_jacobian(params, kp, np.sqrt(weights), np.asarray(P, float), False)
-    prior = _PriorTerms(np.asarray(dims_prior, float).reshape(-1, 3),
-                        np.asarray(yaw_prior, float).reshape(-1), config or SolverConfig())
+    kw = weights.keypoint
+    kp = np.where(kw[..., None] > 0, np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2), 0.0)
+    r, _, invalid = _residuals_and_jacobian(params, kp, np.sqrt(kw), np.asarray(P, float), False)
+    prior = _PriorTerms(np.asarray(dims_prior, float).reshape(-1, 3), np.asarray(yaw_prior, float).reshape(-1), weights)
     e = np.einsum("nr,nr->n", r, r) + prior.cost(params, slice(None))
     return np.where(invalid, np.inf, e)
 
 
 def residuals_single(
-    theta: np.ndarray, keypoints: np.ndarray, weights: np.ndarray, P: np.ndarray,
-    dims_prior: np.ndarray, yaw_prior: float, config: Optional[SolverConfig] = None,
+    theta: np.ndarray, keypoints: np.ndarray, weights: EnergyWeights, P: np.ndarray,
+    dims_prior: np.ndarray, yaw_prior: float,
 ) -> np.ndarray:
-    """All 22 residuals of one object, |r|^2 = E: a reference for scipy.optimize.least_squares."""
-    cfg = config or SolverConfig()
-    w = np.asarray(weights, dtype=np.float64)
-    kp = np.where(w[..., None] > 0, keypoints, 0.0)[None]
+    """All 23 residuals of one object (``weights`` = EnergyWeights.row(i)), |r|^2 = E: a reference
+    for scipy.optimize.least_squares."""
+    kw = weights.keypoint.reshape(1, 9)
+    kp = np.where(kw[..., None] > 0, keypoints, 0.0).reshape(1, 9, 2)
     theta = np.asarray(theta, dtype=np.float64)
-    r, _, _ = _residuals_and_jacobian(theta[None], kp, np.sqrt(w)[None], np.asarray(P, float), False)
+    r, _, _ = _residuals_and_jacobian(theta[None], kp, np.sqrt(kw), np.asarray(P, float), False)
+    log_tz = np.log(max(theta[3], _MIN_DEPTH))
     return np.concatenate([
         r[0],
-        np.sqrt(cfg.dimension_weight) * (theta[4:7] - dims_prior),
-        [np.sqrt(cfg.rotation_weight) * wrap_angle(theta[0] - yaw_prior)],
+        np.sqrt(weights.dimensions[0]) * (theta[4:7] - dims_prior),
+        [np.sqrt(weights.yaw[0]) * wrap_angle(theta[0] - yaw_prior)],
+        [np.sqrt(weights.depth[0]) * (log_tz - weights.log_depth_prior[0])],
     ])
 
 
 def initial_parameters(
     keypoints: np.ndarray, confidences: np.ndarray, P: np.ndarray, dims_prior: np.ndarray,
     yaw_prior: np.ndarray, depth_prior: Optional[np.ndarray] = None,
-    image_size: Optional[Tuple[float, float]] = None,
-) -> Tuple[np.ndarray, np.ndarray]:
-    """(initial parameter rows [N, 7], keypoint weights [N, 9]) exactly as ``solve`` starts."""
+    image_size: Optional[Tuple[float, float]] = None, config: Optional[SolverConfig] = None,
+    sigmas: Optional[PriorSigmas] = None,
+) -> Tuple[np.ndarray, EnergyWeights]:
+    """(initial parameter rows [N, 7], the energy's weights) exactly as ``solve`` starts."""
     kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
     n = kp.shape[0]
     dims_p, yaw_p, depth_p, _ = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
     w = keypoint_weights(kp, confidences, image_size)
-    return _initial_parameters(np.where(w[..., None] > 0, kp, 0.0), w, np.asarray(P, float),
-                               dims_p, yaw_p, depth_p), w
+    params = _initial_parameters(np.where(w[..., None] > 0, kp, 0.0), w, np.asarray(P, float), dims_p, yaw_p, depth_p)
+    return params, energy_weights(w, config or SolverConfig(), depth_p, sigmas)

@@ -66,6 +66,9 @@ class TrainOptions:
     # a fresh optimiser and schedule: fine-tuning or a changed head, unlike ``resume``.
     init_from: Optional[Path] = None
     cache_images: bool = True
+    # At the end, measure the solver's sigmas on the validation split (rtm3d_core.calibrate) and
+    # store them in last.pt and best.pt.
+    calibrate: bool = True
     max_steps: Optional[int] = None  # stop after this many steps of this run (smoke runs, tests)
     progress: bool = True
     val_frames: Optional[int] = None  # validate on the first N frames only
@@ -177,6 +180,21 @@ def load_matching_weights(model: torch.nn.Module, path: Path) -> Tuple[int, int]
     log.info("init from %s: %d tensors loaded, %d left initialised%s", path, len(take), len(left),
              f" (e.g. {left[0]})" if left else "")
     return len(take), len(left)
+
+
+def _calibrate_outputs(model, val_set, config, dim_stats, device, precision, out: Path, options: TrainOptions) -> None:
+    """Measure the solver's sigmas of the final weights (last.pt) and of best.pt on the val split."""
+    from .calibrate import calibrate_checkpoint, measure
+    from .checkpoint import update_solver_config
+
+    n = len(val_set) if options.val_frames is None else min(options.val_frames, len(val_set))
+    source = f"{n} frames of {options.data}/{options.val_split} (end of training)"
+    cal = measure(model, val_set, config, dim_stats, device, precision, limit=options.val_frames, source=source)
+    log.info("solver sigmas measured on %s:\n%s", source, cal.table())
+    update_solver_config(out / "last.pt", cal.apply(config.solver), out / "last.pt")
+    if (out / "best.pt").is_file():
+        calibrate_checkpoint(out / "best.pt", options.data, options.val_split, frames=options.val_frames,
+                             device=str(device), precision=precision.requested, progress=False)
 
 
 def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
@@ -319,6 +337,8 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
         last = row
         if stop:
             break
+    if rank == 0 and val_set is not None and options.calibrate and history:
+        _calibrate_outputs(model, val_set, config, dim_stats, device, precision, out, options)
     dump = os.environ.get("RTM3D_DUMP_WEIGHTS")
     if dump:  # for the DDP test: every rank's final learnable weights, to check they agree
         # (BatchNorm running statistics stay per rank, as in plain DDP; rank 0's are saved.)

@@ -21,7 +21,7 @@ DEFAULT_SEED = 424242  # not among the demo model's training seeds
 
 
 def run_demo(out: Path, frames: int, seed: int, checkpoint: Optional[str], storage: str,
-             device: str = "cpu", progress: bool = True) -> dict:
+             device: str = "cpu", progress: bool = True, precision: str = "auto") -> dict:
     from rtm3d_core.evaluation import evaluate, format_table
     from rtm3d_core.synth.dataset import generate_dataset
 
@@ -38,7 +38,7 @@ def run_demo(out: Path, frames: int, seed: int, checkpoint: Optional[str], stora
     print(f"[2/4] writing the drive as a {storage} bag: {out / 'drive_bag'}", flush=True)
     made = make_bag(out / "synth", out / "drive_bag", storage=storage, progress=progress)
     print(f"[3/4] replaying it through the detector -> {out / 'detections_bag'}", flush=True)
-    summary = replay(out / "drive_bag", out / "detections_bag", checkpoint=checkpoint, device=device,
+    summary = replay(out / "drive_bag", out / "detections_bag", checkpoint=checkpoint, device=device, precision=precision,
                      kitti_out=out / "predictions", render=out / "render", progress=progress)
     print("[4/4] scoring the detections against the rendered ground truth (KITTI metric)", flush=True)
     result = evaluate(out / "synth" / "training" / "label_2", out / "predictions")
@@ -83,6 +83,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--checkpoint", default=None, help="model (default: the demo model models/rtm3d_demo.pt)")
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="mcap", help="bag storage (default mcap)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
+                   help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
     if args.frames < 1:
@@ -93,7 +95,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from .replay import ReplayError
 
     try:
-        run_demo(args.out, args.frames, args.seed, args.checkpoint, args.storage, args.device, not args.quiet)
+        run_demo(args.out, args.frames, args.seed, args.checkpoint, args.storage, args.device, not args.quiet,
+                 args.precision)
     except (ReplayError, BagError, KittiFormatError, OSError, ValueError) as exc:
         print(f"rtm3d-demo: {exc}", file=sys.stderr)
         return 1

@@ -341,7 +341,7 @@ def _fmt(value: Optional[float], digits: int = 1) -> str:
 
 
 def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name: str,
-                      hardware_id: str) -> DiagnosticStatus:
+                      hardware_id: str, precision: str = "") -> DiagnosticStatus:
     """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
 
     Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
@@ -382,5 +382,7 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
         ("CameraInfo rejected", str(now.camera_info_rejected)),
         ("last error", now.last_error),
     ]
+    if precision:
+        values.append(("network precision", precision))
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
                             values=[KeyValue(key=k, value=v) for k, v in values])

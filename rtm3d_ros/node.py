@@ -84,10 +84,11 @@ class Rtm3dNode(Node):
         # "" (e.g. from config/rtm3d.yaml) means the demo model, so the YAML need not know its path.
         self._checkpoint = str(values["checkpoint"]) or default_checkpoint()
         self._device = str(values["device"])
+        self._precision = str(values["precision"])
         self._compressed = bool(values["compressed"])
         self._loaded = detector is None
         if detector is None:
-            detector = self._load_detector(self._checkpoint, self._device)
+            detector = self._load_detector(self._checkpoint, self._device, self._precision)
         self.stats = FrameStats()
         settings = NodeSettings().updated({k: v for k, v in values.items() if k in NodeSettings.__dataclass_fields__})
         try:
@@ -165,15 +166,17 @@ class Rtm3dNode(Node):
             return list(value)
         return self.declare_parameter(spec.name, spec.default, descriptor(spec)).value
 
-    def _load_detector(self, checkpoint: str, device: str) -> DetectorLike:
+    def _load_detector(self, checkpoint: str, device: str, precision: str = "auto") -> DetectorLike:
         from rtm3d_core.checkpoint import CheckpointError
         from rtm3d_core.detector import Detector
+        from rtm3d_core.precision import PrecisionError
 
         if not checkpoint:
             raise StartupError("cannot load checkpoint '': no checkpoint given and no models/rtm3d_demo.pt "
                                "installed; pass --ros-args -p checkpoint:=/path/to/model.pt")
         try:
-            detector = Detector.from_checkpoint(checkpoint, device=device)
+            detector = Detector.from_checkpoint(checkpoint, device=device, precision=precision)
+            self.get_logger().info(f"network precision {detector.precision.describe()}")
             # Before subscribing: the first camera frame should not wait for the warm-up.
             self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
             return detector
@@ -182,6 +185,8 @@ class Rtm3dNode(Node):
             prefix = f"checkpoint {checkpoint}: "
             reason = reason[len(prefix):] if reason.startswith(prefix) else reason
             raise StartupError(f"cannot load checkpoint {checkpoint}: {reason}") from None
+        except PrecisionError as exc:
+            raise StartupError(f"invalid parameter precision: {exc}") from None
 
     def _log_startup(self, detector: DetectorLike, image_topic: str, msg_type: type) -> None:
         cfg = getattr(detector, "config", None)
@@ -283,7 +288,9 @@ class Rtm3dNode(Node):
 
     def _publish_diagnostics(self) -> None:
         now = self.stats.snapshot()
-        status = diagnostic_status(now, self._last_snapshot, self._diag_name, self._hardware_id)
+        describe = getattr(getattr(self.processor.detector, "precision", None), "describe", None)
+        status = diagnostic_status(now, self._last_snapshot, self._diag_name, self._hardware_id,
+                                   describe() if callable(describe) else "")
         self._last_snapshot = now
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()  # node clock: follows use_sim_time

@@ -51,6 +51,10 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
                   "demo model models/rtm3d_demo.pt; without one it must be given.", dynamic=False),
         ParamSpec("device", "cpu", T.PARAMETER_STRING, "torch device the network runs on.",
                   dynamic=False, constraints="'cpu', 'cuda' or 'cuda:N'"),
+        ParamSpec("precision", "auto", T.PARAMETER_STRING,
+                  "Network precision: auto = bf16 + channels_last on a CPU with AMX/AVX512-BF16 (about 3-4x "
+                  "faster than fp32) or the GPU's AMP dtype, else fp32; decoding and the solver stay fp32.",
+                  dynamic=False, constraints="'auto', 'fp32', 'bf16' or 'fp16' (CUDA only)"),
         ParamSpec("score_threshold", 0.4, T.PARAMETER_DOUBLE,
                   "Minimum centre-heatmap score of a detection.", dynamic=True, float_range=(0.0, 1.0)),
         ParamSpec("keypoint_threshold", 0.1, T.PARAMETER_DOUBLE,
@@ -140,6 +144,8 @@ def validate(name: str, value: Any, class_names: Sequence[str] = ()) -> Optional
         lo, hi = spec.int_range
         if not lo <= value <= hi:
             return f"{name} must be in [{lo}, {hi}], got {value!r}"
+    if name == "precision" and str(value) not in ("auto", "fp32", "bf16", "fp16"):
+        return f"precision must be 'auto', 'fp32', 'bf16' or 'fp16', got {value!r}"
     if name == "device" and not DEVICE_PATTERN.match(str(value)):
         return f"device must be 'cpu', 'cuda' or 'cuda:N', got {value!r}"
     if name == "classes":

@@ -6,7 +6,7 @@ import torch
 from conftest import read_sample_frame
 from rtm3d_core.config import DecodeConfig, TargetConfig
 from rtm3d_core.decode import InputTransform, decode_image
-from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.encoding import DimensionStats, input_to_output_coords
 from rtm3d_core.geometry import wrap_angle
 from rtm3d_core.oracle import oracle_outputs
 from rtm3d_core.targets import ObjectLabels, build_targets
@@ -50,12 +50,10 @@ def test_perfect_outputs_recover_kitti_labels(kitti_sample, frame):
     for det, i in _match(dets, labels):
         assert det.class_name == CLASSES[labels.class_index[i]]
         assert det.score > 0.99
-        # Exact up to one thing: the paper's vertex offset is a single 2-channel map, so two keypoints
-        # of a small, far object sharing an output cell share one offset (up to half a cell, 2 px).
-        far = max(1.0, labels.location[i, 2] / 10)
-        assert np.linalg.norm(det.location - labels.location[i]) < 0.05 * far
-        assert np.abs(det.dimensions - labels.dimensions[i]).max() < 0.02 * far
-        assert abs(wrap_angle(det.rotation_y - labels.rotation_y[i])) < 0.01 * far
+        # Exact: one vertex-offset map per keypoint and mutual-nearest snapping.
+        assert np.linalg.norm(det.location - labels.location[i]) < 1e-3
+        assert np.abs(det.dimensions - labels.dimensions[i]).max() < 1e-3
+        assert abs(wrap_angle(det.rotation_y - labels.rotation_y[i])) < 1e-3
         assert det.converged and np.isfinite(det.box2d).all()
         assert np.all(det.box2d >= 0) and det.box2d[2] <= size[0] - 1 and det.box2d[3] <= size[1] - 1
 
@@ -75,8 +73,8 @@ def test_perfect_outputs_recover_many_objects_and_resized_input(P2):
     dets = _decode_truth(labels, big_P, (2484, 750), stats, transform=transform)
     assert len(dets) >= n - 1  # two centres may share a cell in a crowded row
     errors = np.array([min(np.linalg.norm(d.location - loc[i]) for d in dets) for i in range(n)])
-    # Objects overlapping in the image can snap a keypoint to a neighbour's peak; most are exact.
-    assert np.median(errors) < 0.01 and (errors < 0.2).mean() >= 0.75
+    # Exact but where two centres share a cell (one object's regressions overwrite the other's).
+    assert np.median(errors) < 1e-3 and (errors < 0.01).mean() >= 0.9
     # 2D boxes come back in the big image's pixels, not the network input's
     boxes = np.array([d.box2d for d in dets])
     assert boxes[:, [2, 3]].max(0).tolist() <= [2483, 749] and boxes[:, 2].max() > 1280
@@ -118,5 +116,58 @@ def test_perfect_outputs_recover_synthetic_scenes():
             errors.append(min((np.linalg.norm(d.location - labels.location[i]) for d in dets), default=np.inf))
     errors = np.array(errors)
     assert total > 10 and found >= 0.9 * total
-    # occluded neighbours can steal a keypoint; nearly every box comes back within 30 cm
-    assert np.median(errors) < 0.05 and (errors < 0.3).mean() > 0.85
+    # exact but for objects whose centres share an output cell
+    assert np.median(errors) < 1e-3 and (errors < 0.01).mean() > 0.9
+
+
+def _unique_centre_errors(size, snap, per_keypoint=True, frames=40, seed=4242):
+    """Location errors of synthetic objects decoded from perfect outputs at network input ``size``.
+
+    Objects whose main centre shares an output cell with another object's are left out (returned
+    as a count): one cell holds one object's regressions, a limit of the CenterNet representation
+    at that resolution, not of keypoint grouping."""
+    from rtm3d_core.data import labels_to_objects, _transform_boxes
+    from rtm3d_core.preprocess import fit_transform
+    from rtm3d_core.synth.dataset import frame_rng, render_frame
+
+    stats = DimensionStats.defaults(CLASSES)
+    errors, collided = [], 0
+    for k in range(frames):
+        _, _, objects, calib = render_frame(frame_rng(seed, k))
+        labels = labels_to_objects(objects, CLASSES)
+        if len(labels) == 0:
+            continue
+        t = fit_transform((1242, 375), size)
+        lab = ObjectLabels(labels.class_index, labels.dimensions, labels.location, labels.rotation_y,
+                           _transform_boxes(labels.box2d, t.matrix(), size))
+        targets = build_targets(lab, t.projection_to_input(calib.P2), size, stats, TargetConfig(), len(CLASSES))
+        cells = targets["indices"][targets["mask"] > 0]
+        b = lab.box2d
+        centre = input_to_output_coords(np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], 1))
+        label_cells = (np.floor(centre + 0.5) @ [1, size[0] // 4]).astype(np.int64)
+        values, counts = np.unique(cells, return_counts=True)
+        shared = set(values[counts > 1].tolist())
+        dets = decode_image(oracle_outputs(targets, per_keypoint), calib.P2, t, CLASSES, stats, DecodeConfig(snap=snap))
+        for i, cell in enumerate(label_cells):
+            if cell not in set(cells.tolist()):
+                continue  # no target (centre outside the map, too close): nothing to decode
+            if cell in shared:
+                collided += 1
+                continue
+            errors.append(min((np.linalg.norm(d.location - labels.location[i]) for d in dets), default=np.inf))
+    return np.array(errors), collided
+
+
+@pytest.mark.parametrize("size", [(640, 192), (1280, 384)])
+@pytest.mark.parametrize("snap", [False, True], ids=["no-snap", "snap"])
+def test_perfect_outputs_group_keypoints_exactly(size, snap):
+    errors, collided = _unique_centre_errors(size, snap)
+    assert len(errors) > 150 and collided < 0.05 * len(errors)
+    assert (errors < 0.01).mean() >= 0.99, np.sort(errors)[-5:]
+    assert errors.max() < 0.10, np.sort(errors)[-5:]
+
+
+def test_shared_vertex_offset_is_what_breaks_snapping():
+    """The paper's single 2-channel offset map: keypoints sharing a cell read each other's offset."""
+    errors, _ = _unique_centre_errors((640, 192), snap=True, per_keypoint=False, frames=15)
+    assert (errors > 0.01).mean() > 0.2

@@ -234,6 +234,8 @@ def test_namespace_remap_detections_markers_and_diagnostics(make_harness, tiny_c
     assert {"processing rate (Hz)", "latency (ms, median)", "frames processed", "frames dropped",
             "frames skipped (no CameraInfo)", "frames rejected", "last error"} <= keys
     assert status.hardware_id == "cpu"
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["network precision"].split()[0] in ("bf16", "fp32")  # auto: what this CPU supports
 
 
 def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make_harness, tiny_checkpoint, P2):

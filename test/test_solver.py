@@ -4,10 +4,13 @@ from scipy.optimize import least_squares
 
 from rtm3d_core.geometry import project_keypoints, projected_box2d, wrap_angle
 from rtm3d_core.solver import (
+    PriorSigmas,
     SolverConfig,
     energy,
+    energy_weights,
     initial_parameters,
     keypoint_weights,
+    prior_sigmas,
     residuals_single,
     solve,
 )
@@ -25,12 +28,14 @@ def _centre_depth(loc, dims):
     return loc[:, 2]  # rotation about y keeps the 3D centre at the bottom centre's z
 
 
-def test_noiseless_exact_priors_recovers_location(P2):
+@pytest.mark.parametrize("cfg", [SolverConfig(energy="paper"), SolverConfig(depth_term=False)], ids=["paper", "calibrated"])
+def test_noiseless_exact_priors_recovers_location(P2, cfg):
+    # The depth prior is only the start here (no depth term): the keypoints must pull the box home.
     rng = np.random.default_rng(0)
     loc, dims, ry, kp = _scene(rng, 60, P2)
     conf = rng.uniform(0.2, 1.0, (60, 9))
     start = _centre_depth(loc, dims) * rng.choice([0.85, 1.15], 60)  # depth prior off by 15 %
-    res = solve(kp, conf, P2, dims, ry, start)
+    res = solve(kp, conf, P2, dims, ry, start, config=cfg)
     assert res.converged.all()
     assert np.abs(res.location - loc).max() < 1e-5
     assert np.abs(res.dimensions - dims).max() < 1e-5
@@ -47,7 +52,9 @@ def test_without_depth_prior_uses_pixel_height(P2):
     assert res.converged.all() and np.abs(res.location - loc).max() < 1e-5
 
 
-def test_matches_or_beats_scipy_least_squares(P2):
+@pytest.mark.parametrize("cfg", [SolverConfig(), SolverConfig(energy="paper"), SolverConfig(depth_term=False)],
+                         ids=["calibrated", "paper", "calibrated-no-depth"])
+def test_matches_or_beats_scipy_least_squares(P2, cfg):
     rng = np.random.default_rng(7)
     n = 120
     loc, dims, ry, kp = _scene(rng, n, P2)
@@ -56,15 +63,16 @@ def test_matches_or_beats_scipy_least_squares(P2):
     dims_p = dims + rng.normal(0.0, 0.1, dims.shape)
     ry_p = wrap_angle(ry + rng.normal(0.0, 0.1, n))
     z_p = loc[:, 2] * rng.uniform(0.85, 1.15, n)
-    res = solve(kp, conf, P2, dims_p, ry_p, z_p)
-    p0, w = initial_parameters(kp, conf, P2, dims_p, ry_p, z_p)
+    sig = PriorSigmas.uniform(n, keypoint=2.0, dimensions=(0.1, 0.1, 0.1), yaw=0.1, log_depth=0.15)
+    res = solve(kp, conf, P2, dims_p, ry_p, z_p, config=cfg, sigmas=sig)
+    p0, w = initial_parameters(kp, conf, P2, dims_p, ry_p, z_p, config=cfg, sigmas=sig)
     ours = np.concatenate([res.rotation_y[:, None], res.location, res.dimensions], 1)
     e_ours = energy(ours, kp, w, P2, dims_p, ry_p)
     assert np.allclose(e_ours, res.cost)
     for i in range(n):
-        ref = least_squares(residuals_single, p0[i], args=(kp[i], w[i], P2, dims_p[i], ry_p[i]),
+        ref = least_squares(residuals_single, p0[i], args=(kp[i], w.row(i), P2, dims_p[i], ry_p[i]),
                             method="lm", xtol=1e-14, ftol=1e-14, gtol=1e-14)
-        e_ref = energy(ref.x, kp[i], w[i], P2, dims_p[i], ry_p[i])[0]
+        e_ref = energy(ref.x, kp[i], w.row(i), P2, dims_p[i], ry_p[i])[0]
         assert e_ours[i] <= e_ref * (1 + 1e-7) + 1e-10, (i, e_ours[i], e_ref)
         assert np.abs(ref.x[1:4] - res.location[i]).max() < 1e-3, i
 
@@ -75,14 +83,58 @@ def test_energy_definition_matches_residuals(P2):
     kp += rng.normal(0, 3, kp.shape)
     w = keypoint_weights(kp, rng.uniform(0.1, 1, (5, 9)))
     params = np.concatenate([ry[:, None] + 0.2, loc + 0.3, dims * 1.1], 1)
-    cfg = SolverConfig(dimension_weight=2.0, rotation_weight=0.5)
-    e = energy(params, kp, w, P2, dims, ry, cfg)
+    # The paper's energy: softmax weights, omega_d, omega_r, no depth term.
+    cfg = SolverConfig(energy="paper", dimension_weight=2.0, rotation_weight=0.5)
+    ew = energy_weights(w, cfg, loc[:, 2] * 1.2)
+    e = energy(params, kp, ew, P2, dims, ry)
     for i in range(5):
-        r = residuals_single(params[i], kp[i], w[i], P2, dims[i], ry[i], cfg)
+        r = residuals_single(params[i], kp[i], ew.row(i), P2, dims[i], ry[i])
         proj = project_keypoints(P2, params[i, 1:4], params[i, 4:7], params[i, 0])[0]
         by_hand = (w[i] * ((proj - kp[i]) ** 2).sum(1)).sum() + 2.0 * ((params[i, 4:7] - dims[i]) ** 2).sum() \
             + 0.5 * wrap_angle(params[i, 0] - ry[i]) ** 2
         assert np.isclose(r @ r, by_hand) and np.isclose(e[i], by_hand)
+    # The calibrated energy: each residual over its sigma, keypoints' softmax normalised to mean 1.
+    sig = PriorSigmas(np.full(5, 3.0), np.tile([0.1, 0.2, 0.3], (5, 1)), np.full(5, 0.25), np.full(5, 0.1))
+    z_prior = loc[:, 2] * 1.2
+    ew = energy_weights(w, SolverConfig(), z_prior, sig)
+    e = energy(params, kp, ew, P2, dims, ry)
+    for i in range(5):
+        r = residuals_single(params[i], kp[i], ew.row(i), P2, dims[i], ry[i])
+        proj = project_keypoints(P2, params[i, 1:4], params[i, 4:7], params[i, 0])[0]
+        usable = (w[i] > 0).sum()
+        by_hand = (w[i] * usable * ((proj - kp[i]) ** 2).sum(1)).sum() / 9.0 \
+            + (((params[i, 4:7] - dims[i]) / [0.1, 0.2, 0.3]) ** 2).sum() \
+            + (wrap_angle(params[i, 0] - ry[i]) / 0.25) ** 2 + ((np.log(params[i, 3]) - np.log(z_prior[i])) / 0.1) ** 2
+        assert np.isclose(r @ r, by_hand) and np.isclose(e[i], by_hand)
+
+
+def test_calibrated_energy_resists_keypoint_noise_better_than_papers(P2):
+    """With noisy keypoints and good priors, the calibrated energy (and its depth term) keeps the box
+    where the priors and keypoints agree; the paper's weighting lets noise resize the box."""
+    rng = np.random.default_rng(11)
+    n = 400
+    loc, dims, ry, kp = _scene(rng, n, P2, (15.0, 40.0))
+    kp = kp + rng.normal(0.0, 4.0, kp.shape)
+    conf = rng.uniform(0.3, 1.0, (n, 9))
+    dims_p = dims + rng.normal(0.0, 0.05, dims.shape)
+    ry_p = wrap_angle(ry + rng.normal(0.0, 0.05, n))
+    z_p = loc[:, 2] * np.exp(rng.normal(0.0, 0.07, n))
+    sig = PriorSigmas.uniform(n, keypoint=4.0, dimensions=(0.05, 0.05, 0.05), yaw=0.05, log_depth=0.07)
+    err = {}
+    for name, cfg in (("paper", SolverConfig(energy="paper")), ("calibrated", SolverConfig())):
+        res = solve(kp, conf, P2, dims_p, ry_p, z_p, config=cfg, sigmas=sig)
+        err[name] = np.median(np.linalg.norm(res.location - loc, axis=1))
+    assert err["calibrated"] < 0.7 * err["paper"], err
+
+
+def test_prior_sigmas_per_class_and_pixel_scale():
+    cfg = SolverConfig(keypoint_sigma=(2.0, 3.0), dimension_sigma=(0.1, 0.1, 0.2, 0.05, 0.05, 0.1),
+                       yaw_sigma=(0.1, 0.3), log_depth_sigma=(0.05, 0.08))
+    sig = prior_sigmas(cfg, np.array([1, 0, 2]), pixels_per_input_pixel=2.0)
+    assert sig.keypoint.tolist() == [6.0, 4.0, 2.0 * cfg.default_keypoint_sigma]  # class 2: no entry
+    assert sig.dimensions[0].tolist() == [0.05, 0.05, 0.1] and sig.dimensions[2].tolist() == list(cfg.default_dimension_sigma)
+    assert sig.yaw.tolist() == [0.3, 0.1, cfg.default_yaw_sigma]
+    assert sig.log_depth.tolist() == [0.08, 0.05, cfg.default_log_depth_sigma]
 
 
 def test_weights_softmax_over_usable_keypoints():

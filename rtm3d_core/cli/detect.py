@@ -35,8 +35,33 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
     p.add_argument("--score-threshold", type=float, default=None,
                    help="main-centre threshold (default: the checkpoint's, 0.4 as in the paper)")
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
+                   help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
+    s = p.add_argument_group("solver (ablations; defaults are the checkpoint's)")
+    s.add_argument("--priors-only", action="store_true",
+                   help="no solver: boxes from the network's own dimension, orientation and depth")
+    s.add_argument("--energy", choices=["calibrated", "paper"], default=None,
+                   help="solver energy: calibrated (sigmas measured on validation data) or the paper's")
+    s.add_argument("--no-depth-term", action="store_true", help="calibrated energy without the log-depth prior")
+    s.add_argument("--snap", choices=["on", "off"], default=None, help="snap keypoints to vertex-heatmap peaks")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+def apply_ablation(config, priors_only: bool = False, energy=None, depth_term=None, snap=None) -> None:
+    """Apply the solver/decoder ablation switches to a loaded config, in place."""
+    from dataclasses import replace
+
+    solver = config.solver
+    if priors_only:
+        solver = replace(solver, max_iterations=0)
+    if energy is not None:
+        solver = replace(solver, energy=energy)
+    if depth_term is not None:
+        solver = replace(solver, depth_term=depth_term)
+    config.solver = solver
+    if snap is not None:
+        config.decode = replace(config.decode, snap=snap)
 
 
 def _frames(root: Path, split):
@@ -54,9 +79,11 @@ def main(argv=None) -> int:
     from ..detector import Detector  # torch import only once the command line is valid
 
     try:
-        detector = Detector.from_checkpoint(args.checkpoint, device=args.device)
+        detector = Detector.from_checkpoint(args.checkpoint, device=args.device, precision=args.precision)
         if args.score_threshold is not None:
             detector.score_threshold = args.score_threshold
+        apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,
+                       None if args.snap is None else args.snap == "on")
         frames = _frames(args.data, args.split)
         args.out.mkdir(parents=True, exist_ok=True)
         if args.render:
@@ -84,7 +111,7 @@ def main(argv=None) -> int:
         print(f"rtm3d-detect: {exc}", file=sys.stderr)
         return 1
     print(f"rtm3d-detect: {len(frames)} frames, {total} detections, {len(frames) / max(seconds, 1e-9):.1f} "
-          f"frames/s; predictions in {args.out}")
+          f"frames/s ({detector.precision.describe()}); predictions in {args.out}")
     return 0
 
 

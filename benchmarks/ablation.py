@@ -1,0 +1,106 @@
+"""What the solver adds: a checkpoint's KITTI AP with the solver off, the paper's energy, the calibrated
+energy, with and without the depth term and keypoint snapping (like the paper's Table 4).
+
+    .venv/bin/python benchmarks/ablation.py CKPT --data SYNTH_ROOT [--split NAME] [--frames N] [--json OUT]
+
+The network runs once per frame (in the checkpoint's precision setting, default auto); each variant
+then decodes and solves the same outputs and is scored with rtm3d-eval's rules. Printed: Car /
+Pedestrian / Cyclist loose AP_BEV and AP3D, moderate, R40; Car strict AP2D and strict AP3D@0.7.
+Make unseen synthetic frames with e.g. ``rtm3d-synth /tmp/test --frames 200 --seed 7777``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from rtm3d_core.checkpoint import load_checkpoint  # noqa: E402
+from rtm3d_core.data import KittiDataset  # noqa: E402
+from rtm3d_core.decode import decode_image  # noqa: E402
+from rtm3d_core.detection import detections_to_kitti  # noqa: E402
+from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
+from rtm3d_core.precision import resolve_precision  # noqa: E402
+from rtm3d_core.preprocess import fit_transform  # noqa: E402
+
+
+def variants(config):
+    """(name, decode config, solver config) of every row, in the printed order."""
+    d, s = config.decode, config.solver
+    on, off = replace(d, snap=True), replace(d, snap=False)
+    paper = replace(s, energy="paper")
+    cal = replace(s, energy="calibrated", depth_term=True)
+    return [
+        ("priors only (no solver)", d, replace(s, max_iterations=0)),
+        ("paper energy, snap", on, paper),
+        ("paper energy, no snap", off, paper),
+        ("calibrated, no depth term, snap", on, replace(cal, depth_term=False)),
+        ("calibrated, no depth term, no snap", off, replace(cal, depth_term=False)),
+        ("calibrated + depth, snap", on, cal),
+        ("calibrated + depth, no snap", off, cal),
+    ]
+
+
+def row(result):
+    def ap(setting, cls, metric):
+        v = result[setting][cls][metric]["R40"][1]
+        return float(v) if v is not None else 0.0
+
+    return {
+        "Car bev": ap("loose", "Car", "bev"), "Car 3d": ap("loose", "Car", "3d"),
+        "Ped bev": ap("loose", "Pedestrian", "bev"), "Ped 3d": ap("loose", "Pedestrian", "3d"),
+        "Cyc bev": ap("loose", "Cyclist", "bev"), "Cyc 3d": ap("loose", "Cyclist", "3d"),
+        "Car 2d strict": ap("strict", "Car", "2d"), "Car 3d@0.7": ap("strict", "Car", "3d"),
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--data", type=Path, required=True, help="KITTI-layout root with labels (e.g. rtm3d-synth output)")
+    p.add_argument("--split", default=None, help="split name or file (default: every labelled frame)")
+    p.add_argument("--frames", type=int, default=None, help="first N frames only")
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    p.add_argument("--json", type=Path, default=None, help="also write the table as JSON here")
+    args = p.parse_args(argv)
+    model, config, dim_stats, _ = load_checkpoint(args.checkpoint)
+    precision = resolve_precision(args.precision, "cpu")
+    precision.prepare_model(model)
+    dataset = KittiDataset(args.data, args.split, config, dim_stats, train=False)
+    n = len(dataset) if args.frames is None else min(args.frames, len(dataset))
+    rows = variants(config)
+    preds = [[] for _ in rows]
+    gts = []
+    with torch.inference_mode():
+        for i in tqdm(range(n), desc="ablation", unit="frame"):
+            x, _, meta = dataset[i]
+            outputs = precision.run(model, x[None])
+            transform = fit_transform(meta.image_size, tuple(config.model.input_size))
+            for k, (_, dcfg, scfg) in enumerate(rows):
+                dets = decode_image(outputs, meta.P, transform, config.model.class_names, dim_stats, dcfg, scfg)
+                preds[k].append(detections_to_kitti(dets))
+            gts.append(dataset.labels(i))
+    table = {}
+    print(f"\n{args.checkpoint} on {n} frames of {args.data} ({precision.describe()}); "
+          f"sigmas: {config.solver.calibration or 'uncalibrated defaults'}")
+    header = None
+    for k, (name, _, _) in enumerate(rows):
+        r = row(evaluate_objects(gts, preds[k]))
+        table[name] = r
+        if header is None:
+            header = f"{'pipeline':<36}" + "".join(f"{c:>14}" for c in r)
+            print(header)
+        print(f"{name:<36}" + "".join(f"{v:>14.1f}" for v in r.values()))
+    if args.json:
+        args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "frames": n, "rows": table}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,201 @@
+"""Measure the solver's standard deviations on validation data and store them in the checkpoint.
+
+The calibrated energy (rtm3d_core.solver) divides every residual by its standard deviation. These are
+properties of a trained network, so they are measured, not guessed: the network runs on a labelled
+split, each decoded object is matched to its labelled object (same class, main-centre peak nearest
+the label's 2D box centre), and the errors of what the solver is given are collected per class:
+
+* keypoints: the decoded keypoints (after snapping, if on) vs the projected labelled keypoints, per
+  coordinate, in network-input pixels (the decoder rescales to the caller's image);
+* dimensions (h, w, l) in metres, yaw (rotation_y prior, wrapped) in radians, log depth.
+
+Each sigma is the robust standard deviation 1.4826 x median absolute error: keypoint and yaw errors
+have heavy tails (a swapped keypoint, a flipped heading) that a plain RMS would let decide the
+weight of every well-behaved object. A class with fewer than ``min_objects`` matches keeps the
+default sigmas.
+
+    python -m rtm3d_core.calibrate CKPT --data ROOT --split val [--out OUT.pt] [--frames N]
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import logging
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .config import RTM3DConfig, SolverConfig
+from .decode import decode_objects
+from .encoding import DimensionStats, output_to_input_coords
+from .geometry import project_keypoints, wrap_angle
+from .precision import Precision, resolve_precision
+from .preprocess import fit_transform
+
+log = logging.getLogger("rtm3d.calibrate")
+MAD_TO_SIGMA = 1.4826
+# Never trust a sigma below these (a perfect validation set must not make one term infinitely stiff).
+SIGMA_FLOOR = {"keypoint": 0.25, "dimension": 0.01, "yaw": 0.01, "log_depth": 0.01}
+
+
+@dataclass
+class Calibration:
+    """Per-class robust sigmas (rows in class order) and how many objects each was measured on."""
+
+    class_names: Sequence[str]
+    keypoint: np.ndarray  # [C] network-input pixels
+    dimensions: np.ndarray  # [C, 3]
+    yaw: np.ndarray  # [C]
+    log_depth: np.ndarray  # [C]
+    counts: np.ndarray  # [C] matched objects
+    source: str = ""
+
+    def apply(self, solver: SolverConfig) -> SolverConfig:
+        """The solver config with these sigmas."""
+        return replace(solver, keypoint_sigma=tuple(self.keypoint.tolist()),
+                       dimension_sigma=tuple(self.dimensions.reshape(-1).tolist()),
+                       yaw_sigma=tuple(self.yaw.tolist()), log_depth_sigma=tuple(self.log_depth.tolist()),
+                       calibration=self.source)
+
+    def table(self) -> str:
+        lines = [f"{'class':<11}{'objects':>8}{'kp px':>8}{'h m':>7}{'w m':>7}{'l m':>7}{'yaw rad':>9}{'log z':>7}"]
+        for c, name in enumerate(self.class_names):
+            d = self.dimensions[c]
+            lines.append(f"{name:<11}{int(self.counts[c]):>8}{self.keypoint[c]:>8.2f}{d[0]:>7.3f}{d[1]:>7.3f}"
+                         f"{d[2]:>7.3f}{self.yaw[c]:>9.3f}{self.log_depth[c]:>7.3f}")
+        return "\n".join(lines)
+
+
+def _robust_sigma(values: np.ndarray, floor: float) -> float:
+    values = values[np.isfinite(values)]
+    return max(MAD_TO_SIGMA * float(np.median(np.abs(values))), floor) if len(values) else np.nan
+
+
+def match_objects(centres: np.ndarray, classes: np.ndarray, scores: np.ndarray, gt_centres: np.ndarray,
+                  gt_classes: np.ndarray, radius: np.ndarray) -> List[tuple]:
+    """Greedy one-to-one matches (decoded i, label j), best score first: same class, the decoded
+    main centre within ``radius[j]`` pixels of label j's 2D box centre, nearest first."""
+    pairs, used = [], set()
+    for i in np.argsort(-scores):
+        d = np.linalg.norm(gt_centres - centres[i], axis=1)
+        d[(gt_classes != classes[i]) | (d > radius)] = np.inf
+        for j in used:
+            d[j] = np.inf
+        j = int(np.argmin(d)) if len(d) else -1
+        if j >= 0 and np.isfinite(d[j]):
+            used.add(j)
+            pairs.append((int(i), j))
+    return pairs
+
+
+@torch.inference_mode()
+def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: DimensionStats,
+            device: torch.device, precision: Optional[Precision] = None, limit: Optional[int] = None,
+            min_objects: int = 20, progress: bool = False, source: str = "") -> Calibration:
+    """Calibration of ``model`` on ``dataset`` (a KittiDataset with train=False)."""
+    from .data import labels_to_objects
+
+    model.eval()
+    precision = precision or resolve_precision("fp32", device)
+    names = tuple(config.model.class_names)
+    errs: Dict[str, List[List[np.ndarray]]] = {k: [[] for _ in names] for k in ("kp", "dim", "yaw", "logz")}
+    n = len(dataset) if limit is None else min(limit, len(dataset))
+    for index in tqdm(range(n), desc="calibrate", disable=not progress, leave=False):
+        x, _, meta = dataset[index]
+        outputs = precision.run(model, x[None].to(device))
+        transform = fit_transform(meta.image_size, tuple(config.model.input_size))
+        objs = decode_objects(outputs, meta.P, transform, dim_stats, config.decode)
+        labels = labels_to_objects(dataset.labels(index), names)
+        if objs is None or len(labels) == 0:
+            continue
+        centres = transform.input_to_original(output_to_input_coords(objs.centre_cell))
+        gt_centres = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2, (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
+        size = np.maximum(labels.box2d[:, 2] - labels.box2d[:, 0], labels.box2d[:, 3] - labels.box2d[:, 1])
+        radius = np.maximum(0.3 * size, 8.0 / transform.scale)
+        gt_kp = project_keypoints(meta.P, labels.location, labels.dimensions, labels.rotation_y)
+        w, h = meta.image_size
+        for i, j in match_objects(centres, objs.class_index, objs.score, gt_centres, labels.class_index, radius):
+            c = int(labels.class_index[j])
+            usable = (objs.confidence[i] > 0) & (gt_kp[j, :, 0] >= 0) & (gt_kp[j, :, 0] <= w - 1) \
+                & (gt_kp[j, :, 1] >= 0) & (gt_kp[j, :, 1] <= h - 1)
+            errs["kp"][c].append(((objs.keypoints[i] - gt_kp[j])[usable] * transform.scale).reshape(-1))
+            errs["dim"][c].append((objs.dimensions[i] - labels.dimensions[j])[None])
+            errs["yaw"][c].append(np.array([wrap_angle(objs.yaw[i] - labels.rotation_y[j])]))
+            if objs.depth is not None:
+                errs["logz"][c].append(np.array([np.log(objs.depth[i]) - np.log(labels.location[j, 2])]))
+    defaults = SolverConfig()
+    kp, dims, yaw, logz, counts = [], [], [], [], []
+    for c in range(len(names)):
+        count = len(errs["yaw"][c])
+        counts.append(count)
+        if count < min_objects:
+            log.warning("calibrate: %s has %d matched objects (< %d): default sigmas", names[c], count, min_objects)
+            kp.append(defaults.default_keypoint_sigma)
+            dims.append(list(defaults.default_dimension_sigma))
+            yaw.append(defaults.default_yaw_sigma)
+            logz.append(defaults.default_log_depth_sigma)
+            continue
+        kp.append(_robust_sigma(np.concatenate(errs["kp"][c]), SIGMA_FLOOR["keypoint"]))
+        d = np.concatenate(errs["dim"][c])
+        dims.append([_robust_sigma(d[:, k], SIGMA_FLOOR["dimension"]) for k in range(3)])
+        yaw.append(_robust_sigma(np.concatenate(errs["yaw"][c]), SIGMA_FLOOR["yaw"]))
+        z = np.concatenate(errs["logz"][c]) if errs["logz"][c] else np.zeros(0)
+        logz.append(_robust_sigma(z, SIGMA_FLOOR["log_depth"]) if len(z) else defaults.default_log_depth_sigma)
+    return Calibration(names, np.array(kp), np.array(dims), np.array(yaw), np.array(logz), np.array(counts), source)
+
+
+def calibrate_checkpoint(path: Path, data: Path, split: str = "val", out: Optional[Path] = None,
+                         frames: Optional[int] = None, device: str = "cpu", precision: str = "auto",
+                         progress: bool = True) -> Calibration:
+    """Measure the sigmas of checkpoint ``path`` on ``data``/``split`` and write them into ``out``
+    (default: ``path`` itself), keeping everything else of the file."""
+    from .checkpoint import load_checkpoint, resolve_device, update_solver_config
+    from .data import KittiDataset
+
+    dev = resolve_device(device)
+    model, config, dim_stats, _ = load_checkpoint(path, device=dev)
+    prec = resolve_precision(precision, dev)
+    prec.prepare_model(model)
+    dataset = KittiDataset(data, split, config, dim_stats, train=False)
+    n = len(dataset) if frames is None else min(frames, len(dataset))
+    source = f"{n} frames of {data}/{split} ({datetime.date.today().isoformat()})"
+    cal = measure(model, dataset, config, dim_stats, dev, prec, limit=frames, progress=progress, source=source)
+    update_solver_config(path, cal.apply(config.solver), out or path)
+    return cal
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rtm3d_core.calibrate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path, help="RTM3D checkpoint to calibrate")
+    p.add_argument("--data", type=Path, required=True, help="KITTI-layout root with labels")
+    p.add_argument("--split", default="val", help="split name or file (default val)")
+    p.add_argument("--out", type=Path, default=None, help="write the calibrated checkpoint here (default: in place)")
+    p.add_argument("--frames", type=int, default=None, help="use the first N frames only")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="[rtm3d-calibrate] %(message)s")
+    from .checkpoint import CheckpointError, DeviceError
+    from .config import ConfigError
+    from .kitti import KittiFormatError
+
+    try:
+        cal = calibrate_checkpoint(args.checkpoint, args.data, args.split, args.out, args.frames, args.device,
+                                   args.precision, progress=not args.quiet)
+    except (CheckpointError, DeviceError, ConfigError, KittiFormatError, OSError, ValueError) as exc:
+        print(f"rtm3d-calibrate: {exc}", file=sys.stderr)
+        return 1
+    print(cal.table())
+    print(f"rtm3d-calibrate: sigmas of {cal.source} written to {args.out or args.checkpoint}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
