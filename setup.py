@@ -18,6 +18,7 @@ CONSOLE_SCRIPTS = [
     ("rtm3d-play", "rtm3d_ros.play:main"),
     ("rtm3d-synth", "rtm3d_core.cli.synth:main"),
     ("rtm3d-demo", "rtm3d_ros.demo:main"),
+    ("rtm3d-calibrate", "rtm3d_core.calibrate:main"),
 ]
 
 

@@ -1,9 +1,11 @@
 """Network forward-time benchmark (paper Table 1/2 'Time' is for the whole pipeline on a 1080Ti).
 
-    python benchmarks/network.py [--size 1280 384] [--runs 5] [--threads N] [--devices cpu cuda]
+    python benchmarks/network.py [--sizes 640 192 1280 384] [--runs 5] [--threads N] [--devices cpu cuda]
 
-Prints, per backbone x head width x device, the median forward time of an untrained network
-(weights do not change the time) under torch.inference_mode(), batch 1. ``time_forward`` is
+Prints, per input size x backbone x head width x device, the median forward time of an untrained
+network (weights do not change the time) under torch.inference_mode(), batch 1, in three modes
+measured in the same run: fp32 NCHW (contiguous), fp32 channels_last and bf16 autocast +
+channels_last (rtm3d_core.precision; on CUDA fp16/bf16 autocast), with the ratios to fp32 NCHW. ``time_forward`` is
 importable for other benchmarks (e.g. a pre-processing + decode + solve ratio).
 """
 from __future__ import annotations
@@ -40,6 +42,8 @@ def time_forward(
     runs: int = 5,
     warmup: int = 1,
     use_kfpn: bool = True,
+    dtype: "torch.dtype | None" = None,
+    channels_last: bool = False,
 ) -> Dict[str, float]:
     """Forward time of the network at input ``size`` (W, H), batch 1.
 
@@ -51,12 +55,17 @@ def time_forward(
     model = build_model(ModelConfig(backbone=backbone, head_width=head_width, input_size=(w, h), use_kfpn=use_kfpn))
     model.to(dev).eval()
     x = torch.randn(1, 3, h, w, device=dev)
+    if channels_last:
+        model.to(memory_format=torch.channels_last)
     times: List[float] = []
-    with torch.inference_mode():
+    autocast = torch.autocast(device_type=dev.type, dtype=dtype, enabled=dtype is not None)
+    with torch.inference_mode(), autocast:
         for i in range(warmup + runs):
             _sync(dev)
             t0 = time.perf_counter()
-            model(x)
+            # the input conversion is part of the cost of the layout (as in the Detector)
+            xi = x.contiguous(memory_format=torch.channels_last) if channels_last else x
+            {k: v.float() for k, v in model(xi).items()}
             _sync(dev)
             if i >= warmup:
                 times.append((time.perf_counter() - t0) * 1e3)
@@ -68,13 +77,13 @@ def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int
     with the outputs a perfect network would give (so decoding sees a realistic object count)."""
 
     from rtm3d_core.config import RTM3DConfig, TargetConfig
-    from rtm3d_core.data import labels_to_objects
+    from rtm3d_core.data import _transform_boxes, labels_to_objects
     from rtm3d_core.decode import decode_image
     from rtm3d_core.detector import Detector
     from rtm3d_core.encoding import DimensionStats
     from rtm3d_core.oracle import oracle_outputs
     from rtm3d_core.synth.dataset import frame_rng, render_frame
-    from rtm3d_core.targets import build_targets
+    from rtm3d_core.targets import ObjectLabels, build_targets
 
     cfg = RTM3DConfig()
     cfg.model.input_size = tuple(size)
@@ -91,6 +100,9 @@ def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int
     labels = labels_to_objects(objects, names)
     h, w = image.shape[:2]
     _, transform = detector.preprocess(image)
+    # labels in network-input pixels (the frame is shrunk when the input is smaller than 1242x375)
+    labels = ObjectLabels(labels.class_index, labels.dimensions, labels.location, labels.rotation_y,
+                          _transform_boxes(labels.box2d, transform.matrix(), tuple(size)))
     targets = build_targets(labels, transform.projection_to_input(calib.P2), tuple(size), stats, TargetConfig(), len(names))
     outputs = oracle_outputs(targets)
     pre, dec, n = [], [], 0
@@ -109,12 +121,13 @@ def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int
 
 def main(argv: Sequence[str] = ()) -> int:
     p = argparse.ArgumentParser(description="RTM3D network forward-time benchmark")
-    p.add_argument("--size", type=int, nargs=2, default=(1280, 384), metavar=("W", "H"))
+    p.add_argument("--sizes", type=int, nargs="+", default=[640, 192, 1280, 384], metavar="W H",
+                   help="input sizes as W H pairs (default 640 192 1280 384)")
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's default)")
     p.add_argument("--backbones", nargs="+", default=["resnet18", "dla34"])
-    p.add_argument("--head-widths", type=int, nargs="+", default=[64, 256])
+    p.add_argument("--head-widths", type=int, nargs="+", default=[64])
     p.add_argument("--devices", nargs="+", default=None, help="default: cpu, plus cuda when available")
     p.add_argument("--no-kfpn", action="store_true")
     p.add_argument("--no-pipeline", action="store_true", help="skip the pre-processing + decode + solve timing")
@@ -122,28 +135,36 @@ def main(argv: Sequence[str] = ()) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = args.devices or (["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
-    w, h = args.size
+    sizes = [(args.sizes[i], args.sizes[i + 1]) for i in range(0, len(args.sizes) - 1, 2)]
     reference = None
-    print(f"RTM3D forward, input {w}x{h}, batch 1, KFPN {'off' if args.no_kfpn else 'on'}, "
-          f"torch {torch.__version__}, CPU threads {torch.get_num_threads()}, median of {args.runs}")
+    print(f"RTM3D forward, batch 1, KFPN {'off' if args.no_kfpn else 'on'}, torch {torch.__version__}, "
+          f"CPU threads {torch.get_num_threads()}, median of {args.runs} (one run: compare within a row)")
     if "cuda" in " ".join(devices):
         print(f"CUDA device: {torch.cuda.get_device_name(0)}")
-    print(f"{'backbone':<10} {'head':>5} {'device':<7} {'median ms':>10} {'min ms':>8} {'max ms':>8}")
-    for device in devices:
-        for backbone in args.backbones:
-            for hw in args.head_widths:
-                r = time_forward(backbone, hw, (w, h), device, args.runs, args.warmup, not args.no_kfpn)
-                print(f"{backbone:<10} {hw:>5} {device:<7} {r['median_ms']:>10.1f} {r['min_ms']:>8.1f} {r['max_ms']:>8.1f}", flush=True)
-                if backbone == "resnet18" and hw == 64 and device == "cpu":
-                    reference = r["median_ms"]
+    print(f"{'input':<9} {'backbone':<9} {'head':>4} {'device':<6} {'fp32 NCHW':>10} {'fp32 NHWC':>10} "
+          f"{'low NHWC':>10} {'NHWC/NCHW':>10} {'low/NCHW':>9}   (ms; low = bf16 on CPU, fp16 on CUDA)")
+    for (w, h) in sizes:
+        for device in devices:
+            low = torch.bfloat16 if device == "cpu" else torch.float16
+            for backbone in args.backbones:
+                for hw in args.head_widths:
+                    t = [time_forward(backbone, hw, (w, h), device, args.runs, args.warmup, not args.no_kfpn,
+                                      dtype, cl)["median_ms"]
+                         for dtype, cl in ((None, False), (None, True), (low, True))]
+                    print(f"{f'{w}x{h}':<9} {backbone:<9} {hw:>4} {device:<6} {t[0]:>10.1f} {t[1]:>10.1f} {t[2]:>10.1f} "
+                          f"{t[0] / t[1]:>9.2f}x {t[0] / t[2]:>8.2f}x", flush=True)
+                    if backbone == "resnet18" and hw == 64 and device == "cpu" and (w, h) == sizes[-1]:
+                        reference = (t[0], t[2])
+    w, h = sizes[-1]
     if not args.no_pipeline:
         p = time_pipeline((w, h))
         print(f"\npre-processing {p['preprocess_ms']:.1f} ms + decode and solve {p['decode_ms']:.1f} ms per frame "
               f"({p['objects']:.0f} objects decoded of {p['labelled']:.0f} labelled, synthetic 1242x375 frame)")
         if reference is not None:
-            ratio = (p["preprocess_ms"] + p["decode_ms"]) / reference
-            print(f"ratio to the ResNet-18 / head 64 CPU forward ({reference:.0f} ms): {100 * ratio:.1f} % "
-                  f"(target <= 10 %)")
+            for name, ref in (("fp32", reference[0]), ("bf16", reference[1])):
+                ratio = (p["preprocess_ms"] + p["decode_ms"]) / ref
+                print(f"ratio to the ResNet-18 / head 64 CPU {name} forward at {w}x{h} ({ref:.0f} ms): "
+                      f"{100 * ratio:.1f} % (target <= 10 % for fp32)")
     return 0
 
 

@@ -2,6 +2,11 @@
 
     .venv/bin/python benchmarks/node.py [--input-size 1280 384] [--head-width 64] [--frames 2000]
     .venv/bin/python benchmarks/node.py --input-size 640 192 --head-width 32 --frames 300   # quick
+    .venv/bin/python benchmarks/node.py --checkpoint models/rtm3d_demo.pt --precisions fp32 bf16 --frames 100 --no-dds
+
+``--precisions`` runs step 1 once per precision (rtm3d_core.precision) and prints them side by side
+with the speed-up; targets on the 2-core development machine: total <= 60 ms at 640x192 and <= 150 ms
+at 1280x384 in bf16, with everything but the network <= 15 % of the total.
 
 1. FrameProcessor (no DDS) with an untrained ResNet-18 RTM3D at ``--input-size``, score threshold 0
    and ``--max-detections`` (20) so the solver and the message builders have a realistic load:
@@ -24,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Dict, List
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "2")  # the development machine's two cores
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
@@ -51,13 +56,16 @@ def rss_mib() -> float:
     return float("nan")
 
 
-def make_detector(args) -> Detector:
+def make_detector(args, precision: str = "auto") -> Detector:
+    if args.checkpoint:
+        return Detector.from_checkpoint(args.checkpoint, device=args.device, precision=precision)
     torch.manual_seed(0)
     cfg = RTM3DConfig()
     cfg.model.backbone = args.backbone
     cfg.model.head_width = args.head_width
     cfg.model.input_size = tuple(args.input_size)
-    return Detector(build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names), args.device)
+    return Detector(build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names), args.device,
+                    precision)
 
 
 def camera(args):
@@ -178,20 +186,33 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=2000)
     parser.add_argument("--dds-seconds", type=float, default=5.0)
     parser.add_argument("--no-dds", action="store_true", help="skip the DDS part")
+    parser.add_argument("--checkpoint", default=None, help="a real model (e.g. models/rtm3d_demo.pt) instead of an "
+                        "untrained one; its input size and head width then apply")
+    parser.add_argument("--precisions", nargs="+", default=["auto"], choices=["auto", "fp32", "bf16", "fp16"],
+                        help="network precisions to time side by side (default auto)")
     args = parser.parse_args()
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    detector = make_detector(args)
-    print(f"rtm3d node benchmark: {args.backbone} head {args.head_width}, input {args.input_size[0]}x"
-          f"{args.input_size[1]}, image {args.image_size[0]}x{args.image_size[1]} bgr8, {args.device}, "
-          f"torch threads {torch.get_num_threads()}, {args.frames} frames")
-    r = per_frame(args, detector)
-    print(f"\nper frame (FrameProcessor, no DDS; medians, {r['detections']:.0f} detections/frame, "
-          f"{r['fps']:.1f} frames/s)")
-    print(f"  {'stage':<28}{'ms':>9}")
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
+    results = {}
+    for precision in args.precisions:
+        detector = make_detector(args, precision)
+        results[detector.precision.describe()] = per_frame(args, detector)
+    cfg = detector.config.model
+    print(f"rtm3d node benchmark: {args.checkpoint or 'untrained'} {cfg.backbone} head {cfg.head_width}, input "
+          f"{cfg.input_size[0]}x{cfg.input_size[1]}, image {args.image_size[0]}x{args.image_size[1]} bgr8, "
+          f"{args.device}, torch threads {torch.get_num_threads()}, {args.frames} frames")
+    names = list(results)
+    r = results[names[-1]]
+    print(f"\nper frame (FrameProcessor, no DDS; medians, {r['detections']:.0f} detections/frame)")
+    print(f"  {'stage (ms)':<28}" + "".join(f"{n.split(' (')[0]:>26}" for n in names))
     for key, label in [("conversion", "conversion (Image -> BGR)"), ("preprocess", "preprocess (fit, normalise)"),
                        ("network", "network"), ("decode", "decode + 3D solve"),
                        ("messages", "message building"), ("total", "total")]:
-        print(f"  {label:<28}{r[key]:>9.2f}")
+        print(f"  {label:<28}" + "".join(f"{results[n][key]:>26.2f}" for n in names))
+    print(f"  {'frames/s':<28}" + "".join(f"{results[n]['fps']:>26.1f}" for n in names))
+    print(f"  {'non-network share':<28}" + "".join(
+        f"{100 * (1 - results[n]['network'] / results[n]['total']):>25.1f}%" for n in names))
+    if len(names) > 1:
+        print(f"  total speed-up {names[-1]} vs {names[0]}: {results[names[0]]['total'] / r['total']:.2f}x")
     growth = 100.0 * (r["rss1"] - r["rss0"]) / r["rss0"]
     verdict = "ok" if growth <= 5.0 else "ABOVE TARGET"
     print(f"\nmemory: RSS {r['rss0']:.1f} MiB after warm-up, {r['rss1']:.1f} MiB after {args.frames} frames: "

@@ -14,7 +14,7 @@ have heavy tails (a swapped keypoint, a flipped heading) that a plain RMS would 
 weight of every well-behaved object. A class with fewer than ``min_objects`` matches keeps the
 default sigmas.
 
-    python -m rtm3d_core.calibrate CKPT --data ROOT --split val [--out OUT.pt] [--frames N]
+    rtm3d-calibrate CKPT --data ROOT --split val [--out OUT.pt] [--frames N]   (= python -m rtm3d_core.calibrate)
 """
 from __future__ import annotations
 

@@ -39,8 +39,9 @@ class Detector:
         self.dim_stats = dim_stats
         self.class_names = tuple(config.model.class_names)
         self.input_size = tuple(config.model.input_size)
-        self._mean = torch.tensor(IMAGE_MEAN, device=self.device).view(1, 3, 1, 1) * 255.0
-        self._std = torch.tensor(IMAGE_STD, device=self.device).view(1, 3, 1, 1) * 255.0
+        # (x / 255 - mean) / std as one multiply-add per channel
+        self._scale = 1.0 / (torch.tensor(IMAGE_STD, device=self.device) * 255.0)
+        self._shift = -torch.tensor(IMAGE_MEAN, device=self.device) / torch.tensor(IMAGE_STD, device=self.device)
         self.last_timing: Dict[str, float] = {}
 
     @classmethod
@@ -71,8 +72,10 @@ class Detector:
     def preprocess(self, image_bgr: np.ndarray) -> Tuple[torch.Tensor, InputTransform]:
         """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used."""
         fitted, transform = fit_to_input(np.asarray(image_bgr), self.input_size)
-        x = torch.from_numpy(fitted[..., ::-1].copy()).to(self.device).permute(2, 0, 1)[None].float()
-        return (x - self._mean) / self._std, transform
+        # HWC uint8 BGR -> HWC float RGB normalised in place; the NCHW view of it is channels_last,
+        # which is what the bf16 path wants (the precision makes it contiguous for fp32).
+        x = torch.from_numpy(fitted).to(self.device).flip(-1).float().mul_(self._scale).add_(self._shift)
+        return self.precision.prepare_input(x.permute(2, 0, 1)[None]), transform
 
     @torch.inference_mode()
     def detect(self, image_bgr: np.ndarray, P: np.ndarray) -> Tuple[List[Detection], Dict[str, float]]:

@@ -91,7 +91,8 @@ class Precision:
         return model
 
     def prepare_input(self, images: torch.Tensor) -> torch.Tensor:
-        return images.contiguous(memory_format=torch.channels_last) if self.channels_last else images
+        """``images`` in this precision's memory layout (no copy when already in it)."""
+        return images.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
 
     def run(self, model: Callable[[torch.Tensor], Dict[str, torch.Tensor]], images: torch.Tensor) -> Dict[str, torch.Tensor]:
         """model(images) in this precision; every output back in fp32, channels first, contiguous."""

@@ -1,0 +1,78 @@
+"""Does bf16 change the boxes? One checkpoint on the same frames in fp32 and in bf16 (one run).
+
+    .venv/bin/python benchmarks/precision_accuracy.py CKPT --data SYNTH_ROOT [--frames N]
+
+Prints Car / Pedestrian / Cyclist AP2D, AP_BEV and AP3D (moderate, R40, loose and strict) in both
+precisions with their difference, the median |location difference| of the boxes matched between the
+two (same class, nearest projected centre), and the network time per frame of each. Targets (issue 9):
+every AP within 1.0 point, median |delta location| <= 2 cm.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from rtm3d_core.data import resolve_split  # noqa: E402
+from rtm3d_core.detection import detections_to_kitti  # noqa: E402
+from rtm3d_core.detector import Detector  # noqa: E402
+from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
+from rtm3d_core.kitti import read_calib, read_label  # noqa: E402
+
+CLASSES = ("Car", "Pedestrian", "Cyclist")
+CELLS = [("strict", "2d"), ("loose", "bev"), ("loose", "3d"), ("strict", "bev"), ("strict", "3d")]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--split", default=None)
+    p.add_argument("--frames", type=int, default=None)
+    p.add_argument("--low", default="bf16", help="the reduced precision to compare with fp32 (default bf16)")
+    args = p.parse_args(argv)
+    frames = resolve_split(args.data, args.split)[: args.frames]
+    detectors = {name: Detector.from_checkpoint(args.checkpoint, precision=name) for name in ("fp32", args.low)}
+    preds = {name: [] for name in detectors}
+    net_ms = {name: [] for name in detectors}
+    deltas, gts = [], []
+    for frame in tqdm(frames, desc="frames"):
+        image = cv2.imread(str(args.data / "training" / "image_2" / f"{frame}.png"), cv2.IMREAD_COLOR)
+        P = read_calib(args.data / "training" / "calib" / f"{frame}.txt").P2
+        gts.append(read_label(args.data / "training" / "label_2" / f"{frame}.txt"))
+        dets = {}
+        for name, det in detectors.items():
+            dets[name], timing = det.detect(image, P)
+            net_ms[name].append(timing["network"])
+            preds[name].append(detections_to_kitti(dets[name]))
+        for a in dets["fp32"]:
+            same = [b for b in dets[args.low] if b.class_name == a.class_name]
+            if same:
+                b = min(same, key=lambda b: np.linalg.norm(b.keypoints[8] - a.keypoints[8]))
+                deltas.append(float(np.linalg.norm(b.location - a.location)))
+    results = {name: evaluate_objects(gts, preds[name]) for name in detectors}
+    print(f"\n{args.checkpoint} on {len(frames)} frames of {args.data}; moderate, R40")
+    print(f"{'class':<11}{'metric':<12}{'fp32':>8}{args.low:>8}{'delta':>8}")
+    worst = 0.0
+    for cls in CLASSES:
+        for setting, metric in CELLS:
+            v = [results[n][setting][cls][metric]["R40"][1] or 0.0 for n in ("fp32", args.low)]
+            worst = max(worst, abs(v[1] - v[0]))
+            print(f"{cls:<11}{setting + ' ' + metric:<12}{v[0]:>8.2f}{v[1]:>8.2f}{v[1] - v[0]:>+8.2f}")
+    print(f"largest |delta AP| {worst:.2f} points (target <= 1.0)")
+    if deltas:
+        print(f"boxes matched: {len(deltas)}; |delta location| median {100 * statistics.median(deltas):.2f} cm, "
+              f"90th percentile {100 * np.percentile(deltas, 90):.2f} cm (target median <= 2 cm)")
+    print("network ms/frame (median): " + ", ".join(f"{n} {statistics.median(v):.1f}" for n, v in net_ms.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
