@@ -6,7 +6,9 @@ split, each decoded object is matched to its labelled object (same class, main-c
 the label's 2D box centre), and the errors of what the solver is given are collected per class:
 
 * keypoints: the decoded keypoints (after snapping, if on) vs the projected labelled keypoints, per
-  coordinate, in network-input pixels (the decoder rescales to the caller's image);
+  coordinate, in network-input pixels (the decoder rescales to the caller's image): for keypoint 8
+  per class, for the 8 vertices per heatmap-confidence bin (0.1 wide, pooled over classes), since
+  their accuracy follows the confidence far more steeply than the paper's softmax assumes;
 * dimensions (h, w, l) in metres, yaw (rotation_y prior, wrapped) in radians, log depth.
 
 Each sigma is the robust standard deviation 1.4826 x median absolute error: keypoint and yaw errors
@@ -30,7 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .config import RTM3DConfig, SolverConfig
+from .config import CONFIDENCE_BINS, RTM3DConfig, SolverConfig
 from .decode import decode_objects
 from .encoding import DimensionStats, output_to_input_coords
 from .geometry import project_keypoints, wrap_angle
@@ -48,7 +50,8 @@ class Calibration:
     """Per-class robust sigmas (rows in class order) and how many objects each was measured on."""
 
     class_names: Sequence[str]
-    keypoint: np.ndarray  # [C] network-input pixels
+    keypoint: np.ndarray  # [C] network-input pixels (keypoint 8)
+    keypoint_by_confidence: np.ndarray  # [CONFIDENCE_BINS] network-input pixels (keypoints 0-7)
     dimensions: np.ndarray  # [C, 3]
     yaw: np.ndarray  # [C]
     log_depth: np.ndarray  # [C]
@@ -58,6 +61,7 @@ class Calibration:
     def apply(self, solver: SolverConfig) -> SolverConfig:
         """The solver config with these sigmas."""
         return replace(solver, keypoint_sigma=tuple(self.keypoint.tolist()),
+                       keypoint_sigma_by_confidence=tuple(self.keypoint_by_confidence.tolist()),
                        dimension_sigma=tuple(self.dimensions.reshape(-1).tolist()),
                        yaw_sigma=tuple(self.yaw.tolist()), log_depth_sigma=tuple(self.log_depth.tolist()),
                        calibration=self.source)
@@ -68,6 +72,8 @@ class Calibration:
             d = self.dimensions[c]
             lines.append(f"{name:<11}{int(self.counts[c]):>8}{self.keypoint[c]:>8.2f}{d[0]:>7.3f}{d[1]:>7.3f}"
                          f"{d[2]:>7.3f}{self.yaw[c]:>9.3f}{self.log_depth[c]:>7.3f}")
+        lines.append("vertex keypoint sigma (px) by confidence: " + " ".join(
+            f"{i / len(self.keypoint_by_confidence):.1f}+:{v:.2f}" for i, v in enumerate(self.keypoint_by_confidence)))
         return "\n".join(lines)
 
 
@@ -104,6 +110,8 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     precision = precision or resolve_precision("fp32", device)
     names = tuple(config.model.class_names)
     errs: Dict[str, List[List[np.ndarray]]] = {k: [[] for _ in names] for k in ("kp", "dim", "yaw", "logz")}
+    vertex_err: List[np.ndarray] = []  # [k, 2] per matched object: errors of its usable vertices
+    vertex_conf: List[np.ndarray] = []
     n = len(dataset) if limit is None else min(limit, len(dataset))
     for index in tqdm(range(n), desc="calibrate", disable=not progress, leave=False):
         x, _, meta = dataset[index]
@@ -123,7 +131,11 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
             c = int(labels.class_index[j])
             usable = (objs.confidence[i] > 0) & (gt_kp[j, :, 0] >= 0) & (gt_kp[j, :, 0] <= w - 1) \
                 & (gt_kp[j, :, 1] >= 0) & (gt_kp[j, :, 1] <= h - 1)
-            errs["kp"][c].append(((objs.keypoints[i] - gt_kp[j])[usable] * transform.scale).reshape(-1))
+            err = (objs.keypoints[i] - gt_kp[j]) * transform.scale
+            if usable[8]:
+                errs["kp"][c].append(err[8])
+            vertex_err.append(err[:8][usable[:8]])
+            vertex_conf.append(objs.confidence[i, :8][usable[:8]])
             errs["dim"][c].append((objs.dimensions[i] - labels.dimensions[j])[None])
             errs["yaw"][c].append(np.array([wrap_angle(objs.yaw[i] - labels.rotation_y[j])]))
             if objs.depth is not None:
@@ -146,7 +158,27 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
         yaw.append(_robust_sigma(np.concatenate(errs["yaw"][c]), SIGMA_FLOOR["yaw"]))
         z = np.concatenate(errs["logz"][c]) if errs["logz"][c] else np.zeros(0)
         logz.append(_robust_sigma(z, SIGMA_FLOOR["log_depth"]) if len(z) else defaults.default_log_depth_sigma)
-    return Calibration(names, np.array(kp), np.array(dims), np.array(yaw), np.array(logz), np.array(counts), source)
+    table = _sigma_by_confidence(np.concatenate(vertex_err) if vertex_err else np.zeros((0, 2)),
+                                 np.concatenate(vertex_conf) if vertex_conf else np.zeros(0), min_objects)
+    return Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
+                       source)
+
+
+def _sigma_by_confidence(errors: np.ndarray, confidence: np.ndarray, min_samples: int) -> np.ndarray:
+    """Robust sigma per confidence bin; a bin with too few samples takes its nearest populated bin's
+    value, and sigma never grows with confidence (a higher score is never less trustworthy)."""
+    bins = np.clip((confidence * CONFIDENCE_BINS).astype(np.int64), 0, CONFIDENCE_BINS - 1)
+    table = np.full(CONFIDENCE_BINS, np.nan)
+    for b in range(CONFIDENCE_BINS):
+        sel = errors[bins == b].reshape(-1)
+        if len(sel) >= 2 * min_samples:
+            table[b] = _robust_sigma(sel, SIGMA_FLOOR["keypoint"])
+    known = np.flatnonzero(np.isfinite(table))
+    if len(known) == 0:
+        return np.full(CONFIDENCE_BINS, SolverConfig().default_keypoint_sigma)
+    for b in np.flatnonzero(~np.isfinite(table)):
+        table[b] = table[known[np.argmin(np.abs(known - b))]]
+    return np.minimum.accumulate(table)
 
 
 def calibrate_checkpoint(path: Path, data: Path, split: str = "val", out: Optional[Path] = None,

@@ -28,6 +28,9 @@ OPTIONAL_HEADS = ("center_offset", "vertex_offset", "dimensions", "orientation",
 FUNDAMENTAL_HEADS = ("main_center", "vertex_heatmap", "vertex_coords")
 
 
+CONFIDENCE_BINS = 10  # SolverConfig.keypoint_sigma_by_confidence: bins of width 0.1 over [0, 1]
+
+
 class ConfigError(ValueError):
     """A configuration value or a configuration file is invalid."""
 
@@ -155,6 +158,12 @@ class SolverConfig:
     # uncalibrated defaults below. keypoint_sigma is in NETWORK-INPUT pixels (the decoder rescales
     # it to the caller's image); dimension_sigma holds (h, w, l) per class, flattened.
     keypoint_sigma: Tuple[float, ...] = ()
+    # sigma of the 8 vertex keypoints as a function of their heatmap confidence, pooled over classes:
+    # one value per confidence bin [0, 0.1), [0.1, 0.2), ..., [0.9, 1]. Measured, a keypoint at
+    # confidence 0.2 is ~10x less accurate than one at 0.7, where the paper's softmax weights differ
+    # by only 1.6x in sigma. Empty = keypoint_sigma (per class) for every keypoint, shaped by the
+    # paper's softmax. With it, keypoint_sigma is keypoint 8's (its confidence is the centre score).
+    keypoint_sigma_by_confidence: Tuple[float, ...] = ()
     dimension_sigma: Tuple[float, ...] = ()
     yaw_sigma: Tuple[float, ...] = ()
     log_depth_sigma: Tuple[float, ...] = ()
@@ -165,10 +174,13 @@ class SolverConfig:
     calibration: str = ""  # where the sigmas were measured (empty: not calibrated)
 
     def __post_init__(self) -> None:
-        for name in ("keypoint_sigma", "dimension_sigma", "yaw_sigma", "log_depth_sigma", "default_dimension_sigma"):
+        for name in ("keypoint_sigma", "keypoint_sigma_by_confidence", "dimension_sigma", "yaw_sigma",
+                     "log_depth_sigma", "default_dimension_sigma"):
             setattr(self, name, tuple(float(v) for v in getattr(self, name)))
         if self.energy not in ("calibrated", "paper"):
             raise ConfigError(f"solver.energy must be 'calibrated' or 'paper', got {self.energy!r}")
+        if self.keypoint_sigma_by_confidence and len(self.keypoint_sigma_by_confidence) != CONFIDENCE_BINS:
+            raise ConfigError(f"solver.keypoint_sigma_by_confidence needs {CONFIDENCE_BINS} values (one per 0.1 of confidence)")
         if len(self.default_dimension_sigma) != 3:
             raise ConfigError("solver.default_dimension_sigma must hold (h, w, l)")
     max_iterations: int = 30

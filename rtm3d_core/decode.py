@@ -241,7 +241,7 @@ def solve_objects(
     cls, score, kp_orig, confidence = objects.class_index, objects.score, objects.keypoints, objects.confidence
     names = [class_names[i] for i in cls]
     w, h = transform.original_size
-    sigmas = prior_sigmas(scfg, cls, 1.0 / transform.scale)
+    sigmas = prior_sigmas(scfg, cls, 1.0 / transform.scale, confidence)
     res = solve(kp_orig, confidence, P, objects.dimensions, objects.yaw, objects.depth, image_size=(w, h),
                 config=scfg, sigmas=sigmas)
     box2d = projected_box2d(P, res.location, res.dimensions, res.rotation_y, image_size=(w, h))

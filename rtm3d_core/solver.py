@@ -49,14 +49,17 @@ _FALLBACK_DEPTH = 20.0
 class PriorSigmas:
     """Per-object standard deviations of the calibrated energy; every array has N rows.
 
-    keypoint: pixels of the image P projects into; dimensions: metres (h, w, l); yaw: radians;
-    log_depth: of log camera-z (0.1 is about a 10 % depth error).
+    keypoint: pixels of the image P projects into, per object [N] or per keypoint [N, 9]; dimensions:
+    metres (h, w, l); yaw: radians; log_depth: of log camera-z (0.1 is about a 10 % depth error).
+    ``by_confidence`` says the keypoint sigmas already follow each keypoint's confidence, so the
+    energy does not shape them with the paper's softmax as well.
     """
 
-    keypoint: np.ndarray  # [N]
+    keypoint: np.ndarray  # [N, 9]
     dimensions: np.ndarray  # [N, 3]
     yaw: np.ndarray  # [N]
     log_depth: np.ndarray  # [N]
+    by_confidence: bool = False
 
     @classmethod
     def uniform(cls, n: int, keypoint: float = 2.0, dimensions=(0.1, 0.1, 0.2), yaw: float = 0.2,
@@ -66,17 +69,21 @@ class PriorSigmas:
                    np.full(n, float(yaw)), np.full(n, float(log_depth)))
 
     def __post_init__(self) -> None:
-        self.keypoint = np.asarray(self.keypoint, dtype=np.float64).reshape(-1)
-        n = len(self.keypoint)
+        kp = np.asarray(self.keypoint, dtype=np.float64)
+        n = kp.shape[0] if kp.ndim else 1
+        self.keypoint = np.broadcast_to(kp.reshape(n, -1 if kp.size else 1), (n, 9)).copy()
         self.dimensions = np.asarray(self.dimensions, dtype=np.float64).reshape(n, 3)
         self.yaw = np.asarray(self.yaw, dtype=np.float64).reshape(n)
         self.log_depth = np.asarray(self.log_depth, dtype=np.float64).reshape(n)
 
 
-def prior_sigmas(config: SolverConfig, class_index: np.ndarray, pixels_per_input_pixel: float = 1.0) -> PriorSigmas:
+def prior_sigmas(config: SolverConfig, class_index: np.ndarray, pixels_per_input_pixel: float = 1.0,
+                 confidence: Optional[np.ndarray] = None) -> PriorSigmas:
     """The calibrated sigmas of objects of classes ``class_index`` [N] (SolverConfig's per-class
     values, or its defaults where a value is missing); the keypoint sigma, stored in network-input
-    pixels, is converted to the caller's pixels (``pixels_per_input_pixel`` = 1 / resize scale)."""
+    pixels, is converted to the caller's pixels (``pixels_per_input_pixel`` = 1 / resize scale). With
+    ``confidence`` [N, 9] and a calibrated ``keypoint_sigma_by_confidence``, keypoints 0-7 take the
+    sigma of their confidence bin."""
     cls = np.asarray(class_index, dtype=np.int64).reshape(-1)
 
     def per_class(values, default, width=1):
@@ -86,11 +93,18 @@ def prior_sigmas(config: SolverConfig, class_index: np.ndarray, pixels_per_input
         out[ok] = table[cls[ok]]
         return out if width > 1 else out[:, 0]
 
+    keypoint = np.repeat(per_class(config.keypoint_sigma, config.default_keypoint_sigma)[:, None], 9, 1)
+    by_confidence = bool(config.keypoint_sigma_by_confidence) and confidence is not None
+    if by_confidence:
+        table = np.asarray(config.keypoint_sigma_by_confidence, dtype=np.float64)
+        conf = np.nan_to_num(np.asarray(confidence, dtype=np.float64).reshape(len(cls), 9)[:, :8], nan=0.0)
+        keypoint[:, :8] = table[np.clip((conf * len(table)).astype(np.int64), 0, len(table) - 1)]
     return PriorSigmas(
-        per_class(config.keypoint_sigma, config.default_keypoint_sigma) * pixels_per_input_pixel,
+        keypoint * pixels_per_input_pixel,
         per_class(config.dimension_sigma, config.default_dimension_sigma, 3),
         per_class(config.yaw_sigma, config.default_yaw_sigma),
         per_class(config.log_depth_sigma, config.default_log_depth_sigma),
+        by_confidence=by_confidence,
     )
 
 
@@ -131,8 +145,11 @@ def energy_weights(
     if config.energy != "calibrated":
         raise ValueError(f"SolverConfig.energy must be 'calibrated' or 'paper', got {config.energy!r}")
     sig = sigmas if sigmas is not None else PriorSigmas.uniform(n)
-    usable = (softmax > 0).sum(1, keepdims=True)
-    kp_w = softmax * usable / np.maximum(sig.keypoint, 1e-6)[:, None] ** 2
+    if sig.by_confidence:  # the sigmas already follow the confidences: no softmax on top
+        shape = (softmax > 0).astype(np.float64)
+    else:
+        shape = softmax * (softmax > 0).sum(1, keepdims=True)
+    kp_w = shape / np.maximum(sig.keypoint, 1e-6) ** 2
     wz = np.where(has_depth, 1.0 / np.maximum(sig.log_depth, 1e-6) ** 2, 0.0) if config.depth_term else np.zeros(n)
     return EnergyWeights(kp_w, 1.0 / np.maximum(sig.dimensions, 1e-6) ** 2, 1.0 / np.maximum(sig.yaw, 1e-6) ** 2,
                          wz, log_z)

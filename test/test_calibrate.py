@@ -50,6 +50,8 @@ def test_measured_sigmas_match_the_injected_noise(synth):
     # 0.5 output cells = 2 network-input pixels per coordinate; log-depth noise 0.1
     assert cal.keypoint[car] == pytest.approx(2.0, rel=0.15)
     assert cal.log_depth[car] == pytest.approx(0.1, rel=0.2)
+    # the vertices' noise does not depend on their confidence: every populated bin sees ~2 px
+    assert np.median(cal.keypoint_by_confidence) == pytest.approx(2.0, rel=0.2)
     # the oracle's dimensions and yaw are exact: the sigmas sit on their floors
     assert cal.dimensions[car].max() < 0.02 and cal.yaw[car] < 0.02
 

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
@@ -131,7 +133,15 @@ def test_prior_sigmas_per_class_and_pixel_scale():
     cfg = SolverConfig(keypoint_sigma=(2.0, 3.0), dimension_sigma=(0.1, 0.1, 0.2, 0.05, 0.05, 0.1),
                        yaw_sigma=(0.1, 0.3), log_depth_sigma=(0.05, 0.08))
     sig = prior_sigmas(cfg, np.array([1, 0, 2]), pixels_per_input_pixel=2.0)
-    assert sig.keypoint.tolist() == [6.0, 4.0, 2.0 * cfg.default_keypoint_sigma]  # class 2: no entry
+    assert sig.keypoint[:, 0].tolist() == [6.0, 4.0, 2.0 * cfg.default_keypoint_sigma]  # class 2: no entry
+    assert sig.keypoint.shape == (3, 9) and not sig.by_confidence
+    # with a confidence table, vertex keypoints take their bin's sigma; keypoint 8 its class's
+    table = tuple(float(v) for v in np.linspace(10.0, 1.0, 10))
+    conf = np.full((3, 9), 0.95)
+    conf[0, 0] = 0.15
+    sig = prior_sigmas(replace(cfg, keypoint_sigma_by_confidence=table), np.array([1, 0, 2]), 2.0, conf)
+    assert sig.by_confidence and sig.keypoint[0, 0] == 2.0 * table[1] and sig.keypoint[0, 1] == 2.0 * table[9]
+    assert sig.keypoint[0, 8] == 6.0
     assert sig.dimensions[0].tolist() == [0.05, 0.05, 0.1] and sig.dimensions[2].tolist() == list(cfg.default_dimension_sigma)
     assert sig.yaw.tolist() == [0.3, 0.1, cfg.default_yaw_sigma]
     assert sig.log_depth.tolist() == [0.08, 0.05, cfg.default_log_depth_sigma]
