@@ -11,8 +11,9 @@ The file is ``torch.save`` of a plain dict, loadable with ``torch.load(weights_o
     extra         optional dict, e.g. {"epoch": int, "optimizer": optimizer.state_dict()}
 
 Every problem loading a file (missing, truncated, not a torch file, a torch file of something
-else, a newer version, a state_dict that does not fit its config, an unavailable device) raises
-:class:`CheckpointError` with a one-line message naming the file.
+else, a newer version, a state_dict that does not fit its config, NaN/inf weights or optimiser
+state, an unavailable device) raises :class:`CheckpointError` with a one-line message naming the
+file.
 
 Command line::
 
@@ -25,7 +26,7 @@ import argparse
 import os
 import sys
 import tempfile
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import nn
@@ -161,6 +162,43 @@ def _state_dict_problems(model: nn.Module, state: Dict[str, Any]) -> List[str]:
     return problems
 
 
+def _tensors(tree: Any, prefix: str) -> Iterator[Tuple[str, torch.Tensor]]:
+    """(dotted name, tensor) of every tensor in nested dicts/lists, e.g. an optimiser state_dict."""
+    if isinstance(tree, torch.Tensor):
+        yield prefix, tree
+    elif isinstance(tree, dict):
+        for key, value in tree.items():
+            yield from _tensors(value, f"{prefix}.{key}" if prefix else str(key))
+    elif isinstance(tree, (list, tuple)):
+        for i, value in enumerate(tree):
+            yield from _tensors(value, f"{prefix}.{i}" if prefix else str(i))
+
+
+def non_finite_tensor(tree: Any, prefix: str = "") -> Optional[str]:
+    """Name and counts of the first floating tensor holding NaN or inf, None when all are finite.
+
+    A diverged training run saves such weights; they load and run, and every heatmap comes out
+    NaN, so the model finds nothing without a word. One pass of ``isfinite`` over the weights
+    costs milliseconds.
+    """
+    for name, tensor in _tensors(tree, prefix):
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            nan = int(torch.isnan(tensor).sum())
+            inf = int(torch.isinf(tensor).sum())
+            return f"{name} ({nan} NaN, {inf} inf of {tensor.numel()} values)"
+    return None
+
+
+def check_finite(path: PathLike, data: Dict[str, Any]) -> None:
+    """CheckpointError naming the first tensor of ``data`` (weights, then optimiser state) that is not finite."""
+    bad = non_finite_tensor(data["state_dict"], "state_dict")
+    if bad is None:
+        bad = non_finite_tensor((data.get("extra") or {}).get("optimizer"), "extra.optimizer")
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {os.fspath(path)}: tensor {bad} is not finite: unusable weights "
+                              f"(a diverged training run?)")
+
+
 def read_checkpoint(path: PathLike) -> Dict[str, Any]:
     """The validated raw dict of a checkpoint (no model built)."""
     path = os.fspath(path)
@@ -236,6 +274,7 @@ def load_checkpoint(
             f"checkpoint {path}: state_dict does not match its config "
             f"(backbone {config.model.backbone}, head_width {config.model.head_width}): {'; '.join(problems)}"
         )
+    check_finite(path, data)
     model.load_state_dict(state, strict=True)
     model.to(dev).eval()
     extra = data.get("extra") or {}

@@ -23,7 +23,7 @@ from types import FrameType
 from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Union
 
 __all__ = ["TERMINATION_SIGNALS", "Terminated", "TerminationState", "deferred", "exit_status", "interrupt_name",
-           "terminate_as_interrupt"]
+           "interrupt_signum", "terminate_as_interrupt"]
 
 #: The signals treated like SIGINT (SIGHUP does not exist on Windows).
 TERMINATION_SIGNALS: tuple = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -39,14 +39,19 @@ class Terminated(KeyboardInterrupt):
         self.signum = int(signum)
 
 
+def interrupt_signum(exc: BaseException) -> int:
+    """The signal behind a KeyboardInterrupt: :class:`Terminated`'s, else SIGINT's."""
+    return exc.signum if isinstance(exc, Terminated) else int(signal.SIGINT)
+
+
 def interrupt_name(exc: BaseException) -> str:
     """``SIGTERM`` / ``SIGHUP`` for :class:`Terminated`, ``SIGINT`` for a plain KeyboardInterrupt."""
-    return signal.Signals(exc.signum).name if isinstance(exc, Terminated) else "SIGINT"
+    return signal.Signals(interrupt_signum(exc)).name
 
 
 def exit_status(exc: BaseException) -> int:
     """128 + the signal number, the shell's convention: 130 SIGINT, 143 SIGTERM, 129 SIGHUP."""
-    return 128 + (exc.signum if isinstance(exc, Terminated) else int(signal.SIGINT))
+    return 128 + interrupt_signum(exc)
 
 
 @dataclass
@@ -73,7 +78,8 @@ def terminate_as_interrupt(signals: Sequence[int] = TERMINATION_SIGNALS) -> Iter
     """Inside the block, ``signals`` raise :class:`Terminated` like SIGINT raises KeyboardInterrupt.
 
     Only the first one raises: a repeated SIGTERM (some supervisors send several before SIGKILL)
-    must not cut short the cleanup the first one started. The previous handlers are restored on exit.
+    must not cut short the cleanup the first one started. A signal that is ignored (``nohup``) stays
+    ignored. The previous handlers are restored on exit.
     """
     state = TerminationState()
     if not _in_main_thread():
@@ -92,12 +98,15 @@ def terminate_as_interrupt(signals: Sequence[int] = TERMINATION_SIGNALS) -> Iter
     previous: Dict[int, _Handler] = {}
     try:
         for signum in signals:
-            previous[signum] = signal.signal(signum, handler)
+            # SIG_IGN: ignored on purpose (``nohup`` ignores SIGHUP so a job outlives its terminal).
+            # None: a handler installed from C (rclpy's, say) that Python could not put back.
+            # Either way the signal stays as it is.
+            if signal.getsignal(signum) not in (signal.SIG_IGN, None):
+                previous[signum] = signal.signal(signum, handler)
         yield state
     finally:
         for signum, old in previous.items():
-            # None: a handler installed from C, which Python cannot reinstate; the default is closest.
-            signal.signal(signum, signal.SIG_DFL if old is None else old)
+            signal.signal(signum, old)
 
 
 @contextlib.contextmanager
@@ -108,7 +117,7 @@ def deferred() -> Iterator[None]:
     metadata. A signal that arrived meanwhile is raised right after the block, as it would have
     been raised inside it.
     """
-    if not _in_main_thread():
+    if not _in_main_thread() or signal.getsignal(signal.SIGINT) is None:  # None: SIGINT owned from C
         yield
         return
     pending: List[int] = []
@@ -122,7 +131,7 @@ def deferred() -> Iterator[None]:
         yield
     finally:
         _DEFERRING.pop()
-        signal.signal(signal.SIGINT, signal.SIG_DFL if old_sigint is None else old_sigint)
+        signal.signal(signal.SIGINT, old_sigint)
     if pending:
         # Through the handler that would have run, so a termination still raises only once.
         first = pending[0]

@@ -32,7 +32,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from .checkpoint import load_checkpoint, read_checkpoint, resolve_device, save_checkpoint
+from .checkpoint import check_finite, load_checkpoint, read_checkpoint, resolve_device, save_checkpoint
 from .config import RTM3DConfig
 from .data import KittiDataset, collate
 from .decode import decode_image
@@ -175,6 +175,7 @@ def load_matching_weights(model: torch.nn.Module, path: Path) -> Tuple[int, int]
     state = read_checkpoint(path)["state_dict"]
     own = model.state_dict()
     take = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    check_finite(path, {"state_dict": take})  # NaN weights would only show as a NaN loss, later
     left = sorted(set(own) - set(take))
     model.load_state_dict(take, strict=False)
     log.info("init from %s: %d tensors loaded, %d left initialised%s", path, len(take), len(left),

@@ -33,6 +33,8 @@ from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterEr
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from rtm3d_core.signals import deferred
+
 __all__ = [
     "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "STORAGES", "bag_custom_data", "bag_storage",
     "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag",
@@ -262,13 +264,24 @@ def _qos(reliability: QosReliability = QosReliability.RELIABLE, depth: int = 10,
 DEFAULT_QOS: Qos = _qos()
 
 
+# What a bag writer killed before writing metadata.yaml (SIGKILL, power loss) leaves behind:
+# storage files and sqlite's side files only.
+_STORAGE_LEFTOVERS = (".db3", ".db3-journal", ".db3-wal", ".db3-shm", ".mcap")
+
+
+def _unfinished_bag(path: Path) -> bool:
+    files = list(path.iterdir())
+    return bool(files) and all(f.is_file() and f.name.endswith(_STORAGE_LEFTOVERS) for f in files)
+
+
 def remove_bag(path: Union[str, Path]) -> None:
     """Delete an existing bag folder (for ``--overwrite``); refuses folders that are not bags, so a
-    mistyped ``--out`` cannot wipe a source tree."""
+    mistyped ``--out`` cannot wipe a source tree. A folder holding only storage files (a writer
+    killed before it wrote metadata.yaml) counts as a bag."""
     path = Path(path)
     if not path.exists():
         return
-    if path.is_dir() and ((path / "metadata.yaml").is_file() or not any(path.iterdir())):
+    if path.is_dir() and ((path / "metadata.yaml").is_file() or not any(path.iterdir()) or _unfinished_bag(path)):
         shutil.rmtree(path)
         return
     raise BagError(path, "exists and is not a rosbag2 bag folder; not removing it (choose another output)")
@@ -315,7 +328,10 @@ class BagWriter:
     def close(self) -> None:
         if self._open:
             self._open = False
-            self._writer.close()
+            # Closing writes the index and metadata.yaml: a signal arriving now is raised once the
+            # bag is whole, instead of leaving a storage file no reader can open.
+            with deferred():
+                self._writer.close()
 
     def add_topic(self, topic: str, msgtype: str, qos: Sequence[Qos] = (DEFAULT_QOS,), msgdef: str = "",
                   digest: str = "") -> None:

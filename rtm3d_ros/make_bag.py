@@ -1,6 +1,6 @@
 """``rtm3d-make-bag``: a KITTI-layout folder (synthetic or real) -> a rosbag2 camera bag.
 
-Each frame becomes one ``sensor_msgs/Image`` (bgr8, the PNG's pixels) on ``<prefix>/image_raw``
+Each frame becomes one ``sensor_msgs/Image`` (bgr8, the image file's pixels) on ``<prefix>/image_raw``
 and one ``sensor_msgs/CameraInfo`` (from the frame's P2, via msg_adapters.projection_to_camera_info)
 on ``<prefix>/camera_info``, with the same header stamp, written at bag log time = stamp. The
 CameraInfo is written first, so a consumer that pairs each image with the latest CameraInfo never
@@ -11,25 +11,31 @@ vary by a few pixels) are fine.
 The frame ids go into metadata.yaml's ``custom_data`` (``rtm3d.kitti_frame_ids``) so that
 ``rtm3d-replay --kitti-out`` can name its prediction files by KITTI id, and ``rtm3d-eval --split``
 lines them up with the ground truth even for a split's subset of frames.
+
+Images may be any format OpenCV reads (:data:`IMAGE_EXTENSIONS`: KITTI's .png, exports' .jpg, ...).
+Every frame's image and calib are checked before the bag is created, and a run that fails or is
+stopped (SIGINT, SIGTERM, SIGHUP) removes its partial bag, so a bag that exists is complete.
 """
 from __future__ import annotations
 
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Optional, Sequence, Union
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import cv2
+import numpy as np
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.kitti import KittiFormatError, read_calib, read_split
+from rtm3d_core.signals import exit_status, interrupt_name, terminate_as_interrupt
 
 from .bags import DEFAULT_QOS, STORAGES, BagError, BagWriter, ns_to_stamp, remove_bag
 
-__all__ = ["DEFAULT_START_NS", "KITTI_IDS_KEY", "MakeBagSummary", "build_parser", "find_frames", "main",
-           "make_bag"]
+__all__ = ["DEFAULT_START_NS", "IMAGE_EXTENSIONS", "KITTI_IDS_KEY", "MakeBagSummary", "build_parser", "find_frames",
+           "main", "make_bag"]
 
 #: First stamp: a fixed, obviously synthetic epoch (2001-09-09) so bags made twice are identical
 #: and no one mistakes the stamps for wall-clock time.
@@ -37,6 +43,9 @@ DEFAULT_START_NS = 1_000_000_000 * 1_000_000_000
 #: metadata.yaml custom_data key holding the frames' KITTI ids, space separated, in bag order.
 KITTI_IDS_KEY = "rtm3d.kitti_frame_ids"
 DEFAULT_FRAME_ID = "camera_optical_frame"
+#: Image files taken from image_2 (any case): the formats a stock OpenCV build's imread decodes.
+IMAGE_EXTENSIONS: Tuple[str, ...] = (".png", ".jpg", ".jpeg", ".jpe", ".bmp", ".dib", ".tif", ".tiff", ".webp",
+                                     ".jp2", ".pbm", ".pgm", ".ppm", ".pnm", ".sr", ".ras")
 
 
 @dataclass
@@ -48,11 +57,18 @@ class MakeBagSummary:
     image_topic: str
     camera_info_topic: str
     seconds: float
+    #: files of image_2 that are not images OpenCV reads (so not frames), named for the user
+    ignored: List[str] = field(default_factory=list)
 
-    def format(self) -> str:
-        return (f"rtm3d-make-bag: wrote {self.frames} frames to {self.path} ({self.storage}): "
+    def format(self, max_listed: int = 10) -> str:
+        text = (f"rtm3d-make-bag: wrote {self.frames} frames to {self.path} ({self.storage}): "
                 f"{self.image_topic} [sensor_msgs/msg/Image], {self.camera_info_topic} "
                 f"[sensor_msgs/msg/CameraInfo] in {self.seconds:.1f} s")
+        if self.ignored:
+            more = f" and {len(self.ignored) - max_listed} more" if len(self.ignored) > max_listed else ""
+            text += (f"\n  ignored {len(self.ignored)} files of image_2 that are not images: "
+                     f"{', '.join(self.ignored[:max_listed])}{more}")
+        return text
 
 
 def _training_dir(root: Path) -> Path:
@@ -73,13 +89,38 @@ def _split_file(root: Path, split: str) -> Path:
     raise KittiFormatError(path, f"no such split file (nor {named})")
 
 
+def _image_index(image_dir: Path) -> Tuple[Dict[str, List[Path]], List[str]]:
+    """(frame id -> its image files, names of the other files); hidden files are neither."""
+    images: Dict[str, List[Path]] = {}
+    others: List[str] = []
+    for path in sorted(image_dir.iterdir()):
+        if path.name.startswith("."):
+            continue
+        if path.is_file() and path.suffix.lower() in IMAGE_EXTENSIONS:
+            images.setdefault(path.stem, []).append(path)
+        else:
+            others.append(path.name)
+    return images, others
+
+
 def find_frames(root: Union[str, Path], split: Optional[str] = None) -> List[str]:
-    """Frame ids to put in the bag: the split's, in file order, or every image_2/*.png by name."""
+    """Frame ids to put in the bag: the split's, in file order, or every image of image_2 by name."""
     root = Path(root)
     training = _training_dir(root)
     if split is not None:
         return read_split(_split_file(root, split))
-    return sorted(p.stem for p in (training / "image_2").glob("*.png"))
+    return sorted(_image_index(training / "image_2")[0])
+
+
+def _frame_image(images: Dict[str, List[Path]], image_dir: Path, frame: str) -> Path:
+    found = images.get(frame, [])
+    if not found:
+        raise KittiFormatError(image_dir / f"{frame}.png",
+                               f"frame {frame}: no such file (nor {frame} with another image extension)")
+    if len(found) > 1:  # choosing one silently could put the wrong picture in the bag
+        raise KittiFormatError(image_dir, f"frame {frame}: several images ({', '.join(p.name for p in found)}); "
+                                          f"keep one")
+    return found[0]
 
 
 def _topic(prefix: str, name: str) -> str:
@@ -96,39 +137,45 @@ def make_bag(root: Union[str, Path], out: Union[str, Path], split: Optional[str]
         raise ValueError(f"rate must be > 0 Hz, got {rate}")
     root, out = Path(root), Path(out)
     training = _training_dir(root)
-    frames = find_frames(root, split)
+    image_dir = training / "image_2"
+    images, others = _image_index(image_dir)
+    frames = read_split(_split_file(root, split)) if split is not None else sorted(images)
     if not frames:
-        raise KittiFormatError(training / "image_2", "no frames (*.png) to put in the bag")
+        raise KittiFormatError(image_dir, f"no frames (images: {', '.join(IMAGE_EXTENSIONS)}) to put in the bag")
     image_topic, info_topic = _topic(topic_prefix, "image_raw"), _topic(topic_prefix, "camera_info")
-    for frame in frames:  # fail before creating anything rather than leave half a bag behind
-        for path in (training / "image_2" / f"{frame}.png", training / "calib" / f"{frame}.txt"):
-            if not path.is_file():
-                raise KittiFormatError(path, f"frame {frame}: no such file")
+    # Fail before creating anything rather than leave half a bag behind: every image is there and
+    # every calib parses (a calib file is a few hundred bytes; even all of KITTI's read in a second).
+    plan: List[Tuple[str, Path, np.ndarray]] = []
+    for frame in frames:
+        image_path = _frame_image(images, image_dir, frame)
+        calib_path = training / "calib" / f"{frame}.txt"
+        if not calib_path.is_file():
+            raise KittiFormatError(calib_path, f"frame {frame}: no such file")
+        plan.append((frame, image_path, read_calib(calib_path).P2))
     t0 = time.perf_counter()
     writer = BagWriter(out, storage, overwrite=overwrite)
     try:
-        _write_frames(writer, training, frames, image_topic, info_topic, frame_id, start_ns, 1e9 / rate, progress)
+        _write_frames(writer, plan, image_topic, info_topic, frame_id, start_ns, 1e9 / rate, progress)
     except BaseException:
         remove_bag(out)  # a failed or interrupted run's bag would look complete to the next tool
         raise
-    return MakeBagSummary(out, storage, len(frames), frames, image_topic, info_topic, time.perf_counter() - t0)
+    return MakeBagSummary(out, storage, len(frames), frames, image_topic, info_topic, time.perf_counter() - t0,
+                          ignored=others if split is None else [])
 
 
-def _write_frames(writer: BagWriter, training: Path, frames: Sequence[str], image_topic: str, info_topic: str,
-                  frame_id: str, start_ns: int, period_ns: float, progress: bool) -> None:
+def _write_frames(writer: BagWriter, plan: Sequence[Tuple[str, Path, np.ndarray]], image_topic: str,
+                  info_topic: str, frame_id: str, start_ns: int, period_ns: float, progress: bool) -> None:
     from tqdm import tqdm
 
     with writer:
         writer.add_topic(info_topic, "sensor_msgs/msg/CameraInfo", qos=(DEFAULT_QOS,))
         writer.add_topic(image_topic, "sensor_msgs/msg/Image", qos=(DEFAULT_QOS,))
-        writer.set_custom_data(KITTI_IDS_KEY, " ".join(frames))
-        for index, frame in enumerate(tqdm(frames, desc="rtm3d-make-bag", unit="frame", file=sys.stderr,
-                                           disable=not progress)):
-            image_path = training / "image_2" / f"{frame}.png"
+        writer.set_custom_data(KITTI_IDS_KEY, " ".join(frame for frame, _, _ in plan))
+        for index, (frame, image_path, P2) in enumerate(tqdm(plan, desc="rtm3d-make-bag", unit="frame",
+                                                             file=sys.stderr, disable=not progress)):
             image = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
             if image is None:
                 raise KittiFormatError(image_path, "missing or not a readable image")
-            P2 = read_calib(training / "calib" / f"{frame}.txt").P2
             stamp_ns = start_ns + int(round(index * period_ns))
             image_msg = bgr_to_image_msg(image)
             image_msg.header.stamp = ns_to_stamp(stamp_ns)
@@ -141,18 +188,20 @@ def _write_frames(writer: BagWriter, training: Path, frames: Sequence[str], imag
 _DESCRIPTION = """\
 Turn a KITTI-layout folder (real KITTI or rtm3d-synth output: ROOT/training/image_2/*.png and
 ROOT/training/calib/*.txt) into a rosbag2 bag that rtm3d-replay, rtm3d-play, ros2 bag play and
-the rtm3d node consume:
+the rtm3d node consume (images may also be .jpg, .bmp, ... -- what OpenCV reads):
 
   <prefix>/image_raw    sensor_msgs/msg/Image (bgr8)
   <prefix>/camera_info  sensor_msgs/msg/CameraInfo (P and K from the frame's P2, no distortion)
 
 Frames are stamped start + i / rate (same stamp on image and camera info; bag log time = stamp).
-Without --split, all frames of training/image_2 in name order.
+Without --split, all frames of training/image_2 in name order; files there that are not images
+are listed in the summary.
 """
 
 _EPILOG = """\
 exit status: 0 success, 1 unreadable dataset or unwritable output (one line on stderr naming
-the file), 2 bad command line.
+the file), 2 bad command line, 128 + the signal number when stopped by SIGINT (130), SIGTERM
+(143) or SIGHUP (129); a failed or stopped run removes its partial bag.
 
 example:
   rtm3d-synth data/synth --frames 20 --seed 0
@@ -188,10 +237,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"rtm3d-make-bag: error: --rate must be > 0, got {args.rate}", file=sys.stderr)
         return 2
     try:
-        summary = make_bag(args.root, args.out, split=args.split, storage=args.storage, rate=args.rate,
-                           frame_id=args.frame_id, topic_prefix=args.topic_prefix,
-                           start_ns=int(round(args.start_time * 1e9)), overwrite=args.overwrite,
-                           progress=not args.no_progress and sys.stderr.isatty())
+        with terminate_as_interrupt():
+            summary = make_bag(args.root, args.out, split=args.split, storage=args.storage, rate=args.rate,
+                               frame_id=args.frame_id, topic_prefix=args.topic_prefix,
+                               start_ns=int(round(args.start_time * 1e9)), overwrite=args.overwrite,
+                               progress=not args.no_progress and sys.stderr.isatty())
+    except KeyboardInterrupt as exc:
+        print(f"rtm3d-make-bag: interrupted by {interrupt_name(exc)}; no bag written at {args.out}", file=sys.stderr)
+        return exit_status(exc)
     except (KittiFormatError, BagError) as err:
         print(f"rtm3d-make-bag: error: {err}", file=sys.stderr)
         return 1

@@ -23,6 +23,7 @@ summary instead, so every input image is accounted for.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from collections import Counter
@@ -33,6 +34,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from rtm3d_core.detection import detections_to_kitti
+from rtm3d_core.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
 
 from .bags import (DEFAULT_QOS, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage,
                    deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
@@ -85,6 +87,7 @@ class ReplaySummary:
     kitti_names: str = ""  # "" (no --kitti-out), "index" or "kitti ids"
     seconds: float = 0.0
     interrupted: bool = False
+    interrupted_by: str = ""  # SIGINT, SIGTERM or SIGHUP
     frame_ms: List[float] = field(default_factory=list)  # FrameProcessor time per processed frame
 
     @property
@@ -97,7 +100,8 @@ class ReplaySummary:
 
     def format(self, max_listed: int = 20) -> str:
         lines = [f"rtm3d-replay: {self.input_bag} -> {self.output_bag} ({self.storage})"
-                 + ("  [INTERRUPTED: output holds the frames so far]" if self.interrupted else ""),
+                 + (f"  [INTERRUPTED by {self.interrupted_by or 'SIGINT'}: output holds the frames so far]"
+                    if self.interrupted else ""),
                  f"  input: {self.image_topic} with {self.camera_info_topic}: {self.frames} images"]
         ms = f", {float(np.median(self.frame_ms)):.1f} ms/frame median in the detector path" if self.frame_ms else ""
         lines.append(f"  processed {self.processed} frames, {self.detections} detections, "
@@ -220,7 +224,9 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
 
     ``detector`` (anything with the Detector's interface) overrides ``checkpoint``/``device``, so
     tests and scripts can reuse one loaded model. Raises BagError / ReplayError (one line) for bad
-    inputs; a KeyboardInterrupt stops the run cleanly (``interrupted`` in the summary).
+    inputs; a KeyboardInterrupt stops the run cleanly (``interrupted`` in the summary) -- SIGTERM and
+    SIGHUP too when the caller turns them into one (:func:`rtm3d_core.signals.terminate_as_interrupt`,
+    as :func:`main` does).
     """
     import cv2
     from tqdm import tqdm
@@ -303,18 +309,22 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                             reason = skip.reason.value if skip is not None else "unknown"
                             summary.skipped.append(SkippedFrame(index, msg.log_time, reason,
                                                                 skip.detail if skip is not None else ""))
-                    if kitti_dir is not None:
-                        # Skipped frames get an empty file too: evaluation then counts their objects
-                        # as missed instead of silently dropping the frame.
-                        write_label(kitti_dir / f"{name}.txt", detections_to_kitti(result.detections if result else []))
-                    if result is None:
-                        continue
-                    writer.write(outputs["detections_3d"], msg.log_time, result.detections_3d)
-                    writer.write(outputs["detections_2d"], msg.log_time, result.detections_2d)
-                    writer.write(outputs["markers"], msg.log_time, result.markers)
-                    summary.processed += 1
-                    summary.detections += len(result.detections)
-                    summary.frame_ms.append(float(result.timings.get("total", 0.0)))
+                    # A frame's outputs are written whole or not at all: an interrupt here waits,
+                    # so an interrupted bag never holds a frame's detections without its markers.
+                    with deferred():
+                        if kitti_dir is not None:
+                            # Skipped frames get an empty file too: evaluation then counts their objects
+                            # as missed instead of silently dropping the frame.
+                            write_label(kitti_dir / f"{name}.txt",
+                                        detections_to_kitti(result.detections if result else []))
+                        if result is None:
+                            continue
+                        writer.write(outputs["detections_3d"], msg.log_time, result.detections_3d)
+                        writer.write(outputs["detections_2d"], msg.log_time, result.detections_2d)
+                        writer.write(outputs["markers"], msg.log_time, result.markers)
+                        summary.processed += 1
+                        summary.detections += len(result.detections)
+                        summary.frame_ms.append(float(result.timings.get("total", 0.0)))
                     if render_dir is not None:
                         # Converting again costs a little, only with --render; P is the one the
                         # processor just used (camera infos are applied between frames only).
@@ -342,8 +352,9 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                         writer.write(msg.topic, msg.log_time, msg.data)
                         summary.copied[msg.topic] = summary.copied.get(msg.topic, 0) + 1
                 process(pending)
-            except KeyboardInterrupt:
+            except KeyboardInterrupt as exc:
                 summary.interrupted = True
+                summary.interrupted_by = interrupt_name(exc)
             finally:
                 summary.seconds = time.perf_counter() - t0
                 bar.close()
@@ -373,7 +384,9 @@ named by the frame ids rtm3d-make-bag stored in the bag, else by image index (00
 ready for rtm3d-eval. --render writes PNGs: boxes on the image plus a bird's-eye view.
 
 exit status: 0 success, 1 unreadable bag / unclear topics / bad checkpoint (one line on stderr
-naming the file), 2 bad command line, 130 interrupted (the output bag is closed and valid).
+naming the file), 2 bad command line, 128 + the signal number when stopped by SIGINT (130),
+SIGTERM (143, e.g. from timeout) or SIGHUP (129): all three stop alike, the output bag is closed
+and valid with every frame processed so far, and the KITTI files written so far are kept.
 
 example:
   rtm3d-make-bag data/synth --out bags/synth
@@ -411,23 +424,24 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        summary = replay(args.input, args.out, image_topic=args.image_topic,
-                         camera_info_topic=args.camera_info_topic, checkpoint=args.checkpoint, device=args.device,
-                         precision=args.precision,
-                         score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
-                         copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
-                         overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())
+        with terminate_as_interrupt():
+            summary = replay(args.input, args.out, image_topic=args.image_topic,
+                             camera_info_topic=args.camera_info_topic, checkpoint=args.checkpoint,
+                             device=args.device, precision=args.precision,
+                             score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
+                             copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
+                             overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())
     except (BagError, ReplayError) as err:
         print(f"rtm3d-replay: error: {err}", file=sys.stderr)
         return 1
     except OSError as err:
         print(f"rtm3d-replay: error: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:  # before the loop (e.g. while loading the model): nothing written
-        print("rtm3d-replay: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # outside the frame loop: while loading the model, or closing the bag
+        print(f"rtm3d-replay: interrupted by {interrupt_name(exc)}", file=sys.stderr)
+        return exit_status(exc)
     print(summary.format())
-    return 130 if summary.interrupted else 0
+    return 128 + int(signal.Signals[summary.interrupted_by or "SIGINT"]) if summary.interrupted else 0
 
 
 if __name__ == "__main__":

@@ -190,3 +190,109 @@ def test_make_bag_missing_calib_leaves_no_bag(kitti_root, tmp_path):
     with pytest.raises(Exception, match="000001.txt"):
         make_bag.make_bag(root, tmp_path / "bag")
     assert not (tmp_path / "bag").exists()
+
+
+def _copy_root(kitti_root: Path, dst: Path) -> Path:
+    for sub in ("image_2", "calib"):
+        (dst / "training" / sub).mkdir(parents=True)
+        for path in sorted((kitti_root / "training" / sub).iterdir()):
+            (dst / "training" / sub / path.name).write_bytes(path.read_bytes())
+    return dst
+
+
+def test_make_bag_reads_jpg_and_names_files_that_are_not_images(kitti_root, tmp_path):
+    # A frame stored as .jpg used to be skipped without a word (4 of 5 frames written).
+    root = _copy_root(kitti_root, tmp_path / "copy")
+    image_dir = root / "training" / "image_2"
+    png = image_dir / "000001.png"
+    cv2.imwrite(str(image_dir / "000001.jpg"), cv2.imread(str(png)))
+    png.unlink()
+    cv2.imwrite(str(image_dir / "000003.BMP"), cv2.imread(str(image_dir / "000003.png")))
+    (image_dir / "000003.png").unlink()
+    (image_dir / "notes.txt").write_text("not a frame\n")
+    summary = make_bag.make_bag(root, tmp_path / "bag")
+    assert summary.frame_ids == ["000000", "000001", "000002", "000003"]
+    assert summary.ignored == ["notes.txt"] and "ignored 1 files of image_2 that are not images: notes.txt" in \
+        summary.format()
+    with bags.open_bag(tmp_path / "bag") as reader:
+        images = [bags.deserialize(m.data, m.msgtype) for m in bags.read_messages(reader, ["/camera/image_raw"])]
+    for image, name in zip(images, ["000000.png", "000001.jpg", "000002.png", "000003.BMP"]):
+        pixels = cv2.imread(str(image_dir / name))
+        assert np.array_equal(np.frombuffer(bytes(image.data), np.uint8).reshape(pixels.shape), pixels), name
+    # a split finds them too; two images for one frame are an error, not a guess
+    (root / "ImageSets").mkdir()
+    (root / "ImageSets" / "val.txt").write_text("1\n")
+    assert make_bag.make_bag(root, tmp_path / "split", split="val").frame_ids == ["000001"]
+    cv2.imwrite(str(image_dir / "000001.png"), cv2.imread(str(image_dir / "000001.jpg")))
+    with pytest.raises(make_bag.KittiFormatError, match=r"frame 000001: several images \(000001.jpg, 000001.png\)"):
+        make_bag.make_bag(root, tmp_path / "two")
+    assert not (tmp_path / "two").exists()
+
+
+def test_make_bag_non_finite_calib_is_one_line(kitti_root, tmp_path, capsys):
+    root = _copy_root(kitti_root, tmp_path / "copy")
+    calib = root / "training" / "calib" / "000002.txt"
+    lines = calib.read_text().splitlines()
+    row = next(i for i, line in enumerate(lines) if line.startswith("P2:"))
+    values = lines[row].split()[1:]
+    values[2] = "nan"
+    lines[row] = "P2: " + " ".join(values)
+    calib.write_text("\n".join(lines) + "\n")
+    assert make_bag.main([str(root), "--out", str(tmp_path / "bag"), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith(f"rtm3d-make-bag: error: {calib}:{row + 1}: P2: "), err
+    assert "not finite" in err
+    assert not (tmp_path / "bag").exists()  # checked before the bag is created
+
+
+def test_make_bag_sigterm_removes_the_partial_bag(kitti_root, tmp_path):
+    # Ended by SIGTERM (timeout, a scheduler) as by Ctrl-C: one line, no half-written bag left
+    # behind that the next tool (or --overwrite) would trip over.
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = tmp_path / "many"
+    for sub in ("image_2", "calib"):
+        (root / "training" / sub).mkdir(parents=True)
+    image = kitti_root / "training" / "image_2" / "000000.png"
+    calib = (kitti_root / "training" / "calib" / "000000.txt").read_text()
+    for i in range(1000):  # hard links: writing them takes ~1 s, far longer than the signal takes
+        os.link(image, root / "training" / "image_2" / f"{i:06d}.png")
+        (root / "training" / "calib" / f"{i:06d}.txt").write_text(calib)
+    exe = Path(sys.executable).with_name("rtm3d-make-bag")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "rtm3d_ros.make_bag"]
+    out = tmp_path / "bag"
+    proc = subprocess.Popen(cmd + [str(root), "--out", str(out), "--storage", "mcap", "--no-progress"],
+                            env=dict(os.environ, OMP_NUM_THREADS="1"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out.is_dir() and any(p.stat().st_size > 0 for p in out.iterdir())):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, (stdout, stderr)
+    assert stderr.strip() == f"rtm3d-make-bag: interrupted by SIGTERM; no bag written at {out}", stderr
+    assert not out.exists()
+
+
+def test_overwrite_accepts_the_leftovers_of_a_killed_writer(tmp_path):
+    # SIGKILL or a power cut leaves storage files without metadata.yaml; --overwrite must take them.
+    for folder, files in (("mcap", ["out_0.mcap"]), ("sqlite3", ["out_0.db3", "out_0.db3-journal"])):
+        path = tmp_path / folder
+        path.mkdir()
+        for name in files:
+            (path / name).write_bytes(b"")
+        with bags.BagWriter(path, overwrite=True) as writer:
+            writer.add_topic("/a", "sensor_msgs/msg/Image")
+        assert list(bags.list_topics(path)) == ["/a"]
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    (mixed / "x.mcap").write_bytes(b"")
+    (mixed / "notes.txt").write_text("mine\n")
+    with pytest.raises(bags.BagError, match="not a rosbag2 bag folder; not removing"):
+        bags.BagWriter(mixed, overwrite=True)
+    assert (mixed / "notes.txt").exists()

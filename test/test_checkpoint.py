@@ -183,3 +183,35 @@ def test_strip_drops_optimizer_keeps_weights(tmp_path, capsys):
     assert ckpt.main(["info", str(dst)]) == 0 and "5 epochs trained" in capsys.readouterr().out
     assert ckpt.main(["strip", str(tmp_path / "missing.pt"), str(dst)]) == 1
     assert "missing.pt" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_non_finite_weights_are_rejected_at_load(tmp_path, bad):
+    # A diverged run's weights load and run, and find nothing without a word: refuse them.
+    from rtm3d_core.detector import Detector
+
+    path, *_ = _saved(tmp_path)
+    data = torch.load(path, weights_only=True)
+    floating = [k for k, v in data["state_dict"].items() if v.is_floating_point()]
+    name = floating[len(floating) // 2]
+    data["state_dict"][name].view(-1)[1] = bad
+    torch.save(data, path)
+    msg = _assert_error(path, "is not finite")
+    assert f"tensor state_dict.{name} (" in msg and ("1 NaN" if bad != bad else "1 inf") in msg, msg
+    with pytest.raises(CheckpointError, match="is not finite"):
+        Detector.from_checkpoint(path)
+    assert ckpt.non_finite_tensor(build_model(_config()).state_dict()) is None
+
+
+def test_non_finite_optimizer_state_is_rejected_at_load(tmp_path):
+    # --resume from it would turn the first step's weights into NaN.
+    cfg = _config()
+    net = build_model(cfg)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    net(torch.zeros(1, 3, 64, 128))["main_center"].sum().backward()
+    opt.step()
+    state = opt.state_dict()
+    state["state"][3]["exp_avg_sq"].view(-1)[0] = float("nan")
+    path = tmp_path / "last.pt"
+    save_checkpoint(path, net, cfg, DimensionStats.defaults(cfg.model.class_names), {"epoch": 0, "optimizer": state})
+    _assert_error(path, "tensor extra.optimizer.state.3.exp_avg_sq (1 NaN")

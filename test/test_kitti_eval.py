@@ -24,7 +24,7 @@ from rtm3d_core.evaluation import (average_precision_r11, average_precision_r40,
 from rtm3d_core.evaluation import devkit_rules as rules
 from rtm3d_core.evaluation.kitti_eval import class_pr_counts
 from rtm3d_core.evaluation.pr_curve import interpolate_right
-from rtm3d_core.kitti import KittiObjects, read_label, write_label
+from rtm3d_core.kitti import KittiFileNotFoundError, KittiObjects, read_label, write_label
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "kitti_sample" / "training"
 
@@ -503,7 +503,7 @@ def _write_set(root: Path, n: int = 100) -> Tuple[Path, Path]:
 
 def test_evaluate_folders_split_and_missing_predictions(tmp_path):
     gt_dir, pred_dir = _write_set(tmp_path)
-    full = evaluate(gt_dir, pred_dir)
+    full = evaluate(gt_dir, pred_dir, missing_as_empty=True)
     assert 0 < full["strict"]["Car"]["2d"]["R40"][0] < 100  # 20 of 100 frames missed
     split = tmp_path / "val.txt"
     split.write_text("".join(f"{i:06d}\n" for i in range(100) if i % 5))
@@ -511,10 +511,48 @@ def test_evaluate_folders_split_and_missing_predictions(tmp_path):
     assert only_predicted["strict"]["Car"]["2d"]["R11"] == pytest.approx([100.0] * 3)
 
 
+def test_missing_prediction_files_are_an_error_unless_missing_as_empty(tmp_path, capsys):
+    # As the devkit: a lost result file must not quietly count as a frame where every car was missed.
+    gt_dir, pred_dir = _write_set(tmp_path)
+    with pytest.raises(KittiFileNotFoundError) as err:
+        evaluate(gt_dir, pred_dir)
+    assert str(err.value).startswith(f"{pred_dir / '000000.txt'}: ") and "20 of 100 frames" in str(err.value)
+    args = ["--gt", str(gt_dir), "--pred", str(pred_dir), "--no-progress"]
+    assert eval_cli.main(args) == 1
+    out, err_text = capsys.readouterr()
+    lines = err_text.strip().splitlines()
+    assert out == "" and len(lines) == 1 and lines[0].startswith("rtm3d-eval: error:"), err_text
+    assert "000000.txt" in lines[0] and "20 of 100" in lines[0] and "--missing-as-empty" in lines[0]
+    assert eval_cli.main(args + ["--missing-as-empty"]) == 0
+    assert "AP3D" in capsys.readouterr().out
+    for p in pred_dir.iterdir():
+        p.unlink()
+    assert eval_cli.main(args) == 1
+    assert "100 of 100" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("field,value", [(15, "inf"), (8, "-inf"), (13, "Infinity"), (9, "nan")])
+def test_non_finite_prediction_or_ground_truth_is_a_one_line_error(tmp_path, capsys, field, value):
+    gt_dir, pred_dir = _write_set(tmp_path, n=5)
+    for i in range(5):  # every frame predicted, so only the bad value can fail
+        write_label(pred_dir / f"{i:06d}.txt", read_label(gt_dir / f"{i:06d}.txt").with_score(0.5))
+    for path in [pred_dir / "000003.txt"] + ([gt_dir / "000002.txt"] if field < 15 else []):  # gt: no score
+        good = path.read_text()
+        parts = good.split()
+        parts[field] = value
+        path.write_text(" ".join(parts) + "\n")
+        assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--no-progress"]) == 1
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and f"{path}:1: field {field + 1} " in lines[0] and "not finite" in lines[0], lines
+        path.write_text(good)
+    assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--no-progress"]) == 0
+
+
 def test_cli_json_shape_and_exit_codes(tmp_path, capsys):
     gt_dir, pred_dir = _write_set(tmp_path)
     out = tmp_path / "res.json"
-    assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--json", str(out), "--no-progress"]) == 0
+    assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--json", str(out), "--no-progress",
+                          "--missing-as-empty"]) == 0
     assert "AP3D" in capsys.readouterr().out
     data = json.loads(out.read_text())
     assert set(data) == {"strict", "loose"}
@@ -524,15 +562,15 @@ def test_cli_json_shape_and_exit_codes(tmp_path, capsys):
             assert set(cls) == metrics
             for m in cls.values():
                 assert set(m) == {"R11", "R40"} and all(len(v) == 3 for v in m.values())
-    assert data["strict"]["Car"]["2d"] == evaluate(gt_dir, pred_dir)["strict"]["Car"]["2d"]
+    assert data["strict"]["Car"]["2d"] == evaluate(gt_dir, pred_dir, missing_as_empty=True)["strict"]["Car"]["2d"]
 
     bad = pred_dir / "000001.txt"
     bad.write_text("Car 0 0 0 1 2 3\n")
-    assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--no-progress"]) == 1
+    assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--no-progress", "--missing-as-empty"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{bad}:1:" in err[0] and "fields" in err[0]
     bad.write_text("Car 0.00 0 0.00 100 100 200 180 1.5 1.6 3.9 0 1.6 10 0\n")  # no score
-    assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--no-progress"]) == 1
+    assert eval_cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--no-progress", "--missing-as-empty"]) == 1
     assert "score" in capsys.readouterr().err
     assert eval_cli.main(["--gt", str(tmp_path / "nope"), "--pred", str(pred_dir), "--no-progress"]) == 1
     assert "nope" in capsys.readouterr().err

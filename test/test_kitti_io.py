@@ -121,6 +121,19 @@ def test_label_errors_name_file_and_line(tmp_path):
         read_label(path)
 
 
+@pytest.mark.parametrize("text,column", [("inf", 9), ("-inf", 16), ("Infinity", 15), ("nan", 5), ("-NaN", 12)])
+def test_non_finite_fields_are_rejected_naming_file_and_line(tmp_path, text, column):
+    # float() parses these; an inf score ranks first and an inf size matches nothing, silently.
+    parts = (CAR + " 0.5").split()
+    parts[column - 1] = text
+    path = tmp_path / "000003.txt"
+    path.write_text(CAR + " 0.9\n" + " ".join(parts) + "\n")
+    with pytest.raises(KittiFormatError) as err:
+        read_label(path, require_score=True)
+    assert str(err.value).startswith(f"{path}:2: field {column} (") and "\n" not in str(err.value)
+    assert f"is not finite: {text!r}" in str(err.value) and err.value.lineno == 2
+
+
 def test_missing_files_raise_with_the_path(tmp_path):
     missing = tmp_path / "label_2" / "000123.txt"
     for reader in (read_label, read_calib, read_split):
@@ -160,6 +173,11 @@ def test_calib_aliases_extras_and_errors(tmp_path):
     path.write_text(text.replace(f"P2: {vals12}\n", ""))
     with pytest.raises(KittiFormatError, match="missing key.*P2"):
         read_calib(path)
+    for bad in ("nan", "inf", "-Infinity"):  # would fail far downstream, about a 'shape'
+        path.write_text(text.replace(f"P2: {vals12}", "P2: 7.0 0.0 " + bad + " " + " ".join(["1.0"] * 9)))
+        with pytest.raises(KittiFormatError) as err:
+            read_calib(path)
+        assert str(err.value) == f"{path}:3: P2: value 3 of 12 is not finite ({float(bad)})"
     assert isinstance(KittiCalib(P0=np.zeros((3, 4)), P1=np.zeros((3, 4)), P2=np.zeros((3, 4)),
                                  P3=np.zeros((3, 4)), R0_rect=np.eye(3), Tr_velo_to_cam=np.zeros((3, 4))), KittiCalib)
 

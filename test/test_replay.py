@@ -5,6 +5,11 @@ score threshold 0 it produces boxes, which is all these tests need.
 """
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -312,3 +317,46 @@ def test_interrupt_leaves_a_valid_bag(camera_bag, detector, tmp_path):
     summary = replay.replay(camera_bag, out, detector=StopsOnSecondFrame(detector))
     assert summary.interrupted and summary.processed == 1 and "INTERRUPTED" in summary.format()
     assert bags.list_topics(out)["/camera/detections"].count == 1  # closed: metadata.yaml written
+
+
+def _replay_command():
+    exe = Path(sys.executable).with_name("rtm3d-replay")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "rtm3d_ros.replay"]
+
+
+@pytest.mark.parametrize("storage,signum", [("sqlite3", signal.SIGTERM), ("mcap", signal.SIGTERM),
+                                            ("mcap", signal.SIGHUP)])
+def test_sigterm_and_sighup_leave_a_valid_bag_like_sigint(storage, signum, checkpoint, detector, tmp_path):
+    # `timeout N rtm3d-replay ...` sends SIGTERM, a closed terminal SIGHUP: each must end like
+    # Ctrl-C, with a closed bag holding every frame processed so far and the KITTI files kept.
+    t, n = 9_000_000_000, 150
+    bag = _write(tmp_path / "bag", [(t, "/cam/camera_info", _info(t))]
+                 + [(t + i + 1, "/cam/image_raw", _image(t + i + 1)) for i in range(n)], storage=storage)
+    out, kitti = tmp_path / "out", tmp_path / "pred"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(_replay_command() + [str(bag), "--out", str(out), "--checkpoint", str(checkpoint),
+                                                 "--kitti-out", str(kitti), "--score-threshold", "0", "--no-progress"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # an ignored signal stays ignored (nohup): give the child the default
+                            preexec_fn=lambda: signal.signal(signum, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    while not (kitti.is_dir() and len(list(kitti.iterdir())) >= 3):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    proc.send_signal(signum)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signum, (stdout, stderr)
+    assert "Traceback" not in stderr, stderr
+    assert f"INTERRUPTED by {signal.Signals(signum).name}" in stdout, stdout
+    topics = bags.list_topics(out)  # metadata.yaml written: rosbags opens it
+    written = topics["/cam/detections"].count
+    assert 0 < written < n and topics["/cam/markers"].count == written
+    assert all(isinstance(x, (Detection3DArray, Detection2DArray, MarkerArray)) for _, x in _read(out))
+    assert not [p.name for p in out.iterdir() if p.name.endswith(("-journal", "-wal"))]
+    assert len(list(kitti.iterdir())) >= written
+    assert f"processed {written} frames" in stdout
+    # The interrupted run's folder is a bag like any other for --overwrite.
+    small = _write(tmp_path / "small", [(t, "/cam/camera_info", _info(t)), (t, "/cam/image_raw", _image(t))])
+    assert replay.main([str(small), "--out", str(out), "--overwrite", "--checkpoint", str(checkpoint),
+                        "--no-progress"]) == 0
+    assert bags.list_topics(out)["/cam/detections"].count == 1

@@ -82,3 +82,36 @@ def test_ddp_two_cpu_processes_agree_on_weights(tiny_synth, tmp_path):
         assert torch.equal(w0[k], w1[k]), k
     saved = dict(load_checkpoint(out / "last.pt")[0].named_parameters())  # written by rank 0
     assert all(torch.equal(saved[k].detach().cpu(), w0[k]) for k in w0)
+
+
+def test_sigterm_mid_training_exits_in_one_line_and_last_pt_resumes(tiny_synth, tmp_path):
+    # timeout / a scheduler / docker stop send SIGTERM: the run must end like Ctrl-C, with one
+    # line and a last.pt (written atomically after each epoch) that --resume continues from.
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    exe = Path(sys.executable).with_name("rtm3d-train")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "rtm3d_core.cli.train"]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(cmd + _args(tiny_synth, out, "--epochs", "1000", "--val-split", "none"), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    deadline = time.monotonic() + 240
+    while not (out / "last.pt").is_file():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(0.3)  # into the next epoch
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, stderr[-3000:]
+    assert "Traceback" not in stderr, stderr[-3000:]
+    last_line = stderr.strip().splitlines()[-1]
+    assert last_line.startswith("rtm3d-train: interrupted by SIGTERM; ") and \
+        f"continue with --resume {out / 'last.pt'}" in last_line, last_line
+    assert not list(out.glob(".rtm3d-ckpt-*")), list(out.iterdir())  # no temporary left behind
+    _, _, _, extra = load_checkpoint(out / "last.pt")
+    epochs = extra["epoch"] + 1
+    assert f"holds {epochs} completed epoch(s)" in last_line and "optimizer" in extra
+    assert train_main(_args(tiny_synth, out, "--epochs", str(epochs + 1), "--val-split", "none",
+                            "--resume", str(out / "last.pt"))) == 0
+    assert load_checkpoint(out / "last.pt")[3]["epoch"] == epochs

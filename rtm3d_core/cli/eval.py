@@ -24,14 +24,18 @@ and 3D; "loose" 0.5/0.25/0.25 for BEV and 3D. Each as R11 (11 recall points,
 0 included) and R40 (40 recall points 1/40..1), in percent.
 
 Files: one KITTI label_2 text file per frame (000123.txt). Predictions have the
-16th field, the score. Frames are those of --split, else every *.txt of --gt;
-a frame without a prediction file has no detections. AOS is n/a when some
-detection's alpha is -10 (unknown), as in the devkit.
+16th field, the score. Frames are those of --split, else every *.txt of --gt.
+Every frame needs a prediction file (an empty file: no detections), as in the
+devkit; a missing one is an error unless --missing-as-empty. A value that is
+not a finite number (nan, inf) in any numeric field is an error naming the
+file and line. AOS is n/a when some detection's alpha is -10 (unknown), as in
+the devkit.
 """
 
 _EPILOG = """\
-exit status: 0 success, 1 unreadable or malformed input (one line on stderr naming
-the file and line), 2 bad command line.
+exit status: 0 success, 1 unreadable, malformed or missing input (one line on
+stderr naming the file and line; for missing predictions, how many and the
+first), 2 bad command line.
 
 example:
   rtm3d-eval --gt kitti/training/label_2 --pred out/val/data \\
@@ -53,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="OUT",
                         help='also write the figures to OUT as {"strict": {CLASS: {"2d"|"aos"|"bev"|"3d": '
                              '{"R11": [easy, moderate, hard], "R40": [...]}}}, "loose": {CLASS: {"bev"|"3d": ...}}}')
+    parser.add_argument("--missing-as-empty", action="store_true",
+                        help="score a frame without a prediction file as a frame without detections "
+                             "(default: a missing prediction file is an error, as in the devkit)")
     parser.add_argument("--no-progress", action="store_true",
                         help="do not draw progress bars (they are drawn on stderr only when it is a terminal)")
     return parser
@@ -63,7 +70,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         progress = not args.no_progress and sys.stderr.isatty()
-        result = evaluate(args.gt, args.pred, split=args.split, progress=progress)
+        result = evaluate(args.gt, args.pred, split=args.split, progress=progress,
+                          missing_as_empty=args.missing_as_empty)
     except KittiFormatError as err:
         print(f"rtm3d-eval: error: {err}", file=sys.stderr)
         return 1

@@ -7,17 +7,27 @@ evaluator and keeps OUT/best.pt by loose Car moderate AP_BEV (R40).
 
 Multi-GPU: torchrun --nproc_per_node 2 -m rtm3d_core.cli.train --device cuda ...
 (on CPU the same with gloo, e.g. for a test).
+
+SIGINT, SIGTERM (timeout, schedulers, docker stop) and SIGHUP (a closed terminal) stop the run
+alike: one line on stderr saying which epoch OUT/last.pt holds, exit status 128 + the signal
+number. Checkpoints are written atomically, so last.pt is the last completed epoch's, resumable
+with --resume OUT/last.pt.
 """
 from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
+import time
 from pathlib import Path
+from typing import Optional
 
 from ..checkpoint import CheckpointError, DeviceError
 from ..config import ConfigError, RTM3DConfig
 from ..kitti import KittiFormatError
+from ..signals import interrupt_signum, terminate_as_interrupt
 from ..train import TrainOptions, train
 
 
@@ -97,25 +107,68 @@ def config_from_args(args: argparse.Namespace) -> RTM3DConfig:
     return RTM3DConfig.from_dict(cfg.to_dict())
 
 
+def _epochs_in(path: Path) -> Optional[int]:
+    """Completed epochs stored in a checkpoint, read without loading its tensors (mmap); None if unreadable."""
+    import torch
+
+    try:
+        extra = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("extra") or {}
+        return int(extra["epoch"]) + 1  # saved 0-based
+    except Exception:  # only for the message: a damaged file is reported when it is loaded
+        return None
+
+
+def _interrupted_message(out: Path, signame: str, started: float) -> str:
+    """One line: which signal stopped the run and what last.pt now holds."""
+    last = out / "last.pt"
+    head = f"rtm3d-train: interrupted by {signame}"
+    if last.is_file() and last.stat().st_mtime >= started:
+        epochs = _epochs_in(last)
+        held = f"{epochs} completed epoch(s)" if epochs is not None else "the last completed epoch"
+        return f"{head}; {last} holds {held}, continue with --resume {last}"
+    if last.is_file():
+        return f"{head} before this run completed an epoch; {last} is unchanged"
+    return f"{head} before the first epoch completed; no checkpoint written"
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[rtm3d-train] %(message)s")
-    try:
-        config = config_from_args(args)
-        options = TrainOptions(
-            data=args.data, out=args.out, train_split=args.train_split,
-            val_split=None if str(args.val_split).lower() == "none" else args.val_split,
-            device=args.device, resume=args.resume, backbone_weights=args.backbone_weights,
-            val_every=args.val_every, precision="fp32" if args.no_amp else args.precision,
-            init_from=args.init_from, cache_images=not args.no_cache, max_steps=args.max_steps,
-            progress=not args.quiet, val_frames=args.val_frames,
-            schedule_overrides=tuple(name for name, value in (
-                ("epochs", args.epochs), ("learning_rate", args.lr), ("lr_steps", args.lr_steps)) if value is not None),
-        )
-        last = train(config, options)
-    except (KittiFormatError, CheckpointError, DeviceError, ConfigError, OSError, ValueError) as exc:
-        print(f"rtm3d-train: {exc}", file=sys.stderr)
-        return 1
+    started = time.time()
+    quiet_rank = os.environ.get("RANK", "0") != "0"  # under torchrun, rank 0 speaks for all
+
+    def interrupted(signum: int) -> int:
+        if not quiet_rank:
+            print(_interrupted_message(args.out, signal.Signals(signum).name, started), file=sys.stderr)
+        return 128 + signum
+
+    with terminate_as_interrupt() as termination:
+        try:
+            config = config_from_args(args)
+            options = TrainOptions(
+                data=args.data, out=args.out, train_split=args.train_split,
+                val_split=None if str(args.val_split).lower() == "none" else args.val_split,
+                device=args.device, resume=args.resume, backbone_weights=args.backbone_weights,
+                val_every=args.val_every, precision="fp32" if args.no_amp else args.precision,
+                init_from=args.init_from, cache_images=not args.no_cache, max_steps=args.max_steps,
+                progress=not args.quiet, val_frames=args.val_frames,
+                schedule_overrides=tuple(name for name, value in (
+                    ("epochs", args.epochs), ("learning_rate", args.lr), ("lr_steps", args.lr_steps))
+                    if value is not None),
+            )
+            last = train(config, options)
+        except KeyboardInterrupt as exc:
+            return interrupted(interrupt_signum(exc))
+        except Exception as exc:
+            # After SIGTERM/SIGHUP to the whole process group (timeout, a closed terminal) the
+            # DataLoader's workers die too, and torch reports that as an error of its own: the
+            # cause is still the signal.
+            if termination.signum is not None:
+                return interrupted(termination.signum)
+            if isinstance(exc, (KittiFormatError, CheckpointError, DeviceError, ConfigError, OSError, ValueError)):
+                print(f"rtm3d-train: {exc}", file=sys.stderr)
+                return 1
+            raise
     print(f"rtm3d-train: done, {last.get('epoch', 0)} epochs; checkpoints in {args.out}")
     return 0
 

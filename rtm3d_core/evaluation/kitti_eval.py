@@ -111,12 +111,31 @@ def list_frames(gt_dir: PathLike, split: Optional[PathLike] = None) -> List[str]
     return sorted(p.stem for p in gt_dir.glob("*.txt"))
 
 
-def load_frames(gt_dir: PathLike, pred_dir: PathLike, frames: Sequence[str],
-                progress: bool = False) -> Tuple[List[KittiObjects], List[KittiObjects]]:
-    """Read ground truth (must exist) and predictions (a missing file = no detections)."""
+def missing_predictions(pred_dir: PathLike, frames: Sequence[str]) -> List[Path]:
+    """The prediction files of ``frames`` that do not exist in ``pred_dir``, in frame order."""
+    pred_dir = Path(pred_dir)
+    present = {p.name for p in pred_dir.iterdir()} if pred_dir.is_dir() else set()
+    return [pred_dir / f"{frame}.txt" for frame in frames if f"{frame}.txt" not in present]
+
+
+def load_frames(gt_dir: PathLike, pred_dir: PathLike, frames: Sequence[str], progress: bool = False,
+                missing_as_empty: bool = False) -> Tuple[List[KittiObjects], List[KittiObjects]]:
+    """Read ground truth and predictions; every file must exist.
+
+    A missing prediction file raises :class:`KittiFileNotFoundError` naming how many are missing
+    and the first, as the devkit refuses to score an incomplete result set (a lost file would
+    otherwise count as a frame where every object was missed). ``missing_as_empty=True`` scores
+    such frames as having no detections.
+    """
     gt_dir, pred_dir = Path(gt_dir), Path(pred_dir)
     if not pred_dir.is_dir():
         raise KittiFileNotFoundError(pred_dir, "prediction folder does not exist")
+    missing = missing_predictions(pred_dir, frames)
+    if missing and not missing_as_empty:  # before reading anything: the answer would be wrong anyway
+        raise KittiFileNotFoundError(
+            missing[0], f"no such prediction file ({len(missing)} of {len(frames)} frames have none, this is the "
+                        f"first; pass --missing-as-empty to score them as frames without detections)")
+    absent = {p.stem for p in missing}
     gts: List[KittiObjects] = []
     preds: List[KittiObjects] = []
     # A context manager, so that the bar is gone before a caller prints an error about a bad file.
@@ -125,17 +144,20 @@ def load_frames(gt_dir: PathLike, pred_dir: PathLike, frames: Sequence[str],
         for frame in frames:
             gts.append(read_label(gt_dir / f"{frame}.txt"))
             pred_path = pred_dir / f"{frame}.txt"
-            preds.append(read_label(pred_path, require_score=True) if pred_path.exists()
-                         else KittiObjects.empty(with_score=True))
+            preds.append(KittiObjects.empty(with_score=True) if frame in absent
+                         else read_label(pred_path, require_score=True))
             bar.update(1)
     return gts, preds
 
 
 def evaluate(gt_dir: PathLike, pred_dir: PathLike, split: Optional[PathLike] = None,
-             progress: bool = False) -> Result:
-    """Evaluate a prediction folder against a ground-truth folder (optionally only a split's frames)."""
+             progress: bool = False, missing_as_empty: bool = False) -> Result:
+    """Evaluate a prediction folder against a ground-truth folder (optionally only a split's frames).
+
+    Every frame needs a prediction file unless ``missing_as_empty`` (see :func:`load_frames`).
+    """
     frames = list_frames(gt_dir, split)
     if not frames:
         raise KittiFileNotFoundError(gt_dir, "no ground-truth files (*.txt) to evaluate")
-    gts, preds = load_frames(gt_dir, pred_dir, frames, progress=progress)
+    gts, preds = load_frames(gt_dir, pred_dir, frames, progress=progress, missing_as_empty=missing_as_empty)
     return evaluate_objects(gts, preds, progress=progress)

@@ -53,7 +53,8 @@ class KittiCalib:
 
 
 def read_calib(path: PathLike) -> KittiCalib:
-    """Read a calib file; raise :class:`KittiFormatError` naming file, line and key if bad."""
+    """Read a calib file; raise :class:`KittiFormatError` naming file, line and key if bad
+    (wrong count, not a number, NaN or infinite in one of the named matrices)."""
     path = Path(path)
     text = read_text_file(path, "calib")
     found: Dict[str, np.ndarray] = {}
@@ -75,6 +76,12 @@ def read_calib(path: PathLike) -> KittiCalib:
             if values.size != shape[0] * shape[1]:
                 raise KittiFormatError(
                     path, f"{key}: expected {shape[0] * shape[1]} values, got {values.size}", lineno)
+            # float() accepts "nan" and "inf"; a camera matrix holding one would only fail far
+            # downstream (projection, CameraInfo) with a message about something else.
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size:
+                raise KittiFormatError(
+                    path, f"{key}: value {bad[0] + 1} of {values.size} is not finite ({values[bad[0]]})", lineno)
             if canonical in found:
                 raise KittiFormatError(path, f"{key}: given twice", lineno)
             found[canonical] = values.reshape(shape)

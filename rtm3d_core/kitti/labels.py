@@ -65,8 +65,10 @@ def parse_label_line(line: str, source: Optional[PathLike] = None, lineno: Optio
         except ValueError:
             raise KittiFormatError(
                 source, f"field {k + 1} ({FIELD_NAMES[k]}) is not a number: {text!r}", lineno) from None
-        if math.isnan(value):
-            raise KittiFormatError(source, f"field {k + 1} ({FIELD_NAMES[k]}) is NaN", lineno)
+        # float() accepts "nan", "inf", "-Infinity": each would silently skew the evaluation
+        # (an inf score ranks first, an inf size overlaps nothing) instead of failing.
+        if not math.isfinite(value):
+            raise KittiFormatError(source, f"field {k + 1} ({FIELD_NAMES[k]}) is not finite: {text!r}", lineno)
         values.append(value)
     occluded = values[1]
     if occluded != int(occluded):
