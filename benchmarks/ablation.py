@@ -1,5 +1,6 @@
 """What the solver adds: a checkpoint's KITTI AP with the solver off, the paper's energy, the calibrated
-energy, with and without the depth term and keypoint snapping (like the paper's Table 4).
+energy, with and without its depth and ground terms and keypoint snapping (like the paper's Table 4).
+The last row is the default pipeline.
 
     .venv/bin/python benchmarks/ablation.py CKPT --data SYNTH_ROOT [--split NAME] [--frames N] [--json OUT]
 
@@ -35,15 +36,15 @@ def variants(config):
     d, s = config.decode, config.solver
     on, off = replace(d, snap=True), replace(d, snap=False)
     paper = replace(s, energy="paper")
-    cal = replace(s, energy="calibrated", depth_term=True)
+    cal = replace(s, energy="calibrated", depth_term=True, ground_term=True)
     return [
         ("priors only (no solver)", d, replace(s, max_iterations=0)),
         ("paper energy, snap", on, paper),
         ("paper energy, no snap", off, paper),
-        ("calibrated, no depth term, snap", on, replace(cal, depth_term=False)),
-        ("calibrated, no depth term, no snap", off, replace(cal, depth_term=False)),
-        ("calibrated + depth, snap", on, cal),
-        ("calibrated + depth, no snap", off, cal),
+        ("calibrated, snap", on, replace(cal, depth_term=False, ground_term=False)),
+        ("calibrated + depth, snap", on, replace(cal, ground_term=False)),
+        ("calibrated + depth + ground, no snap", off, cal),
+        ("calibrated + depth + ground, snap", on, cal),
     ]
 
 
@@ -94,9 +95,9 @@ def main(argv=None) -> int:
         r = row(evaluate_objects(gts, preds[k]))
         table[name] = r
         if header is None:
-            header = f"{'pipeline':<36}" + "".join(f"{c:>14}" for c in r)
+            header = f"{'pipeline':<38}" + "".join(f"{c:>14}" for c in r)
             print(header)
-        print(f"{name:<36}" + "".join(f"{v:>14.1f}" for v in r.values()))
+        print(f"{name:<38}" + "".join(f"{v:>14.1f}" for v in r.values()))
     if args.json:
         args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "frames": n, "rows": table}, indent=1))
     return 0

@@ -9,7 +9,9 @@ the label's 2D box centre), and the errors of what the solver is given are colle
   coordinate, in network-input pixels (the decoder rescales to the caller's image): for keypoint 8
   per class, for the 8 vertices per heatmap-confidence bin (0.1 wide, pooled over classes), since
   their accuracy follows the confidence far more steeply than the paper's softmax assumes;
-* dimensions (h, w, l) in metres, yaw (rotation_y prior, wrapped) in radians, log depth.
+* dimensions (h, w, l) in metres, yaw (rotation_y prior, wrapped) in radians, log depth;
+* the ground plane, from the labels alone: the median and robust spread of the bottom-face centres'
+  height y in the camera frame (camera height above the road and how flat the road is).
 
 Each sigma is the robust standard deviation 1.4826 x median absolute error: keypoint and yaw errors
 have heavy tails (a swapped keypoint, a flipped heading) that a plain RMS would let decide the
@@ -56,6 +58,8 @@ class Calibration:
     yaw: np.ndarray  # [C]
     log_depth: np.ndarray  # [C]
     counts: np.ndarray  # [C] matched objects
+    ground_height: float = 0.0  # metres (camera frame y of the ground); 0 = unknown
+    ground_sigma: float = 0.0
     source: str = ""
 
     def apply(self, solver: SolverConfig) -> SolverConfig:
@@ -64,6 +68,7 @@ class Calibration:
                        keypoint_sigma_by_confidence=tuple(self.keypoint_by_confidence.tolist()),
                        dimension_sigma=tuple(self.dimensions.reshape(-1).tolist()),
                        yaw_sigma=tuple(self.yaw.tolist()), log_depth_sigma=tuple(self.log_depth.tolist()),
+                       ground_height=float(self.ground_height), ground_sigma=float(self.ground_sigma),
                        calibration=self.source)
 
     def table(self) -> str:
@@ -74,6 +79,7 @@ class Calibration:
                          f"{d[2]:>7.3f}{self.yaw[c]:>9.3f}{self.log_depth[c]:>7.3f}")
         lines.append("vertex keypoint sigma (px) by confidence: " + " ".join(
             f"{i / len(self.keypoint_by_confidence):.1f}+:{v:.2f}" for i, v in enumerate(self.keypoint_by_confidence)))
+        lines.append(f"ground plane: y = {self.ground_height:.3f} m, sigma {self.ground_sigma:.3f} m")
         return "\n".join(lines)
 
 
@@ -112,6 +118,7 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     errs: Dict[str, List[List[np.ndarray]]] = {k: [[] for _ in names] for k in ("kp", "dim", "yaw", "logz")}
     vertex_err: List[np.ndarray] = []  # [k, 2] per matched object: errors of its usable vertices
     vertex_conf: List[np.ndarray] = []
+    ground_y: List[np.ndarray] = []
     n = len(dataset) if limit is None else min(limit, len(dataset))
     for index in tqdm(range(n), desc="calibrate", disable=not progress, leave=False):
         x, _, meta = dataset[index]
@@ -119,6 +126,7 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
         transform = fit_transform(meta.image_size, tuple(config.model.input_size))
         objs = decode_objects(outputs, meta.P, transform, dim_stats, config.decode)
         labels = labels_to_objects(dataset.labels(index), names)
+        ground_y.append(labels.location[:, 1])
         if objs is None or len(labels) == 0:
             continue
         centres = transform.input_to_original(output_to_input_coords(objs.centre_cell))
@@ -160,8 +168,10 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
         logz.append(_robust_sigma(z, SIGMA_FLOOR["log_depth"]) if len(z) else defaults.default_log_depth_sigma)
     table = _sigma_by_confidence(np.concatenate(vertex_err) if vertex_err else np.zeros((0, 2)),
                                  np.concatenate(vertex_conf) if vertex_conf else np.zeros(0), min_objects)
+    y = np.concatenate(ground_y) if ground_y else np.zeros(0)
+    ground = (float(np.median(y)), _robust_sigma(y - np.median(y), 0.02)) if len(y) >= min_objects else (0.0, 0.0)
     return Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
-                       source)
+                       ground[0], ground[1], source)
 
 
 def _sigma_by_confidence(errors: np.ndarray, confidence: np.ndarray, min_samples: int) -> np.ndarray:

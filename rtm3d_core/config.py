@@ -151,6 +151,13 @@ class SolverConfig:
     # omega_r = 1, no depth term). See rtm3d_core.solver.
     energy: str = "calibrated"
     depth_term: bool = True  # calibrated energy only: the network's depth as a prior on log depth
+    # Calibrated energy only, not in the paper: objects stand on the ground, a plane y = ground_height
+    # (metres below the camera, the rectified frame's y) with spread ground_sigma, both measured from
+    # the labels by rtm3d_core.calibrate. Pins the depth to the bottom keypoints' image rows, which a
+    # pixel constrains far better than the depth head does (0 = unknown: no term).
+    ground_term: bool = True
+    ground_height: float = 0.0
+    ground_sigma: float = 0.0
     dimension_weight: float = 1.0  # the paper's omega_d (paper energy)
     rotation_weight: float = 1.0  # the paper's omega_r (paper energy)
     # Standard deviations of the calibrated energy, per class in ModelConfig.class_names order,

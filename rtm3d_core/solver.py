@@ -3,7 +3,7 @@
 For each object i the energy is
 
     E_i = sum_j w_ij |pi(P, X_j(ry, T, D)) - kp_ij|^2 + sum_d w_d,d (D_d - D_prior,d)^2
-          + w_r wrap(ry - ry_prior)^2 + w_z (log T_z - log z_prior)^2
+          + w_r wrap(ry - ry_prior)^2 + w_z (log T_z - log z_prior)^2 + w_g (T_y - y_ground)^2
 
 in one of two settings (``SolverConfig.energy``):
 
@@ -17,7 +17,9 @@ in one of two settings (``SolverConfig.energy``):
   per object as :class:`PriorSigmas`. Keypoint j's information is the paper's softmax normalised to
   mean 1 over the usable keypoints, divided by sigma_kp^2 (so Sigma stays the paper's relative
   covariance, in pixels^2); w_d = 1 / sigma_D^2 per class and dimension; w_r = 1 / sigma_yaw^2; and the
-  network's depth enters as a prior on log depth, w_z = 1 / sigma_logz^2 (``depth_term``).
+  network's depth enters as a prior on log depth, w_z = 1 / sigma_logz^2 (``depth_term``); and, not in
+  the paper, objects stand on the ground plane y = y_ground measured from the labels, w_g =
+  1 / sigma_ground^2 (``ground_term``), which ties depth to the bottom keypoints' image rows.
 
 The paper parametrises the pose on SE(3) and solves with g2o;
 in the driving scene the rotation is yaw only, so we optimise the 7 parameters (ry, T, D) directly:
@@ -117,14 +119,15 @@ class EnergyWeights:
     yaw: np.ndarray  # [N]
     depth: np.ndarray  # [N], 0 = no depth term
     log_depth_prior: np.ndarray  # [N] (0 where there is no depth prior)
+    ground: np.ndarray  # [N], 0 = no ground term
+    ground_height: np.ndarray  # [N] y of the ground plane (bottom-face centre's prior)
 
     def row(self, i: int) -> "EnergyWeights":
-        return EnergyWeights(self.keypoint[i:i + 1], self.dimensions[i:i + 1], self.yaw[i:i + 1],
-                             self.depth[i:i + 1], self.log_depth_prior[i:i + 1])
+        return self.select(slice(i, i + 1))
 
     def select(self, idx) -> "EnergyWeights":
         return EnergyWeights(self.keypoint[idx], self.dimensions[idx], self.yaw[idx], self.depth[idx],
-                             self.log_depth_prior[idx])
+                             self.log_depth_prior[idx], self.ground[idx], self.ground_height[idx])
 
 
 def energy_weights(
@@ -139,9 +142,10 @@ def energy_weights(
         z = np.asarray(depth_prior, dtype=np.float64).reshape(n)
         has_depth = np.isfinite(z) & (z > _MIN_DEPTH)
         log_z = np.log(np.where(has_depth, z, 1.0))
+    no_ground = (np.zeros(n), np.zeros(n))
     if config.energy == "paper":
         return EnergyWeights(softmax, np.full((n, 3), config.dimension_weight), np.full(n, config.rotation_weight),
-                             np.zeros(n), log_z)
+                             np.zeros(n), log_z, *no_ground)
     if config.energy != "calibrated":
         raise ValueError(f"SolverConfig.energy must be 'calibrated' or 'paper', got {config.energy!r}")
     sig = sigmas if sigmas is not None else PriorSigmas.uniform(n)
@@ -151,8 +155,11 @@ def energy_weights(
         shape = softmax * (softmax > 0).sum(1, keepdims=True)
     kp_w = shape / np.maximum(sig.keypoint, 1e-6) ** 2
     wz = np.where(has_depth, 1.0 / np.maximum(sig.log_depth, 1e-6) ** 2, 0.0) if config.depth_term else np.zeros(n)
+    ground = no_ground
+    if config.ground_term and config.ground_sigma > 0:
+        ground = (np.full(n, 1.0 / config.ground_sigma ** 2), np.full(n, config.ground_height))
     return EnergyWeights(kp_w, 1.0 / np.maximum(sig.dimensions, 1e-6) ** 2, 1.0 / np.maximum(sig.yaw, 1e-6) ** 2,
-                         wz, log_z)
+                         wz, log_z, *ground)
 
 
 @dataclass
@@ -244,6 +251,7 @@ class _PriorTerms:
     def __init__(self, dims_prior: np.ndarray, yaw_prior: np.ndarray, weights: EnergyWeights) -> None:
         self.dims, self.yaw = dims_prior, yaw_prior
         self.wd, self.wr, self.wz, self.log_z = weights.dimensions, weights.yaw, weights.depth, weights.log_depth_prior
+        self.wg, self.yg = weights.ground, weights.ground_height
 
     def residual(self, params: np.ndarray, idx) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(dimension residual [n, 3], yaw residual [n], log-depth residual [n], T_z [n]) unweighted."""
@@ -253,12 +261,15 @@ class _PriorTerms:
 
     def cost(self, params: np.ndarray, idx) -> np.ndarray:
         dd, dr, dz, _ = self.residual(params, idx)
-        return np.einsum("ni,ni,ni->n", self.wd[idx], dd, dd) + self.wr[idx] * dr * dr + self.wz[idx] * dz * dz
+        dy = params[:, 2] - self.yg[idx]
+        return (np.einsum("ni,ni,ni->n", self.wd[idx], dd, dd) + self.wr[idx] * dr * dr + self.wz[idx] * dz * dz
+                + self.wg[idx] * dy * dy)
 
     def gradient(self, params: np.ndarray, idx) -> np.ndarray:
         dd, dr, dz, tz = self.residual(params, idx)
         g = np.zeros((params.shape[0], NUM_PARAMS))
         g[:, 0] = self.wr[idx] * dr
+        g[:, 2] = self.wg[idx] * (params[:, 2] - self.yg[idx])
         g[:, 3] = self.wz[idx] * dz / tz
         g[:, 4:7] = self.wd[idx] * dd
         return g
@@ -267,6 +278,7 @@ class _PriorTerms:
         tz = np.maximum(params[:, 3], _MIN_DEPTH)
         H = np.zeros((params.shape[0], NUM_PARAMS, NUM_PARAMS))
         H[:, 0, 0] = self.wr[idx]
+        H[:, 2, 2] = self.wg[idx]
         H[:, 3, 3] = self.wz[idx] / (tz * tz)
         H[:, 4, 4], H[:, 5, 5], H[:, 6, 6] = self.wd[idx].T
         return H
@@ -471,6 +483,7 @@ def residuals_single(
         np.sqrt(weights.dimensions[0]) * (theta[4:7] - dims_prior),
         [np.sqrt(weights.yaw[0]) * wrap_angle(theta[0] - yaw_prior)],
         [np.sqrt(weights.depth[0]) * (log_tz - weights.log_depth_prior[0])],
+        [np.sqrt(weights.ground[0]) * (theta[2] - weights.ground_height[0])],
     ])
 
 
