@@ -98,7 +98,7 @@ def test_energy_definition_matches_residuals(P2):
     # The calibrated energy: each residual over its sigma, keypoints' softmax normalised to mean 1.
     sig = PriorSigmas(np.full(5, 3.0), np.tile([0.1, 0.2, 0.3], (5, 1)), np.full(5, 0.25), np.full(5, 0.1))
     z_prior = loc[:, 2] * 1.2
-    ew = energy_weights(w, SolverConfig(), z_prior, sig)
+    ew = energy_weights(w, SolverConfig(ground_height=1.6, ground_sigma=0.05), z_prior, sig)
     e = energy(params, kp, ew, P2, dims, ry)
     for i in range(5):
         r = residuals_single(params[i], kp[i], ew.row(i), P2, dims[i], ry[i])
@@ -106,7 +106,8 @@ def test_energy_definition_matches_residuals(P2):
         usable = (w[i] > 0).sum()
         by_hand = (w[i] * usable * ((proj - kp[i]) ** 2).sum(1)).sum() / 9.0 \
             + (((params[i, 4:7] - dims[i]) / [0.1, 0.2, 0.3]) ** 2).sum() \
-            + (wrap_angle(params[i, 0] - ry[i]) / 0.25) ** 2 + ((np.log(params[i, 3]) - np.log(z_prior[i])) / 0.1) ** 2
+            + (wrap_angle(params[i, 0] - ry[i]) / 0.25) ** 2 + ((np.log(params[i, 3]) - np.log(z_prior[i])) / 0.1) ** 2 \
+            + ((params[i, 2] - 1.6) / 0.05) ** 2
         assert np.isclose(r @ r, by_hand) and np.isclose(e[i], by_hand)
 
 
@@ -208,3 +209,27 @@ def test_recovered_boxes_reproduce_2d_boxes(P2):
     a = projected_box2d(P2, loc, dims, ry)
     b = projected_box2d(P2, res.location, res.dimensions, res.rotation_y)
     assert np.abs(a - b).max() < 5.0
+
+
+def test_ground_term_pins_depth_to_the_bottom_keypoints(P2):
+    """Objects on a known ground plane: the ground prior turns the bottom keypoints' rows into depth,
+    far better than a 12 % depth prior and noisy keypoints alone."""
+    rng = np.random.default_rng(5)
+    n = 300
+    loc, dims, ry, kp = _scene(rng, n, P2, (15.0, 40.0))
+    loc[:, 1] = 1.65 + rng.normal(0, 0.03, n)
+    from rtm3d_core.geometry import project_keypoints
+    kp = project_keypoints(P2, loc, dims, ry) + rng.normal(0.0, 1.0, (n, 9, 2))
+    dims_p = dims + rng.normal(0.0, 0.1, dims.shape)
+    z_p = loc[:, 2] * np.exp(rng.normal(0.0, 0.12, n))
+    sig = PriorSigmas.uniform(n, keypoint=1.0, dimensions=(0.1, 0.1, 0.3), yaw=0.1, log_depth=0.12)
+    err = {}
+    for name, cfg in (("without", SolverConfig()), ("with", SolverConfig(ground_height=1.65, ground_sigma=0.03))):
+        res = solve(kp, np.ones((n, 9)), P2, dims_p, ry, z_p, config=cfg, sigmas=sig)
+        err[name] = np.median(np.abs(res.location[:, 2] - loc[:, 2]) / loc[:, 2])
+    assert err["with"] < 0.6 * err["without"], err
+    # the paper's energy has no ground term: the setting is ignored there
+    a = solve(kp, np.ones((n, 9)), P2, dims_p, ry, z_p, config=SolverConfig(energy="paper"))
+    b = solve(kp, np.ones((n, 9)), P2, dims_p, ry, z_p, config=SolverConfig(energy="paper", ground_height=1.65,
+                                                                           ground_sigma=0.03))
+    assert np.array_equal(a.location, b.location)
