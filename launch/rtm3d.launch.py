@@ -8,18 +8,30 @@ The node's topics are relative, so they live in the namespace: by default ``rtm3
 uses ``yolo``), giving /rtm3d/detections, /rtm3d/markers, /rtm3d/debug_image, which is what
 config/rtm3d.rviz shows. The inputs default to image_proc's outputs in the root namespace
 (/image_rect, /camera_info); relative remap targets resolve in the node's namespace.
+
+Large images: the node is started with the package's Fast DDS profile for large messages
+(config/fastdds_large_images.xml: shared memory with 32 MB segments), because its debug_image is a
+full-size image and Fast DDS's default transports lose most of those between processes. A profile
+the user already exported (FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE) is kept;
+``fastdds_profile:=/my/profile.xml`` picks another, ``fastdds_profile:=''`` none. The camera driver
+publishing the images needs the same profile in *its* environment.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
+
+from rtm3d_ros.dds_profile import PROFILE_ENV_VARS, large_data_profile
 
 
 def generate_launch_description() -> LaunchDescription:
     default_params = os.path.join(get_package_share_directory("rtm3d_ros"), "config", "rtm3d.yaml")
+    # The user's exported profile wins over the package's (either variable name, as rtm3d-play).
+    default_profile = next((os.environ[v] for v in PROFILE_ENV_VARS if os.environ.get(v)), "") or large_data_profile()
     args = [
         DeclareLaunchArgument("namespace", default_value="rtm3d", description="namespace of the node and its topics"),
         DeclareLaunchArgument("image", default_value="/image_rect",
@@ -27,7 +39,14 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("camera_info", default_value="/camera_info", description="CameraInfo of that image"),
         DeclareLaunchArgument("params_file", default_value=default_params, description="node parameters (YAML)"),
         DeclareLaunchArgument("log_level", default_value="info", description="debug, info, warn, error"),
+        DeclareLaunchArgument("fastdds_profile", default_value=default_profile,
+                              description="Fast DDS XML profile for the node ('' for none); the default "
+                                          "carries full-size images over shared memory"),
     ]
+    profile = LaunchConfiguration("fastdds_profile")
+    use_profile = IfCondition(NotEqualsSubstitution(profile, ""))
+    # Both names: Fast DDS 2.x (Jazzy) reads the first, 3.x the second.
+    set_profile = [SetEnvironmentVariable(name, profile, condition=use_profile) for name in PROFILE_ENV_VARS]
     node = Node(
         package="rtm3d_ros",
         executable="rtm3d_node",
@@ -42,4 +61,5 @@ def generate_launch_description() -> LaunchDescription:
         output="screen",
         emulate_tty=True,
     )
-    return LaunchDescription(args + [node])
+    # A scoped group: the variables reach this node, not whatever a parent launch file starts next.
+    return LaunchDescription(args + [GroupAction(set_profile + [node], scoped=True)])

@@ -11,7 +11,9 @@ to topics. One concept per module:
 """
 from .camera_info import (
     CameraInfoError,
+    CameraInfoWarning,
     camera_info_size,
+    camera_info_warnings,
     camera_info_to_projection,
     projection_to_camera_info,
 )
@@ -28,6 +30,7 @@ from .markers import LINE_LIST_INDICES, detection_label, detections_to_marker_ar
 
 __all__ = [
     "CameraInfoError",
+    "CameraInfoWarning",
     "ImageConversionError",
     "LINE_LIST_INDICES",
     "SUPPORTED_ENCODINGS",
@@ -35,6 +38,7 @@ __all__ = [
     "bgr_to_rgba",
     "camera_info_size",
     "camera_info_to_projection",
+    "camera_info_warnings",
     "copy_header",
     "detection_label",
     "detection_pose",

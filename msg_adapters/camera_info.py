@@ -15,7 +15,7 @@ distortion ``d`` is not used.
 """
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import List, NamedTuple, Optional, Tuple
 
 import numpy as np
 from sensor_msgs.msg import CameraInfo, RegionOfInterest
@@ -25,6 +25,8 @@ from .common import copy_header
 
 __all__ = [
     "CameraInfoError",
+    "CameraInfoWarning",
+    "camera_info_warnings",
     "camera_info_to_projection",
     "camera_info_size",
     "projection_to_camera_info",
@@ -32,7 +34,32 @@ __all__ = [
 
 
 class CameraInfoError(ValueError):
-    """A CameraInfo that does not describe a usable pinhole camera."""
+    """A CameraInfo that does not describe a usable pinhole camera.
+
+    ``kind`` names the class of problem (``"bad_length"``, ``"non_finite"``, ``"uncalibrated"``,
+    ``"bad_focal"``, ``"singular"``, ``"empty_image"``; ``"invalid"`` otherwise), so a caller can
+    throttle its log per kind: a NaN P and a negative focal are different faults and each gets its
+    line, while the values in the message may change from message to message.
+    """
+
+    def __init__(self, message: str, kind: str = "invalid") -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+class CameraInfoWarning(NamedTuple):
+    """A usable but implausible CameraInfo: ``kind`` for throttling, ``message`` one line."""
+
+    kind: str
+    message: str
+
+
+# Plausibility limits (see camera_info_warnings). Wide on purpose: a warning must mean "this is
+# almost certainly a wrong calibration", never "an unusual lens".
+PRINCIPAL_POINT_MARGIN = 0.5  # (cx, cy) may lie up to half the image size outside the image
+MIN_FOCAL_OVER_SIZE = 0.1  # f < 0.1 * max(w, h): a field of view over ~157 degrees
+MAX_FOCAL_OVER_SIZE = 50.0  # f > 50 * max(w, h): a field of view under ~1.1 degrees
+MAX_PIXEL_ASPECT = 2.0  # fx / fy beyond [1/2, 2]
 
 
 def _binning(value: int) -> int:
@@ -44,15 +71,15 @@ def _raw_projection(msg: CameraInfo) -> np.ndarray:
     p = np.asarray(msg.p, dtype=np.float64).reshape(-1)
     k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
     if p.size != 12 or k.size != 9:
-        raise CameraInfoError(f"CameraInfo p/k have {p.size}/{k.size} values, expected 12/9")
+        raise CameraInfoError(f"CameraInfo p/k have {p.size}/{k.size} values, expected 12/9", "bad_length")
     if not (np.isfinite(p).all() and np.isfinite(k).all()):
-        raise CameraInfoError("CameraInfo p or k contains NaN or infinity")
+        raise CameraInfoError("CameraInfo p or k contains NaN or infinity", "non_finite")
     if np.any(p != 0.0):
         return p.reshape(3, 4).copy()
     if np.any(k != 0.0):
         # Uncalibrated-for-rectification drivers publish only K; an unrectified pinhole is [K | 0].
         return np.concatenate([k.reshape(3, 3), np.zeros((3, 1))], axis=1)
-    raise CameraInfoError("CameraInfo is uncalibrated: p and k are all zero")
+    raise CameraInfoError("CameraInfo is uncalibrated: p and k are all zero", "uncalibrated")
 
 
 def camera_info_to_projection(msg: CameraInfo) -> np.ndarray:
@@ -75,9 +102,10 @@ def camera_info_to_projection(msg: CameraInfo) -> np.ndarray:
     )
     P = A @ P
     if not (P[0, 0] > 0.0 and P[1, 1] > 0.0):
-        raise CameraInfoError(f"CameraInfo focal lengths must be positive, got fx={P[0, 0]}, fy={P[1, 1]}")
+        raise CameraInfoError(f"CameraInfo focal lengths must be positive, got fx={P[0, 0]}, fy={P[1, 1]}",
+                              "bad_focal")
     if abs(np.linalg.det(P[:, :3])) < 1e-12 * abs(P[0, 0] * P[1, 1]):
-        raise CameraInfoError("CameraInfo projection has a singular left 3x3 block")
+        raise CameraInfoError("CameraInfo projection has a singular left 3x3 block", "singular")
     return P
 
 
@@ -98,9 +126,69 @@ def camera_info_size(msg: CameraInfo) -> Tuple[int, int]:
         raise CameraInfoError(
             f"CameraInfo describes an empty image: {width}x{height}, roi offset "
             f"({roi.x_offset}, {roi.y_offset}) size {roi.width}x{roi.height}, "
-            f"binning {msg.binning_x}x{msg.binning_y}"
+            f"binning {msg.binning_x}x{msg.binning_y}",
+            "empty_image",
         )
     return w, h
+
+
+def camera_info_warnings(msg: CameraInfo) -> List[CameraInfoWarning]:
+    """What is implausible about a CameraInfo that :func:`camera_info_to_projection` accepts.
+
+    Checked on the calibration as published (``p``, or ``[k | 0]``) against the full
+    ``width x height`` it is defined for, so ROI and binning, which move the principal point of
+    the delivered image legitimately, cannot trigger it:
+
+    * ``principal_point``: (cx, cy) more than half the image size outside the image (cx = 5000 on a
+      1242-wide image; a P written for another resolution);
+    * ``focal_length``: fx or fy outside [0.1, 50] x max(width, height) pixels (fields of view over
+      ~157 or under ~1.1 degrees: a unit mix-up or a typo);
+    * ``pixel_aspect``: fx / fy outside [1/2, 2];
+    * ``third_row``: the third row of P is not ``[0 0 1 t]`` (a transposed or scaled matrix: the
+      detector reads fx, fy, cx, cy from the first two rows).
+
+    Such a CameraInfo is still used (it may be right for an unusual camera); the caller warns.
+    Returns [] for an unusable CameraInfo too: that is :func:`camera_info_to_projection`'s error.
+    """
+    try:
+        P = _raw_projection(msg)
+    except CameraInfoError:
+        return []
+    width, height = int(msg.width), int(msg.height)
+    if width <= 0 or height <= 0:
+        return []
+    # Finite but absurd values (1e300) must give a warning, not a numpy overflow warning.
+    with np.errstate(all="ignore"):
+        return _implausible(P, width, height)
+
+
+def _implausible(P: np.ndarray, width: int, height: int) -> List[CameraInfoWarning]:
+    fx, fy, cx, cy = P[0, 0], P[1, 1], P[0, 2], P[1, 2]
+    found: List[CameraInfoWarning] = []
+    m = PRINCIPAL_POINT_MARGIN
+    if not (-m * width <= cx <= (1 + m) * width and -m * height <= cy <= (1 + m) * height):
+        found.append(CameraInfoWarning(
+            "principal_point",
+            f"CameraInfo principal point ({cx:g}, {cy:g}) lies far outside its {width}x{height} image: "
+            f"is P for another resolution, or are cx/cy swapped?"))
+    size = max(width, height)
+    if fx > 0 and fy > 0:
+        if not all(MIN_FOCAL_OVER_SIZE * size <= f <= MAX_FOCAL_OVER_SIZE * size for f in (fx, fy)):
+            found.append(CameraInfoWarning(
+                "focal_length",
+                f"CameraInfo focal lengths fx={fx:g}, fy={fy:g} are implausible for a {width}x{height} "
+                f"image (expected {MIN_FOCAL_OVER_SIZE * size:g}..{MAX_FOCAL_OVER_SIZE * size:g} pixels)"))
+        if not 1.0 / MAX_PIXEL_ASPECT <= fx / fy <= MAX_PIXEL_ASPECT:
+            found.append(CameraInfoWarning(
+                "pixel_aspect", f"CameraInfo fx/fy = {fx / fy:.3g} (fx={fx:g}, fy={fy:g}): pixels that far "
+                                "from square suggest a wrong calibration"))
+    row = P[2, :3]
+    if abs(row[0]) > 1e-9 or abs(row[1]) > 1e-9 or abs(row[2] - 1.0) > 1e-6:
+        found.append(CameraInfoWarning(
+            "third_row",
+            f"CameraInfo P's third row starts [{row[0]:g} {row[1]:g} {row[2]:g}], expected [0 0 1]: "
+            f"a transposed or scaled matrix?"))
+    return found
 
 
 def projection_to_camera_info(

@@ -29,10 +29,12 @@ from vision_msgs.msg import Detection2DArray, Detection3DArray
 
 from msg_adapters import (
     CameraInfoError,
+    CameraInfoWarning,
     ImageConversionError,
     bgr_to_image_msg,
     camera_info_size,
     camera_info_to_projection,
+    camera_info_warnings,
     detections_to_detection2d_array,
     detections_to_detection3d_array,
     detections_to_marker_array,
@@ -41,14 +43,18 @@ from msg_adapters import (
 )
 from rtm3d_core.detection import Detection, filter_detections
 
+from .input_monitor import InputHealth
 from .params import NodeSettings, validate
 
 __all__ = [
     "DEMO_MODEL",
+    "CameraInfoCheck",
+    "CameraInfoIssue",
     "DetectorLike",
     "FrameProcessor",
     "FrameResult",
     "FrameStats",
+    "LogThrottle",
     "Skip",
     "SkipReason",
     "StatsSnapshot",
@@ -100,6 +106,47 @@ class Skip:
     detail: str
 
 
+@dataclass(frozen=True)
+class CameraInfoIssue:
+    kind: str  # CameraInfoError.kind / CameraInfoWarning.kind: the key to throttle a log line by
+    message: str
+
+
+@dataclass(frozen=True)
+class CameraInfoCheck:
+    """What :meth:`FrameProcessor.check_camera_info` made of one CameraInfo."""
+
+    rejected: Optional[CameraInfoIssue] = None  # unusable: ignored, the last good one stays in use
+    warnings: Tuple[CameraInfoIssue, ...] = ()  # usable but implausible: used, and worth a warning
+
+    @property
+    def accepted(self) -> bool:
+        return self.rejected is None
+
+
+class LogThrottle:
+    """At most one line per key per ``period_s``.
+
+    rclpy's ``throttle_duration_sec`` throttles per call site, so one call site logging several
+    kinds of problem (a NaN P, then a negative focal) would show only the first: keying by the
+    kind gives each problem its own line.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = float(period_s)
+        self._lock = threading.Lock()
+        self._last: Dict[str, float] = {}
+
+    def ready(self, key: str, now: float) -> bool:
+        """True (and the key's period restarts) if ``key`` was not let through in the last period."""
+        with self._lock:
+            last = self._last.get(key)
+            if last is not None and now - last < self.period_s:
+                return False
+            self._last[key] = now
+            return True
+
+
 @dataclass
 class FrameResult:
     """Everything to publish for one processed frame (headers = the image's header)."""
@@ -128,6 +175,8 @@ class StatsSnapshot:
     stamp_age_ms: Optional[float]  # median over recent frames, header stamp -> published
     processing_ms: Optional[float]  # median over recent frames, FrameProcessor.process()
     last_error: str
+    camera_info_implausible: int = 0  # accepted CameraInfo messages with warnings
+    camera_info_warning: str = ""  # the CameraInfo in use is implausible: why ("" if it is not)
 
 
 class FrameStats:
@@ -141,7 +190,8 @@ class FrameStats:
         self._processing: Deque[float] = deque(maxlen=window)
         self.received = self.processed = self.dropped = 0
         self.skipped_no_camera_info = self.rejected = self.detector_errors = 0
-        self.camera_info_rejected = 0
+        self.camera_info_rejected = self.camera_info_implausible = 0
+        self.camera_info_warning = ""
         self.last_error = ""
 
     def count(self, name: str, n: int = 1) -> None:
@@ -153,6 +203,12 @@ class FrameStats:
             if counter:
                 setattr(self, counter, getattr(self, counter) + 1)
             self.last_error = message
+
+    def set_camera_info_warning(self, warning: str) -> None:
+        with self._lock:
+            if warning:
+                self.camera_info_implausible += 1
+            self.camera_info_warning = warning
 
     def frame_done(self, latency_ms: float, processing_ms: float, stamp_age_ms: Optional[float] = None) -> None:
         with self._lock:
@@ -170,7 +226,8 @@ class FrameStats:
                 time.monotonic(), self.received, self.processed, self.dropped,
                 self.skipped_no_camera_info, self.rejected, self.detector_errors,
                 self.camera_info_rejected, med(self._latency), med(self._stamp_age),
-                med(self._processing), self.last_error,
+                med(self._processing), self.last_error, self.camera_info_implausible,
+                self.camera_info_warning,
             )
 
 
@@ -246,17 +303,30 @@ class FrameProcessor:
         return self._size
 
     def on_camera_info(self, msg: CameraInfo) -> Optional[str]:
-        """Cache P and the delivered size; returns None, or a one-line reason the message was ignored."""
+        """Cache P and the delivered size; returns None, or a one-line reason the message was ignored.
+        (:meth:`check_camera_info` also says what kind of problem, and warns of implausible ones.)"""
+        rejected = self.check_camera_info(msg).rejected
+        return None if rejected is None else rejected.message
+
+    def check_camera_info(self, msg: CameraInfo) -> CameraInfoCheck:
+        """Cache P and the delivered size of a usable CameraInfo, even an implausible one (it may be
+        right for an unusual camera; ``stats.camera_info_warning`` keeps it in /diagnostics while it
+        is in use); an unusable one is counted and ignored, the last good one staying in use."""
+        frame = getattr(msg.header, "frame_id", "")
         try:
             P = camera_info_to_projection(msg)
             size = camera_info_size(msg)
+            found: List[CameraInfoWarning] = camera_info_warnings(msg)
         except (CameraInfoError, ValueError, TypeError) as exc:
-            reason = f"ignoring CameraInfo (frame '{getattr(msg.header, 'frame_id', '')}'): {exc}"
+            reason = f"ignoring CameraInfo (frame '{frame}'): {exc}"
             self.stats.error("camera_info_rejected", reason)
-            return reason
+            return CameraInfoCheck(rejected=CameraInfoIssue(getattr(exc, "kind", type(exc).__name__), reason))
+        warnings = tuple(CameraInfoIssue(w.kind, f"implausible CameraInfo (frame '{frame}'), using it anyway: "
+                                                 f"{w.message}") for w in found)
         with self._lock:
             self._P, self._size = P, size
-        return None
+        self.stats.set_camera_info_warning("; ".join(w.message for w in warnings))
+        return CameraInfoCheck(warnings=warnings)
 
     # ----------------------------------------------------------------- frames
     def _skip(self, reason: SkipReason, detail: str) -> None:
@@ -341,13 +411,17 @@ def _fmt(value: Optional[float], digits: int = 1) -> str:
 
 
 def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name: str,
-                      hardware_id: str, precision: str = "") -> DiagnosticStatus:
+                      hardware_id: str, precision: str = "", input_health: Optional[InputHealth] = None
+                      ) -> DiagnosticStatus:
     """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
 
     Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
-    interval; WARN when waiting for CameraInfo, when some frames were rejected or failed, or when no
-    image arrived at all; OK otherwise. Dropped frames alone are not a warning: under input faster
-    than the detector, dropping all but the newest frame is the design.
+    interval; WARN when waiting for CameraInfo, when some frames were rejected or failed, when no
+    image arrived at all, when ``input_health`` (the node's InputMonitor) reports a problem with the
+    image subscription (its message then replaces the bare "no images received", because it names
+    the likely cause and the fix), or when the CameraInfo in use is implausible; OK otherwise.
+    Dropped frames alone are not a warning: under input faster than the detector, dropping all but
+    the newest frame is the design.
     """
     dt = (now.time - before.time) if before else 0.0
 
@@ -364,8 +438,12 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
         level, message = DiagnosticStatus.WARN, "waiting for CameraInfo"
     elif failed > 0:
         level, message = DiagnosticStatus.WARN, f"{failed} frame(s) rejected or failed"
+    elif input_health is not None and input_health.problems:
+        level, message = DiagnosticStatus.WARN, input_health.problems[0].message
     elif received == 0 and processed == 0:
         level, message = DiagnosticStatus.WARN, "no images received"
+    elif now.camera_info_warning:
+        level, message = DiagnosticStatus.WARN, now.camera_info_warning
     else:
         level, message = DiagnosticStatus.OK, f"processing at {rate:.1f} Hz"
     values = [
@@ -380,8 +458,13 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
         ("frames rejected", str(now.rejected)),
         ("detector errors", str(now.detector_errors)),
         ("CameraInfo rejected", str(now.camera_info_rejected)),
+        ("CameraInfo implausible", str(now.camera_info_implausible)),
+        ("CameraInfo warning", now.camera_info_warning),
         ("last error", now.last_error),
     ]
+    if input_health is not None:
+        values += list(input_health.values)
+        values += [(f"input problem: {p.issue.value}", p.message) for p in input_health.problems]
     if precision:
         values.append(("network precision", precision))
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,

@@ -17,6 +17,14 @@ queues frames: when images come faster than the detector, latency stays about on
 and the frames in between are dropped, which is what a perception pipeline wants (yolo_ros and
 image_pipeline's nodes behave the same through depth-1 queues). The executor thread stays free for
 CameraInfo, parameters and diagnostics while the network runs.
+
+Input health: an InputMonitor (rtm3d_ros/input_monitor.py) watches the image subscription: matched
+publishers but no image for a few seconds, samples DDS reports lost, or a publisher with
+incompatible QoS each give one warning (repeated at most every 30 s while it lasts) and a WARN in
+/diagnostics naming the likely cause (full-size images over Fast DDS's default transports, a QoS
+mismatch) and the fixes. CameraInfo problems are logged once per kind per 5 s (LogThrottle), so a
+NaN P does not hide a negative focal; an implausible but usable CameraInfo is used, warned about
+and reported in /diagnostics while it is in use.
 """
 from __future__ import annotations
 
@@ -29,11 +37,13 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_policy_name_from_kind, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -45,10 +55,12 @@ from .frame_processor import (
     FrameProcessor,
     FrameResult,
     FrameStats,
+    LogThrottle,
     SkipReason,
     default_checkpoint,
     diagnostic_status,
 )
+from .input_monitor import InputMonitor
 from .params import NodeSettings, ParamSpec, descriptor, params, validate
 
 __all__ = ["Rtm3dNode", "StartupError", "main"]
@@ -124,8 +136,9 @@ class Rtm3dNode(Node):
             topic, msg_type = self.resolve_topic_name("image") + "/compressed", CompressedImage
         else:
             topic, msg_type = "image", Image
-        self.sub_image = self.create_subscription(msg_type, topic, self._on_image, qos_profile_sensor_data,
-                                                  callback_group=image_group, qos_overriding_options=overrides)
+        self.input_monitor = InputMonitor(self.resolve_topic_name(topic))
+        self._camera_info_throttle = LogThrottle(THROTTLE_S)
+        self.sub_image = self._subscribe_image(msg_type, topic, image_group, overrides)
         self.sub_camera_info = self.create_subscription(
             CameraInfo, "camera_info", self._on_camera_info, qos_profile_sensor_data,
             callback_group=info_group, qos_overriding_options=overrides)
@@ -133,7 +146,11 @@ class Rtm3dNode(Node):
         self._hardware_id = _hardware_id(detector)
         self._diag_name = f"{self.get_fully_qualified_name()}: detector"
         self._last_snapshot = self.stats.snapshot()
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, callback_group=diag_group)
+        # Steady time, not the node clock: under use_sim_time a ROS-time timer stops whenever /clock
+        # does (before a bag starts, after it ends, while it is paused), and a silent /diagnostics
+        # is exactly when the starvation diagnosis is needed. The stamps still follow the node clock.
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, callback_group=diag_group,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -141,6 +158,23 @@ class Rtm3dNode(Node):
         self._worker = threading.Thread(target=self._run_worker, name="rtm3d-worker", daemon=True)
         self._worker.start()
         self._log_startup(detector, topic, msg_type)
+
+    def _subscribe_image(self, msg_type: type, topic: str, group: MutuallyExclusiveCallbackGroup,
+                         overrides: QoSOverridingOptions) -> Any:
+        # The events feed the InputMonitor: they are how the node can tell "nothing published" from
+        # "published but lost on the way" and "a publisher we cannot match".
+        def subscribe(message_lost: bool) -> Any:
+            events = SubscriptionEventCallbacks(
+                incompatible_qos=self._on_image_incompatible_qos,
+                message_lost=self._on_image_lost if message_lost else None)
+            return self.create_subscription(msg_type, topic, self._on_image, qos_profile_sensor_data,
+                                            callback_group=group, qos_overriding_options=overrides,
+                                            event_callbacks=events)
+
+        try:
+            return subscribe(message_lost=True)
+        except UnsupportedEventTypeError:  # an RMW without the message-lost event: starvation still shows
+            return subscribe(message_lost=False)
 
     def _declare_parameters(self) -> dict:
         values = {}
@@ -221,16 +255,30 @@ class Rtm3dNode(Node):
     def _on_image(self, msg: ImageMsg) -> None:
         arrival = time.monotonic()
         self.stats.count("received")
+        self.input_monitor.on_image(arrival)
         with self._cv:
             if self._mailbox is not None:
                 self.stats.count("dropped")  # the worker is busy: the older frame is stale now
             self._mailbox = (msg, arrival)
             self._cv.notify()
 
+    def _on_image_lost(self, info: Any) -> None:
+        self.input_monitor.on_message_lost(int(info.total_count), time.monotonic())
+
+    def _on_image_incompatible_qos(self, info: Any) -> None:
+        # Replaces rclpy's default warning for this event: the monitor's line also says the fix.
+        self.input_monitor.on_incompatible_qos(int(info.total_count), qos_policy_name_from_kind(info.last_policy_kind),
+                                               time.monotonic())
+
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        reason = self.processor.on_camera_info(msg)
-        if reason:
-            self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
+        check = self.processor.check_camera_info(msg)
+        now = time.monotonic()
+        # Throttled per kind of problem, not per call site (see LogThrottle).
+        if check.rejected is not None and self._camera_info_throttle.ready("rejected:" + check.rejected.kind, now):
+            self.get_logger().error(check.rejected.message)
+        for warning in check.warnings:
+            if self._camera_info_throttle.ready("implausible:" + warning.kind, now):
+                self.get_logger().warning(warning.message)
 
     def _run_worker(self) -> None:
         while True:
@@ -288,9 +336,13 @@ class Rtm3dNode(Node):
 
     def _publish_diagnostics(self) -> None:
         now = self.stats.snapshot()
+        health = self.input_monitor.check(time.monotonic(), self.sub_image.get_publisher_count(),
+                                          self.processor.image_size)
+        for report in health.to_log:  # the monitor throttles: the onset, then every 30 s while it lasts
+            self.get_logger().warning(report.message)
         describe = getattr(getattr(self.processor.detector, "precision", None), "describe", None)
         status = diagnostic_status(now, self._last_snapshot, self._diag_name, self._hardware_id,
-                                   describe() if callable(describe) else "")
+                                   describe() if callable(describe) else "", input_health=health)
         self._last_snapshot = now
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()  # node clock: follows use_sim_time

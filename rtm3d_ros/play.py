@@ -17,10 +17,17 @@ recorded publisher offered best effort, TRANSIENT_LOCAL only if every recorded p
 (``/tf_static``-style latching), else VOLATILE. Reliable is the default even for sensor data:
 reliable publishers match both reliable and best-effort (``qos_profile_sensor_data``) subscribers,
 best-effort publishers only the latter.
+
+Large messages: Fast DDS's default transports lose most full-size camera images between processes
+(see rtm3d_ros/dds_profile.py), and it is the publisher's transport that decides. So the command
+line gives this process the package's config/fastdds_large_images.xml (shared memory with 32 MB
+segments) before rclpy starts, unless the user set a Fast DDS profile already or passed
+``--no-large-data-profile``.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -28,8 +35,9 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Union
 
 from .bags import BagError, BagTopic, list_topics, message_class, ns_to_stamp, open_bag, read_messages
+from .dds_profile import PROFILE_ENV_VARS, large_data_profile_env
 
-__all__ = ["PlaySummary", "build_parser", "main", "play", "publisher_qos"]
+__all__ = ["PlaySummary", "build_parser", "main", "play", "publisher_qos", "use_large_data_profile"]
 
 DEFAULT_DEPTH = 10
 
@@ -44,6 +52,7 @@ class PlaySummary:
     seconds: float = 0.0
     interrupted: bool = False
     unacked: List[str] = field(default_factory=list)  # reliable topics whose last messages were not acknowledged
+    dds_profile: str = ""  # the Fast DDS profile file this process was given ("" if none)
 
     def format(self) -> str:
         total = sum(self.published.values())
@@ -55,6 +64,8 @@ class PlaySummary:
             lines.append(f"  /clock: {self.clock_messages}")
         lines += [f"  not played: {topic}: {why}" for topic, why in self.not_played.items()]
         lines += [f"  not acknowledged by every subscriber before exit: {topic}" for topic in self.unacked]
+        if self.dds_profile:
+            lines.append(f"  Fast DDS profile: {self.dds_profile}")
         return "\n".join(lines)
 
 
@@ -73,7 +84,8 @@ def publisher_qos(topic: BagTopic):
 
 def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: Optional[Sequence[str]] = None,
          clock: bool = True, clock_hz: float = 100.0, delay: float = 0.0,
-         node_name: str = "rtm3d_play", wait_for_acked: float = 5.0) -> PlaySummary:
+         node_name: str = "rtm3d_play", wait_for_acked: float = 5.0,
+         large_data_profile: bool = False) -> PlaySummary:
     """Publish the bag; returns when it has been played (forever with ``loop``) or on Ctrl-C.
 
     Before exiting, waits up to ``wait_for_acked`` seconds until every reliable subscriber has
@@ -82,6 +94,10 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
     loaded machine (``ros2 bag play --wait-for-all-acked`` exists for the same reason). Fast DDS
     readers acknowledge on the writer's heartbeat (about every 3 s), so this usually takes up to
     3 s; a best-effort or absent subscriber costs nothing. 0 skips it.
+
+    ``large_data_profile`` (the CLI's default) gives this process the package's Fast DDS profile for
+    large images (see :func:`use_large_data_profile`) right before rclpy starts; it only takes
+    effect if no Fast DDS participant exists in the process yet (Fast DDS reads it once).
 
     Raises BagError (one line) for an unreadable bag or unknown ``topics``. Uses its own rclpy
     context, so it can run inside a process that has one already (tests).
@@ -104,6 +120,8 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
             chosen = [available[t] for t in topics]
         else:
             chosen = list(available.values())
+        if large_data_profile:
+            summary.dds_profile = use_large_data_profile()
         context = rclpy.Context()
         # No rclpy signal handlers: Ctrl-C is a plain KeyboardInterrupt in our sleep, handled below.
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -135,6 +153,13 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
                 node.destroy_node()
             context.try_shutdown()
     return summary
+
+
+def use_large_data_profile() -> str:
+    """Point Fast DDS at the large-image profile for this process unless the user chose a profile
+    (then theirs is kept); returns the profile file in effect, "" if none."""
+    os.environ.update(large_data_profile_env(os.environ))
+    return next((os.environ[v] for v in PROFILE_ENV_VARS if os.environ.get(v)), "")
 
 
 def _wait_for_acked(publishers: Dict[str, object], timeout: float) -> List[str]:
@@ -202,6 +227,10 @@ recorded CDR bytes. /clock (rosgraph_msgs/msg/Clock) carries bag time for use_si
 
 QoS: keep last 10; reliable unless the recording offered best effort; transient local only if
 every recorded publisher offered it (e.g. /tf_static), else volatile.
+
+Large images: unless FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE is set, the
+player uses the package's config/fastdds_large_images.xml (shared memory with 32 MB segments):
+Fast DDS's default transports lose most full-size camera images between processes.
 """
 
 _EPILOG = """\
@@ -233,6 +262,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="at the end, wait up to this long for reliable subscribers to acknowledge the last "
                              "messages, so they are not lost when the player exits (Fast DDS acknowledges on "
                              "its heartbeat, about every 3 s); 0: do not wait (default: 5)")
+    parser.add_argument("--no-large-data-profile", dest="large_data_profile", action="store_false", default=True,
+                        help="do not give this process the package's Fast DDS profile for large images "
+                             f"(by default it sets {' and '.join(PROFILE_ENV_VARS)} to "
+                             "config/fastdds_large_images.xml unless one is set already; without it, "
+                             "Fast DDS loses most full-size images between processes)")
     return parser
 
 
@@ -243,7 +277,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     try:
         summary = play(args.bag, rate=args.rate, loop=args.loop, topics=args.topics, clock=args.clock,
-                       clock_hz=args.clock_hz, delay=args.delay, wait_for_acked=args.wait_for_acked)
+                       clock_hz=args.clock_hz, delay=args.delay, wait_for_acked=args.wait_for_acked,
+                       large_data_profile=args.large_data_profile)
     except BagError as err:
         print(f"rtm3d-play: error: {err}", file=sys.stderr)
         return 1

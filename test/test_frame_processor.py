@@ -29,10 +29,12 @@ from rtm3d_core.detector import Detector
 from rtm3d_ros.frame_processor import (
     FrameProcessor,
     FrameStats,
+    LogThrottle,
     SkipReason,
     default_checkpoint,
     diagnostic_status,
 )
+from rtm3d_ros.input_monitor import InputIssue, InputMonitor
 from rtm3d_ros.params import PARAMS, NodeSettings, validate
 from conftest import make_tiny_checkpoint
 
@@ -120,6 +122,49 @@ def test_bad_camera_info_is_reported_and_the_last_good_one_kept(proc, P2):
     assert reason and "uncalibrated" in reason
     assert proc.stats.camera_info_rejected == 1
     assert np.allclose(proc.projection, P2) and proc.process(image_msg()) is not None
+
+
+def test_implausible_camera_info_is_used_warned_and_reported(stub, P2):
+    p = FrameProcessor(stub)
+    bad_P = P2.copy()
+    bad_P[0, 2] = 5000.0  # the issue's cx on a 1242-wide image
+    check = p.check_camera_info(camera_info(bad_P, 1242, 375))
+    assert check.accepted and [w.kind for w in check.warnings] == ["principal_point"]
+    assert "using it anyway" in check.warnings[0].message and "5000" in check.warnings[0].message
+    # still used: the detector gets exactly that P
+    assert p.process(image_msg(1242, 375)) is not None and np.allclose(stub.calls[-1][1], bad_P)
+    snap = p.stats.snapshot()
+    assert snap.camera_info_implausible == 1 and "5000" in snap.camera_info_warning
+    stats = p.stats
+    stats.count("received")
+    status = diagnostic_status(stats.snapshot(), snap, "n", "cpu")
+    assert status.level == DiagnosticStatus.WARN and "principal point" in status.message
+    assert "5000" in {kv.key: kv.value for kv in status.values}["CameraInfo warning"]
+    # a plausible CameraInfo clears it: the report is about the CameraInfo in use
+    assert not p.check_camera_info(camera_info(P2, 1242, 375)).warnings
+    assert p.stats.snapshot().camera_info_warning == ""
+    # a rejected one leaves the one in use (and its report) alone
+    p.check_camera_info(camera_info(bad_P, 1242, 375))
+    nan = camera_info(P2, 1242, 375)
+    nan.p = [math.nan] * 12
+    assert not p.check_camera_info(nan).accepted
+    assert "5000" in p.stats.snapshot().camera_info_warning and np.allclose(p.projection, bad_P)
+
+
+def test_camera_info_rejections_carry_a_kind_and_are_throttled_per_kind(proc, P2):
+    nan = camera_info(P2)
+    nan.p = [math.nan] * 12
+    negative = camera_info(P2 * np.array([[-1], [1], [1]]))
+    first, second = proc.check_camera_info(nan).rejected, proc.check_camera_info(negative).rejected
+    assert first.kind == "non_finite" and "NaN" in first.message
+    assert second.kind == "bad_focal" and "fx=-" in second.message
+    assert proc.on_camera_info(nan) == first.message  # the old API: the reason, unchanged
+    assert proc.stats.camera_info_rejected == 3
+    # The node's throttle: one line per kind per period, so the second kind is not hidden by the first.
+    throttle = LogThrottle(5.0)
+    lines = [r.message for t, r in [(0.0, first), (0.1, second), (0.2, first), (1.0, second), (5.1, first)]
+             if throttle.ready(r.kind, t)]
+    assert lines == [first.message, second.message, first.message]
 
 
 def test_camera_info_binning_and_roi_give_the_delivered_size_and_P(stub, P2):
@@ -354,6 +399,75 @@ def test_diagnostic_status_levels():
     assert {kv.key: kv.value for kv in s.values}["last error"] == "bad encoding"
 
 
+# ----------------------------------------------------------------------------- input monitor
+TOPIC = "/camera/image_raw"
+
+
+def test_input_monitor_starved_only_with_matched_publishers_and_warns_once():
+    m = InputMonitor(TOPIC, starved_after_s=5.0, repeat_s=30.0)
+    assert m.check(0.0, 0).ok and m.check(10.0, 0).ok  # no publisher: plain "no images", not starvation
+    assert m.check(11.0, 1).ok  # matched now: the clock starts here
+    assert m.check(15.9, 1).ok
+    h = m.check(16.0, 1, image_size=(1242, 375))
+    assert [p.issue for p in h.problems] == [InputIssue.STARVED] and h.to_log == h.problems
+    msg = h.problems[0].message
+    assert "no image for 5 s on /camera/image_raw although 1 publisher is matched" in msg
+    assert "1242x375" in msg and "1.4 MB" in msg and "default transports" in msg
+    assert "fastdds_large_images.xml" in msg and "FASTDDS_DEFAULT_PROFILES_FILE" in msg
+    assert f"qos_overrides.{TOPIC}.subscription.reliability:=reliable" in msg and "\n" not in msg
+    values = dict(h.values)
+    assert values["image publishers matched"] == "1" and values["seconds since last image"] == "never"
+    # one warning, not one per diagnostics tick; repeated while it lasts
+    assert all(not m.check(t, 1).to_log for t in (17.0, 30.0, 45.9))
+    assert m.check(46.0, 1).to_log
+    # images arrive: resolved; they stop again: a new onset, logged at once
+    m.on_image(50.0)
+    assert m.check(50.5, 1).ok and m.check(54.9, 1).ok
+    h = m.check(55.0, 1)
+    assert h.to_log and "no image since the last one for 5 s" in h.problems[0].message
+    # the publisher goes away: not starvation (the node's "no images received" covers it)
+    assert m.check(56.0, 0).ok
+
+
+def test_input_monitor_lost_samples_and_incompatible_qos():
+    m = InputMonitor(TOPIC, lost_window_s=10.0)
+    m.check(0.0, 1)
+    m.on_image(0.5)
+    m.on_message_lost(2, 1.0)
+    h = m.check(1.2, 1, image_size=(1242, 375))
+    assert [p.issue for p in h.problems] == [InputIssue.LOST] and h.to_log
+    assert "DDS lost 2 image(s) on /camera/image_raw" in h.problems[0].message
+    assert dict(h.values)["images lost in transport (DDS)"] == "2"
+    m.on_image(1.5)
+    assert m.check(10.9, 0).problems and m.check(11.1, 0).ok  # the report fades after the window
+    m.on_incompatible_qos(1, "RELIABILITY", 12.0)
+    h = m.check(12.5, 0)  # an incompatible publisher is not matched
+    assert [p.issue for p in h.problems] == [InputIssue.INCOMPATIBLE_QOS] and h.to_log
+    msg = h.problems[0].message
+    assert "incompatible" in msg and "RELIABILITY" in msg and "subscription.reliability:=best_effort" in msg
+    m.on_image(13.0)  # images from another, compatible publisher: no longer starving us
+    assert m.check(13.5, 1).ok
+
+
+def test_diagnostic_status_names_the_input_problem():
+    stats = FrameStats()
+    t0 = stats.snapshot()
+    m = InputMonitor(TOPIC, starved_after_s=5.0)
+    m.check(0.0, 1)
+    health = m.check(6.0, 1, image_size=(1242, 375))
+    s = diagnostic_status(stats.snapshot(), t0, "n", "cpu", input_health=health)
+    assert s.level == DiagnosticStatus.WARN and s.message == health.problems[0].message
+    values = {kv.key: kv.value for kv in s.values}
+    assert values["image publishers matched"] == "1" and "fastdds_large_images.xml" in values["input problem: starved"]
+    # the bare message stays for "nobody publishes"; an ERROR is not downgraded by an input problem
+    assert diagnostic_status(stats.snapshot(), t0, "n", "cpu",
+                             input_health=InputMonitor(TOPIC).check(0.0, 0)).message == "no images received"
+    t1 = stats.snapshot()
+    stats.count("received", 2)
+    stats.error("rejected", "bad encoding")
+    assert diagnostic_status(stats.snapshot(), t1, "n", "cpu", input_health=health).level == DiagnosticStatus.ERROR
+
+
 # ----------------------------------------------------------------------------- package files
 def test_default_checkpoint_is_an_existing_file_or_empty():
     path = default_checkpoint()
@@ -386,6 +500,84 @@ def test_launch_file_compiles(tmp_path):
     text = (REPO / "launch" / "rtm3d.launch.py").read_text()
     for arg in ("namespace", "image", "camera_info", "params_file", "log_level"):
         assert f'"{arg}"' in text
+
+
+def _run_launch_file(monkeypatch, environ: Dict[str, str]):
+    """generate_launch_description() of launch/rtm3d.launch.py against stand-ins for launch and
+    launch_ros (not installed here) that record what they are built with."""
+    import importlib.util
+    import sys
+    import types
+
+    class Recorded:
+        def __init__(self, *args, **kwargs):
+            self.args, self.kwargs = args, kwargs
+
+    kinds = {}
+    for name in ("LaunchDescription", "DeclareLaunchArgument", "GroupAction", "SetEnvironmentVariable",
+                 "IfCondition", "LaunchConfiguration", "NotEqualsSubstitution", "Node"):
+        kinds[name] = type(name, (Recorded,), {})
+    modules = {
+        "launch": ["LaunchDescription"], "launch.actions": ["DeclareLaunchArgument", "GroupAction",
+                                                            "SetEnvironmentVariable"],
+        "launch.conditions": ["IfCondition"], "launch.substitutions": ["LaunchConfiguration", "NotEqualsSubstitution"],
+        "launch_ros": [], "launch_ros.actions": ["Node"],
+    }
+    for module, names in modules.items():
+        mod = types.ModuleType(module)
+        for n in names:
+            setattr(mod, n, kinds[n])
+        monkeypatch.setitem(sys.modules, module, mod)
+    import ament_index_python.packages as ament
+
+    monkeypatch.setattr(ament, "get_package_share_directory", lambda pkg: str(REPO))
+    for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.delenv(key, raising=False)
+    for key, value in environ.items():
+        monkeypatch.setenv(key, value)
+    spec = importlib.util.spec_from_file_location("rtm3d_launch_under_test", REPO / "launch" / "rtm3d.launch.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    entities = description.args[0]
+    declared = {e.args[0]: e.kwargs.get("default_value") for e in entities
+                if type(e).__name__ == "DeclareLaunchArgument"}
+    groups = [e for e in entities if type(e).__name__ == "GroupAction"]
+    return declared, groups
+
+
+def test_launch_file_gives_the_node_the_large_image_profile_scoped(monkeypatch):
+    declared, groups = _run_launch_file(monkeypatch, {})
+    assert declared["fastdds_profile"] == str(REPO / "config" / "fastdds_large_images.xml")
+    assert (REPO / "config" / "fastdds_large_images.xml").is_file()
+    [group] = groups
+    assert group.kwargs.get("scoped") is True  # the variables reach this node, not a parent's others
+    actions = group.args[0]
+    sets = [a for a in actions if type(a).__name__ == "SetEnvironmentVariable"]
+    assert [a.args[0] for a in sets] == ["FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"]
+    assert all(a.args[1].args == ("fastdds_profile",) and "condition" in a.kwargs for a in sets)
+    assert type(actions[-1]).__name__ == "Node" and actions.index(actions[-1]) > max(actions.index(a) for a in sets)
+    # a profile the user exported (either name) is the default instead
+    declared, _ = _run_launch_file(monkeypatch, {"FASTDDS_DEFAULT_PROFILES_FILE": "/etc/my_profile.xml"})
+    assert declared["fastdds_profile"] == "/etc/my_profile.xml"
+
+
+def test_fastdds_profile_is_well_formed_xml_with_large_shm_and_udp():
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(REPO / "config" / "fastdds_large_images.xml").getroot()
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    descriptors = {d.findtext("p:transport_id", namespaces=ns): d
+                   for d in root.iterfind(".//p:transport_descriptor", ns)}
+    types_ = {tid: d.findtext("p:type", namespaces=ns) for tid, d in descriptors.items()}
+    assert sorted(types_.values()) == ["SHM", "UDPv4"]
+    shm = next(d for d in descriptors.values() if d.findtext("p:type", namespaces=ns) == "SHM")
+    assert int(shm.findtext("p:segment_size", namespaces=ns)) >= 32 * 1024 * 1024
+    participant = root.find("p:participant", ns)
+    assert participant.get("is_default_profile") == "true"
+    assert participant.findtext("p:rtps/p:useBuiltinTransports", namespaces=ns) == "false"
+    used = [t.text for t in participant.iterfind("p:rtps/p:userTransports/p:transport_id", ns)]
+    assert sorted(used) == sorted(descriptors)
 
 
 def test_rviz_config_is_valid_yaml_with_markers_image_and_grid():

@@ -19,6 +19,7 @@ from msg_adapters import (
     CameraInfoError,
     camera_info_size,
     camera_info_to_projection,
+    camera_info_warnings,
     detections_to_detection2d_array,
     detections_to_detection3d_array,
     detections_to_marker_array,
@@ -124,6 +125,65 @@ def test_bad_camera_info_raises(p, k):
 
 def test_camera_info_error_is_value_error():
     assert issubclass(CameraInfoError, ValueError)
+
+
+def _p_with(**entries) -> np.ndarray:
+    """KITTI's P2 with some entries replaced, by name: fx, fy, cx, cy or (row, col) tuples."""
+    P = KITTI_P2.copy()
+    where = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}
+    for name, value in entries.items():
+        P[where[name]] = value
+    return P
+
+
+@pytest.mark.parametrize(
+    "msg, kinds",
+    [
+        (camera_info(p=KITTI_P2), []),
+        (camera_info(k=[[500.0, 0, 620], [0, 500, 190], [0, 0, 1]]), []),  # the K fallback, plausible
+        # A ROI of the top-left corner moves cx outside the *delivered* image legitimately: no warning.
+        (camera_info(p=KITTI_P2, roi=(0, 0, 300, 100)), []),
+        (camera_info(p=_p_with(cx=5000.0)), ["principal_point"]),  # the issue's case
+        (camera_info(p=_p_with(cy=-400.0)), ["principal_point"]),
+        (camera_info(p=_p_with(cx=2 * KITTI_P2[0, 2], cy=2 * KITTI_P2[1, 2]), width=621, height=187),
+         ["principal_point"]),  # P of the full-size camera on a half-size image
+        (camera_info(p=_p_with(fx=70704.93, fy=70704.93)), ["focal_length"]),  # a typo: 100x
+        (camera_info(p=_p_with(fx=7.07, fy=7.07)), ["focal_length"]),  # metres for pixels
+        (camera_info(p=_p_with(fy=3 * KITTI_P2[1, 1])), ["pixel_aspect"]),
+        (camera_info(k=np.array([[500.0, 0, 620], [0, 500, 190], [0, 0, 1]]).T), ["third_row"]),  # transposed K
+    ],
+)
+def test_camera_info_warnings_flag_implausible_but_usable_calibrations(msg, kinds):
+    camera_info_to_projection(msg)  # usable: the detector can run with it
+    found = camera_info_warnings(msg)
+    assert [w.kind for w in found] == kinds, found
+    for w in found:
+        assert "\n" not in w.message and "CameraInfo" in w.message
+    if "principal_point" in kinds and msg.width == 1242:
+        assert "far outside its 1242x375 image" in found[0].message
+
+
+def test_camera_info_warnings_silent_for_unusable_and_absurd_values():
+    assert camera_info_warnings(camera_info(p=np.full(12, np.nan))) == []  # an error, not a warning
+    with np.errstate(all="raise"):  # finite but huge values: a warning, never a numpy overflow
+        assert camera_info_warnings(camera_info(p=_p_with(fx=1e300, fy=1e-300)))
+
+
+def test_camera_info_errors_name_their_kind():
+    cases = {
+        "non_finite": camera_info(p=np.full(12, np.nan)),
+        "bad_focal": camera_info(p=KITTI_P2 * np.array([[-1], [1], [1]])),
+        "uncalibrated": camera_info(),
+        "singular": camera_info(p=[[500.0, 0, 320, 0], [0, 500, 240, 0], [0, 0, 0, 0]]),
+    }
+    for kind, msg in cases.items():
+        with pytest.raises(CameraInfoError) as err:
+            camera_info_to_projection(msg)
+        assert err.value.kind == kind
+    with pytest.raises(CameraInfoError) as err:
+        camera_info_size(camera_info(p=KITTI_P2, width=0, height=0))
+    assert err.value.kind == "empty_image"
+    assert CameraInfoError("x").kind == "invalid"
 
 
 def test_projection_to_camera_info_round_trip():

@@ -341,3 +341,85 @@ def test_sigint_is_a_clean_exit(tiny_checkpoint):
             proc.wait()
     assert proc.returncode == 0, "".join(lines) + out
     assert "Traceback" not in out
+
+
+# ----------------------------------------------------------------------------- input and CameraInfo diagnosis
+def _diagnosis(h: Harness, text: str):
+    """The first detector status whose message has ``text`` (call with h.lock held: wait_for holds it)."""
+    return next((s for s in h.diagnostics if s.name == "/cam_front/rtm3d: detector" and text in s.message), None)
+
+
+def test_matched_publisher_without_images_is_diagnosed(make_harness, tiny_checkpoint, P2):
+    h = make_harness(Detector.from_checkpoint(tiny_checkpoint))
+    h.node.input_monitor.starved_after_s = 1.0  # 5 s in service; the logic is test_frame_processor's
+    h.wait_connected()
+    # CameraInfo arrives (it is small), images do not: what a camera with full-size images over
+    # Fast DDS's default transports looks like from the node.
+    h.pub_info.publish(projection_to_camera_info(P2, 1242, 375, Header(frame_id="cam_front_optical")))
+    assert h.wait_for(lambda: _diagnosis(h, "although 1 publisher is matched") is not None, 10.0), \
+        [s.message for s in h.diagnostics]
+    with h.lock:
+        status = _diagnosis(h, "although 1 publisher is matched")
+    assert status.level == DiagnosticStatus.WARN
+    assert "1242x375" in status.message and "fastdds_large_images.xml" in status.message
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["image publishers matched"] == "1" and values["images received"] == "0"
+
+
+_BEST_EFFORT_CAMERA = """
+import time, rclpy
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+rclpy.init()
+node = rclpy.create_node("best_effort_camera", namespace="/cam_front")
+node.create_publisher(Image, "image_rect", qos_profile_sensor_data)
+print("up", flush=True)
+time.sleep(30)
+"""
+
+
+def test_incompatible_qos_publisher_is_diagnosed(make_harness, tiny_checkpoint):
+    # The node made reliable by a QoS override, a best-effort camera in another process (in this
+    # process Fast DDS matches the two anyway, so the harness's own camera cannot show it).
+    h = make_harness(Detector.from_checkpoint(tiny_checkpoint), [
+        Parameter("qos_overrides./cam_front/image_rect.subscription.reliability", value="reliable")])
+    camera = subprocess.Popen([sys.executable, "-c", _BEST_EFFORT_CAMERA], env=_ros_env(), stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
+    try:
+        assert h.wait_for(lambda: _diagnosis(h, "incompatible") is not None, 20.0), \
+            [s.message for s in h.diagnostics]
+    finally:
+        camera.kill()
+        camera.wait()
+    with h.lock:
+        message = _diagnosis(h, "incompatible").message
+    assert "RELIABILITY" in message and "/cam_front/image_rect" in message and "best_effort" in message
+
+
+def test_camera_info_problems_get_a_line_per_kind_and_implausible_ones_are_used(make_harness, tiny_checkpoint, P2,
+                                                                            monkeypatch):
+    h = make_harness(Detector.from_checkpoint(tiny_checkpoint))
+    lines: List[Tuple[str, str]] = []
+
+    class Recorder:
+        def error(self, msg, **_):
+            lines.append(("error", msg))
+
+        def warning(self, msg, **_):
+            lines.append(("warning", msg))
+
+    monkeypatch.setattr(h.node, "get_logger", lambda: Recorder())
+    nan = projection_to_camera_info(P2, W, H)
+    nan.p = [float("nan")] * 12
+    negative = projection_to_camera_info(P2 * np.array([[-1], [1], [1]]), W, H)
+    for msg in (nan, negative, nan, negative):  # within 5 s: one line per kind
+        h.node._on_camera_info(msg)
+    assert [k for k, _ in lines] == ["error", "error"]
+    assert "NaN" in lines[0][1] and "fx=-" in lines[1][1]
+    lines.clear()
+    far = P2.copy()
+    far[0, 2] = 5000.0
+    h.node._on_camera_info(projection_to_camera_info(far, 1242, 375))
+    h.node._on_camera_info(projection_to_camera_info(far, 1242, 375))
+    assert len(lines) == 1 and lines[0][0] == "warning" and "5000" in lines[0][1]
+    assert np.allclose(h.node.processor.projection, far)  # used anyway

@@ -65,6 +65,26 @@ def test_play_errors_are_one_line(tmp_path, capsys):
     assert "no topic /nope" in err and "/camera/image_raw [sensor_msgs/msg/Image]" in err
 
 
+def test_large_data_profile_by_default_user_choice_kept_and_opt_out(monkeypatch):
+    from rtm3d_ros.dds_profile import PROFILE_ENV_VARS, large_data_profile, large_data_profile_env
+
+    shipped = large_data_profile()
+    assert shipped.endswith("config/fastdds_large_images.xml") and Path(shipped).is_file()
+    assert large_data_profile_env({}) == {name: shipped for name in PROFILE_ENV_VARS}
+    # the user's file wins; the other name gets the same file (Fast DDS 2 reads one, 3 the other)
+    assert large_data_profile_env({"FASTDDS_DEFAULT_PROFILES_FILE": "/mine.xml"}) == {
+        "FASTRTPS_DEFAULT_PROFILES_FILE": "/mine.xml"}
+    assert large_data_profile_env({name: "/mine.xml" for name in PROFILE_ENV_VARS}) == {}
+    for name in PROFILE_ENV_VARS:
+        monkeypatch.delenv(name, raising=False)
+    assert play.use_large_data_profile() == shipped and os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == shipped
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/mine.xml")
+    assert play.use_large_data_profile() == "/mine.xml"
+    parser = play.build_parser()
+    assert parser.parse_args(["bag"]).large_data_profile is True
+    assert parser.parse_args(["bag", "--no-large-data-profile"]).large_data_profile is False
+
+
 @pytest.mark.dds
 def test_play_delivers_bag_over_dds(tmp_path, monkeypatch):
     from rclpy.executors import SingleThreadedExecutor
