@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -35,6 +36,8 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Union
 
 from .bags import BagError, BagTopic, list_topics, message_class, ns_to_stamp, open_bag, read_messages
+from rtm3d_core.signals import exit_status, interrupt_name, terminate_as_interrupt
+
 from .dds_profile import PROFILE_ENV_VARS, large_data_profile_env
 
 __all__ = ["PlaySummary", "build_parser", "main", "play", "publisher_qos", "use_large_data_profile"]
@@ -275,18 +278,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not args.rate > 0:
         print(f"rtm3d-play: error: --rate must be > 0, got {args.rate}", file=sys.stderr)
         return 2
-    try:
-        summary = play(args.bag, rate=args.rate, loop=args.loop, topics=args.topics, clock=args.clock,
-                       clock_hz=args.clock_hz, delay=args.delay, wait_for_acked=args.wait_for_acked,
-                       large_data_profile=args.large_data_profile)
-    except BagError as err:
-        print(f"rtm3d-play: error: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:  # during start-up, before anything was published
-        print("rtm3d-play: interrupted", file=sys.stderr)
-        return 130
+    # SIGTERM (timeout, systemd) and SIGHUP stop the player like Ctrl-C: publishers closed cleanly.
+    with terminate_as_interrupt() as state:
+        try:
+            summary = play(args.bag, rate=args.rate, loop=args.loop, topics=args.topics, clock=args.clock,
+                           clock_hz=args.clock_hz, delay=args.delay, wait_for_acked=args.wait_for_acked,
+                           large_data_profile=args.large_data_profile)
+        except BagError as err:
+            print(f"rtm3d-play: error: {err}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt as exc:  # during start-up, before anything was published
+            print(f"rtm3d-play: interrupted by {interrupt_name(exc)}", file=sys.stderr)
+            return exit_status(exc)
     print(summary.format())
-    return 130 if summary.interrupted else 0
+    if summary.interrupted:
+        return 128 + int(state.signum or signal.SIGINT)
+    return 0
 
 
 if __name__ == "__main__":
