@@ -9,6 +9,9 @@
     # auto = bf16 + channels_last on a CPU with AMX/AVX512-BF16, the GPU's AMP dtype on CUDA,
     # else fp32; or fp32 / bf16 / fp16 (CUDA) (read-only: set at start).
     precision: "auto"
+    # Camera height above the road (m) for the solver's ground-plane prior: 0 = the checkpoint's
+    # (measured from its training labels), > 0 = this rig's, < 0 = off (read-only).
+    camera_height: 0.0
     # Run-time changeable (ros2 param set /rtm3d score_threshold 0.5):
     score_threshold: 0.4      # [0, 1] minimum centre-heatmap score
     keypoint_threshold: 0.1   # [0, 1] minimum keypoint confidence for the 3D solver

@@ -68,6 +68,23 @@ class Detector:
     def keypoint_threshold(self, value: float) -> None:
         self.config.decode = replace(self.config.decode, vertex_threshold=float(value))
 
+    def set_camera_height(self, height: float) -> str:
+        """The camera's height above the road (metres) for the solver's ground-plane prior: > 0 uses it
+        (with the checkpoint's measured spread, at least 5 cm), 0 keeps the checkpoint's (measured
+        from its training labels), < 0 turns the prior off. A model trained on one rig and run on
+        another needs this. Returns a phrase for logs."""
+        s = self.config.solver
+        if height < 0:
+            self.config.solver = replace(s, ground_term=False)
+            return "ground-plane prior off"
+        if height > 0:
+            self.config.solver = replace(s, ground_term=True, ground_height=float(height),
+                                         ground_sigma=max(s.ground_sigma, 0.05))
+        s = self.config.solver
+        if s.energy != "calibrated" or not s.ground_term or s.ground_sigma <= 0:
+            return "no ground-plane prior (uncalibrated checkpoint or paper energy)"
+        return f"ground plane {s.ground_height:.2f} m below the camera (sigma {s.ground_sigma:.3f} m)"
+
     # ----------------------------------------------------------------- inference
     def preprocess(self, image_bgr: np.ndarray) -> Tuple[torch.Tensor, InputTransform]:
         """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used."""

@@ -101,6 +101,8 @@ class Rtm3dNode(Node):
         self._loaded = detector is None
         if detector is None:
             detector = self._load_detector(self._checkpoint, self._device, self._precision)
+        if hasattr(detector, "set_camera_height"):
+            self.get_logger().info(detector.set_camera_height(float(values["camera_height"])))
         self.stats = FrameStats()
         settings = NodeSettings().updated({k: v for k, v in values.items() if k in NodeSettings.__dataclass_fields__})
         try:

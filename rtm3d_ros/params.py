@@ -55,6 +55,11 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
                   "Network precision: auto = bf16 + channels_last on a CPU with AMX/AVX512-BF16 (about 3-4x "
                   "faster than fp32) or the GPU's AMP dtype, else fp32; decoding and the solver stay fp32.",
                   dynamic=False, constraints="'auto', 'fp32', 'bf16' or 'fp16' (CUDA only)"),
+        ParamSpec("camera_height", 0.0, T.PARAMETER_DOUBLE,
+                  "Camera height above the road in metres, for the solver's ground-plane prior: 0 = the "
+                  "checkpoint's (measured from its training labels; KITTI 1.65), > 0 = this rig's, < 0 = no "
+                  "ground prior (e.g. a camera that is not on a vehicle).", dynamic=False,
+                  float_range=(-1.0, 100.0)),
         ParamSpec("score_threshold", 0.4, T.PARAMETER_DOUBLE,
                   "Minimum centre-heatmap score of a detection.", dynamic=True, float_range=(0.0, 1.0)),
         ParamSpec("keypoint_threshold", 0.1, T.PARAMETER_DOUBLE,

@@ -44,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="solver energy: calibrated (sigmas measured on validation data) or the paper's")
     s.add_argument("--no-depth-term", action="store_true", help="calibrated energy without the log-depth prior")
     s.add_argument("--snap", choices=["on", "off"], default=None, help="snap keypoints to vertex-heatmap peaks")
+    s.add_argument("--camera-height", type=float, default=0.0,
+                   help="camera height above the road (m) for the ground-plane prior: 0 = the checkpoint's, "
+                        "< 0 = no ground prior")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -84,6 +87,7 @@ def main(argv=None) -> int:
             detector.score_threshold = args.score_threshold
         apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,
                        None if args.snap is None else args.snap == "on")
+        detector.set_camera_height(args.camera_height)
         frames = _frames(args.data, args.split)
         args.out.mkdir(parents=True, exist_ok=True)
         if args.render:
