@@ -12,12 +12,12 @@ Measured on one machine, two processes, 5 bgr8 1242x375 frames 0.2 s apart into 
 """
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Dict, List, Mapping, Optional
+from typing import Dict, Mapping, Optional
+
+from .package_files import package_file
 
 __all__ = ["PROFILE_ENV_VARS", "PROFILE_NAME", "large_data_profile", "large_data_profile_env"]
 
-PACKAGE = "rtm3d_ros"
 PROFILE_NAME = "fastdds_large_images.xml"
 # Fast DDS 2.x name first: it is the one ROS 2 Jazzy's Fast DDS reads.
 PROFILE_ENV_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
@@ -25,19 +25,8 @@ PROFILE_ENV_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_
 
 def large_data_profile() -> str:
     """``<share>/config/fastdds_large_images.xml`` (installed) or ``<repo>/config/...`` (source tree)
-    if that file exists, else "" (as frame_processor.default_checkpoint finds the demo model)."""
-    candidates: List[Path] = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory(PACKAGE)) / "config" / PROFILE_NAME)
-    except Exception:  # not installed / AMENT_PREFIX_PATH unset: the source tree is all there is
-        pass
-    candidates.append(Path(__file__).resolve().parents[1] / "config" / PROFILE_NAME)
-    for path in candidates:
-        if path.is_file():
-            return str(path)
-    return ""
+    if that file exists, else ""."""
+    return package_file("config", PROFILE_NAME)
 
 
 def large_data_profile_env(environ: Mapping[str, str], profile: Optional[str] = None) -> Dict[str, str]:

@@ -18,7 +18,6 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any, Deque, Dict, List, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
@@ -44,6 +43,7 @@ from msg_adapters import (
 from rtm3d_core.detection import Detection, filter_detections
 
 from .input_monitor import InputHealth
+from .package_files import package_file
 from .params import NodeSettings, validate
 
 __all__ = [
@@ -63,24 +63,12 @@ __all__ = [
 ]
 
 DEMO_MODEL = "rtm3d_demo.pt"
-PACKAGE = "rtm3d_ros"
 
 
 def default_checkpoint() -> str:
     """``<share>/models/rtm3d_demo.pt`` (installed) or ``<repo>/models/rtm3d_demo.pt`` (source tree)
     if that file exists, else "" (the checkpoint parameter must then be given)."""
-    candidates: List[Path] = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory(PACKAGE)) / "models" / DEMO_MODEL)
-    except Exception:  # not installed / AMENT_PREFIX_PATH unset: the source tree is all there is
-        pass
-    candidates.append(Path(__file__).resolve().parents[1] / "models" / DEMO_MODEL)
-    for path in candidates:
-        if path.is_file():
-            return str(path)
-    return ""
+    return package_file("models", DEMO_MODEL)
 
 
 class DetectorLike(Protocol):
