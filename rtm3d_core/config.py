@@ -190,7 +190,9 @@ class SolverConfig:
             raise ConfigError(f"solver.keypoint_sigma_by_confidence needs {CONFIDENCE_BINS} values (one per 0.1 of confidence)")
         if len(self.default_dimension_sigma) != 3:
             raise ConfigError("solver.default_dimension_sigma must hold (h, w, l)")
-    max_iterations: int = 30
+    # Real detections converge in 4-11 LM iterations from the network's priors (measured on the demo
+    # model); the cap only bounds the time spent on junk peaks at low score thresholds.
+    max_iterations: int = 15
     # Converged when the relative energy decrease (or Gauss-Newton's predicted one) is below this.
     tolerance: float = 1e-9
     initial_damping: float = 1e-4

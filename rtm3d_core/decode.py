@@ -162,7 +162,8 @@ def decode_objects(
     k = min(cfg.top_k, peaks.numel())
     scores, flat = torch.topk(peaks.reshape(-1), k)
     keep = scores >= cfg.center_threshold
-    scores, flat = scores[keep], flat[keep]
+    # Best first (topk sorts): only the max_detections best are decoded and solved at all.
+    scores, flat = scores[keep][: cfg.max_detections], flat[keep][: cfg.max_detections]
     n = int(scores.numel())
     if n == 0:
         return None
@@ -188,6 +189,9 @@ def decode_objects(
     vscore_np = vscore.float().cpu().numpy().astype(np.float64)
     vscore_np = np.where(vscore_np >= cfg.vertex_threshold, vscore_np, 0.0)
     peak_np = peak_xy.cpu().numpy().astype(np.float64)
+    # topk sorts each channel: the peaks above the threshold come first, so the rest can go.
+    kept = max(int((vscore_np > 0).sum(1).max()), 1)
+    vscore_np, peak_np = vscore_np[:, :kept], peak_np[:, :kept]
     if cfg.snap:
         keypoints, snapped, best_score = _snap_keypoints(regressed, peak_np, vscore_np, cfg)
     else:
@@ -256,5 +260,5 @@ def solve_objects(
             keypoints=kp_orig[i], keypoint_confidences=np.where(res.weights[i] > 0, confidence[i], 0.0),
             solver_cost=float(res.cost[i]), converged=bool(res.converged[i]),
         )
-        for i in np.flatnonzero(visible)[: cfg.max_detections]
+        for i in np.flatnonzero(visible)
     ]
