@@ -137,9 +137,15 @@ class DecodeConfig:
     snap_min_radius: float = 2.0
     # Detections are returned best first, at most this many per image.
     max_detections: int = 100
+    # Only these class names are decoded (their peaks alone compete for top_k and max_detections,
+    # and no other class reaches the solver); empty = every class of the model.
+    classes: Tuple[str, ...] = ()
     # A fitted box farther than this (camera z, metres) is dropped: keypoints collapsed to a point
     # are best fitted by a box at infinity, which is no detection.
     max_depth: float = 150.0
+
+    def __post_init__(self) -> None:
+        self.classes = tuple(str(c) for c in self.classes)
 
 
 @dataclass

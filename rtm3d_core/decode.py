@@ -142,7 +142,7 @@ def decode_image(
     ``P`` is the caller's projection for the original image; boxes come back in that camera and in
     the original image's pixels.
     """
-    objects = decode_objects(outputs, P, transform, dim_stats, decode_config)
+    objects = decode_objects(outputs, P, transform, dim_stats, decode_config, class_names)
     return solve_objects(objects, P, transform, class_names, decode_config, solver_config)
 
 
@@ -152,11 +152,18 @@ def decode_objects(
     transform: InputTransform,
     dim_stats: DimensionStats,
     decode_config: Optional[DecodeConfig] = None,
+    class_names: Optional[Sequence[str]] = None,
 ) -> Optional[DecodedObjects]:
-    """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object)."""
+    """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object).
+
+    With ``decode_config.classes`` (and the model's ``class_names``), other classes' peaks are
+    dropped before anything else, so they neither take top-K places nor cost a solve."""
     cfg = decode_config or DecodeConfig()
     out = {k: (v[0] if v.dim() == 4 else v) for k, v in outputs.items()}
     heat = torch.sigmoid(out["main_center"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+    if cfg.classes and class_names is not None:
+        unwanted = [i for i, name in enumerate(class_names) if name not in cfg.classes]
+        heat[unwanted] = 0.0
     c, ho, wo = heat.shape
     peaks = _peaks(heat[None], cfg.pool_kernel)[0]
     k = min(cfg.top_k, peaks.numel())

@@ -54,14 +54,6 @@ def detections_to_boxes(detections: Sequence[Detection]) -> Boxes3D:
     )
 
 
-def filter_detections(
-    detections: Sequence[Detection], score_threshold: float = 0.0, classes: Sequence[str] = ()
-) -> List[Detection]:
-    """Detections at or above a score, optionally only of the named classes (empty = all)."""
-    wanted = set(classes)
-    return [d for d in detections if d.score >= score_threshold and (not wanted or d.class_name in wanted)]
-
-
 def detections_to_kitti(detections: Sequence[Detection]):
     """KITTI prediction rows (with the 16th score field) of one frame's detections."""
     if not detections:

@@ -4,7 +4,9 @@
     detections = detector(image_bgr, P)   # list of rtm3d_core.detection.Detection
 
 Any image size is accepted (see preprocess.py); boxes come back in the caller's camera frame and
-image pixels. ``precision`` (rtm3d_core.precision: auto | fp32 | bf16 | fp16) sets how the network
+image pixels. Thresholds, limits and the class filter are per call (``detect(..., decode=DecodeConfig)``;
+default: the checkpoint's), so a caller changing them from another thread never half-applies a change.
+``precision`` (rtm3d_core.precision: auto | fp32 | bf16 | fp16) sets how the network
 runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). Decoding and
 the solver always work in fp32/fp64. Thresholds can be changed on a live detector (``score_threshold``,
 ``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
@@ -13,13 +15,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
-from typing import Dict, List, Tuple, Union
+from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
 import torch
 
 from .checkpoint import load_checkpoint, resolve_device
-from .config import RTM3DConfig
+from .config import DecodeConfig, RTM3DConfig
 from .decode import InputTransform, decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
@@ -51,22 +53,15 @@ class Detector:
         model, config, dim_stats, _ = load_checkpoint(path, device=device)
         return cls(model, config, dim_stats, device, precision)
 
-    # ----------------------------------------------------------------- run-time settings
+    # ----------------------------------------------------------------- the checkpoint's defaults
     @property
     def score_threshold(self) -> float:
+        """The default main-centre threshold (pass ``decode=`` to ``detect`` for another)."""
         return self.config.decode.center_threshold
-
-    @score_threshold.setter
-    def score_threshold(self, value: float) -> None:
-        self.config.decode = replace(self.config.decode, center_threshold=float(value))
 
     @property
     def keypoint_threshold(self) -> float:
         return self.config.decode.vertex_threshold
-
-    @keypoint_threshold.setter
-    def keypoint_threshold(self, value: float) -> None:
-        self.config.decode = replace(self.config.decode, vertex_threshold=float(value))
 
     def set_camera_height(self, height: float) -> str:
         """The camera's height above the road (metres) for the solver's ground-plane prior: > 0 uses it
@@ -95,8 +90,10 @@ class Detector:
         return self.precision.prepare_input(x.permute(2, 0, 1)[None]), transform
 
     @torch.inference_mode()
-    def detect(self, image_bgr: np.ndarray, P: np.ndarray) -> Tuple[List[Detection], Dict[str, float]]:
-        """(detections, timings in ms: preprocess, network, decode) for one image."""
+    def detect(self, image_bgr: np.ndarray, P: np.ndarray,
+               decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
+        """(detections, timings in ms: preprocess, network, decode) for one image; ``decode`` (thresholds,
+        top-K, max_detections, classes) replaces the checkpoint's decode settings for this call."""
         P = np.asarray(P, dtype=np.float64)
         if P.shape != (3, 4) or not np.isfinite(P).all():
             raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
@@ -108,7 +105,7 @@ class Detector:
             torch.cuda.synchronize(self.device)
         t2 = time.perf_counter()
         dets = decode_image(outputs, P, transform, self.class_names, self.dim_stats,
-                            self.config.decode, self.config.solver)
+                            decode if decode is not None else self.config.decode, self.config.solver)
         t3 = time.perf_counter()
         timing = {"preprocess": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "decode": (t3 - t2) * 1e3}
         self.last_timing = timing

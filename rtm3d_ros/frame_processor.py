@@ -40,7 +40,8 @@ from msg_adapters import (
     image_to_bgr,
     make_debug_image,
 )
-from rtm3d_core.detection import Detection, filter_detections
+from rtm3d_core.config import DecodeConfig
+from rtm3d_core.detection import Detection
 
 from .input_monitor import InputHealth
 from .package_files import package_file
@@ -74,11 +75,11 @@ def default_checkpoint() -> str:
 class DetectorLike(Protocol):
     """What the processor needs of rtm3d_core.detector.Detector (tests pass stubs)."""
 
-    score_threshold: float
-    keypoint_threshold: float
     class_names: Sequence[str]
 
-    def detect(self, image_bgr: np.ndarray, P: np.ndarray) -> Tuple[List[Detection], Dict[str, float]]: ...
+    def detect(self, image_bgr: np.ndarray, P: np.ndarray,
+               decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
+        """Detections obeying ``decode`` (thresholds, max_detections, classes), and timings in ms."""
 
 
 class SkipReason(str, enum.Enum):
@@ -238,9 +239,8 @@ class FrameProcessor:
         self._P: Optional[np.ndarray] = None
         self._size: Optional[Tuple[int, int]] = None
         self.last_skip: Optional[Skip] = None
-        # The checkpoint's own decode limits, restored when a class filter needs every candidate.
-        decode = getattr(getattr(detector, "config", None), "decode", None)
-        self._decode_defaults = (decode.top_k, decode.max_detections) if decode is not None else None
+        # The checkpoint's decode settings, never modified: each frame's are derived from them.
+        self._base_decode: DecodeConfig = getattr(getattr(detector, "config", None), "decode", None) or DecodeConfig()
         self._settings = NodeSettings()
         self.update_settings(**vars(settings or NodeSettings()))
 
@@ -255,27 +255,15 @@ class FrameProcessor:
             reason = validate(name, value, self.class_names)
             if reason:
                 raise ValueError(reason)
-        with self._lock:
+        with self._lock:  # one assignment: a frame sees the old settings or the new, never a mix
             self._settings = self._settings.updated(values)
-            s = self._settings
-            self.detector.score_threshold = float(s.score_threshold)
-            self.detector.keypoint_threshold = float(s.keypoint_threshold)
-            self._apply_max_detections(s)
 
-    def _apply_max_detections(self, s: NodeSettings) -> None:
-        # Asking the decoder for fewer boxes saves solver time, so the limit goes into the detector.
-        # With a class filter the best N overall may hold fewer than N of the wanted classes, so
-        # the decoder then returns all its candidates and the cut happens after filtering.
-        config = getattr(self.detector, "config", None)
-        if config is None or self._decode_defaults is None:
-            return  # a stub: the processor's own cut in process() is all there is
-        top_k, default_max = self._decode_defaults
-        if s.classes:
-            limit = max(top_k, default_max, s.max_detections)
-            config.decode = replace(config.decode, top_k=limit, max_detections=limit)
-        else:
-            config.decode = replace(config.decode, top_k=max(top_k, s.max_detections),
-                                    max_detections=int(s.max_detections))
+    def decode_settings(self, s: NodeSettings) -> DecodeConfig:
+        """The decoder settings of a frame processed under ``s``: a value, passed per call."""
+        base = self._base_decode
+        return replace(base, center_threshold=float(s.score_threshold), vertex_threshold=float(s.keypoint_threshold),
+                       top_k=max(base.top_k, int(s.max_detections)), max_detections=int(s.max_detections),
+                       classes=tuple(s.classes))
 
     # ----------------------------------------------------------------- camera
     @property
@@ -357,13 +345,12 @@ class FrameProcessor:
             return None
         t1 = time.perf_counter()
         try:
-            dets, det_timing = self.detector.detect(bgr, P)
+            dets, det_timing = self.detector.detect(bgr, P, decode=self.decode_settings(s))
         except Exception as exc:  # noqa: BLE001 -- a failing frame (e.g. CUDA OOM) must not kill the node
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
             return None
         t2 = time.perf_counter()
-        dets = filter_detections(dets, s.score_threshold, s.classes)[: s.max_detections]
         header = image_msg.header
         try:
             d3 = detections_to_detection3d_array(dets, header)

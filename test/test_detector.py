@@ -1,4 +1,6 @@
 """Detector: checkpoint in, any image size, boxes in the caller's pixels; errors are one line."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -42,9 +44,8 @@ def test_fit_to_input_pads_and_shrinks_consistently(P2):
 def test_detector_any_image_size(tiny_checkpoint, P2, size):
     det = Detector.from_checkpoint(tiny_checkpoint)
     img = np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
-    det.score_threshold = 0.0  # untrained: take the top peaks whatever their score
-    det.keypoint_threshold = 0.0
-    dets, timing = det.detect(img, P2)
+    # untrained: take the top peaks whatever their score
+    dets, timing = det.detect(img, P2, decode=replace(det.config.decode, center_threshold=0.0, vertex_threshold=0.0))
     assert set(timing) == {"preprocess", "network", "decode"}
     assert 0 < len(dets) <= det.config.decode.max_detections
     for d in dets:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import array
 import math
 import py_compile
+import threading
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -24,6 +25,7 @@ from visualization_msgs.msg import Marker
 from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
+from rtm3d_core.config import DecodeConfig
 from rtm3d_core.detection import Detection
 from rtm3d_core.detector import Detector
 from rtm3d_ros.frame_processor import (
@@ -71,16 +73,19 @@ class StubDetector:
         self.detections = detections if detections is not None else [
             det("Car", 0.9), det("Pedestrian", 0.8, 2.0), det("Car", 0.7, 3.0), det("Cyclist", 0.6, 4.0),
             det("Car", 0.5, 5.0)]
-        self.score_threshold = 0.4
-        self.keypoint_threshold = 0.1
         self.fail = fail
         self.calls: List[Tuple[Tuple[int, ...], np.ndarray]] = []
+        self.decodes: List[DecodeConfig] = []
 
-    def detect(self, image, P) -> Tuple[List[Detection], Dict[str, float]]:
+    def detect(self, image, P, decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
+        """Obeys ``decode`` as the real decoder does: score threshold, class filter, then the limit."""
         self.calls.append((image.shape, np.array(P)))
         if self.fail:
             raise RuntimeError("CUDA out of memory (simulated)\nsecond line")
-        return list(self.detections), {"preprocess": 1.0, "network": 2.0, "decode": 3.0}
+        d = decode or DecodeConfig()
+        self.decodes.append(d)
+        out = [x for x in self.detections if x.score >= d.center_threshold and (not d.classes or x.class_name in d.classes)]
+        return out[: d.max_detections], {"preprocess": 1.0, "network": 2.0, "decode": 3.0}
 
 
 @pytest.fixture
@@ -266,16 +271,45 @@ def test_classes_filter_and_max_detections(proc):
     assert len(proc.process(image_msg()).markers.markers) == 1 + 2  # DELETEALL + box + label
 
 
-def test_threshold_updates_reach_the_detector_and_bad_values_are_rejected(proc, stub):
+def test_threshold_updates_reach_the_detector_per_call_and_bad_values_are_rejected(proc, stub):
     proc.update_settings(score_threshold=0.75, keypoint_threshold=0.3)
-    assert stub.score_threshold == 0.75 and stub.keypoint_threshold == 0.3
-    # the processor applies the threshold too, so a detector that ignores it still obeys
     assert [d.score for d in proc.process(image_msg()).detections] == [0.9, 0.8]
+    d = stub.decodes[-1]  # passed as a value with the frame, not set on the detector
+    assert (d.center_threshold, d.vertex_threshold, d.max_detections, d.classes) == (0.75, 0.3, 100, ())
     for bad in (dict(score_threshold=1.5), dict(keypoint_threshold=-0.1), dict(max_detections=0),
                 dict(score_threshold=float("nan")), dict(classes=["Truck"]), dict(marker_lifetime=-1.0)):
         with pytest.raises(ValueError):
             proc.update_settings(**bad)
-    assert stub.score_threshold == 0.75 and proc.settings.classes == ()
+    assert proc.settings.score_threshold == 0.75 and proc.settings.classes == ()
+
+
+def test_settings_changed_from_another_thread_apply_whole_to_each_frame(proc, stub):
+    """The parameter callback runs in another thread than processing: every frame must obey one
+    settings snapshot, never a mix of an old and a new value."""
+    a = dict(score_threshold=0.85, classes=["Car"], max_detections=1)
+    b = dict(score_threshold=0.0, classes=[], max_detections=4)
+    expected = {("Car",), ("Car", "Pedestrian", "Car", "Cyclist")}
+    stop = threading.Event()
+
+    def flip():
+        while not stop.is_set():
+            proc.update_settings(**a)
+            proc.update_settings(**b)
+
+    worker = threading.Thread(target=flip)
+    worker.start()
+    try:
+        seen = set()
+        for _ in range(300):
+            names = tuple(d.class_name for d in proc.process(image_msg()).detections)
+            assert names in expected, names
+            seen.add(names)
+    finally:
+        stop.set()
+        worker.join()
+    assert seen == expected  # both settings were really exercised
+    for d in stub.decodes:
+        assert (d.center_threshold, d.classes, d.max_detections) in {(0.85, ("Car",), 1), (0.0, (), 4), (0.4, (), 100)}
 
 
 def test_marker_lifetime_setting(proc):
@@ -286,7 +320,8 @@ def test_marker_lifetime_setting(proc):
 
 def test_tiny_real_detector(tiny_detector, P2):
     p = FrameProcessor(tiny_detector, NodeSettings(score_threshold=0.0, keypoint_threshold=0.0, max_detections=7))
-    assert tiny_detector.config.decode.max_detections == 7  # pushed into the decoder: fewer solves
+    assert p.decode_settings(p.settings).max_detections == 7  # the decoder's limit: fewer solves
+    assert tiny_detector.config.decode.max_detections == 100  # the detector itself is left alone
     assert p.process(image_msg()) is None  # no CameraInfo yet
     p.on_camera_info(camera_info(P2))
     result = p.process(image_msg(), debug_image=True)
@@ -295,12 +330,10 @@ def test_tiny_real_detector(tiny_detector, P2):
     assert result.debug_image is not None
     assert result.timings["network"] > 0
     p.update_settings(classes=["Pedestrian"], max_detections=3)
-    # a class filter asks the decoder for all candidates, then cuts after filtering
-    assert tiny_detector.config.decode.max_detections >= 100
+    # the class filter acts on the decoder's peaks: the 3 best pedestrians, no other class solved
     r2 = p.process(image_msg())
-    assert len(r2.detections) <= 3 and all(d.class_name == "Pedestrian" for d in r2.detections)
+    assert len(r2.detections) == 3 and all(d.class_name == "Pedestrian" for d in r2.detections)
     p.update_settings(score_threshold=0.4, classes=[])
-    assert tiny_detector.score_threshold == 0.4
     r3 = p.process(image_msg())
     assert r3 is not None and r3.detections_3d.detections == []  # untrained: nothing at 0.4
 

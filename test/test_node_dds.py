@@ -84,15 +84,10 @@ class SlowDetector:
     class_names = property(lambda self: self.inner.class_names)
     config = property(lambda self: self.inner.config)
     device = property(lambda self: self.inner.device)
-    score_threshold = property(lambda self: self.inner.score_threshold,
-                               lambda self, v: setattr(self.inner, "score_threshold", v))
-    keypoint_threshold = property(lambda self: self.inner.keypoint_threshold,
-                                  lambda self, v: setattr(self.inner, "keypoint_threshold", v))
-
-    def detect(self, image, P):
+    def detect(self, image, P, decode=None):
         t0 = time.perf_counter()
         time.sleep(self.delay_s)
-        out = self.inner.detect(image, P)
+        out = self.inner.detect(image, P, decode)
         self.durations.append(time.perf_counter() - t0)
         return out
 
@@ -216,11 +211,11 @@ def test_namespace_remap_detections_markers_and_diagnostics(make_harness, tiny_c
     assert h.wait_for(lambda: len(debug) >= 1, 5.0)  # drawn because someone subscribes
     assert (debug[0].width, debug[0].height, debug[0].header.frame_id) == (W, H, "cam_front_optical")
 
-    # run-time parameters: a valid change reaches the detector, an out-of-range one is refused
+    # run-time parameters: a valid change reaches the frames' decoder settings, an out-of-range one is refused
     result = h.node.set_parameters([Parameter("score_threshold", value=0.25)])[0]
-    assert result.successful and detector.score_threshold == 0.25
+    assert result.successful and h.node.processor.decode_settings(h.node.processor.settings).center_threshold == 0.25
     refused = h.node.set_parameters([Parameter("score_threshold", value=1.5)])[0]
-    assert not refused.successful and detector.score_threshold == 0.25
+    assert not refused.successful and h.node.processor.settings.score_threshold == 0.25
     refused = h.node.set_parameters([Parameter("classes", value=["Truck"])])[0]
     assert not refused.successful and "Truck" in refused.reason
     assert not h.node.set_parameters([Parameter("device", value="cuda")])[0].successful  # read-only

@@ -1,4 +1,6 @@
 """Precision: one setting (auto/fp32/bf16/fp16), a capability check behind auto, bf16 close to fp32."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -68,8 +70,7 @@ def test_detector_runs_in_its_precision(tiny_checkpoint, P2):
         conv = next(p for p in det.model.parameters() if p.dim() == 4)
         assert conv.is_contiguous(memory_format=torch.channels_last) == channels_last or conv.shape[-1] == 1
         assert conv.dtype == torch.float32  # master weights stay fp32
-        det.score_threshold = 0.0
-        out = det(img, P2)
+        out, _ = det.detect(img, P2, decode=replace(det.config.decode, center_threshold=0.0))
         assert out and all(np.isfinite(d.location).all() and d.location.dtype == np.float64 for d in out)
     with pytest.raises(PrecisionError):
         Detector.from_checkpoint(tiny_checkpoint, precision="fp16")

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -121,9 +122,9 @@ def test_replay_outputs_match_the_detector(camera_bag, dataset, detector, tmp_pa
         for msg in (d3, d2):
             assert msg.header == image.header
         assert all(mk.header == image.header for mk in markers.markers)
-        # The same detector, on the same image and P, with the thresholds the replay left it at.
-        dets = [d for d in detector.detect(image_to_bgr(image), _camera_P(dataset, i))[0] if d.score >= 0.0]
-        dets = dets[:100]
+        # The same detector, on the same image and P, with the settings the replay ran it with.
+        zero = replace(detector.config.decode, center_threshold=0.0)
+        dets = detector.detect(image_to_bgr(image), _camera_P(dataset, i), decode=zero)[0]
         assert len(d3.detections) == len(d2.detections) == len(dets) > 0
         total += len(dets)
         preds = read_label(kitti / f"{i:06d}.txt", require_score=True)
@@ -302,16 +303,11 @@ def test_interrupt_leaves_a_valid_bag(camera_bag, detector, tmp_path):
             self.inner, self.calls = inner, 0
             self.class_names, self.config = inner.class_names, inner.config
 
-        score_threshold = property(lambda s: s.inner.score_threshold,
-                                   lambda s, v: setattr(s.inner, "score_threshold", v))
-        keypoint_threshold = property(lambda s: s.inner.keypoint_threshold,
-                                      lambda s, v: setattr(s.inner, "keypoint_threshold", v))
-
-        def detect(self, image, P):
+        def detect(self, image, P, decode=None):
             self.calls += 1
             if self.calls == 2:
                 raise KeyboardInterrupt
-            return self.inner.detect(image, P)
+            return self.inner.detect(image, P, decode)
 
     out = tmp_path / "out"
     summary = replay.replay(camera_bag, out, detector=StopsOnSecondFrame(detector))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 import time
 from pathlib import Path
 
@@ -84,7 +85,7 @@ def main(argv=None) -> int:
     try:
         detector = Detector.from_checkpoint(args.checkpoint, device=args.device, precision=args.precision)
         if args.score_threshold is not None:
-            detector.score_threshold = args.score_threshold
+            detector.config.decode = replace(detector.config.decode, center_threshold=args.score_threshold)
         apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,
                        None if args.snap is None else args.snap == "on")
         detector.set_camera_height(args.camera_height)
