@@ -42,7 +42,7 @@ from rtm3d_core.config import RTM3DConfig  # noqa: E402
 from rtm3d_core.detector import Detector  # noqa: E402
 from rtm3d_core.encoding import DimensionStats  # noqa: E402
 from rtm3d_core.model.build import build_model  # noqa: E402
-from rtm3d_ros.frame_processor import FrameProcessor  # noqa: E402
+from rtm3d_ros.frame_processor import FrameProcessor, Skip  # noqa: E402
 from rtm3d_ros.params import NodeSettings  # noqa: E402
 
 P2 = np.array([[7.070493e02, 0.0, 6.040814e02, 4.575831e01], [0.0, 7.070493e02, 1.805066e02, -3.454157e-01],
@@ -93,7 +93,7 @@ def per_frame(args, detector: Detector) -> Dict[str, float]:
     for i in range(args.frames):
         msg.header.stamp.nanosec = i  # a new frame each time, as a camera would send
         result = proc.process(msg)
-        assert result is not None, proc.last_skip
+        assert not isinstance(result, Skip), result
         n_dets.append(len(result.detections))
         for k, v in result.timings.items():
             rows.setdefault(k, []).append(v)

@@ -225,7 +225,7 @@ class FrameProcessor:
 
     ``on_camera_info`` caches the latest *usable* CameraInfo (a bad one is reported and ignored, so
     a single corrupt message does not stop detection). ``process`` returns a :class:`FrameResult`,
-    or None when the frame is skipped; ``last_skip`` then says why, for the node's log line.
+    or a :class:`Skip` (reason and detail, for the node's log line) when the frame is skipped.
     Settings may be changed from another thread (the parameter callback) while ``process`` runs:
     each frame reads one consistent :class:`NodeSettings` snapshot.
     """
@@ -238,7 +238,6 @@ class FrameProcessor:
         self._lock = threading.Lock()
         self._P: Optional[np.ndarray] = None
         self._size: Optional[Tuple[int, int]] = None
-        self.last_skip: Optional[Skip] = None
         # The checkpoint's decode settings, never modified: each frame's are derived from them.
         self._base_decode: DecodeConfig = getattr(getattr(detector, "config", None), "decode", None) or DecodeConfig()
         self._settings = NodeSettings()
@@ -305,8 +304,7 @@ class FrameProcessor:
         return CameraInfoCheck(warnings=warnings)
 
     # ----------------------------------------------------------------- frames
-    def _skip(self, reason: SkipReason, detail: str) -> None:
-        self.last_skip = Skip(reason, detail)
+    def _skip(self, reason: SkipReason, detail: str) -> Skip:
         counter = {
             SkipReason.NO_CAMERA_INFO: "skipped_no_camera_info",
             SkipReason.BAD_IMAGE: "rejected",
@@ -317,39 +315,34 @@ class FrameProcessor:
             self.stats.count(counter)  # waiting is not an error: keep last_error for real ones
         else:
             self.stats.error(counter, detail)
+        return Skip(reason, detail)
 
-    def process(self, image_msg: Union[Image, CompressedImage], debug_image: bool = False) -> Optional[FrameResult]:
-        """The messages for one image, or None (``last_skip`` says why; counters are updated).
+    def process(self, image_msg: Union[Image, CompressedImage], debug_image: bool = False) -> Union[FrameResult, Skip]:
+        """The messages for one image, or the :class:`Skip` saying why there are none (counters are updated).
 
         ``debug_image`` asks for the drawn picture too; the node passes True only while the topic
         has subscribers and publish_debug_image is set, because drawing costs milliseconds.
         """
         t0 = time.perf_counter()
-        self.last_skip = None
         with self._lock:
             P, size, s = self._P, self._size, self._settings
         if P is None or size is None:
-            self._skip(SkipReason.NO_CAMERA_INFO, "waiting for a CameraInfo message")
-            return None
+            return self._skip(SkipReason.NO_CAMERA_INFO, "waiting for a CameraInfo message")
         # A raw image's size is in its fields: check before paying for the conversion.
         if isinstance(image_msg, Image) and (int(image_msg.width), int(image_msg.height)) != size:
-            self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(image_msg.width, image_msg.height, size))
-            return None
+            return self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(image_msg.width, image_msg.height, size))
         try:
             bgr = image_to_bgr(image_msg)
         except (ImageConversionError, ValueError, TypeError) as exc:
-            self._skip(SkipReason.BAD_IMAGE, f"cannot convert image: {exc}")
-            return None
+            return self._skip(SkipReason.BAD_IMAGE, f"cannot convert image: {exc}")
         if (bgr.shape[1], bgr.shape[0]) != size:  # compressed images: only known after decoding
-            self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(bgr.shape[1], bgr.shape[0], size))
-            return None
+            return self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(bgr.shape[1], bgr.shape[0], size))
         t1 = time.perf_counter()
         try:
             dets, det_timing = self.detector.detect(bgr, P, decode=self.decode_settings(s))
         except Exception as exc:  # noqa: BLE001 -- a failing frame (e.g. CUDA OOM) must not kill the node
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-            self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
-            return None
+            return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
         t2 = time.perf_counter()
         header = image_msg.header
         try:
@@ -357,8 +350,7 @@ class FrameProcessor:
             d2 = detections_to_detection2d_array(dets, header)
             markers = detections_to_marker_array(dets, header, lifetime_s=s.marker_lifetime)
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
-            self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
-            return None
+            return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()
         debug = None
         if debug_image:

@@ -56,6 +56,7 @@ from .frame_processor import (
     FrameResult,
     FrameStats,
     LogThrottle,
+    Skip,
     SkipReason,
     default_checkpoint,
     diagnostic_status,
@@ -303,8 +304,8 @@ class Rtm3dNode(Node):
     def _process(self, msg: ImageMsg, arrival: float) -> None:
         want_debug = self.processor.settings.publish_debug_image and self.pub_debug.get_subscription_count() > 0
         result = self.processor.process(msg, debug_image=want_debug)
-        if result is None:
-            self._log_skip()
+        if isinstance(result, Skip):
+            self._log_skip(result)
             return
         self._publish(result)
         published = time.monotonic()
@@ -320,10 +321,7 @@ class Rtm3dNode(Node):
         if result.debug_image is not None:
             self.pub_debug.publish(result.debug_image)
 
-    def _log_skip(self) -> None:
-        skip = self.processor.last_skip
-        if skip is None:
-            return
+    def _log_skip(self, skip: Skip) -> None:
         log = self.get_logger()
         # One call site per reason: rclpy throttles per call site, so each problem gets its own line.
         if skip.reason is SkipReason.NO_CAMERA_INFO:

@@ -235,7 +235,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     from rtm3d_core.kitti import write_label
     from rtm3d_core.visualize import render_detections
 
-    from .frame_processor import FrameProcessor
+    from .frame_processor import FrameProcessor, FrameResult, Skip
     from .params import NodeSettings, validate
 
     input_bag, output_bag = Path(input_bag), Path(output_bag)
@@ -304,11 +304,9 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                         summary.skipped.append(SkippedFrame(index, msg.log_time, UNDECODABLE, detail))
                     else:
                         result = processor.process(image_msg)
-                        if result is None:
-                            skip = processor.last_skip
-                            reason = skip.reason.value if skip is not None else "unknown"
-                            summary.skipped.append(SkippedFrame(index, msg.log_time, reason,
-                                                                skip.detail if skip is not None else ""))
+                        if isinstance(result, Skip):
+                            summary.skipped.append(SkippedFrame(index, msg.log_time, result.reason.value,
+                                                                result.detail))
                     # A frame's outputs are written whole or not at all: an interrupt here waits,
                     # so an interrupted bag never holds a frame's detections without its markers.
                     with deferred():
@@ -316,8 +314,9 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                             # Skipped frames get an empty file too: evaluation then counts their objects
                             # as missed instead of silently dropping the frame.
                             write_label(kitti_dir / f"{name}.txt",
-                                        detections_to_kitti(result.detections if result else []))
-                        if result is None:
+                                        detections_to_kitti(result.detections if isinstance(result, FrameResult)
+                                                            else []))
+                        if not isinstance(result, FrameResult):
                             continue
                         writer.write(outputs["detections_3d"], msg.log_time, result.detections_3d)
                         writer.write(outputs["detections_2d"], msg.log_time, result.detections_2d)

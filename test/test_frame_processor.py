@@ -30,8 +30,10 @@ from rtm3d_core.detection import Detection
 from rtm3d_core.detector import Detector
 from rtm3d_ros.frame_processor import (
     FrameProcessor,
+    FrameResult,
     FrameStats,
     LogThrottle,
+    Skip,
     SkipReason,
     default_checkpoint,
     diagnostic_status,
@@ -109,13 +111,13 @@ def tiny_detector(tmp_path_factory) -> Detector:
 def test_images_before_camera_info_are_skipped_and_counted(stub, P2):
     p = FrameProcessor(stub)
     for _ in range(3):
-        assert p.process(image_msg()) is None
-        assert p.last_skip.reason is SkipReason.NO_CAMERA_INFO
+        skip = p.process(image_msg())
+        assert isinstance(skip, Skip) and skip.reason is SkipReason.NO_CAMERA_INFO
     assert p.stats.skipped_no_camera_info == 3 and not stub.calls
     assert p.stats.last_error == ""  # waiting is not an error
     p.on_camera_info(camera_info(P2))
-    assert p.process(image_msg()) is not None
-    assert p.stats.processed == 1 and p.last_skip is None
+    assert isinstance(p.process(image_msg()), FrameResult)
+    assert p.stats.processed == 1
     assert np.allclose(stub.calls[0][1], P2)
 
 
@@ -126,7 +128,7 @@ def test_bad_camera_info_is_reported_and_the_last_good_one_kept(proc, P2):
     reason = proc.on_camera_info(bad)
     assert reason and "uncalibrated" in reason
     assert proc.stats.camera_info_rejected == 1
-    assert np.allclose(proc.projection, P2) and proc.process(image_msg()) is not None
+    assert np.allclose(proc.projection, P2) and isinstance(proc.process(image_msg()), FrameResult)
 
 
 def test_implausible_camera_info_is_used_warned_and_reported(stub, P2):
@@ -137,7 +139,7 @@ def test_implausible_camera_info_is_used_warned_and_reported(stub, P2):
     assert check.accepted and [w.kind for w in check.warnings] == ["principal_point"]
     assert "using it anyway" in check.warnings[0].message and "5000" in check.warnings[0].message
     # still used: the detector gets exactly that P
-    assert p.process(image_msg(1242, 375)) is not None and np.allclose(stub.calls[-1][1], bad_P)
+    assert isinstance(p.process(image_msg(1242, 375)), FrameResult) and np.allclose(stub.calls[-1][1], bad_P)
     snap = p.stats.snapshot()
     assert snap.camera_info_implausible == 1 and "5000" in snap.camera_info_warning
     stats = p.stats
@@ -178,26 +180,26 @@ def test_camera_info_binning_and_roi_give_the_delivered_size_and_P(stub, P2):
     info.binning_x = info.binning_y = 2
     p.on_camera_info(info)
     assert p.image_size == (W, H)
-    assert p.process(image_msg()) is not None
+    assert isinstance(p.process(image_msg()), FrameResult)
     assert np.isclose(stub.calls[-1][1][0, 0], P2[0, 0] / 2)
     info = camera_info(P2, 1000, 400)
     info.roi = RegionOfInterest(x_offset=100, y_offset=50, width=W, height=H)
     p.on_camera_info(info)
-    assert p.image_size == (W, H) and p.process(image_msg()) is not None
+    assert p.image_size == (W, H) and isinstance(p.process(image_msg()), FrameResult)
     assert np.isclose(stub.calls[-1][1][0, 2], P2[0, 2] - 100)
 
 
 def test_size_mismatch_is_rejected_raw_and_compressed(proc, stub):
-    assert proc.process(image_msg(W + 2, H)) is None
-    assert proc.last_skip.reason is SkipReason.SIZE_MISMATCH and "322x96" in proc.last_skip.detail
+    skip = proc.process(image_msg(W + 2, H))
+    assert isinstance(skip, Skip) and skip.reason is SkipReason.SIZE_MISMATCH and "322x96" in skip.detail
     ok, buf = cv2.imencode(".png", np.zeros((H + 4, W, 3), np.uint8))
     comp = CompressedImage(header=header(), format="png", data=array.array("B", buf.tobytes()))
-    assert proc.process(comp) is None and proc.last_skip.reason is SkipReason.SIZE_MISMATCH
+    assert proc.process(comp).reason is SkipReason.SIZE_MISMATCH
     assert proc.stats.rejected == 2 and not stub.calls
     assert "CameraInfo describes 320x96" in proc.stats.last_error
     ok, buf = cv2.imencode(".jpg", np.zeros((H, W, 3), np.uint8))
     good = CompressedImage(header=header(), format="jpeg", data=array.array("B", buf.tobytes()))
-    assert proc.process(good) is not None
+    assert isinstance(proc.process(good), FrameResult)
 
 
 # ----------------------------------------------------------------------------- bad images
@@ -209,24 +211,22 @@ def test_bad_images_are_counted_and_the_next_good_frame_works(proc, stub):
     zero_step = image_msg()
     zero_step.step = 5
     for bad in (unknown, short, zero_step):
-        assert proc.process(bad) is None
-        assert proc.last_skip.reason is SkipReason.BAD_IMAGE
+        assert proc.process(bad).reason is SkipReason.BAD_IMAGE
     assert proc.stats.rejected == 3 and "32FC1" not in proc.stats.last_error  # last one wins
     assert not stub.calls
     result = proc.process(image_msg())
-    assert result is not None and len(result.detections_3d.detections) == 5
+    assert isinstance(result, FrameResult) and len(result.detections_3d.detections) == 5
 
 
 def test_detector_failure_is_counted_not_raised(P2):
     stub = StubDetector(fail=True)
     p = FrameProcessor(stub)
     p.on_camera_info(camera_info(P2))
-    assert p.process(image_msg()) is None
-    assert p.last_skip.reason is SkipReason.DETECTOR_ERROR
+    assert p.process(image_msg()).reason is SkipReason.DETECTOR_ERROR
     assert p.stats.detector_errors == 1 and "RuntimeError: CUDA out of memory (simulated)" == \
         p.stats.last_error.split("detector failed: ")[1]
     stub.fail = False
-    assert p.process(image_msg()) is not None
+    assert isinstance(p.process(image_msg()), FrameResult)
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -247,7 +247,7 @@ def test_one_detection3d_array_per_frame_with_the_image_header(proc, stub):
     # nothing found -> still exactly one (empty) array, and markers that clear the old boxes
     stub.detections = []
     empty = proc.process(image_msg(hdr=hdr))
-    assert empty is not None and empty.detections_3d.detections == [] and empty.detections_2d.detections == []
+    assert isinstance(empty, FrameResult) and empty.detections_3d.detections == [] and empty.detections_2d.detections == []
     assert empty.detections_3d.header.frame_id == "cam_front_optical"
     assert [m.action for m in empty.markers.markers] == [Marker.DELETEALL]
     assert proc.stats.processed == 2
@@ -322,10 +322,10 @@ def test_tiny_real_detector(tiny_detector, P2):
     p = FrameProcessor(tiny_detector, NodeSettings(score_threshold=0.0, keypoint_threshold=0.0, max_detections=7))
     assert p.decode_settings(p.settings).max_detections == 7  # the decoder's limit: fewer solves
     assert tiny_detector.config.decode.max_detections == 100  # the detector itself is left alone
-    assert p.process(image_msg()) is None  # no CameraInfo yet
+    assert isinstance(p.process(image_msg()), Skip)  # no CameraInfo yet
     p.on_camera_info(camera_info(P2))
     result = p.process(image_msg(), debug_image=True)
-    assert result is not None and 0 < len(result.detections_3d.detections) <= 7
+    assert isinstance(result, FrameResult) and 0 < len(result.detections_3d.detections) <= 7
     assert all(math.isfinite(d.bbox.center.position.z) for d in result.detections_3d.detections)
     assert result.debug_image is not None
     assert result.timings["network"] > 0
@@ -335,7 +335,7 @@ def test_tiny_real_detector(tiny_detector, P2):
     assert len(r2.detections) == 3 and all(d.class_name == "Pedestrian" for d in r2.detections)
     p.update_settings(score_threshold=0.4, classes=[])
     r3 = p.process(image_msg())
-    assert r3 is not None and r3.detections_3d.detections == []  # untrained: nothing at 0.4
+    assert isinstance(r3, FrameResult) and r3.detections_3d.detections == []  # untrained: nothing at 0.4
 
 
 # ----------------------------------------------------------------------------- fuzzing
@@ -396,7 +396,7 @@ def test_fuzzed_messages_never_escape_and_the_next_good_frame_works(P2, data):
     # whatever happened, a good CameraInfo + good image gives a result again
     p.on_camera_info(good_info)
     result = p.process(image_msg())
-    assert result is not None and len(result.detections_3d.detections) == 5
+    assert isinstance(result, FrameResult) and len(result.detections_3d.detections) == 5
     snap = p.stats.snapshot()
     assert snap.processed >= 1
 
