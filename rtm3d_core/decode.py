@@ -41,30 +41,11 @@ from .config import DecodeConfig, SolverConfig
 from .detection import Detection
 from .encoding import DimensionStats, decode_alpha, decode_depth, decode_dimensions, output_to_input_coords
 from .geometry import alpha_to_rotation_y, backproject, projected_box2d, rotation_y_to_alpha
+from .preprocess import InputTransform
 from .solver import prior_sigmas, solve
 
 NUM_KEYPOINTS = 9
 _HEATMAP_EPS = 1e-4
-
-
-@dataclass(frozen=True)
-class InputTransform:
-    """Original image -> network input: u_in = scale * (u + 0.5) - 0.5 (cv2.resize's pixel-centre
-    convention), then padding on the right and bottom up to the input size."""
-
-    scale: float
-    original_size: Tuple[int, int]  # (w, h) of the caller's image
-    input_size: Tuple[int, int]  # (W, H) of the network input
-
-    def matrix(self) -> np.ndarray:
-        s = self.scale
-        return np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
-
-    def projection_to_input(self, P: np.ndarray) -> np.ndarray:
-        return self.matrix() @ np.asarray(P, dtype=np.float64)
-
-    def input_to_original(self, uv: np.ndarray) -> np.ndarray:
-        return (np.asarray(uv, dtype=np.float64) + 0.5) / self.scale - 0.5
 
 
 def _peaks(heat: torch.Tensor, kernel: int) -> torch.Tensor:

@@ -22,11 +22,11 @@ import torch
 
 from .checkpoint import load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
-from .decode import InputTransform, decode_image
+from .decode import decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .precision import Precision, resolve_precision
-from .preprocess import fit_to_input
+from .preprocess import InputTransform, fit_to_input
 
 
 class Detector:

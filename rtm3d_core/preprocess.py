@@ -7,13 +7,34 @@ ImageNet mean colour, which normalises to 0. Training and inference share this o
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Tuple
 
 import cv2
 import numpy as np
 
-from .decode import InputTransform
 from .encoding import IMAGE_MEAN
+
+
+@dataclass(frozen=True)
+class InputTransform:
+    """Original image -> network input: u_in = scale * (u + 0.5) - 0.5 (cv2.resize's pixel-centre
+    convention), then padding on the right and bottom up to the input size."""
+
+    scale: float
+    original_size: Tuple[int, int]  # (w, h) of the caller's image
+    input_size: Tuple[int, int]  # (W, H) of the network input
+
+    def matrix(self) -> np.ndarray:
+        s = self.scale
+        return np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
+
+    def projection_to_input(self, P: np.ndarray) -> np.ndarray:
+        return self.matrix() @ np.asarray(P, dtype=np.float64)
+
+    def input_to_original(self, uv: np.ndarray) -> np.ndarray:
+        return (np.asarray(uv, dtype=np.float64) + 0.5) / self.scale - 0.5
+
 
 PAD_RGB = tuple(int(round(255 * m)) for m in IMAGE_MEAN)
 PAD_BGR = PAD_RGB[::-1]

@@ -36,7 +36,7 @@ from rosbags.typesys.store import Typestore
 from rtm3d_core.signals import deferred
 
 __all__ = [
-    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "STORAGES", "bag_custom_data", "bag_storage",
+    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "KITTI_IDS_KEY", "STORAGES", "bag_custom_data", "bag_storage",
     "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag",
     "serialize", "stamp_to_ns", "topics_of_type", "typestore", "vision_msgs_definition_dir",
 ]
@@ -46,6 +46,9 @@ STORAGES: Tuple[str, ...] = ("sqlite3", "mcap")
 _PLUGINS = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
 # Jazzy's rosbag2 (0.26) writes and reads metadata version 9 (QoS profiles as a YAML list).
 _BAG_VERSION = 9
+# Bag metadata key (custom_data) under which rtm3d-make-bag records the KITTI frame id of each image,
+# so rtm3d-replay --kitti-out can name its prediction files after the frames.
+KITTI_IDS_KEY = "rtm3d.kitti_frame_ids"
 _REPO = Path(__file__).resolve().parents[1]
 
 

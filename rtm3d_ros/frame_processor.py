@@ -12,16 +12,12 @@ never raised, so one broken frame cannot take the node down.
 from __future__ import annotations
 
 import enum
-import math
-import statistics
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Any, Deque, Dict, List, Optional, Protocol, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 from vision_msgs.msg import Detection2DArray, Detection3DArray
@@ -43,34 +39,19 @@ from msg_adapters import (
 from rtm3d_core.config import DecodeConfig
 from rtm3d_core.detection import Detection
 
-from .input_monitor import InputHealth
-from .package_files import package_file
+from .diagnostics import FrameStats, StatsSnapshot, diagnostic_status
 from .params import NodeSettings, validate
 
 __all__ = [
-    "DEMO_MODEL",
     "CameraInfoCheck",
     "CameraInfoIssue",
     "DetectorLike",
     "FrameProcessor",
     "FrameResult",
-    "FrameStats",
     "LogThrottle",
     "Skip",
     "SkipReason",
-    "StatsSnapshot",
-    "default_checkpoint",
-    "diagnostic_status",
 ]
-
-DEMO_MODEL = "rtm3d_demo.pt"
-
-
-def default_checkpoint() -> str:
-    """``<share>/models/rtm3d_demo.pt`` (installed) or ``<repo>/models/rtm3d_demo.pt`` (source tree)
-    if that file exists, else "" (the checkpoint parameter must then be given)."""
-    return package_file("models", DEMO_MODEL)
-
 
 class DetectorLike(Protocol):
     """What the processor needs of rtm3d_core.detector.Detector (tests pass stubs)."""
@@ -148,76 +129,6 @@ class FrameResult:
     # ms: conversion (message -> BGR), preprocess/network/decode (the detector's own split; decode
     # includes the 3D solver), messages (vision_msgs + markers), debug (drawing + Image), total.
     timings: Dict[str, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class StatsSnapshot:
-    time: float  # time.monotonic() when taken
-    received: int
-    processed: int
-    dropped: int
-    skipped_no_camera_info: int
-    rejected: int
-    detector_errors: int
-    camera_info_rejected: int
-    latency_ms: Optional[float]  # median over recent frames, arrival -> published
-    stamp_age_ms: Optional[float]  # median over recent frames, header stamp -> published
-    processing_ms: Optional[float]  # median over recent frames, FrameProcessor.process()
-    last_error: str
-    camera_info_implausible: int = 0  # accepted CameraInfo messages with warnings
-    camera_info_warning: str = ""  # the CameraInfo in use is implausible: why ("" if it is not)
-
-
-class FrameStats:
-    """Counters and recent latencies, shared by the subscriber callback, the worker and diagnostics
-    (all on different threads in the node, hence the lock)."""
-
-    def __init__(self, window: int = 100) -> None:
-        self._lock = threading.Lock()
-        self._latency: Deque[float] = deque(maxlen=window)
-        self._stamp_age: Deque[float] = deque(maxlen=window)
-        self._processing: Deque[float] = deque(maxlen=window)
-        self.received = self.processed = self.dropped = 0
-        self.skipped_no_camera_info = self.rejected = self.detector_errors = 0
-        self.camera_info_rejected = self.camera_info_implausible = 0
-        self.camera_info_warning = ""
-        self.last_error = ""
-
-    def count(self, name: str, n: int = 1) -> None:
-        with self._lock:
-            setattr(self, name, getattr(self, name) + n)
-
-    def error(self, counter: Optional[str], message: str) -> None:
-        with self._lock:
-            if counter:
-                setattr(self, counter, getattr(self, counter) + 1)
-            self.last_error = message
-
-    def set_camera_info_warning(self, warning: str) -> None:
-        with self._lock:
-            if warning:
-                self.camera_info_implausible += 1
-            self.camera_info_warning = warning
-
-    def frame_done(self, latency_ms: float, processing_ms: float, stamp_age_ms: Optional[float] = None) -> None:
-        with self._lock:
-            self._latency.append(latency_ms)
-            self._processing.append(processing_ms)
-            if stamp_age_ms is not None and math.isfinite(stamp_age_ms):
-                self._stamp_age.append(stamp_age_ms)
-
-    def snapshot(self) -> StatsSnapshot:
-        def med(values: Deque[float]) -> Optional[float]:
-            return statistics.median(values) if values else None
-
-        with self._lock:
-            return StatsSnapshot(
-                time.monotonic(), self.received, self.processed, self.dropped,
-                self.skipped_no_camera_info, self.rejected, self.detector_errors,
-                self.camera_info_rejected, med(self._latency), med(self._stamp_age),
-                med(self._processing), self.last_error, self.camera_info_implausible,
-                self.camera_info_warning,
-            )
 
 
 class FrameProcessor:
@@ -371,68 +282,3 @@ class FrameProcessor:
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:
         return (f"image is {int(width)}x{int(height)} but the CameraInfo describes {size[0]}x{size[1]} "
                 f"(after ROI/binning); is the image remapped to the right camera?")
-
-
-def _fmt(value: Optional[float], digits: int = 1) -> str:
-    return "n/a" if value is None else f"{value:.{digits}f}"
-
-
-def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name: str,
-                      hardware_id: str, precision: str = "", input_health: Optional[InputHealth] = None
-                      ) -> DiagnosticStatus:
-    """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
-
-    Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
-    interval; WARN when waiting for CameraInfo, when some frames were rejected or failed, when no
-    image arrived at all, when ``input_health`` (the node's InputMonitor) reports a problem with the
-    image subscription (its message then replaces the bare "no images received", because it names
-    the likely cause and the fix), or when the CameraInfo in use is implausible; OK otherwise.
-    Dropped frames alone are not a warning: under input faster than the detector, dropping all but
-    the newest frame is the design.
-    """
-    dt = (now.time - before.time) if before else 0.0
-
-    def delta(attr: str) -> int:
-        return getattr(now, attr) - (getattr(before, attr) if before else 0)
-
-    received, processed = delta("received"), delta("processed")
-    failed = delta("rejected") + delta("detector_errors")
-    waiting = delta("skipped_no_camera_info")
-    rate = processed / dt if dt > 0 else 0.0
-    if received > 0 and processed == 0 and failed > 0:
-        level, message = DiagnosticStatus.ERROR, "every frame failed: " + (now.last_error or "see log")
-    elif waiting > 0 and processed == 0:
-        level, message = DiagnosticStatus.WARN, "waiting for CameraInfo"
-    elif failed > 0:
-        level, message = DiagnosticStatus.WARN, f"{failed} frame(s) rejected or failed"
-    elif input_health is not None and input_health.problems:
-        level, message = DiagnosticStatus.WARN, input_health.problems[0].message
-    elif received == 0 and processed == 0:
-        level, message = DiagnosticStatus.WARN, "no images received"
-    elif now.camera_info_warning:
-        level, message = DiagnosticStatus.WARN, now.camera_info_warning
-    else:
-        level, message = DiagnosticStatus.OK, f"processing at {rate:.1f} Hz"
-    values = [
-        ("processing rate (Hz)", f"{rate:.2f}"),
-        ("latency (ms, median)", _fmt(now.latency_ms)),
-        ("processing time (ms, median)", _fmt(now.processing_ms)),
-        ("age of image stamp at publish (ms, median)", _fmt(now.stamp_age_ms)),
-        ("frames received", str(now.received)),
-        ("frames processed", str(now.processed)),
-        ("frames dropped", str(now.dropped)),
-        ("frames skipped (no CameraInfo)", str(now.skipped_no_camera_info)),
-        ("frames rejected", str(now.rejected)),
-        ("detector errors", str(now.detector_errors)),
-        ("CameraInfo rejected", str(now.camera_info_rejected)),
-        ("CameraInfo implausible", str(now.camera_info_implausible)),
-        ("CameraInfo warning", now.camera_info_warning),
-        ("last error", now.last_error),
-    ]
-    if input_health is not None:
-        values += list(input_health.values)
-        values += [(f"input problem: {p.issue.value}", p.message) for p in input_health.problems]
-    if precision:
-        values.append(("network precision", precision))
-    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                            values=[KeyValue(key=k, value=v) for k, v in values])

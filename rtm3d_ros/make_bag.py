@@ -32,7 +32,7 @@ from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.kitti import KittiFormatError, read_calib, read_split
 from rtm3d_core.signals import exit_status, interrupt_name, terminate_as_interrupt
 
-from .bags import DEFAULT_QOS, STORAGES, BagError, BagWriter, ns_to_stamp, remove_bag
+from .bags import DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagWriter, ns_to_stamp, remove_bag
 
 __all__ = ["DEFAULT_START_NS", "IMAGE_EXTENSIONS", "KITTI_IDS_KEY", "MakeBagSummary", "build_parser", "find_frames",
            "main", "make_bag"]
@@ -40,8 +40,6 @@ __all__ = ["DEFAULT_START_NS", "IMAGE_EXTENSIONS", "KITTI_IDS_KEY", "MakeBagSumm
 #: First stamp: a fixed, obviously synthetic epoch (2001-09-09) so bags made twice are identical
 #: and no one mistakes the stamps for wall-clock time.
 DEFAULT_START_NS = 1_000_000_000 * 1_000_000_000
-#: metadata.yaml custom_data key holding the frames' KITTI ids, space separated, in bag order.
-KITTI_IDS_KEY = "rtm3d.kitti_frame_ids"
 DEFAULT_FRAME_ID = "camera_optical_frame"
 #: Image files taken from image_2 (any case): the formats a stock OpenCV build's imread decodes.
 IMAGE_EXTENSIONS: Tuple[str, ...] = (".png", ".jpg", ".jpeg", ".jpe", ".bmp", ".dib", ".tif", ".tiff", ".webp",

@@ -54,15 +54,13 @@ from .frame_processor import (
     DetectorLike,
     FrameProcessor,
     FrameResult,
-    FrameStats,
     LogThrottle,
     Skip,
     SkipReason,
-    default_checkpoint,
-    diagnostic_status,
 )
+from .diagnostics import FrameStats, diagnostic_status
 from .input_monitor import InputMonitor
-from .params import NodeSettings, ParamSpec, descriptor, params, validate
+from .params import NodeSettings, ParamSpec, default_checkpoint, descriptor, params, validate
 
 __all__ = ["Rtm3dNode", "StartupError", "main"]
 

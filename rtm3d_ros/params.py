@@ -14,18 +14,31 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
+from .package_files import package_file
+
 __all__ = [
     "ParamSpec",
     "PARAMS",
     "DYNAMIC",
+    "DEMO_MODEL",
     "DEVICE_PATTERN",
     "NodeSettings",
+    "default_checkpoint",
     "descriptor",
     "validate",
 ]
 
 # 'cpu', 'cuda' or 'cuda:N'; rtm3d_core.checkpoint.resolve_device checks that the GPU exists.
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?)$")
+
+DEMO_MODEL = "rtm3d_demo.pt"
+
+
+def default_checkpoint() -> str:
+    """``<share>/models/rtm3d_demo.pt`` (installed) or ``<repo>/models/rtm3d_demo.pt`` (source tree)
+    if that file exists, else "" (the checkpoint parameter must then be given)."""
+    return package_file("models", DEMO_MODEL)
+
 
 MAX_DETECTIONS_LIMIT = 1000  # more boxes than this per frame is a configuration mistake
 MAX_MARKER_LIFETIME = 3600.0  # seconds; FloatingPointRange needs a finite upper end

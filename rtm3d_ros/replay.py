@@ -36,9 +36,8 @@ import numpy as np
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
 
-from .bags import (DEFAULT_QOS, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage,
+from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage,
                    deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
-from .make_bag import KITTI_IDS_KEY
 
 __all__ = [
     "CAMERA_INFO_TYPE", "IMAGE_TYPES", "OUTPUT_TOPICS", "ReplayError", "ReplaySummary", "SkippedFrame", "build_parser",
@@ -199,7 +198,7 @@ def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precisio
     from rtm3d_core.checkpoint import CheckpointError
     from rtm3d_core.detector import Detector
 
-    from .frame_processor import DEMO_MODEL, default_checkpoint
+    from .params import DEMO_MODEL, default_checkpoint
 
     if checkpoint is None:
         checkpoint = default_checkpoint()

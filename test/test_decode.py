@@ -5,10 +5,11 @@ import torch
 
 from conftest import read_sample_frame
 from rtm3d_core.config import DecodeConfig, TargetConfig
-from rtm3d_core.decode import InputTransform, decode_image
+from rtm3d_core.decode import decode_image
 from rtm3d_core.encoding import DimensionStats, input_to_output_coords
 from rtm3d_core.geometry import wrap_angle
 from rtm3d_core.oracle import oracle_outputs
+from rtm3d_core.preprocess import InputTransform
 from rtm3d_core.targets import ObjectLabels, build_targets
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")

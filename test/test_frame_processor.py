@@ -31,15 +31,13 @@ from rtm3d_core.detector import Detector
 from rtm3d_ros.frame_processor import (
     FrameProcessor,
     FrameResult,
-    FrameStats,
     LogThrottle,
     Skip,
     SkipReason,
-    default_checkpoint,
-    diagnostic_status,
 )
+from rtm3d_ros.diagnostics import FrameStats, diagnostic_status
 from rtm3d_ros.input_monitor import InputIssue, InputMonitor
-from rtm3d_ros.params import PARAMS, NodeSettings, validate
+from rtm3d_ros.params import PARAMS, NodeSettings, default_checkpoint, validate
 from conftest import make_tiny_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]

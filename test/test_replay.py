@@ -271,7 +271,7 @@ def test_cli_errors_are_one_line(detector, checkpoint, tmp_path, capsys):
 
 
 def test_missing_demo_model_message(tmp_path, capsys):
-    from rtm3d_ros.frame_processor import default_checkpoint
+    from rtm3d_ros.params import default_checkpoint
 
     if default_checkpoint():
         pytest.skip("the demo model is installed")
