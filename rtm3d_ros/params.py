@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
@@ -118,26 +118,33 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     return d
 
 
-@dataclass
-class NodeSettings:
-    """The run-time settings the FrameProcessor applies per frame (the dynamic parameters)."""
+_SPEC_BY_NAME = {p.name: p for p in PARAMS}
 
-    score_threshold: float = 0.4
-    keypoint_threshold: float = 0.1
-    max_detections: int = 100
-    classes: Tuple[str, ...] = ()
-    marker_lifetime: float = 0.0
-    publish_debug_image: bool = True
+
+def _default(name: str) -> Any:
+    """The parameter table's default: the one place a default is written."""
+    value = _SPEC_BY_NAME[name].default
+    return tuple(value) if isinstance(value, list) else value
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """The run-time settings the FrameProcessor applies per frame (the dynamic parameters), an
+    immutable value: a frame reads one snapshot; an update makes a new one."""
+
+    score_threshold: float = _default("score_threshold")
+    keypoint_threshold: float = _default("keypoint_threshold")
+    max_detections: int = _default("max_detections")
+    classes: Tuple[str, ...] = _default("classes")
+    marker_lifetime: float = _default("marker_lifetime")
+    publish_debug_image: bool = _default("publish_debug_image")
 
     def updated(self, values: Dict[str, Any]) -> "NodeSettings":
-        out = NodeSettings(**{k: getattr(self, k) for k in self.__dataclass_fields__})
-        for name, value in values.items():
-            if name in self.__dataclass_fields__:
-                setattr(out, name, tuple(value) if name == "classes" else value)
-        return out
+        """A copy with ``values`` (names that are not settings are ignored)."""
+        known = {k: (tuple(v) if k == "classes" else v) for k, v in values.items() if k in self.__dataclass_fields__}
+        return replace(self, **known)
 
 
-_SPEC_BY_NAME = {p.name: p for p in PARAMS}
 
 
 def validate(name: str, value: Any, class_names: Sequence[str] = ()) -> Optional[str]:

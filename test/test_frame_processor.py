@@ -512,6 +512,37 @@ def test_param_validation_table():
     assert validate("use_sim_time", True) is None  # not ours
 
 
+def test_readme_parameter_table_agrees_with_the_parameter_table():
+    """The README's parameter table names every parameter, with its default and whether it can change at
+    run time, as rtm3d_ros.params.PARAMS (the one source NodeSettings and config/rtm3d.yaml follow)."""
+    text = (REPO / "README.md").read_text()
+    rows = {}
+    for line in text.split("Parameters (`config/rtm3d.yaml` lists them all):")[1].split("Behaviour:")[0].splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("`"):
+            rows[cells[0].strip("`")] = cells
+    assert set(rows) == {p.name for p in PARAMS}
+    for spec in PARAMS:
+        _, default, _, runtime = rows[spec.name]
+        assert runtime == ("yes" if spec.dynamic else "no"), spec.name
+        if spec.name == "checkpoint":
+            continue
+        if isinstance(spec.default, bool):
+            expected = str(spec.default).lower()
+        elif isinstance(spec.default, list):
+            expected = "`[]`"
+        elif isinstance(spec.default, str):
+            expected = f"`{spec.default}`"
+        else:
+            expected = repr(spec.default)
+        assert default.split()[0] == expected, (spec.name, default, expected)
+    # and the settings' defaults are the table's
+    settings = NodeSettings()
+    for name in settings.__dataclass_fields__:
+        value = getattr(settings, name)
+        assert (list(value) if isinstance(value, tuple) else value) == next(p.default for p in PARAMS if p.name == name)
+
+
 def test_config_yaml_lists_every_parameter_with_its_default():
     doc = yaml.safe_load((REPO / "config" / "rtm3d.yaml").read_text())
     values = doc["/**"]["ros__parameters"]
