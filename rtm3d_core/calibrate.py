@@ -88,13 +88,13 @@ def _robust_sigma(values: np.ndarray, floor: float) -> float:
     return max(MAD_TO_SIGMA * float(np.median(np.abs(values))), floor) if len(values) else np.nan
 
 
-def match_objects(centres: np.ndarray, classes: np.ndarray, scores: np.ndarray, gt_centres: np.ndarray,
+def match_objects(centers: np.ndarray, classes: np.ndarray, scores: np.ndarray, gt_centers: np.ndarray,
                   gt_classes: np.ndarray, radius: np.ndarray) -> List[tuple]:
     """Greedy one-to-one matches (decoded i, label j), best score first: same class, the decoded
     main centre within ``radius[j]`` pixels of label j's 2D box centre, nearest first."""
     pairs, used = [], set()
     for i in np.argsort(-scores):
-        d = np.linalg.norm(gt_centres - centres[i], axis=1)
+        d = np.linalg.norm(gt_centers - centers[i], axis=1)
         d[(gt_classes != classes[i]) | (d > radius)] = np.inf
         for j in used:
             d[j] = np.inf
@@ -129,13 +129,13 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
         ground_y.append(labels.location[:, 1])
         if objs is None or len(labels) == 0:
             continue
-        centres = transform.input_to_original(output_to_input_coords(objs.centre_cell))
-        gt_centres = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2, (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
+        centers = transform.input_to_original(output_to_input_coords(objs.center_cell))
+        gt_centers = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2, (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
         size = np.maximum(labels.box2d[:, 2] - labels.box2d[:, 0], labels.box2d[:, 3] - labels.box2d[:, 1])
         radius = np.maximum(0.3 * size, 8.0 / transform.scale)
         gt_kp = project_keypoints(meta.P, labels.location, labels.dimensions, labels.rotation_y)
         w, h = meta.image_size
-        for i, j in match_objects(centres, objs.class_index, objs.score, gt_centres, labels.class_index, radius):
+        for i, j in match_objects(centers, objs.class_index, objs.score, gt_centers, labels.class_index, radius):
             c = int(labels.class_index[j])
             usable = (objs.confidence[i] > 0) & (gt_kp[j, :, 0] >= 0) & (gt_kp[j, :, 0] <= w - 1) \
                 & (gt_kp[j, :, 1] >= 0) & (gt_kp[j, :, 1] <= h - 1)

@@ -97,7 +97,7 @@ class DecodedObjects:
 
     class_index: np.ndarray  # [N] int
     score: np.ndarray  # [N] main-centre score
-    centre_cell: np.ndarray  # [N, 2] output-map cell (x, y) of the main-centre peak
+    center_cell: np.ndarray  # [N, 2] output-map cell (x, y) of the main-centre peak
     keypoints: np.ndarray  # [N, 9, 2]
     confidence: np.ndarray  # [N, 9]
     snapped: np.ndarray  # [N, 9] bool
@@ -211,8 +211,8 @@ def decode_objects(
         alpha = np.zeros(n)
     P = np.asarray(P, dtype=np.float64)
     ray_depth = depth if depth is not None else np.full(n, 20.0)
-    centre_guess = backproject(P, kp_orig[:, 8], ray_depth)
-    yaw_prior = alpha_to_rotation_y(alpha, centre_guess)
+    center_guess = backproject(P, kp_orig[:, 8], ray_depth)
+    yaw_prior = alpha_to_rotation_y(alpha, center_guess)
     return DecodedObjects(cls, score, cell, kp_orig, confidence, snapped, dims, yaw_prior, depth)
 
 

@@ -315,10 +315,10 @@ def _initial_parameters(
                          _FALLBACK_DEPTH)
     depth = np.where(np.isfinite(depth) & (depth > _MIN_DEPTH), depth, _FALLBACK_DEPTH)
     # The anchor is the 3D centre; the box location is its bottom-face centre, h/2 lower (y down).
-    centre = backproject(P, anchor, depth)
+    center = backproject(P, anchor, depth)
     params = np.empty((n, NUM_PARAMS))
     params[:, 0] = yaw_prior
-    params[:, 1:4] = centre
+    params[:, 1:4] = center
     params[:, 2] += dims_prior[:, 0] / 2.0
     params[:, 4:7] = dims_prior
     return params

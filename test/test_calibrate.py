@@ -57,8 +57,8 @@ def test_measured_sigmas_match_the_injected_noise(synth):
 
 
 def test_match_objects_is_one_to_one_by_class_and_radius():
-    centres = np.array([[10.0, 10.0], [12.0, 10.0], [100.0, 100.0]])
-    pairs = match_objects(centres, np.array([0, 0, 1]), np.array([0.9, 0.8, 0.7]),
+    centers = np.array([[10.0, 10.0], [12.0, 10.0], [100.0, 100.0]])
+    pairs = match_objects(centers, np.array([0, 0, 1]), np.array([0.9, 0.8, 0.7]),
                           np.array([[11.0, 10.0], [100.0, 101.0], [300.0, 300.0]]), np.array([0, 0, 1]),
                           radius=np.array([5.0, 5.0, 5.0]))
     # the best-scoring decoded object takes label 0; the second finds nothing else of its class

@@ -121,7 +121,7 @@ def test_perfect_outputs_recover_synthetic_scenes():
     assert np.median(errors) < 1e-3 and (errors < 0.01).mean() > 0.9
 
 
-def _unique_centre_errors(size, snap, per_keypoint=True, frames=40, seed=4242):
+def _unique_center_errors(size, snap, per_keypoint=True, frames=40, seed=4242):
     """Location errors of synthetic objects decoded from perfect outputs at network input ``size``.
 
     Objects whose main centre shares an output cell with another object's are left out (returned
@@ -144,8 +144,8 @@ def _unique_centre_errors(size, snap, per_keypoint=True, frames=40, seed=4242):
         targets = build_targets(lab, t.projection_to_input(calib.P2), size, stats, TargetConfig(), len(CLASSES))
         cells = targets["indices"][targets["mask"] > 0]
         b = lab.box2d
-        centre = input_to_output_coords(np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], 1))
-        label_cells = (np.floor(centre + 0.5) @ [1, size[0] // 4]).astype(np.int64)
+        center = input_to_output_coords(np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], 1))
+        label_cells = (np.floor(center + 0.5) @ [1, size[0] // 4]).astype(np.int64)
         values, counts = np.unique(cells, return_counts=True)
         shared = set(values[counts > 1].tolist())
         dets = decode_image(oracle_outputs(targets, per_keypoint), calib.P2, t, CLASSES, stats, DecodeConfig(snap=snap))
@@ -162,7 +162,7 @@ def _unique_centre_errors(size, snap, per_keypoint=True, frames=40, seed=4242):
 @pytest.mark.parametrize("size", [(640, 192), (1280, 384)])
 @pytest.mark.parametrize("snap", [False, True], ids=["no-snap", "snap"])
 def test_perfect_outputs_group_keypoints_exactly(size, snap):
-    errors, collided = _unique_centre_errors(size, snap)
+    errors, collided = _unique_center_errors(size, snap)
     assert len(errors) > 150 and collided < 0.05 * len(errors)
     assert (errors < 0.01).mean() >= 0.99, np.sort(errors)[-5:]
     assert errors.max() < 0.10, np.sort(errors)[-5:]
@@ -170,5 +170,5 @@ def test_perfect_outputs_group_keypoints_exactly(size, snap):
 
 def test_shared_vertex_offset_is_what_breaks_snapping():
     """The paper's single 2-channel offset map: keypoints sharing a cell read each other's offset."""
-    errors, _ = _unique_centre_errors((640, 192), snap=True, per_keypoint=False, frames=15)
+    errors, _ = _unique_center_errors((640, 192), snap=True, per_keypoint=False, frames=15)
     assert (errors > 0.01).mean() > 0.2

@@ -61,7 +61,7 @@ def test_k_fallback_when_p_zero():
     np.testing.assert_array_equal(P, np.concatenate([K, np.zeros((3, 1))], axis=1))
 
 
-def test_binning_2_halves_focal_and_centre():
+def test_binning_2_halves_focal_and_center():
     msg = camera_info(p=KITTI_P2, binning=(2, 2))
     P = camera_info_to_projection(msg)
     np.testing.assert_allclose(P[0, [0, 2, 3]], KITTI_P2[0, [0, 2, 3]] / 2)
@@ -76,7 +76,7 @@ def test_binning_0_and_1_mean_none():
         np.testing.assert_array_equal(P, KITTI_P2)
 
 
-def test_roi_offset_shifts_centre():
+def test_roi_offset_shifts_center():
     P0 = np.array([[500.0, 0, 320, 0], [0, 500, 240, 0], [0, 0, 1, 0]])
     msg = camera_info(p=P0, width=640, height=480, roi=(100, 50, 200, 150))
     P = camera_info_to_projection(msg)
@@ -238,11 +238,11 @@ def quaternion_matrix(q) -> np.ndarray:
 
 def corners_from_pose_and_size(pose, size) -> np.ndarray:
     """The 8 corners centre + R(q) @ (+-sx/2, +-sy/2, +-sz/2), in no particular order."""
-    centre = np.array([pose.position.x, pose.position.y, pose.position.z])
+    center = np.array([pose.position.x, pose.position.y, pose.position.z])
     R = quaternion_matrix(pose.orientation)
     half = np.array([size.x, size.y, size.z]) / 2
     signs = np.array(list(itertools.product((-1, 1), repeat=3)), dtype=float)
-    return centre + (signs * half) @ R.T
+    return center + (signs * half) @ R.T
 
 
 def assert_same_point_set(a: np.ndarray, b: np.ndarray, atol: float = 1e-9):
@@ -282,9 +282,9 @@ def test_detection3d_axes_match_keypoint_order():
     for det, msg in zip(dets, detections_to_detection3d_array(dets, make_header()).detections):
         pose, size = msg.bbox.center, msg.bbox.size
         R = quaternion_matrix(pose.orientation)
-        centre = np.array([pose.position.x, pose.position.y, pose.position.z])
+        center = np.array([pose.position.x, pose.position.y, pose.position.z])
         local = (KEYPOINT_UNIT + [0.0, 0.5, 0.0]) * [size.x, size.y, size.z]
-        np.testing.assert_allclose(centre + local @ R.T, det.corners(), atol=1e-9)
+        np.testing.assert_allclose(center + local @ R.T, det.corners(), atol=1e-9)
         assert (local[list(FRONT_FACE), 0] > 0).all()
 
 

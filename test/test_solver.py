@@ -26,7 +26,7 @@ def _scene(rng, n, P, z_range=(5.0, 50.0)):
     return loc, dims, ry, project_keypoints(P, loc, dims, ry)
 
 
-def _centre_depth(loc, dims):
+def _center_depth(loc, dims):
     return loc[:, 2]  # rotation about y keeps the 3D centre at the bottom centre's z
 
 
@@ -36,7 +36,7 @@ def test_noiseless_exact_priors_recovers_location(P2, cfg):
     rng = np.random.default_rng(0)
     loc, dims, ry, kp = _scene(rng, 60, P2)
     conf = rng.uniform(0.2, 1.0, (60, 9))
-    start = _centre_depth(loc, dims) * rng.choice([0.85, 1.15], 60)  # depth prior off by 15 %
+    start = _center_depth(loc, dims) * rng.choice([0.85, 1.15], 60)  # depth prior off by 15 %
     res = solve(kp, conf, P2, dims, ry, start, config=cfg)
     assert res.converged.all()
     assert np.abs(res.location - loc).max() < 1e-5

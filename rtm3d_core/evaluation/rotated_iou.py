@@ -125,8 +125,8 @@ def convex_quad_intersection_area(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     valid = np.concatenate([a_in_b, b_in_a, ok.reshape(n, 16)], axis=1)
     count = valid.sum(axis=1)
     w = valid.astype(np.float64)
-    centre = (pts * w[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]
-    ang = np.arctan2(pts[..., 1] - centre[:, None, 1], pts[..., 0] - centre[:, None, 0])
+    center = (pts * w[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]
+    ang = np.arctan2(pts[..., 1] - center[:, None, 1], pts[..., 0] - center[:, None, 0])
     ang = np.where(valid, ang, np.inf)
     order = np.argsort(ang, axis=1, kind="stable")
     ordered = np.take_along_axis(pts, order[..., None], axis=1)

@@ -3,7 +3,7 @@
 ``generate_dataset`` writes a KITTI-layout folder; ``render_frame`` renders one stereo frame
 (optionally with a given list of boxes, see ``make_object``) and returns its labels and calib.
 """
-from .camera import KITTI_IMAGE_SIZE, camera_centre, kitti_like_calib
+from .camera import KITTI_IMAGE_SIZE, camera_center, kitti_like_calib
 from .dataset import (MIN_VISIBLE_PIXELS, OCCLUSION_THRESHOLDS, DatasetSummary, Frame, frame_rng, generate_dataset,
                       label_objects, occlusion_level, render_frame, split_ids, truncation)
 from .render import FACES, PreparedScene, RenderedView, prepare_scene, render_view

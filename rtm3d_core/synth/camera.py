@@ -65,7 +65,7 @@ def kitti_like_calib(image_size: Tuple[int, int] = KITTI_IMAGE_SIZE) -> KittiCal
     )
 
 
-def camera_centre(P: np.ndarray) -> np.ndarray:
+def camera_center(P: np.ndarray) -> np.ndarray:
     """Optical centre of a 3x4 projection in the rectified frame (the point P maps to zero)."""
     P = np.asarray(P, dtype=np.float64)
     return -np.linalg.solve(P[:, :3], P[:, 3])

@@ -86,11 +86,11 @@ def label_objects(objects: Sequence[SceneObject], view: RenderedView, P: np.ndar
     loc = np.array([o.location for o in objects], dtype=np.float64)
     dims = np.array([o.dimensions for o in objects], dtype=np.float64)
     ry = np.array([o.rotation_y for o in objects], dtype=np.float64)
-    centre = loc.copy()
-    centre[:, 1] -= dims[:, 0] / 2
-    centre_depth = centre @ np.asarray(P)[2, :3] + np.asarray(P)[2, 3]
+    center = loc.copy()
+    center[:, 1] -= dims[:, 0] / 2
+    center_depth = center @ np.asarray(P)[2, :3] + np.asarray(P)[2, 3]
     assert view.visible is not None and view.alone is not None, "render with with_ids=True"
-    keep = (view.visible >= MIN_VISIBLE_PIXELS) & (centre_depth > 0)
+    keep = (view.visible >= MIN_VISIBLE_PIXELS) & (center_depth > 0)
     share = view.visible / np.maximum(view.alone, 1)
     kitti = KittiObjects(
         type=np.array([o.type for o in objects], dtype=str),

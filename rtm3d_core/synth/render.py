@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..geometry import box_keypoints, project_points
-from .camera import camera_centre
+from .camera import camera_center
 from .scene import Building, Color, Scene, SceneObject, bev_corners, separating_axis
 
 NEAR = 0.3  # metres; polygons are cut at this camera depth before projection
@@ -420,7 +420,7 @@ def render_view(scene: Scene, P: np.ndarray, image_size: Tuple[int, int], rng: n
     P = np.asarray(P, dtype=np.float64)
     prepared = prepare_scene(scene) if prepared is None else prepared
     w, h = image_size
-    eye = camera_centre(P)
+    eye = camera_center(P)
     image = _sky_and_ground(scene, P, image_size)
     _fill_quads(image, P, prepared.backdrop)
     n = len(scene.objects)
@@ -428,8 +428,8 @@ def render_view(scene: Scene, P: np.ndarray, image_size: Tuple[int, int], rng: n
     alone = np.zeros(n, np.int64)
     for i in paint_order(scene.objects, eye):
         obj = prepared.objects[i]
-        centres = obj.corners[_FACE_CORNERS].mean(axis=1)
-        facing = np.einsum("fk,fk->f", obj.normals, eye - centres) > 0.0  # back-face culling
+        centers = obj.corners[_FACE_CORNERS].mean(axis=1)
+        facing = np.einsum("fk,fk->f", obj.normals, eye - centers) > 0.0  # back-face culling
         drawn = _fill_quads(image, P, obj.quads, facing[obj.face])
         if ids is not None:
             alone[i] = _silhouette(ids, drawn, i + 1)

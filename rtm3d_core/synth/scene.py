@@ -78,7 +78,7 @@ class Road:
     def right(self) -> float:
         return self.left + self.lanes * self.lane_width
 
-    def lane_centre(self, lane: int) -> float:
+    def lane_center(self, lane: int) -> float:
         return self.left + (lane + 0.5) * self.lane_width
 
     def to_camera(self, lateral: np.ndarray, along: np.ndarray) -> np.ndarray:
@@ -182,7 +182,7 @@ def _car_pose(rng: np.random.Generator, road: Road) -> Tuple[float, float, float
     if mode < 0.6:  # driving: oncoming lanes on the left face the camera
         lane = int(rng.integers(road.lanes))
         heading = forward + (np.pi if lane < road.oncoming_lanes else 0.0)
-        return road.lane_centre(lane) + rng.normal(0, 0.3), rng.uniform(*DEPTH_RANGE), heading + rng.normal(0, 0.05)
+        return road.lane_center(lane) + rng.normal(0, 0.3), rng.uniform(*DEPTH_RANGE), heading + rng.normal(0, 0.05)
     if mode < 0.85:  # parked along either kerb, usually with the flow of that side
         right_side = rng.random() < 0.6
         lateral = road.right - 1.0 if right_side else road.left + 1.0
