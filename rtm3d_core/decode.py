@@ -127,44 +127,33 @@ def decode_image(
     return solve_objects(objects, P, transform, class_names, decode_config, solver_config)
 
 
-def decode_objects(
-    outputs: Dict[str, torch.Tensor],
-    P: np.ndarray,
-    transform: InputTransform,
-    dim_stats: DimensionStats,
-    decode_config: Optional[DecodeConfig] = None,
-    class_names: Optional[Sequence[str]] = None,
-) -> Optional[DecodedObjects]:
-    """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object).
-
-    With ``decode_config.classes`` (and the model's ``class_names``), other classes' peaks are
-    dropped before anything else, so they neither take top-K places nor cost a solve."""
-    cfg = decode_config or DecodeConfig()
-    out = {k: (v[0] if v.dim() == 4 else v) for k, v in outputs.items()}
+def _center_peaks(out: Dict[str, torch.Tensor], cfg: DecodeConfig, class_names: Optional[Sequence[str]]):
+    """Step 1: (class index [N], score [N], cell [N, 2] as float (x, y), ys, xs tensors) of the main-center
+    peaks, best first, at most max_detections; None when there is none. With ``cfg.classes``, other
+    classes' peaks are dropped first, so they neither take top-K places nor cost a solve."""
     heat = torch.sigmoid(out["main_center"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
     if cfg.classes and class_names is not None:
         unwanted = [i for i, name in enumerate(class_names) if name not in cfg.classes]
         heat[unwanted] = 0.0
-    c, ho, wo = heat.shape
+    _, ho, wo = heat.shape
     peaks = _peaks(heat[None], cfg.pool_kernel)[0]
-    k = min(cfg.top_k, peaks.numel())
-    scores, flat = torch.topk(peaks.reshape(-1), k)
+    scores, flat = torch.topk(peaks.reshape(-1), min(cfg.top_k, peaks.numel()))
     keep = scores >= cfg.center_threshold
     # Best first (topk sorts): only the max_detections best are decoded and solved at all.
     scores, flat = scores[keep][: cfg.max_detections], flat[keep][: cfg.max_detections]
-    n = int(scores.numel())
-    if n == 0:
+    if scores.numel() == 0:
         return None
-    cls = (flat // (ho * wo)).cpu().numpy()
     ys, xs = (flat % (ho * wo)) // wo, flat % wo
     cell = np.stack([xs.cpu().numpy(), ys.cpu().numpy()], 1).astype(np.float64)
-    score = scores.float().cpu().numpy().astype(np.float64)
+    return (flat // (ho * wo)).cpu().numpy(), scores.float().cpu().numpy().astype(np.float64), cell, ys, xs
 
-    regressed = cell[:, None, :] + _gather(out["vertex_coords"], ys, xs).reshape(n, NUM_KEYPOINTS, 2)
-    vheat = torch.sigmoid(out["vertex_heatmap"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+
+def _vertex_peaks(out: Dict[str, torch.Tensor], vheat: torch.Tensor, cfg: DecodeConfig) -> Tuple[np.ndarray, np.ndarray]:
+    """Step 2's peaks: (positions [9, K, 2] refined by the vertex offsets, scores [9, K], 0 below the
+    vertex threshold) of each vertex-heatmap channel, K = the most peaks any channel has above it."""
+    wo = vheat.shape[-1]
     vpeaks = _peaks(vheat[None], cfg.pool_kernel)[0]
-    kv = min(cfg.top_k, ho * wo)
-    vscore, vflat = torch.topk(vpeaks.reshape(NUM_KEYPOINTS, -1), kv, dim=1)  # [9, K]
+    vscore, vflat = torch.topk(vpeaks.reshape(NUM_KEYPOINTS, -1), min(cfg.top_k, vpeaks[0].numel()), dim=1)
     vys, vxs = vflat // wo, vflat % wo
     peak_xy = torch.stack([vxs, vys], -1).float()
     if "vertex_offset" in out:
@@ -174,45 +163,70 @@ def decode_objects(
             peak_xy = peak_xy + torch.stack([off[2 * ch, vys, vxs], off[2 * ch + 1, vys, vxs]], -1)
         else:  # the paper's shared map
             peak_xy = peak_xy + torch.stack([off[0, vys, vxs], off[1, vys, vxs]], -1)
-    vscore_np = vscore.float().cpu().numpy().astype(np.float64)
-    vscore_np = np.where(vscore_np >= cfg.vertex_threshold, vscore_np, 0.0)
-    peak_np = peak_xy.cpu().numpy().astype(np.float64)
+    score = vscore.float().cpu().numpy().astype(np.float64)
+    score = np.where(score >= cfg.vertex_threshold, score, 0.0)
     # topk sorts each channel: the peaks above the threshold come first, so the rest can go.
-    kept = max(int((vscore_np > 0).sum(1).max()), 1)
-    vscore_np, peak_np = vscore_np[:, :kept], peak_np[:, :kept]
-    if cfg.snap:
-        keypoints, snapped, best_score = _snap_keypoints(regressed, peak_np, vscore_np, cfg)
-    else:
-        keypoints, snapped, best_score = regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool), np.zeros((n, NUM_KEYPOINTS))
+    kept = max(int((score > 0).sum(1).max()), 1)
+    return peak_xy.cpu().numpy().astype(np.float64)[:, :kept], score[:, :kept]
 
-    # Confidences: the snapped peak's score, else the vertex heatmap at the regressed cell.
+
+def _keypoint_confidences(regressed: np.ndarray, snapped: np.ndarray, peak_score: np.ndarray,
+                          vheat: torch.Tensor, center_score: np.ndarray, cfg: DecodeConfig) -> np.ndarray:
+    """Step 3: a snapped keypoint's peak score, else the vertex heatmap at its regressed cell (0 below
+    the vertex threshold); keypoint 8 takes the main-center score (the paper's M(kp_9))."""
+    _, ho, wo = vheat.shape
     rc = np.clip(np.round(regressed), [0, 0], [wo - 1, ho - 1]).astype(np.int64)
     vh = vheat.cpu().numpy()
     at_regressed = vh[np.arange(NUM_KEYPOINTS)[None, :], rc[..., 1], rc[..., 0]].astype(np.float64)
     at_regressed = np.where(at_regressed >= cfg.vertex_threshold, at_regressed, 0.0)
-    confidence = np.where(snapped, best_score, at_regressed)
-    confidence[:, 8] = score  # paper: the centre keypoint's confidence comes from M
+    confidence = np.where(snapped, peak_score, at_regressed)
+    confidence[:, 8] = center_score
+    return confidence
 
+
+def _priors(out: Dict[str, torch.Tensor], cls: np.ndarray, ys, xs, dim_stats: DimensionStats, P: np.ndarray,
+            center_kp: np.ndarray) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
+    """Step 4: (dimensions [N, 3], rotation_y [N], depth [N] or None) read at the center cells; the yaw
+    is the observation angle plus the azimuth of the ray through keypoint 8 (``center_kp``, pixels)."""
+    n = len(cls)
+    dims = decode_dimensions(_gather(out["dimensions"], ys, xs), cls, dim_stats) if "dimensions" in out \
+        else dim_stats.mean[cls].copy()
+    # depth is camera-z of the 3D center, invariant to the resize (a resize changes pixels, not
+    # metres) as long as the network's focal matches training; no rescaling here.
+    depth = decode_depth(_gather(out["depth"], ys, xs)[:, 0]) if "depth" in out else None
+    alpha = decode_alpha(_gather(out["orientation"], ys, xs)) if "orientation" in out else np.zeros(n)
+    center_guess = backproject(P, center_kp, depth if depth is not None else np.full(n, 20.0))
+    return dims, alpha_to_rotation_y(alpha, center_guess), depth
+
+
+def decode_objects(
+    outputs: Dict[str, torch.Tensor],
+    P: np.ndarray,
+    transform: InputTransform,
+    dim_stats: DimensionStats,
+    decode_config: Optional[DecodeConfig] = None,
+    class_names: Optional[Sequence[str]] = None,
+) -> Optional[DecodedObjects]:
+    """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object)."""
+    cfg = decode_config or DecodeConfig()
+    out = {k: (v[0] if v.dim() == 4 else v) for k, v in outputs.items()}
+    found = _center_peaks(out, cfg, class_names)
+    if found is None:
+        return None
+    cls, score, cell, ys, xs = found
+    n = len(cls)
+    regressed = cell[:, None, :] + _gather(out["vertex_coords"], ys, xs).reshape(n, NUM_KEYPOINTS, 2)
+    vheat = torch.sigmoid(out["vertex_heatmap"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+    if cfg.snap:
+        peak_xy, peak_score = _vertex_peaks(out, vheat, cfg)
+        keypoints, snapped, best_score = _snap_keypoints(regressed, peak_xy, peak_score, cfg)
+    else:
+        keypoints, snapped, best_score = regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool), np.zeros((n, NUM_KEYPOINTS))
+    confidence = _keypoint_confidences(regressed, snapped, best_score, vheat, score, cfg)
     # Output-map coordinates -> network-input pixels -> original image pixels.
     kp_orig = transform.input_to_original(output_to_input_coords(keypoints))
-    if "dimensions" in out:
-        dims = decode_dimensions(_gather(out["dimensions"], ys, xs), cls, dim_stats)
-    else:
-        dims = dim_stats.mean[cls].copy()
-    if "depth" in out:
-        # depth is camera-z of the 3D centre, invariant to the resize (a resize changes pixels,
-        # not metres) as long as the network's focal matches training; no rescaling here.
-        depth = decode_depth(_gather(out["depth"], ys, xs)[:, 0])
-    else:
-        depth = None
-    if "orientation" in out:
-        alpha = decode_alpha(_gather(out["orientation"], ys, xs))
-    else:
-        alpha = np.zeros(n)
     P = np.asarray(P, dtype=np.float64)
-    ray_depth = depth if depth is not None else np.full(n, 20.0)
-    center_guess = backproject(P, kp_orig[:, 8], ray_depth)
-    yaw_prior = alpha_to_rotation_y(alpha, center_guess)
+    dims, yaw_prior, depth = _priors(out, cls, ys, xs, dim_stats, P, kp_orig[:, 8])
     return DecodedObjects(cls, score, cell, kp_orig, confidence, snapped, dims, yaw_prior, depth)
 
 
