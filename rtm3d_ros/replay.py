@@ -142,6 +142,29 @@ def _listing(topics: Sequence[BagTopic]) -> str:
     return ", ".join(t.describe() for t in topics) or "none"
 
 
+def _pick_topic(bag: Path, topics: Dict[str, BagTopic], requested: Optional[str], types: Sequence[str],
+                flag: str, what: str, not_a: str, missing: str, sibling: Optional[str] = None) -> BagTopic:
+    """The topic of one of ``types`` to use: ``requested`` (checked), else the only candidate, else
+    the one named ``sibling``; ReplayError listing the candidates when that leaves no single choice.
+    ``what`` names the kind in messages, ``not_a`` what a wrong type is not, ``missing`` the lack."""
+    candidates = topics_of_type(topics, types)
+    if requested is not None:
+        chosen = topics.get(requested)
+        if chosen is None or chosen.msgtype not in types:
+            why = "is not in the bag" if chosen is None else f"is {chosen.msgtype}, not {not_a}"
+            raise ReplayError(f"{bag}: {flag} {requested} {why}; {what} topics: {_listing(candidates)}")
+        return chosen
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        raise ReplayError(f"{bag}: {missing}; topics: {_listing(list(topics.values()))}")
+    match = [t for t in candidates if sibling is not None and t.name == sibling]
+    if not match:
+        near = f" and none is {sibling}" if sibling is not None else ""
+        raise ReplayError(f"{bag}: several {what} topics{near}, choose one with {flag}: {_listing(candidates)}")
+    return match[0]
+
+
 def choose_topics(bag: Path, topics: Dict[str, BagTopic], image_topic: Optional[str] = None,
                   camera_info_topic: Optional[str] = None) -> Tuple[BagTopic, BagTopic]:
     """The image and camera-info topics to use; ReplayError listing the candidates when unclear.
@@ -149,39 +172,13 @@ def choose_topics(bag: Path, topics: Dict[str, BagTopic], image_topic: Optional[
     A camera-info topic is found without help when the bag has one, or when one of several sits
     next to the image (``NS/camera_info``, as image_transport's camera subscribers pair them).
     """
-    images = topics_of_type(topics, IMAGE_TYPES)
-    infos = topics_of_type(topics, [CAMERA_INFO_TYPE])
-    if image_topic is not None:
-        chosen = topics.get(image_topic)
-        if chosen is None or chosen.msgtype not in IMAGE_TYPES:
-            what = "is not in the bag" if chosen is None else f"is {chosen.msgtype}, not an image"
-            raise ReplayError(f"{bag}: --image-topic {image_topic} {what}; image topics: {_listing(images)}")
-    elif len(images) == 1:
-        chosen = images[0]
-    elif not images:
-        raise ReplayError(f"{bag}: no image topic ({' or '.join(IMAGE_TYPES)}) in the bag; "
-                          f"topics: {_listing(list(topics.values()))}")
-    else:
-        raise ReplayError(f"{bag}: several image topics, choose one with --image-topic: {_listing(images)}")
-    if camera_info_topic is not None:
-        info = topics.get(camera_info_topic)
-        if info is None or info.msgtype != CAMERA_INFO_TYPE:
-            what = "is not in the bag" if info is None else f"is {info.msgtype}, not {CAMERA_INFO_TYPE}"
-            raise ReplayError(f"{bag}: --camera-info-topic {camera_info_topic} {what}; "
-                              f"camera info topics: {_listing(infos)}")
-    elif len(infos) == 1:
-        info = infos[0]
-    elif not infos:
-        raise ReplayError(f"{bag}: no {CAMERA_INFO_TYPE} topic in the bag (the detector needs the camera's P); "
-                          f"topics: {_listing(list(topics.values()))}")
-    else:
-        sibling = f"{output_namespace(chosen.name)}/camera_info"
-        match = [t for t in infos if t.name == sibling]
-        if not match:
-            raise ReplayError(f"{bag}: several camera info topics and none is {sibling}, choose one with "
-                              f"--camera-info-topic: {_listing(infos)}")
-        info = match[0]
-    return chosen, info
+    image = _pick_topic(bag, topics, image_topic, IMAGE_TYPES, "--image-topic", "image", "an image",
+                        f"no image topic ({' or '.join(IMAGE_TYPES)}) in the bag")
+    info = _pick_topic(bag, topics, camera_info_topic, [CAMERA_INFO_TYPE], "--camera-info-topic", "camera info",
+                       CAMERA_INFO_TYPE,
+                       f"no {CAMERA_INFO_TYPE} topic in the bag (the detector needs the camera's P)",
+                       sibling=f"{output_namespace(image.name)}/camera_info")
+    return image, info
 
 
 # ------------------------------------------------------------------------------ exports
@@ -213,6 +210,69 @@ def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precisio
         raise ReplayError(f"{checkpoint}: {err}") from None
 
 
+class _FrameSink:
+    """The per-frame half of a replay: each image through the FrameProcessor, its three messages into
+    the output bag and its KITTI file / PNG beside it, the summary kept up to date."""
+
+    def __init__(self, processor, image: BagTopic, writer: BagWriter, outputs: Dict[str, str],
+                 summary: ReplaySummary, bar, kitti_dir: Optional[Path], render_dir: Optional[Path],
+                 kitti_ids: Optional[List[str]]) -> None:
+        self.processor, self.image, self.writer, self.outputs = processor, image, writer, outputs
+        self.summary, self.bar = summary, bar
+        self.kitti_dir, self.render_dir, self.kitti_ids = kitti_dir, render_dir, kitti_ids
+        self.image_cls = message_class(image.msgtype)
+
+    def frames(self, pending: List[BagMessage]) -> None:
+        for msg in pending:
+            self.frame(msg)
+
+    def frame(self, msg: BagMessage) -> None:
+        from msg_adapters import image_to_bgr
+        from rtm3d_core.kitti import write_label
+
+        from .frame_processor import FrameResult, Skip
+
+        summary = self.summary
+        index = summary.frames
+        summary.frames += 1
+        self.bar.update(1)
+        name = self.kitti_ids[index] if self.kitti_ids else f"{index:06d}"
+        result = None
+        try:
+            image_msg = deserialize(msg.data, self.image_cls)
+        except Exception as exc:  # noqa: BLE001 -- truncated/corrupt CDR: report, go on
+            detail = f"cannot deserialize {self.image.msgtype}: {type(exc).__name__}: {exc}"
+            summary.skipped.append(SkippedFrame(index, msg.log_time, UNDECODABLE, detail))
+        else:
+            result = self.processor.process(image_msg)
+            if isinstance(result, Skip):
+                summary.skipped.append(SkippedFrame(index, msg.log_time, result.reason.value, result.detail))
+        # A frame's outputs are written whole or not at all: an interrupt here waits, so an
+        # interrupted bag never holds a frame's detections without its markers.
+        with deferred():
+            if self.kitti_dir is not None:
+                # Skipped frames get an empty file too: evaluation then counts their objects as
+                # missed instead of silently dropping the frame.
+                write_label(self.kitti_dir / f"{name}.txt",
+                            detections_to_kitti(result.detections if isinstance(result, FrameResult) else []))
+            if not isinstance(result, FrameResult):
+                return
+            for role in ("detections_3d", "detections_2d", "markers"):
+                self.writer.write(self.outputs[role], msg.log_time, getattr(result, role))
+            summary.processed += 1
+            summary.detections += len(result.detections)
+            summary.frame_ms.append(float(result.timings.get("total", 0.0)))
+        if self.render_dir is not None:
+            import cv2
+
+            from rtm3d_core.visualize import render_detections
+
+            # Converting again costs a little, only with --render; P is the one the processor just
+            # used (camera infos are applied between frames only).
+            picture = render_detections(image_to_bgr(image_msg), self.processor.projection, result.detections)
+            cv2.imwrite(str(self.render_dir / f"{name}.png"), picture)
+
+
 def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_topic: Optional[str] = None,
            camera_info_topic: Optional[str] = None, checkpoint: Optional[Union[str, Path]] = None,
            device: str = "cpu", precision: str = "auto", detector: Any = None, score_threshold: Optional[float] = None,
@@ -227,14 +287,9 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     SIGHUP too when the caller turns them into one (:func:`rtm3d_core.signals.terminate_as_interrupt`,
     as :func:`main` does).
     """
-    import cv2
     from tqdm import tqdm
 
-    from msg_adapters import image_to_bgr
-    from rtm3d_core.kitti import write_label
-    from rtm3d_core.visualize import render_detections
-
-    from .frame_processor import FrameProcessor, FrameResult, Skip
+    from .frame_processor import FrameProcessor
     from .params import NodeSettings, validate
 
     input_bag, output_bag = Path(input_bag), Path(output_bag)
@@ -264,7 +319,6 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
         if detector is None:
             detector = _load_detector(checkpoint, device, precision)
         processor = FrameProcessor(detector, settings)
-        image_cls = message_class(image.msgtype)
         info_cls = message_class(CAMERA_INFO_TYPE)
         kitti_dir = Path(kitti_out) if kitti_out is not None else None
         render_dir = Path(render) if render is not None else None
@@ -289,53 +343,14 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                         summary.not_copied[t.name] = err.problem
             bar = tqdm(total=image.count, desc="rtm3d-replay", unit="frame", file=sys.stderr, disable=not progress)
 
-            def process(pending: List[BagMessage]) -> None:
-                for msg in pending:
-                    index = summary.frames
-                    summary.frames += 1
-                    bar.update(1)
-                    name = kitti_ids[index] if kitti_ids else f"{index:06d}"
-                    result = None
-                    try:
-                        image_msg = deserialize(msg.data, image_cls)
-                    except Exception as exc:  # noqa: BLE001 -- truncated/corrupt CDR: report, go on
-                        detail = f"cannot deserialize {image.msgtype}: {type(exc).__name__}: {exc}"
-                        summary.skipped.append(SkippedFrame(index, msg.log_time, UNDECODABLE, detail))
-                    else:
-                        result = processor.process(image_msg)
-                        if isinstance(result, Skip):
-                            summary.skipped.append(SkippedFrame(index, msg.log_time, result.reason.value,
-                                                                result.detail))
-                    # A frame's outputs are written whole or not at all: an interrupt here waits,
-                    # so an interrupted bag never holds a frame's detections without its markers.
-                    with deferred():
-                        if kitti_dir is not None:
-                            # Skipped frames get an empty file too: evaluation then counts their objects
-                            # as missed instead of silently dropping the frame.
-                            write_label(kitti_dir / f"{name}.txt",
-                                        detections_to_kitti(result.detections if isinstance(result, FrameResult)
-                                                            else []))
-                        if not isinstance(result, FrameResult):
-                            continue
-                        writer.write(outputs["detections_3d"], msg.log_time, result.detections_3d)
-                        writer.write(outputs["detections_2d"], msg.log_time, result.detections_2d)
-                        writer.write(outputs["markers"], msg.log_time, result.markers)
-                        summary.processed += 1
-                        summary.detections += len(result.detections)
-                        summary.frame_ms.append(float(result.timings.get("total", 0.0)))
-                    if render_dir is not None:
-                        # Converting again costs a little, only with --render; P is the one the
-                        # processor just used (camera infos are applied between frames only).
-                        picture = render_detections(image_to_bgr(image_msg), processor.projection, result.detections)
-                        cv2.imwrite(str(render_dir / f"{name}.png"), picture)
-
+            sink = _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir, kitti_ids)
             wanted = None if copy_input else [image.name, info.name]
             pending: List[BagMessage] = []
             t0 = time.perf_counter()
             try:
                 for msg in read_messages(reader, wanted):
                     if pending and msg.log_time > pending[0].log_time:
-                        process(pending)
+                        sink.frames(pending)
                         pending = []
                     if msg.topic == info.name:
                         try:
@@ -349,7 +364,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                     if copy_input and writer.has_topic(msg.topic):
                         writer.write(msg.topic, msg.log_time, msg.data)
                         summary.copied[msg.topic] = summary.copied.get(msg.topic, 0) + 1
-                process(pending)
+                sink.frames(pending)
             except KeyboardInterrupt as exc:
                 summary.interrupted = True
                 summary.interrupted_by = interrupt_name(exc)
