@@ -1,34 +1,9 @@
 """``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` <-> BGR ``numpy`` images.
 
-The detector wants one thing: an ``H x W x 3`` ``uint8`` BGR image (OpenCV's order, what the network
-was trained on). Cameras deliver many encodings, so :func:`image_to_bgr` normalises them, the way
-``cv_bridge.imgmsg_to_cv2(msg, "bgr8")`` would, without depending on cv_bridge (not a pip wheel).
-
-Supported raw encodings (case-insensitive):
-
-* ``bgr8``, ``8UC3`` (OpenCV's untyped 3-channel Mat is BGR by convention), ``rgb8``,
-  ``bgra8``, ``rgba8`` (alpha dropped);
-* ``mono8``, ``8UC1`` (an untyped single channel is taken as grey, like mono8), replicated to 3 channels;
-* ``mono16``, ``16UC1``: scaled to 8 bit by keeping the high byte (``value >> 8``, i.e. floor of
-  value / 256: 0 -> 0, 255 -> 0, 256 -> 1, 65535 -> 255). The high byte is picked straight out of
-  the buffer according to ``is_bigendian``, so it costs no arithmetic. Depth-like 16UC1 images
-  (millimetres) come out dark; that is the honest linear mapping, not a bug;
-* ``bayer_rggb8``, ``bayer_bggr8``, ``bayer_gbrg8``, ``bayer_grbg8``: demosaiced with OpenCV.
-  ROS names the pattern by the first 2x2 block (row 0: R G, row 1: G B for rggb); OpenCV names it
-  by the block starting at (1, 1), so ROS ``rggb`` is OpenCV ``BayerBG`` and so on (the same table
-  cv_bridge uses; the tests check it with a known mosaic);
-* ``yuv422`` (UYVY byte order) and ``yuv422_yuy2`` (YUYV), BT.601 as OpenCV converts them; the
-  width must be even because two pixels share one U/V pair.
-
-Everything else (``32FC1``, ``16UC3``, ``8UC4``: whose alpha/colour order is unknown, ``rgb16``,
-...) raises :class:`ImageConversionError`, as does any message whose sizes do not add up.
-
-Rows are read through ``step``, so padded rows work; ``data`` longer than ``step * height`` is
-accepted (the tail is ignored) because some drivers over-allocate, shorter is an error.
-
-Compressed images (``format`` like ``"jpeg"``, ``"png"``, ``"bgr8; jpeg compressed bgr8"``) are
-decoded with ``cv2.imdecode`` into BGR; an empty format is tried too (imdecode sniffs the bytes);
-``compressedDepth`` and other codecs are rejected.
+The detector wants one thing, an ``H x W x 3`` ``uint8`` BGR image; cameras deliver many encodings,
+so :func:`image_to_bgr` normalises them as ``cv_bridge.imgmsg_to_cv2(msg, "bgr8")`` would, without
+cv_bridge (not a pip wheel). The encodings and their conversions are listed in the README ("Image
+encodings") and at :func:`image_to_bgr`; anything else raises :class:`ImageConversionError`.
 """
 from __future__ import annotations
 
@@ -180,8 +155,16 @@ def _compressed_to_bgr(msg: CompressedImage) -> np.ndarray:
 def image_to_bgr(msg: Union[Image, CompressedImage], copy: bool = True) -> np.ndarray:
     """The message's picture as a ``uint8`` ``H x W x 3`` BGR array.
 
-    Accepts ``sensor_msgs/Image`` (see the module docstring for encodings) and
-    ``sensor_msgs/CompressedImage``. The result is a fresh C-contiguous array unless ``copy=False``
+    Accepts ``sensor_msgs/Image`` in (case-insensitive) ``bgr8``, ``8UC3`` (BGR by OpenCV's
+    convention), ``rgb8``, ``bgra8``, ``rgba8`` (alpha dropped), ``mono8``/``8UC1`` (grey, replicated),
+    ``mono16``/``16UC1`` (the high byte: ``value >> 8``, read straight from the buffer by
+    ``is_bigendian``; millimetre depth images come out dark, the honest linear mapping), the four
+    ``bayer_*8`` patterns (ROS names the first 2x2 block, OpenCV the block at (1, 1): ROS ``rggb`` is
+    OpenCV ``BayerBG``, as in cv_bridge), ``yuv422`` (UYVY) and ``yuv422_yuy2`` (YUYV, BT.601; even
+    width). Rows are read through ``step`` (padding works; a ``data`` tail beyond ``step * height``
+    is ignored, some drivers over-allocate). ``sensor_msgs/CompressedImage`` is decoded with
+    ``cv2.imdecode`` (``format`` like ``"jpeg"``, ``"png"``, ``"bgr8; jpeg compressed bgr8"``, or
+    empty: imdecode sniffs the bytes); ``compressedDepth`` and other codecs are rejected. The result is a fresh C-contiguous array unless ``copy=False``
     and the message is already ``bgr8``/``8UC3``: then a (strided, if rows are padded) view into
     ``msg.data`` is returned to save the copy; only use that if nobody edits either side.
 
