@@ -210,6 +210,19 @@ def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precisio
         raise ReplayError(f"{checkpoint}: {err}") from None
 
 
+def _add_output_topics(writer: BagWriter, outputs: Dict[str, str], copied: Dict[str, BagTopic],
+                       summary: ReplaySummary) -> None:
+    """The detection topics, and the input topics to copy (a type neither the bag nor our typestore
+    defines is listed in the summary instead)."""
+    for role, topic in outputs.items():
+        writer.add_topic(topic, OUTPUT_TOPICS[role][1], qos=(DEFAULT_QOS,))
+    for t in copied.values():
+        try:
+            writer.add_topic(t.name, t.msgtype, qos=t.qos or (DEFAULT_QOS,), msgdef=t.msgdef, digest=t.digest)
+        except BagError as err:
+            summary.not_copied[t.name] = err.problem
+
+
 class _FrameSink:
     """The per-frame half of a replay: each image through the FrameProcessor, its three messages into
     the output bag and its KITTI file / PNG beside it, the summary kept up to date."""
@@ -221,6 +234,32 @@ class _FrameSink:
         self.summary, self.bar = summary, bar
         self.kitti_dir, self.render_dir, self.kitti_ids = kitti_dir, render_dir, kitti_ids
         self.image_cls = message_class(image.msgtype)
+
+    def run(self, reader, info: BagTopic, copy_input: bool) -> None:
+        """Every message of the bag in log order: camera infos update P between frames, images that
+        share a log time are processed together after any camera info logged with them."""
+        info_cls = message_class(CAMERA_INFO_TYPE)
+        pending: List[BagMessage] = []
+        for msg in read_messages(reader, None if copy_input else [self.image.name, info.name]):
+            if pending and msg.log_time > pending[0].log_time:
+                self.frames(pending)
+                pending = []
+            if msg.topic == info.name:
+                self.camera_info(msg, info_cls)
+            elif msg.topic == self.image.name:
+                pending.append(msg)
+            if copy_input and self.writer.has_topic(msg.topic):
+                self.writer.write(msg.topic, msg.log_time, msg.data)
+                self.summary.copied[msg.topic] = self.summary.copied.get(msg.topic, 0) + 1
+        self.frames(pending)
+
+    def camera_info(self, msg: BagMessage, info_cls) -> None:
+        try:
+            reason = self.processor.on_camera_info(deserialize(msg.data, info_cls))
+        except Exception as exc:  # noqa: BLE001 -- corrupt CDR
+            reason = f"ignoring CameraInfo: cannot deserialize: {type(exc).__name__}: {exc}"
+        if reason:
+            self.summary.camera_info_rejected.append(f"log time {msg.log_time / 1e9:.9f}: {reason}")
 
     def frames(self, pending: List[BagMessage]) -> None:
         for msg in pending:
@@ -319,7 +358,6 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
         if detector is None:
             detector = _load_detector(checkpoint, device, precision)
         processor = FrameProcessor(detector, settings)
-        info_cls = message_class(CAMERA_INFO_TYPE)
         kitti_dir = Path(kitti_out) if kitti_out is not None else None
         render_dir = Path(render) if render is not None else None
         for folder in (kitti_dir, render_dir):
@@ -332,39 +370,12 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                                 ("KITTI frame ids from the bag (rtm3d-make-bag)" if kitti_ids else "image index"))
         writer = BagWriter(output_bag, storage, overwrite=overwrite)
         with writer:
-            for role, topic in outputs.items():
-                writer.add_topic(topic, OUTPUT_TOPICS[role][1], qos=(DEFAULT_QOS,))
-            if copy_input:
-                for t in topics.values():
-                    try:
-                        writer.add_topic(t.name, t.msgtype, qos=t.qos or (DEFAULT_QOS,), msgdef=t.msgdef,
-                                         digest=t.digest)
-                    except BagError as err:  # a type neither the bag nor our typestore defines
-                        summary.not_copied[t.name] = err.problem
+            _add_output_topics(writer, outputs, topics if copy_input else {}, summary)
             bar = tqdm(total=image.count, desc="rtm3d-replay", unit="frame", file=sys.stderr, disable=not progress)
-
             sink = _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir, kitti_ids)
-            wanted = None if copy_input else [image.name, info.name]
-            pending: List[BagMessage] = []
             t0 = time.perf_counter()
             try:
-                for msg in read_messages(reader, wanted):
-                    if pending and msg.log_time > pending[0].log_time:
-                        sink.frames(pending)
-                        pending = []
-                    if msg.topic == info.name:
-                        try:
-                            reason = processor.on_camera_info(deserialize(msg.data, info_cls))
-                        except Exception as exc:  # noqa: BLE001 -- corrupt CDR
-                            reason = f"ignoring CameraInfo: cannot deserialize: {type(exc).__name__}: {exc}"
-                        if reason:
-                            summary.camera_info_rejected.append(f"log time {msg.log_time / 1e9:.9f}: {reason}")
-                    elif msg.topic == image.name:
-                        pending.append(msg)
-                    if copy_input and writer.has_topic(msg.topic):
-                        writer.write(msg.topic, msg.log_time, msg.data)
-                        summary.copied[msg.topic] = summary.copied.get(msg.topic, 0) + 1
-                sink.frames(pending)
+                sink.run(reader, info, copy_input)
             except KeyboardInterrupt as exc:
                 summary.interrupted = True
                 summary.interrupted_by = interrupt_name(exc)
