@@ -39,7 +39,7 @@ from msg_adapters import (
 from rtm3d_core.config import DecodeConfig
 from rtm3d_core.detection import Detection
 
-from .diagnostics import FrameStats, StatsSnapshot, diagnostic_status
+from .diagnostics import FrameStats
 from .params import NodeSettings, validate
 
 __all__ = [
