@@ -11,7 +11,7 @@ from .scene import CLASSES, DIMENSION_STATS, Scene, SceneObject, make_object, sa
 
 __all__ = [
     "CLASSES", "DIMENSION_STATS", "FACES", "KITTI_IMAGE_SIZE", "MIN_VISIBLE_PIXELS", "OCCLUSION_THRESHOLDS",
-    "DatasetSummary", "Frame", "PreparedScene", "RenderedView", "Scene", "SceneObject", "camera_centre", "frame_rng",
+    "DatasetSummary", "Frame", "PreparedScene", "RenderedView", "Scene", "SceneObject", "camera_center", "frame_rng",
     "generate_dataset", "kitti_like_calib", "label_objects", "make_object", "occlusion_level", "prepare_scene", "render_frame",
     "render_view", "sample_scene", "split_ids", "truncation",
 ]
