@@ -13,8 +13,9 @@ depth, multi-bin angles), the solver and the training losses always see fp32. We
   * on CUDA: bf16 where the GPU supports it (``torch.cuda.is_bf16_supported()``, Ampere and newer), else fp16.
 
 channels_last (NHWC) memory layout goes with bf16 on CPU: oneDNN's AMX kernels only take bf16 in
-NHWC. fp32 stays NCHW: channels_last fp32 was faster at 640x192 but slower at 1280x384 here
-(``benchmarks/network.py`` prints all three), so it is not worth a size-dependent rule.
+NHWC. It is used for fp32 on CPU too: measured in one run on the development machine
+(``benchmarks/network.py``), fp32 channels_last was 1.16-1.33x faster than NCHW for ResNet-18 and
+DLA-34 at 640x192 and 1280x384.
 """
 from __future__ import annotations
 
@@ -117,8 +118,8 @@ def resolve_precision(requested: str, device: Union[str, torch.device],
             name = "bf16" if native else "fp32"
         if name == "fp16":
             raise PrecisionError("precision fp16 is for CUDA devices; on the CPU use bf16 or fp32")
-        # fp32 keeps NCHW: channels_last fp32 measured slower at 1280x384 (benchmarks/network.py).
-        return Precision(name, "cpu", channels_last=name == "bf16", requested=str(requested).lower())
+        # channels_last measured faster for fp32 as well (benchmarks/network.py)
+        return Precision(name, "cpu", channels_last=True, requested=str(requested).lower())
     if dev.type == "cuda":
         bf16 = (bf16_supported or torch.cuda.is_bf16_supported)()
         if name == "auto":

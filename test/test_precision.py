@@ -20,8 +20,8 @@ def test_auto_follows_the_cpu_capability():
     with_bf16 = resolve_precision("auto", "cpu", bf16_supported=lambda: True)
     assert (with_bf16.name, with_bf16.channels_last, with_bf16.dtype) == ("bf16", True, torch.bfloat16)
     without = resolve_precision("auto", "cpu", bf16_supported=lambda: False)
-    assert (without.name, without.channels_last, without.dtype) == ("fp32", False, None)
-    assert "auto" in without.describe() and without.describe().startswith("fp32 contiguous")
+    assert (without.name, without.channels_last, without.dtype) == ("fp32", True, None)
+    assert "auto" in without.describe() and without.describe().startswith("fp32 channels_last")
     # the real probe answers a bool, and auto agrees with it
     assert resolve_precision("auto", "cpu").name == ("bf16" if cpu_has_native_bf16() else "fp32")
     # explicit choices are honoured whatever the hardware (bf16 is then emulated, slowly)
@@ -64,7 +64,7 @@ def test_detector_runs_in_its_precision(tiny_checkpoint, P2):
     """The Detector applies its precision (layout and autocast) and still returns fp64 boxes. (How close
     bf16 boxes are to fp32 ones is measured on the trained demo model: README, figures.)"""
     img = np.random.default_rng(1).integers(0, 255, (96, 320, 3), dtype=np.uint8)
-    for name, channels_last in (("fp32", False), ("bf16", True)):
+    for name, channels_last in (("fp32", True), ("bf16", True)):
         det = Detector.from_checkpoint(tiny_checkpoint, precision=name)
         assert det.precision.name == name
         conv = next(p for p in det.model.parameters() if p.dim() == 4)
