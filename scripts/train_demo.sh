@@ -7,9 +7,10 @@
 # to 5e-4 for epochs 8-12 and steps it down for epochs 13-14 - the model shipped before issue 10.
 # Stage 3 (bf16 + channels_last, issue 10): fine-tune from stage 2 with the 18-channel per-keypoint
 # vertex offset head (new, the rest of the weights carried over by --init-from) and the depth loss
-# weight 1.0: 22 epochs, lr 5e-4, x0.1 after epoch 19. (It was run as 2 epochs, then --resume
-# --epochs 22 --lr-steps 19, which is the same schedule.) Training ends by measuring the solver's
-# sigmas on the val split; the shipped file is the final epoch's weights without the optimiser state.
+# weight 1.0: 19 epochs, lr 5e-4, x0.1 after epoch 16. (It was run as 2 + 5 + 12 epochs with --resume,
+# the same schedule.) Training ends by measuring the solver's sigmas on the val split (then
+# recalibrated on all 150 val frames); the shipped file is the final epoch's weights without the
+# optimiser state.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 data="${1:-$root/runs/synth_train}"
@@ -23,5 +24,6 @@ common=(--data "$data" --workers 1 --val-every 1 --val-frames 100)
 "$bin/rtm3d-train" "${common[@]}" --out "$out/stage2" --resume "$out/stage1/last.pt" \
   --epochs 14 --lr 5e-4 --lr-steps 12 --precision fp32
 "$bin/rtm3d-train" "${common[@]}" --out "$out/stage3" --init-from "$out/stage2/last.pt" --backbone resnet18 \
-  --head-width 64 --input-size 640 192 --batch-size 8 --epochs 22 --lr 5e-4 --lr-steps 19 --seed 0
+  --head-width 64 --input-size 640 192 --batch-size 8 --epochs 19 --lr 5e-4 --lr-steps 16 --seed 0
 "$bin/python" -m rtm3d_core.checkpoint strip "$out/stage3/last.pt" "$out/rtm3d_demo.pt"
+"$bin/python" -m rtm3d_core.calibrate "$out/rtm3d_demo.pt" --data "$data" --split val
