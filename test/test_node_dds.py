@@ -248,8 +248,10 @@ def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make
             time.sleep(3 * slow.delay_s + 0.2)
             start = time.monotonic() - i * period
         time.sleep(max(0.0, start + i * period - time.monotonic()))
-    # Sensor-data QoS is best effort: on a starved machine DDS may lose a few of the 90 images.
-    settled = h.wait_for(lambda: h.node.stats.snapshot().received >= 0.7 * n and h.node._mailbox is None
+    # Sensor-data QoS is best effort: on a starved machine (CI) the reader's depth-5 history overflows
+    # while the executor waits for the GIL, and DDS loses images before the node sees them (47 of 90
+    # arrived once). What is tested below holds for whatever arrives.
+    settled = h.wait_for(lambda: h.node.stats.snapshot().received >= 0.4 * n and h.node._mailbox is None
                          and len(h.detections) == h.node.stats.processed, 5.0)
     assert settled, (h.node.stats.snapshot(), len(h.detections))
     with h.lock:
@@ -271,12 +273,15 @@ def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make
 
     stats = h.node.stats.snapshot()
     assert stats.rejected >= 1 and "32FC1" in stats.last_error
-    assert stats.dropped >= n // 2
+    # every image that arrived was processed, rejected, skipped for lack of a CameraInfo, or dropped
+    # by the mailbox (one may have been in flight when counted)
+    accounted = stats.processed + stats.rejected + stats.skipped_no_camera_info + stats.detector_errors
+    assert stats.dropped >= stats.received - accounted - 1 and stats.dropped >= stats.received // 2
 
     def dropped_in_diagnostics() -> bool:
         for s in h.diagnostics:
             values = {kv.key: kv.value for kv in s.values}
-            if s.name.startswith("/cam_front/rtm3d") and int(values["frames dropped"]) >= n // 2 \
+            if s.name.startswith("/cam_front/rtm3d") and int(values["frames dropped"]) >= stats.dropped \
                     and int(values["frames rejected"]) >= 1:
                 return True
         return False
