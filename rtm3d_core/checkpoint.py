@@ -112,11 +112,12 @@ def strip_checkpoint(src: PathLike, dst: PathLike) -> List[str]:
 def update_solver_config(src: PathLike, solver: "SolverConfig", dst: PathLike) -> None:
     """Copy ``src`` to ``dst`` (may be the same file) with its config's solver section replaced:
     how rtm3d_core.calibrate stores measured sigmas. Weights and everything else are kept."""
-    from dataclasses import asdict
+    from rtm3d_core.config import _to_plain
 
     data = read_checkpoint(src)
-    data["config"] = {**data["config"], "solver": {k: list(v) if isinstance(v, tuple) else v
-                                                   for k, v in asdict(solver).items()}}
+    # Only the solver section is rewritten: the rest stays as written (an older file's missing keys
+    # keep meaning what they meant when it was saved).
+    data["config"] = {**data["config"], "solver": _to_plain(solver)}
     _write_atomic(os.fspath(dst), data)
 
 

@@ -32,7 +32,7 @@ iteration is a handful of numpy array operations on [N, ...] arrays, no Python l
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -64,11 +64,17 @@ class PriorSigmas:
     by_confidence: bool = False
 
     @classmethod
-    def uniform(cls, n: int, keypoint: float = 2.0, dimensions=(0.1, 0.1, 0.2), yaw: float = 0.2,
-                log_depth: float = 0.1) -> "PriorSigmas":
-        """The same sigmas for N objects (uncalibrated defaults unless given)."""
+    def uniform(cls, n: int, keypoint: float, dimensions: Sequence[float], yaw: float,
+                log_depth: float) -> "PriorSigmas":
+        """The same sigmas for N objects."""
         return cls(np.full(n, float(keypoint)), np.tile(np.asarray(dimensions, dtype=np.float64), (n, 1)),
                    np.full(n, float(yaw)), np.full(n, float(log_depth)))
+
+    @classmethod
+    def defaults(cls, n: int, config: SolverConfig) -> "PriorSigmas":
+        """The uncalibrated sigmas of SolverConfig for N objects."""
+        return cls.uniform(n, config.default_keypoint_sigma, config.default_dimension_sigma,
+                           config.default_yaw_sigma, config.default_log_depth_sigma)
 
     def __post_init__(self) -> None:
         kp = np.asarray(self.keypoint, dtype=np.float64)
@@ -148,7 +154,7 @@ def energy_weights(
                              np.zeros(n), log_z, *no_ground)
     if config.energy != "calibrated":
         raise ValueError(f"SolverConfig.energy must be 'calibrated' or 'paper', got {config.energy!r}")
-    sig = sigmas if sigmas is not None else PriorSigmas.uniform(n)
+    sig = sigmas if sigmas is not None else PriorSigmas.defaults(n, config)
     if sig.by_confidence:  # the sigmas already follow the confidences: no softmax on top
         shape = (softmax > 0).astype(np.float64)
     else:
@@ -353,7 +359,7 @@ def solve(
     keypoints [N, 9, 2] in pixels, confidences [N, 9], P the full 3x4 projection, dims_prior [N, 3]
     (h, w, l), yaw_prior [N] (rotation_y), depth_prior [N] or None (camera z of the 3D centre),
     image_size (w, h) or None, sigmas the calibrated energy's standard deviations (None: the
-    uncalibrated ``PriorSigmas.uniform``; ignored by the paper's energy). Never raises on degenerate objects and never returns a non-finite
+    uncalibrated ``PriorSigmas.defaults``; ignored by the paper's energy). Never raises on degenerate objects and never returns a non-finite
     box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
     camera keeps its prior-based initial box with ``converged = False``.
     """
