@@ -1,18 +1,25 @@
 """Per-frame latency of the rtm3d node, end-to-end latency over DDS, and memory growth.
 
-    .venv/bin/python benchmarks/node.py [--input-size 1280 384] [--head-width 64] [--frames 2000]
-    .venv/bin/python benchmarks/node.py --input-size 640 192 --head-width 32 --frames 300   # quick
     .venv/bin/python benchmarks/node.py --checkpoint models/rtm3d_demo.pt --precisions fp32 bf16 --frames 100 --no-dds
+    .venv/bin/python benchmarks/node.py --checkpoint models/rtm3d_demo.pt --scene noise --no-dds   # 20-box stress
+    .venv/bin/python benchmarks/node.py --input-size 1280 384 --head-width 64 --frames 40 --no-dds  # untrained, paper size
 
 ``--precisions`` runs step 1 once per precision (rtm3d_core.precision) and prints them side by side
 with the speed-up; targets on the 2-core development machine: total <= 60 ms at 640x192 and <= 150 ms
 at 1280x384 in bf16, with everything but the network <= 15 % of the total.
 
-1. FrameProcessor (no DDS) with an untrained ResNet-18 RTM3D at ``--input-size``, score threshold 0
-   and ``--max-detections`` (20) so the solver and the message builders have a realistic load:
-   medians of conversion (Image -> BGR), preprocess, network, decode + 3D solve, message building
-   (Detection3DArray, Detection2DArray, MarkerArray), total, over ``--frames`` frames of a
-   ``--image-size`` bgr8 camera image (KITTI's 1242x375 by default).
+1. FrameProcessor (no DDS), medians over ``--frames`` frames of conversion (Image -> BGR), preprocess,
+   network, decode + 3D solve, message building and total. The input (``--scene``):
+
+   * ``synthetic`` (default): ``--scene-frames`` (20) KITTI-like frames from rtm3d-synth's generator
+     (seed 4242, ``--image-size``, each with its own P2), cycled, at the checkpoint's thresholds: the
+     load of a street scene (about 5 objects a frame, like KITTI's 5.4 labelled objects per frame);
+   * ``noise``: one random-noise image at score threshold 0 and ``--max-detections`` (20): every
+     frame has 20 boxes (mostly junk, which the solver needs the most iterations for): a stress case.
+
+   Message building is reported twice: every output built (Detection3DArray, Detection2DArray and the
+   MarkerArray: rviz and a rosbag recorder attached) and detections only (the node builds the 2D
+   array and the markers only while they have subscribers).
 2. RSS (/proc/self/status VmRSS) after a warm-up and after those frames; target growth <= 5 %.
 3. The node over Fast DDS in this process: a camera publishing Image + CameraInfo at 30 Hz for
    ``--dds-seconds``; median / p90 / max of (Detection3DArray received - Image published), the
@@ -78,29 +85,60 @@ def camera(args):
     return img, P, header
 
 
+def scene_frames(args):
+    """(image messages, their P2s, settings) for ``--scene``."""
+    header = Header(stamp=Time(sec=1, nanosec=0), frame_id="camera_optical_frame")
+    if args.scene == "noise":
+        img, P, _ = camera(args)
+        return [bgr_to_image_msg(img, header)], [P], NodeSettings(
+            score_threshold=0.0, keypoint_threshold=0.0, max_detections=args.max_detections)
+    from rtm3d_core.synth.dataset import frame_rng, render_frame
+
+    msgs, Ps = [], []
+    for i in range(args.scene_frames):
+        frame = render_frame(frame_rng(4242, i), tuple(args.image_size))
+        msgs.append(bgr_to_image_msg(frame.image_left, header))
+        Ps.append(frame.calib.P2)
+    return msgs, Ps, NodeSettings()
+
+
 def per_frame(args, detector: Detector) -> Dict[str, float]:
-    img, P, header = camera(args)
-    proc = FrameProcessor(detector, NodeSettings(score_threshold=0.0, keypoint_threshold=0.0,
-                                                 max_detections=args.max_detections))
-    proc.on_camera_info(projection_to_camera_info(P, img.shape[1], img.shape[0], header))
-    msg = bgr_to_image_msg(img, header)
-    for _ in range(5):  # warm-up: allocator, torch kernels
-        proc.process(msg)
+    msgs, Ps, settings = scene_frames(args)
+    proc = FrameProcessor(detector, settings)
+    w, h = args.image_size
+
+    def run(i: int):
+        k = i % len(msgs)
+        # One CameraInfo per frame: each synthetic frame has its own P (cheap, and the node does the same).
+        proc.on_camera_info(projection_to_camera_info(Ps[k], w, h, msgs[k].header))
+        msgs[k].header.stamp.nanosec = i  # a new frame each time, as a camera would send
+        result = proc.process(msgs[k])
+        assert not isinstance(result, Skip), result
+        return result
+
+    for i in range(5):  # warm-up: allocator, torch kernels
+        run(i)
     rss0 = rss_mib()
     rows: Dict[str, List[float]] = {}
     n_dets: List[int] = []
     t0 = time.perf_counter()
     for i in range(args.frames):
-        msg.header.stamp.nanosec = i  # a new frame each time, as a camera would send
-        result = proc.process(msg)
-        assert not isinstance(result, Skip), result
+        result = run(i)
         n_dets.append(len(result.detections))
-        for k, v in result.timings.items():
+        t = result.timings
+        for k, v in t.items():
             rows.setdefault(k, []).append(v)
+        # What the frame costs when only the 3D detections are subscribed (the default): the other
+        # builders' time taken out of this same frame.
+        lean = t["total"] - t["messages_2d"] - t["markers"]
+        rows.setdefault("total_lean", []).append(lean)
+        rows.setdefault("share_all", []).append(1.0 - t["network"] / t["total"])
+        rows.setdefault("share_lean", []).append(1.0 - t["network"] / lean)
     wall = time.perf_counter() - t0
     rss1 = rss_mib()
     out = {k: statistics.median(v) for k, v in rows.items()}
-    out.update(rss0=rss0, rss1=rss1, fps=args.frames / wall, detections=statistics.median(n_dets))
+    out.update(rss0=rss0, rss1=rss1, fps=args.frames / wall, detections=statistics.median(n_dets),
+               mean_detections=statistics.mean(n_dets))
     return out
 
 
@@ -182,7 +220,11 @@ def main() -> int:
     parser.add_argument("--head-width", type=int, default=64)
     parser.add_argument("--backbone", default="resnet18")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--max-detections", type=int, default=20)
+    parser.add_argument("--scene", choices=["synthetic", "noise"], default="synthetic",
+                        help="synthetic street frames at the checkpoint's thresholds (default), or the 20-box "
+                        "noise-image stress case")
+    parser.add_argument("--scene-frames", type=int, default=20, help="synthetic frames to cycle through")
+    parser.add_argument("--max-detections", type=int, default=20, help="boxes per frame of --scene noise")
     parser.add_argument("--frames", type=int, default=2000)
     parser.add_argument("--dds-seconds", type=float, default=5.0)
     parser.add_argument("--no-dds", action="store_true", help="skip the DDS part")
@@ -202,15 +244,21 @@ def main() -> int:
           f"{args.device}, torch threads {torch.get_num_threads()}, {args.frames} frames")
     names = list(results)
     r = results[names[-1]]
-    print(f"\nper frame (FrameProcessor, no DDS; medians, {r['detections']:.0f} detections/frame)")
-    print(f"  {'stage (ms)':<28}" + "".join(f"{n.split(' (')[0]:>26}" for n in names))
+    scene = (f"{args.scene_frames} synthetic street frames, {r['mean_detections']:.1f} detections/frame on average"
+             if args.scene == "synthetic" else f"noise image, {r['detections']:.0f} detections/frame")
+    print(f"\nper frame (FrameProcessor, no DDS; medians; {scene})")
+    print(f"  {'stage (ms)':<34}" + "".join(f"{n.split(' (')[0]:>26}" for n in names))
     for key, label in [("conversion", "conversion (Image -> BGR)"), ("preprocess", "preprocess (fit, normalise)"),
                        ("network", "network"), ("decode", "decode + 3D solve"),
-                       ("messages", "message building"), ("total", "total")]:
-        print(f"  {label:<28}" + "".join(f"{results[n][key]:>26.2f}" for n in names))
-    print(f"  {'frames/s':<28}" + "".join(f"{results[n]['fps']:>26.1f}" for n in names))
-    print(f"  {'non-network share':<28}" + "".join(
-        f"{100 * (1 - results[n]['network'] / results[n]['total']):>25.1f}%" for n in names))
+                       ("messages_3d", "Detection3DArray"), ("messages_2d", "Detection2DArray"),
+                       ("markers", "MarkerArray"), ("total", "total, every output"),
+                       ("total_lean", "total, detections only")]:
+        print(f"  {label:<34}" + "".join(f"{results[n][key]:>26.2f}" for n in names))
+    print(f"  {'frames/s':<34}" + "".join(f"{results[n]['fps']:>26.1f}" for n in names))
+    print(f"  {'non-network share, every output':<34}" + "".join(
+        f"{100 * results[n]['share_all']:>25.1f}%" for n in names))
+    print(f"  {'non-network share, detections only':<34}" + "".join(
+        f"{100 * results[n]['share_lean']:>25.1f}%" for n in names))
     if len(names) > 1:
         print(f"  total speed-up {names[-1]} vs {names[0]}: {results[names[0]]['total'] / r['total']:.2f}x")
     growth = 100.0 * (r["rss1"] - r["rss0"]) / r["rss0"]

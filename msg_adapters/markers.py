@@ -28,7 +28,7 @@ from __future__ import annotations
 from typing import List, Sequence
 
 import numpy as np
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, Pose, Vector3
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -52,7 +52,7 @@ def detection_label(detection: Detection) -> str:
 
 
 def _points(xyz: np.ndarray) -> List[Point]:
-    return [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in xyz]
+    return [Point(x=x, y=y, z=z) for x, y, z in xyz.tolist()]
 
 
 def detections_to_marker_array(
@@ -66,42 +66,26 @@ def detections_to_marker_array(
     """rviz markers of the detections' 3D boxes and labels (conventions in the module docstring)."""
     seconds_to_duration(lifetime_s)  # validate once, before building anything
     out = MarkerArray()
-    clear = Marker()
-    clear.header = copy_header(header)
-    clear.action = Marker.DELETEALL
+    clear = Marker(header=copy_header(header), action=Marker.DELETEALL)
     out.markers.append(clear)
     if not detections:
         return out
     # All boxes' corners in one call, then one fancy-index for every line endpoint.
     corners = detections_to_boxes(detections).keypoints()[:, :8]  # [N, 8, 3]
     line_points = corners[:, LINE_LIST_INDICES]  # [N, 28, 3]
+    label_at = corners[:, 4:8].mean(axis=1).tolist()  # top faces' centres
+    # Every field is passed to the constructor: a rosidl message builds a default for each field it
+    # is not given (a Marker has eight sub-messages), which was half of this function's time.
     for i, det in enumerate(detections):
         ns = f"{ns_prefix}/{det.class_name}"
-        color = bgr_to_rgba(class_color(det.class_name))
-
-        box = Marker()
-        box.header = copy_header(header)
-        box.ns = ns
-        box.id = 2 * i
-        box.type = Marker.LINE_LIST
-        box.action = Marker.ADD
-        box.scale.x = float(line_width)
-        box.color = color
-        box.lifetime = seconds_to_duration(lifetime_s)
-        box.points = _points(line_points[i])
-        out.markers.append(box)
-
-        text = Marker()
-        text.header = copy_header(header)
-        text.ns = ns
-        text.id = 2 * i + 1
-        text.type = Marker.TEXT_VIEW_FACING
-        text.action = Marker.ADD
-        top = corners[i, 4:8].mean(axis=0)
-        text.pose.position = Point(x=float(top[0]), y=float(top[1]) - float(text_height), z=float(top[2]))
-        text.scale.z = float(text_height)
-        text.color = bgr_to_rgba(class_color(det.class_name))
-        text.lifetime = seconds_to_duration(lifetime_s)
-        text.text = detection_label(det)
-        out.markers.append(text)
+        color = class_color(det.class_name)
+        out.markers.append(Marker(
+            header=copy_header(header), ns=ns, id=2 * i, type=Marker.LINE_LIST, action=Marker.ADD,
+            pose=Pose(), scale=Vector3(x=float(line_width)), color=bgr_to_rgba(color),
+            lifetime=seconds_to_duration(lifetime_s), points=_points(line_points[i])))
+        x, y, z = label_at[i]
+        out.markers.append(Marker(
+            header=copy_header(header), ns=ns, id=2 * i + 1, type=Marker.TEXT_VIEW_FACING, action=Marker.ADD,
+            pose=Pose(position=Point(x=x, y=y - float(text_height), z=z)), scale=Vector3(z=float(text_height)),
+            color=bgr_to_rgba(color), lifetime=seconds_to_duration(lifetime_s), text=detection_label(det)))
     return out

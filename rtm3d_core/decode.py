@@ -33,9 +33,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
+import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from .config import DecodeConfig, SolverConfig
 from .detection import Detection
@@ -48,15 +48,40 @@ NUM_KEYPOINTS = 9
 _HEATMAP_EPS = 1e-4
 
 
-def _peaks(heat: torch.Tensor, kernel: int) -> torch.Tensor:
-    """Zero every value that is not the maximum of its kernel x kernel neighbourhood."""
-    pooled = F.max_pool2d(heat, kernel, stride=1, padding=kernel // 2)
-    return heat * (pooled == heat)
+def _sigmoid(logits: np.ndarray) -> np.ndarray:
+    """Heatmap probabilities, clamped away from 0 and 1 as the focal loss sees them."""
+    return np.clip(1.0 / (1.0 + np.exp(-logits)), _HEATMAP_EPS, 1.0 - _HEATMAP_EPS, dtype=np.float32)
 
 
-def _gather(feature: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> np.ndarray:
-    """feature [C, H, W] at cells (ys, xs) -> numpy [N, C]."""
-    return feature[:, ys, xs].transpose(0, 1).float().cpu().numpy().astype(np.float64)
+def _window_max(heat: np.ndarray, kernel: int) -> np.ndarray:
+    """Max over each kernel x kernel neighbourhood of every channel of [C, H, W] (outside = -inf),
+    i.e. ``F.max_pool2d(heat, kernel, stride=1, padding=kernel // 2)``: OpenCV's dilation per channel
+    is about 20x faster than torch's max_pool2d on these small maps (0.05 ms instead of 0.95 ms for
+    9 x 48 x 160 on the 2-core development machine) and single-threaded, so it does not stall when
+    another process holds the cores."""
+    if kernel <= 1:
+        return heat
+    element = np.ones((kernel, kernel), np.uint8)
+    return np.stack([cv2.dilate(c, element, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf) for c in heat])
+
+
+def _peaks(heat: np.ndarray, kernel: int) -> np.ndarray:
+    """Zero every value of [C, H, W] that is not the maximum of its kernel x kernel neighbourhood."""
+    return np.where(_window_max(heat, kernel) == heat, heat, 0.0).astype(heat.dtype, copy=False)
+
+
+def _top_k(values: np.ndarray, k: int) -> Tuple[np.ndarray, np.ndarray]:
+    """(values, indices) of the k largest of each row of [R, M], largest first (``torch.topk``)."""
+    k = min(k, values.shape[-1])
+    idx = np.argpartition(-values, k - 1, axis=-1)[..., :k]
+    top = np.take_along_axis(values, idx, -1)
+    order = np.argsort(-top, axis=-1, kind="stable")
+    return np.take_along_axis(top, order, -1), np.take_along_axis(idx, order, -1)
+
+
+def _gather(feature: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """feature [C, H, W] at cells (ys, xs) -> [N, C] float64."""
+    return feature[:, ys, xs].T.astype(np.float64)
 
 
 def _snap_keypoints(
@@ -109,6 +134,17 @@ class DecodedObjects:
         return len(self.score)
 
 
+def _as_numpy(outputs: Dict[str, torch.Tensor]) -> Dict[str, np.ndarray]:
+    """One image's maps [C, H, W] as float32 numpy (a view on CPU): decoding works on a few
+    thousand numbers, where numpy and OpenCV cost microseconds a call and torch tens, and torch's
+    intra-op threads wait for cores that the next frame's network or another process holds."""
+    out = {}
+    for k, v in outputs.items():
+        v = v[0] if v.dim() == 4 else v
+        out[k] = v.detach().to("cpu", torch.float32).numpy()
+    return out
+
+
 def decode_image(
     outputs: Dict[str, torch.Tensor],
     P: np.ndarray,
@@ -127,64 +163,63 @@ def decode_image(
     return solve_objects(objects, P, transform, class_names, decode_config, solver_config)
 
 
-def _center_peaks(out: Dict[str, torch.Tensor], cfg: DecodeConfig, class_names: Optional[Sequence[str]]):
-    """Step 1: (class index [N], score [N], cell [N, 2] as float (x, y), ys, xs tensors) of the main-center
+def _center_peaks(out: Dict[str, np.ndarray], cfg: DecodeConfig, class_names: Optional[Sequence[str]]):
+    """Step 1: (class index [N], score [N], cell [N, 2] as float (x, y), ys, xs) of the main-center
     peaks, best first, at most max_detections; None when there is none. With ``cfg.classes``, other
     classes' peaks are dropped first, so they neither take top-K places nor cost a solve."""
-    heat = torch.sigmoid(out["main_center"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+    heat = _sigmoid(out["main_center"])
     if cfg.classes and class_names is not None:
         unwanted = [i for i, name in enumerate(class_names) if name not in cfg.classes]
         heat[unwanted] = 0.0
     _, ho, wo = heat.shape
-    peaks = _peaks(heat[None], cfg.pool_kernel)[0]
-    scores, flat = torch.topk(peaks.reshape(-1), min(cfg.top_k, peaks.numel()))
-    keep = scores >= cfg.center_threshold
-    # Best first (topk sorts): only the max_detections best are decoded and solved at all.
-    scores, flat = scores[keep][: cfg.max_detections], flat[keep][: cfg.max_detections]
-    if scores.numel() == 0:
+    peaks = _peaks(heat, cfg.pool_kernel)
+    scores, flat = _top_k(peaks.reshape(1, -1), cfg.top_k)
+    keep = scores[0] >= cfg.center_threshold
+    # Best first: only the max_detections best are decoded and solved at all.
+    scores, flat = scores[0][keep][: cfg.max_detections], flat[0][keep][: cfg.max_detections]
+    if scores.size == 0:
         return None
     ys, xs = (flat % (ho * wo)) // wo, flat % wo
-    cell = np.stack([xs.cpu().numpy(), ys.cpu().numpy()], 1).astype(np.float64)
-    return (flat // (ho * wo)).cpu().numpy(), scores.float().cpu().numpy().astype(np.float64), cell, ys, xs
+    cell = np.stack([xs, ys], 1).astype(np.float64)
+    return flat // (ho * wo), scores.astype(np.float64), cell, ys, xs
 
 
-def _vertex_peaks(out: Dict[str, torch.Tensor], vheat: torch.Tensor, cfg: DecodeConfig) -> Tuple[np.ndarray, np.ndarray]:
+def _vertex_peaks(out: Dict[str, np.ndarray], vheat: np.ndarray, cfg: DecodeConfig) -> Tuple[np.ndarray, np.ndarray]:
     """Step 2's peaks: (positions [9, K, 2] refined by the vertex offsets, scores [9, K], 0 below the
     vertex threshold) of each vertex-heatmap channel, K = the most peaks any channel has above it."""
     wo = vheat.shape[-1]
-    vpeaks = _peaks(vheat[None], cfg.pool_kernel)[0]
-    vscore, vflat = torch.topk(vpeaks.reshape(NUM_KEYPOINTS, -1), min(cfg.top_k, vpeaks[0].numel()), dim=1)
-    vys, vxs = vflat // wo, vflat % wo
-    peak_xy = torch.stack([vxs, vys], -1).float()
-    if "vertex_offset" in out:
-        off = out["vertex_offset"].float()
-        if off.shape[0] == 2 * NUM_KEYPOINTS:  # one (dx, dy) map per keypoint channel
-            ch = torch.arange(NUM_KEYPOINTS, device=off.device)[:, None]
-            peak_xy = peak_xy + torch.stack([off[2 * ch, vys, vxs], off[2 * ch + 1, vys, vxs]], -1)
-        else:  # the paper's shared map
-            peak_xy = peak_xy + torch.stack([off[0, vys, vxs], off[1, vys, vxs]], -1)
-    score = vscore.float().cpu().numpy().astype(np.float64)
-    score = np.where(score >= cfg.vertex_threshold, score, 0.0)
-    # topk sorts each channel: the peaks above the threshold come first, so the rest can go.
+    vpeaks = _peaks(vheat, cfg.pool_kernel)
+    vscore, vflat = _top_k(vpeaks.reshape(NUM_KEYPOINTS, -1), cfg.top_k)
+    score = np.where(vscore >= cfg.vertex_threshold, vscore, 0.0).astype(np.float64)
+    # Each channel is sorted: the peaks above the threshold come first, so the rest can go.
     kept = max(int((score > 0).sum(1).max()), 1)
-    return peak_xy.cpu().numpy().astype(np.float64)[:, :kept], score[:, :kept]
+    score, vflat = score[:, :kept], vflat[:, :kept]
+    vys, vxs = vflat // wo, vflat % wo
+    peak_xy = np.stack([vxs, vys], -1).astype(np.float64)
+    if "vertex_offset" in out:
+        off = out["vertex_offset"]
+        if off.shape[0] == 2 * NUM_KEYPOINTS:  # one (dx, dy) map per keypoint channel
+            ch = np.arange(NUM_KEYPOINTS)[:, None]
+            peak_xy += np.stack([off[2 * ch, vys, vxs], off[2 * ch + 1, vys, vxs]], -1)
+        else:  # the paper's shared map
+            peak_xy += np.stack([off[0, vys, vxs], off[1, vys, vxs]], -1)
+    return peak_xy, score
 
 
 def _keypoint_confidences(regressed: np.ndarray, snapped: np.ndarray, peak_score: np.ndarray,
-                          vheat: torch.Tensor, center_score: np.ndarray, cfg: DecodeConfig) -> np.ndarray:
+                          vheat: np.ndarray, center_score: np.ndarray, cfg: DecodeConfig) -> np.ndarray:
     """Step 3: a snapped keypoint's peak score, else the vertex heatmap at its regressed cell (0 below
     the vertex threshold); keypoint 8 takes the main-center score (the paper's M(kp_9))."""
     _, ho, wo = vheat.shape
     rc = np.clip(np.round(regressed), [0, 0], [wo - 1, ho - 1]).astype(np.int64)
-    vh = vheat.cpu().numpy()
-    at_regressed = vh[np.arange(NUM_KEYPOINTS)[None, :], rc[..., 1], rc[..., 0]].astype(np.float64)
+    at_regressed = vheat[np.arange(NUM_KEYPOINTS)[None, :], rc[..., 1], rc[..., 0]].astype(np.float64)
     at_regressed = np.where(at_regressed >= cfg.vertex_threshold, at_regressed, 0.0)
     confidence = np.where(snapped, peak_score, at_regressed)
     confidence[:, 8] = center_score
     return confidence
 
 
-def _priors(out: Dict[str, torch.Tensor], cls: np.ndarray, ys, xs, dim_stats: DimensionStats, P: np.ndarray,
+def _priors(out: Dict[str, np.ndarray], cls: np.ndarray, ys, xs, dim_stats: DimensionStats, P: np.ndarray,
             center_kp: np.ndarray) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
     """Step 4: (dimensions [N, 3], rotation_y [N], depth [N] or None) read at the center cells; the yaw
     is the observation angle plus the azimuth of the ray through keypoint 8 (``center_kp``, pixels)."""
@@ -209,14 +244,14 @@ def decode_objects(
 ) -> Optional[DecodedObjects]:
     """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object)."""
     cfg = decode_config or DecodeConfig()
-    out = {k: (v[0] if v.dim() == 4 else v) for k, v in outputs.items()}
+    out = _as_numpy(outputs)
     found = _center_peaks(out, cfg, class_names)
     if found is None:
         return None
     cls, score, cell, ys, xs = found
     n = len(cls)
     regressed = cell[:, None, :] + _gather(out["vertex_coords"], ys, xs).reshape(n, NUM_KEYPOINTS, 2)
-    vheat = torch.sigmoid(out["vertex_heatmap"].float()).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+    vheat = _sigmoid(out["vertex_heatmap"])
     if cfg.snap:
         peak_xy, peak_score = _vertex_peaks(out, vheat, cfg)
         keypoints, snapped, best_score = _snap_keypoints(regressed, peak_xy, peak_score, cfg)

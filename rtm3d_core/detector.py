@@ -17,6 +17,7 @@ import time
 from dataclasses import replace
 from typing import Dict, List, Optional, Tuple, Union
 
+import cv2
 import numpy as np
 import torch
 
@@ -41,9 +42,12 @@ class Detector:
         self.dim_stats = dim_stats
         self.class_names = tuple(config.model.class_names)
         self.input_size = tuple(config.model.input_size)
-        # (x / 255 - mean) / std as one multiply-add per channel
-        self._scale = 1.0 / (torch.tensor(IMAGE_STD, device=self.device) * 255.0)
-        self._shift = -torch.tensor(IMAGE_MEAN, device=self.device) / torch.tensor(IMAGE_STD, device=self.device)
+        # BGR -> RGB and (x / 255 - mean) / std as one 3x4 colour transform: row c picks the input
+        # channel 2 - c, scales it and adds the shift.
+        mean, std = np.asarray(IMAGE_MEAN, np.float64), np.asarray(IMAGE_STD, np.float64)
+        self._normalise = np.zeros((3, 4), np.float32)
+        self._normalise[[0, 1, 2], [2, 1, 0]] = 1.0 / (255.0 * std)
+        self._normalise[:, 3] = -mean / std
         self.last_timing: Dict[str, float] = {}
 
     @classmethod
@@ -84,9 +88,12 @@ class Detector:
     def preprocess(self, image_bgr: np.ndarray) -> Tuple[torch.Tensor, InputTransform]:
         """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used."""
         fitted, transform = fit_to_input(np.asarray(image_bgr), self.input_size)
-        # HWC uint8 BGR -> HWC float RGB normalised in place; the NCHW view of it is channels_last,
-        # which is what the bf16 path wants (the precision makes it contiguous for fp32).
-        x = torch.from_numpy(fitted).to(self.device).flip(-1).float().mul_(self._scale).add_(self._shift)
+        # HWC uint8 BGR -> HWC float RGB, normalised, in one OpenCV pass (0.17 ms at 640x192; torch's
+        # flip + multiply + add took 0.5 ms, and 20 ms whenever another process held the cores, its
+        # intra-op threads waiting for each other). The NCHW view of HWC is channels_last, which is
+        # what the bf16 path wants (the precision makes it contiguous for fp32).
+        rgb = cv2.transform(fitted.astype(np.float32), self._normalise)
+        x = torch.from_numpy(rgb).to(self.device)
         return self.precision.prepare_input(x.permute(2, 0, 1)[None]), transform
 
     @torch.inference_mode()

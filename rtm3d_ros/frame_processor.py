@@ -122,12 +122,13 @@ class FrameResult:
     """Everything to publish for one processed frame (headers = the image's header)."""
 
     detections_3d: Detection3DArray
-    detections_2d: Detection2DArray
-    markers: MarkerArray
+    detections_2d: Optional[Detection2DArray]  # None: not asked for (nobody subscribed)
+    markers: Optional[MarkerArray]  # None: not asked for
     debug_image: Optional[Image]
     detections: List[Detection]
     # ms: conversion (message -> BGR), preprocess/network/decode (the detector's own split; decode
-    # includes the 3D solver), messages (vision_msgs + markers), debug (drawing + Image), total.
+    # includes the 3D solver), messages (vision_msgs + markers; split into messages_3d, messages_2d
+    # and markers), debug (drawing + Image), total.
     timings: Dict[str, float] = field(default_factory=dict)
 
 
@@ -228,11 +229,14 @@ class FrameProcessor:
             self.stats.error(counter, detail)
         return Skip(reason, detail)
 
-    def process(self, image_msg: Union[Image, CompressedImage], debug_image: bool = False) -> Union[FrameResult, Skip]:
+    def process(self, image_msg: Union[Image, CompressedImage], debug_image: bool = False,
+                detections_2d: bool = True, markers: bool = True) -> Union[FrameResult, Skip]:
         """The messages for one image, or the :class:`Skip` saying why there are none (counters are updated).
 
         ``debug_image`` asks for the drawn picture too; the node passes True only while the topic
         has subscribers and publish_debug_image is set, because drawing costs milliseconds.
+        ``detections_2d`` and ``markers`` likewise: the node builds them only for subscribers (rviz's
+        markers are 60 % of the message-building time: 28 points a box). The 3D array is always built.
         """
         t0 = time.perf_counter()
         with self._lock:
@@ -258,8 +262,10 @@ class FrameProcessor:
         header = image_msg.header
         try:
             d3 = detections_to_detection3d_array(dets, header)
-            d2 = detections_to_detection2d_array(dets, header)
-            markers = detections_to_marker_array(dets, header, lifetime_s=s.marker_lifetime)
+            t_3d = time.perf_counter()
+            d2 = detections_to_detection2d_array(dets, header) if detections_2d else None
+            t_2d = time.perf_counter()
+            marker_array = detections_to_marker_array(dets, header, lifetime_s=s.marker_lifetime) if markers else None
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
             return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()
@@ -273,10 +279,13 @@ class FrameProcessor:
             **{k: float(v) for k, v in (det_timing or {}).items()},
             "detector": (t2 - t1) * 1e3,
             "messages": (t3 - t2) * 1e3,
+            "messages_3d": (t_3d - t2) * 1e3,
+            "messages_2d": (t_2d - t_3d) * 1e3,
+            "markers": (t3 - t_2d) * 1e3,
             "debug": (t4 - t3) * 1e3,
             "total": (t4 - t0) * 1e3,
         }
-        return FrameResult(d3, d2, markers, debug, list(dets), timings)
+        return FrameResult(d3, d2, marker_array, debug, list(dets), timings)
 
     @staticmethod
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:

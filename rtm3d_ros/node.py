@@ -300,8 +300,11 @@ class Rtm3dNode(Node):
                                         throttle_duration_sec=THROTTLE_S)
 
     def _process(self, msg: ImageMsg, arrival: float) -> None:
+        # Lazy outputs: what nobody subscribes to is not built (rosbag record and rviz subscribe).
         want_debug = self.processor.settings.publish_debug_image and self.pub_debug.get_subscription_count() > 0
-        result = self.processor.process(msg, debug_image=want_debug)
+        result = self.processor.process(msg, debug_image=want_debug,
+                                        detections_2d=self.pub_detections_2d.get_subscription_count() > 0,
+                                        markers=self.pub_markers.get_subscription_count() > 0)
         if isinstance(result, Skip):
             self._log_skip(result)
             return
@@ -314,8 +317,10 @@ class Rtm3dNode(Node):
 
     def _publish(self, result: FrameResult) -> None:
         self.pub_detections.publish(result.detections_3d)
-        self.pub_detections_2d.publish(result.detections_2d)
-        self.pub_markers.publish(result.markers)
+        if result.detections_2d is not None:
+            self.pub_detections_2d.publish(result.detections_2d)
+        if result.markers is not None:
+            self.pub_markers.publish(result.markers)
         if result.debug_image is not None:
             self.pub_debug.publish(result.debug_image)
 

@@ -172,3 +172,29 @@ def test_shared_vertex_offset_is_what_breaks_snapping():
     """The paper's single 2-channel offset map: keypoints sharing a cell read each other's offset."""
     errors, _ = _unique_center_errors((640, 192), snap=True, per_keypoint=False, frames=15)
     assert (errors > 0.01).mean() > 0.2
+
+
+@pytest.mark.parametrize("kernel", [1, 3, 5])
+def test_window_max_is_max_pool(kernel):
+    """Peak finding runs in OpenCV for speed; it must be exactly torch's 3x3 max-pool NMS."""
+    import torch.nn.functional as F
+
+    from rtm3d_core.decode import _peaks, _window_max
+
+    heat = np.random.default_rng(kernel).random((9, 13, 21)).astype(np.float32)
+    heat[0, 4:7, 4:7] = 0.5  # a plateau: every cell of it is a maximum, as with max_pool2d
+    ref = F.max_pool2d(torch.from_numpy(heat)[None], kernel, stride=1, padding=kernel // 2)[0].numpy()
+    np.testing.assert_array_equal(_window_max(heat, kernel), ref)
+    peaks = _peaks(heat, kernel)
+    np.testing.assert_array_equal(peaks, np.where(ref == heat, heat, 0.0))
+
+
+def test_top_k_matches_torch_topk():
+    from rtm3d_core.decode import _top_k
+
+    values = np.random.default_rng(0).random((9, 500)).astype(np.float32)
+    top, idx = _top_k(values, 100)
+    ref_v, ref_i = torch.topk(torch.from_numpy(values), 100, dim=1)
+    np.testing.assert_array_equal(top, ref_v.numpy())
+    np.testing.assert_array_equal(idx, ref_i.numpy())
+    np.testing.assert_array_equal(_top_k(values[:1, :7], 100)[0], np.sort(values[:1, :7])[:, ::-1])

@@ -78,3 +78,16 @@ def test_detector_errors(tiny_checkpoint, tmp_path, P2):
 def test_warm_up_runs_one_forward(tiny_checkpoint):
     det = Detector.from_checkpoint(tiny_checkpoint)
     assert det.warm_up() > 0
+
+
+def test_preprocess_matches_the_training_normalisation(tiny_checkpoint):
+    """The Detector's one-pass OpenCV colour transform must give the input training saw
+    (encoding.normalize_image of the RGB fitted image), or every model would see shifted colours."""
+    from rtm3d_core.encoding import normalize_image
+
+    det = Detector.from_checkpoint(tiny_checkpoint, precision="fp32")
+    image = np.random.default_rng(3).integers(0, 256, (375, 1242, 3), dtype=np.uint8)
+    x, _ = det.preprocess(image)
+    fitted, _ = fit_to_input(image, det.input_size)
+    expected = normalize_image(fitted[..., ::-1])
+    np.testing.assert_allclose(x[0].numpy(), expected, atol=1e-5)

@@ -258,6 +258,18 @@ def test_debug_image_only_when_asked(proc):
     assert img.header.stamp.sec == 12 and img.header.frame_id == "camera_optical_frame"
 
 
+def test_2d_array_and_markers_only_when_asked(proc):
+    """The node asks for the 2D array and the markers only while they have subscribers."""
+    full = proc.process(image_msg())
+    assert full.detections_2d is not None and full.markers is not None
+    lean = proc.process(image_msg(), detections_2d=False, markers=False)
+    assert lean.detections_2d is None and lean.markers is None
+    assert len(lean.detections_3d.detections) == len(full.detections_3d.detections) > 0
+    for key in ("messages_3d", "messages_2d", "markers"):
+        assert key in lean.timings and key in full.timings
+    assert full.timings["messages"] >= full.timings["messages_3d"] + full.timings["markers"] - 1e-9
+
+
 def test_classes_filter_and_max_detections(proc):
     proc.update_settings(classes=["Car"])
     result = proc.process(image_msg())
