@@ -12,6 +12,11 @@
     # Camera height above the road (m) for the solver's ground-plane prior: 0 = the checkpoint's
     # (measured from its training labels), > 0 = this rig's, < 0 = off (read-only).
     camera_height: 0.0
+    # focal = resample each image to the focal length the model was trained at (the input size then
+    # follows from the camera, at most max_input_size [w, h]); off = fit into the model's input
+    # size as in training (read-only).
+    camera_normalization: "focal"
+    max_input_size: [1280, 384]
     # Run-time changeable (ros2 param set /rtm3d score_threshold 0.5):
     score_threshold: 0.4      # [0, 1] minimum centre-heatmap score
     keypoint_threshold: 0.1   # [0, 1] minimum keypoint confidence for the 3D solver

@@ -10,6 +10,12 @@ default: the checkpoint's), so a caller changing them from another thread never 
 runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). Decoding and
 the solver always work in fp32/fp64. Thresholds can be changed on a live detector (``score_threshold``,
 ``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
+
+``camera_normalization`` ('focal', default, or 'off'; rtm3d_core.camera_normalization): with 'focal'
+each image is resampled so its focal length in network pixels is the training camera's, and the
+network input size follows from the camera (multiples of 32, at most ``max_input_size``), so a
+camera that is not KITTI's still gets the right distances; the training camera's own images are
+processed exactly as with 'off', which fits every image into the checkpoint's input size.
 """
 from __future__ import annotations
 
@@ -27,14 +33,28 @@ from .decode import decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .precision import Precision, resolve_precision
-from .preprocess import InputTransform, fit_to_input
+from .camera_normalization import CameraNormalization, TrainingCameraView, camera_mismatch, training_camera_view
+from .preprocess import InputTransform, apply_transform, fit_transform, normalized_transform
+
+#: The largest network input focal normalisation may make (the paper's 1280x384): a camera with a
+#: wider view is centre-cropped, one with a longer focal length gets a smaller input.
+DEFAULT_MAX_INPUT_SIZE = (1280, 384)
 
 
 class Detector:
     """A loaded RTM3D model with its decode and solver settings."""
 
     def __init__(self, model: torch.nn.Module, config: RTM3DConfig, dim_stats: DimensionStats,
-                 device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto") -> None:
+                 device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto",
+                 camera_normalization: Union[str, CameraNormalization] = "focal",
+                 max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
+                 training_camera: Optional[TrainingCameraView] = None) -> None:
+        self.camera_normalization = CameraNormalization.parse(camera_normalization)
+        if len(max_input_size) != 2 or any(int(v) < 32 for v in max_input_size):
+            raise ValueError(f"max_input_size must be (width, height), each at least 32, got {max_input_size}")
+        self.max_input_size = (int(max_input_size[0]), int(max_input_size[1]))
+        self.training_camera = training_camera or training_camera_view(None, tuple(config.model.input_size))
+        self._transforms: Dict[Tuple, InputTransform] = {}
         self.device = resolve_device(device)
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
         self.model = self.precision.prepare_model(model.to(self.device).eval())
@@ -51,11 +71,37 @@ class Detector:
         self.last_timing: Dict[str, float] = {}
 
     @classmethod
-    def from_checkpoint(cls, path, device: str = "cpu", precision: str = "auto") -> "Detector":
+    def from_checkpoint(cls, path, device: str = "cpu", precision: str = "auto",
+                        camera_normalization: str = "focal",
+                        max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE) -> "Detector":
         """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device,
         precision.PrecisionError on a precision the device cannot run."""
-        model, config, dim_stats, _ = load_checkpoint(path, device=device)
-        return cls(model, config, dim_stats, device, precision)
+        model, config, dim_stats, extra = load_checkpoint(path, device=device)
+        return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size,
+                   training_camera_view(extra, tuple(config.model.input_size)))
+
+    # ----------------------------------------------------------------- the camera
+    def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:
+        """How an image of ``image_size`` from the camera ``P`` becomes the network input: resampled
+        to the training focal length (camera_normalization 'focal', with P), else fitted into the
+        configured input size. Cached per camera."""
+        if self.camera_normalization is CameraNormalization.OFF or P is None:
+            return fit_transform(image_size, self.input_size)
+        P = np.asarray(P, dtype=np.float64)
+        key = (tuple(image_size), float(P[0, 0]), float(P[0, 2]), float(P[1, 2]))
+        t = self._transforms.get(key)
+        if t is None:
+            if len(self._transforms) > 16:  # a camera whose P changes every frame: do not grow forever
+                self._transforms.clear()
+            t = normalized_transform(image_size, key[1], key[2:], self.training_camera.focal, self.input_size,
+                                     self.max_input_size)
+            self._transforms[key] = t
+        return t
+
+    def camera_mismatch(self, P: np.ndarray, image_size: Tuple[int, int]) -> List[str]:
+        """What about this camera the model was not trained for, given the normalisation in use
+        ([] when nothing): the node warns about it once and reports it in /diagnostics."""
+        return camera_mismatch(P, image_size, self.training_camera, self.camera_normalization, self.input_size)
 
     # ----------------------------------------------------------------- the checkpoint's defaults
     @property
@@ -85,9 +131,13 @@ class Detector:
         return f"ground plane {s.ground_height:.2f} m below the camera (sigma {s.ground_sigma:.3f} m)"
 
     # ----------------------------------------------------------------- inference
-    def preprocess(self, image_bgr: np.ndarray) -> Tuple[torch.Tensor, InputTransform]:
-        """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used."""
-        fitted, transform = fit_to_input(np.asarray(image_bgr), self.input_size)
+    def preprocess(self, image_bgr: np.ndarray, P: Optional[np.ndarray] = None) -> Tuple[torch.Tensor, InputTransform]:
+        """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used (``input_transform``)."""
+        image_bgr = np.asarray(image_bgr)
+        if image_bgr.ndim != 3:
+            raise ValueError(f"expected a uint8 HxWx3 BGR image, got {image_bgr.dtype} {image_bgr.shape}")
+        transform = self.input_transform((image_bgr.shape[1], image_bgr.shape[0]), P)
+        fitted = apply_transform(image_bgr, transform)
         # HWC uint8 BGR -> HWC float RGB, normalised, in one OpenCV pass (0.17 ms at 640x192; torch's
         # flip + multiply + add took 0.5 ms, and 20 ms whenever another process held the cores, its
         # intra-op threads waiting for each other). The NCHW view of HWC is channels_last, which is
@@ -105,7 +155,7 @@ class Detector:
         if P.shape != (3, 4) or not np.isfinite(P).all():
             raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
         t0 = time.perf_counter()
-        x, transform = self.preprocess(image_bgr)
+        x, transform = self.preprocess(image_bgr, P)
         t1 = time.perf_counter()
         outputs = self.precision.run(self.model, x)
         if self.device.type == "cuda":
@@ -119,11 +169,13 @@ class Detector:
         return dets, timing
 
     @torch.inference_mode()
-    def warm_up(self) -> float:
-        """One untimed forward on a blank input, so the first real frame does not pay for allocator
-        and kernel set-up (several times a normal frame on CPU). Returns its milliseconds."""
+    def warm_up(self, image_size: Optional[Tuple[int, int]] = None, P: Optional[np.ndarray] = None) -> float:
+        """One untimed forward on a blank input of the size this camera's images get (the configured
+        input size without one), so the first real frame does not pay for allocator and kernel set-up
+        (several times a normal frame on CPU). Returns its milliseconds."""
+        W, H = self.input_transform(image_size, P).input_size if image_size is not None else self.input_size
         t0 = time.perf_counter()
-        self.precision.run(self.model, torch.zeros(1, 3, self.input_size[1], self.input_size[0], device=self.device))
+        self.precision.run(self.model, torch.zeros(1, 3, H, W, device=self.device))
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         return (time.perf_counter() - t0) * 1e3

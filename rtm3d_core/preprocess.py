@@ -1,9 +1,19 @@
 """Fitting a camera image of any size into the network input, with P kept consistent.
 
-KITTI's own images differ in size (1224x370, 1238x374, 1242x375, ...) and other cameras differ more.
-The paper pads KITTI images to 1280x384; we pad on the right and bottom, and first shrink an image
-that does not fit (never enlarge: the network learned KITTI's pixel scale). Padding uses the
-ImageNet mean colour, which normalises to 0. Training and inference share this one function.
+Two ways (``InputTransform`` records either, so keypoints map back exactly):
+
+* **fit** (``fit_transform``/``fit_to_input``; training, and inference with camera normalisation
+  off): KITTI's own images differ in size (1224x370, 1238x374, 1242x375, ...). The paper pads KITTI
+  images to 1280x384; we pad on the right and bottom to the configured input size, and first shrink
+  an image that does not fit (never enlarge: the network learned KITTI's pixel scale).
+* **focal normalisation** (``normalized_transform``; inference default): a monocular network learns
+  depth from apparent size at its training focal length, so another camera's image is resampled by
+  s = f_train / f_camera, which makes it a virtual camera with the training focal length; the input
+  size then follows from the camera (the resampled image rounded up to multiples of 32, padded on
+  the right and bottom, and centre-cropped on the principal point where it exceeds
+  ``max_input_size``). An image of the training camera gets exactly the fit transform.
+
+Padding uses the ImageNet mean colour, which normalises to 0. Training and inference share this module.
 """
 from __future__ import annotations
 
@@ -18,22 +28,30 @@ from .encoding import IMAGE_MEAN
 
 @dataclass(frozen=True)
 class InputTransform:
-    """Original image -> network input: u_in = scale * (u + 0.5) - 0.5 (cv2.resize's pixel-centre
-    convention), then padding on the right and bottom up to the input size."""
+    """Original image -> network input: u_in = scale * (u + 0.5) - 0.5 - offset (cv2.resize's
+    pixel-centre convention, then a crop of ``offset`` pixels on the left/top), then padding on the
+    right and bottom up to the input size."""
 
     scale: float
     original_size: Tuple[int, int]  # (w, h) of the caller's image
     input_size: Tuple[int, int]  # (W, H) of the network input
+    offset: Tuple[int, int] = (0, 0)  # (x, y) pixels of the resampled image cropped away on the left/top
 
     def matrix(self) -> np.ndarray:
         s = self.scale
-        return np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
+        ox, oy = self.offset
+        return np.array([[s, 0.0, 0.5 * s - 0.5 - ox], [0.0, s, 0.5 * s - 0.5 - oy], [0.0, 0.0, 1.0]])
 
     def projection_to_input(self, P: np.ndarray) -> np.ndarray:
         return self.matrix() @ np.asarray(P, dtype=np.float64)
 
     def input_to_original(self, uv: np.ndarray) -> np.ndarray:
-        return (np.asarray(uv, dtype=np.float64) + 0.5) / self.scale - 0.5
+        return (np.asarray(uv, dtype=np.float64) + np.asarray(self.offset, np.float64) + 0.5) / self.scale - 0.5
+
+    def resampled_size(self) -> Tuple[int, int]:
+        """(w, h) of the whole image after resampling by ``scale``, before cropping and padding."""
+        w, h = self.original_size
+        return max(1, round(w * self.scale)), max(1, round(h * self.scale))
 
 
 PAD_RGB = tuple(int(round(255 * m)) for m in IMAGE_MEAN)
@@ -49,16 +67,81 @@ def fit_transform(image_size: Tuple[int, int], input_size: Tuple[int, int]) -> I
     return InputTransform(scale=scale, original_size=(int(w), int(h)), input_size=tuple(input_size))
 
 
-def fit_to_input(image_bgr: np.ndarray, input_size: Tuple[int, int]) -> Tuple[np.ndarray, InputTransform]:
-    """(input image uint8 [H, W, 3] BGR, transform): shrunk if needed, padded right/bottom."""
+def normalized_transform(image_size: Tuple[int, int], focal: float, principal_point: Tuple[float, float],
+                         training_focal: float, training_input_size: Tuple[int, int],
+                         max_input_size: Tuple[int, int], stride: int = 32,
+                         tolerance: float = 0.005) -> InputTransform:
+    """The focal-length-normalising transform (module docstring) for a camera of ``focal`` (pixels of
+    the caller's image, P[0, 0]) and ``principal_point`` (cx, cy) whose images are ``image_size``.
+
+    ``training_focal`` is the network-input focal length the model was trained with. When the image's
+    own fit transform already gives that focal length within ``tolerance`` (relative; the training
+    camera itself), that fit transform is returned unchanged, so the training camera's images are
+    processed exactly as with normalisation off.
+    """
+    w, h = image_size
+    if w <= 0 or h <= 0:
+        raise ValueError(f"image size must be positive, got {w}x{h}")
+    if not (np.isfinite(focal) and focal > 0 and np.isfinite(training_focal) and training_focal > 0):
+        raise ValueError(f"focal lengths must be positive, got camera {focal}, training {training_focal}")
+    fit = fit_transform(image_size, training_input_size)
+    scale = training_focal / focal
+    if abs(fit.scale * focal / training_focal - 1.0) <= tolerance:
+        return fit
+    rw, rh = max(1, round(w * scale)), max(1, round(h * scale))
+    mw, mh = (int(v) // stride * stride for v in max_input_size)
+    W = min(-(-rw // stride) * stride, mw)
+    H = min(-(-rh // stride) * stride, mh)
+    # Where the resampled image is larger than the input, keep the part centred on the optical axis
+    # (the horizon, where the objects are); elsewhere pad on the right/bottom as fit_to_input does.
+    cx, cy = ((c + 0.5) * scale - 0.5 for c in principal_point)
+    ox = int(np.clip(round(cx - W / 2), 0, rw - W)) if rw > W else 0
+    oy = int(np.clip(round(cy - H / 2), 0, rh - H)) if rh > H else 0
+    return InputTransform(scale=scale, original_size=(int(w), int(h)), input_size=(W, H), offset=(ox, oy))
+
+
+def apply_transform(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
+    """The network-input image uint8 [H, W, 3] BGR of ``t`` (resample, crop, pad right/bottom)."""
+    _check_image(image_bgr)
+    h, w = image_bgr.shape[:2]
+    if (w, h) != tuple(t.original_size):
+        raise ValueError(f"image is {w}x{h} but the transform is for {t.original_size[0]}x{t.original_size[1]}")
+    if t == fit_transform((w, h), t.input_size):
+        return fit_to_input(image_bgr, t.input_size)[0]  # bit for bit what training saw
+    return _paste(_resample(image_bgr, t), t.input_size)
+
+
+def _resample(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
+    if t.scale == 1.0:
+        out = image_bgr
+    else:
+        # fx/fy (not dsize) so OpenCV maps pixels with exactly ``scale``, as matrix() says.
+        interpolation = cv2.INTER_AREA if t.scale < 1.0 else cv2.INTER_LINEAR
+        out = cv2.resize(image_bgr, None, fx=t.scale, fy=t.scale, interpolation=interpolation)
+    ox, oy = t.offset
+    W, H = t.input_size
+    return out[oy: oy + H, ox: ox + W]
+
+
+def _paste(image_bgr: np.ndarray, input_size: Tuple[int, int]) -> np.ndarray:
+    out = np.empty((input_size[1], input_size[0], 3), np.uint8)
+    out[:] = PAD_BGR
+    h, w = min(image_bgr.shape[0], input_size[1]), min(image_bgr.shape[1], input_size[0])
+    out[:h, :w] = image_bgr[:h, :w]
+    return out
+
+
+def _check_image(image_bgr: np.ndarray) -> None:
     if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
         raise ValueError(f"expected a uint8 HxWx3 BGR image, got {image_bgr.dtype} {image_bgr.shape}")
+
+
+def fit_to_input(image_bgr: np.ndarray, input_size: Tuple[int, int]) -> Tuple[np.ndarray, InputTransform]:
+    """(input image uint8 [H, W, 3] BGR, transform): shrunk if needed, padded right/bottom."""
+    _check_image(image_bgr)
     h, w = image_bgr.shape[:2]
     t = fit_transform((w, h), input_size)
     if t.scale != 1.0:
         nw, nh = min(input_size[0], round(w * t.scale)), min(input_size[1], round(h * t.scale))
         image_bgr = cv2.resize(image_bgr, (nw, nh), interpolation=cv2.INTER_AREA)
-    out = np.empty((input_size[1], input_size[0], 3), np.uint8)
-    out[:] = PAD_BGR
-    out[: image_bgr.shape[0], : image_bgr.shape[1]] = image_bgr
-    return out, t
+    return _paste(image_bgr, input_size), t

@@ -210,6 +210,12 @@ class FrameProcessor:
             return CameraInfoCheck(rejected=CameraInfoIssue(getattr(exc, "kind", type(exc).__name__), reason))
         warnings = tuple(CameraInfoIssue(w.kind, f"implausible CameraInfo (frame '{frame}'), using it anyway: "
                                                  f"{w.message}") for w in found)
+        mismatch = getattr(self.detector, "camera_mismatch", None)
+        if callable(mismatch):
+            # Not the camera the model was trained for (focal length, principal point, aspect): the
+            # boxes will be off by a predictable amount, which the user can usually fix.
+            warnings += tuple(CameraInfoIssue("training_camera", f"camera (frame '{frame}') differs from the "
+                                              f"model's training camera: {m}") for m in mismatch(P, size))
         with self._lock:
             self._P, self._size = P, size
         self.stats.set_camera_info_warning("; ".join(w.message for w in warnings))

@@ -96,6 +96,8 @@ class Rtm3dNode(Node):
         self._checkpoint = str(values["checkpoint"]) or default_checkpoint()
         self._device = str(values["device"])
         self._precision = str(values["precision"])
+        self._camera_normalization = str(values["camera_normalization"])
+        self._max_input_size = tuple(int(v) for v in values["max_input_size"])
         self._compressed = bool(values["compressed"])
         self._loaded = detector is None
         if detector is None:
@@ -210,8 +212,11 @@ class Rtm3dNode(Node):
             raise StartupError("cannot load checkpoint '': no checkpoint given and no models/rtm3d_demo.pt "
                                "installed; pass --ros-args -p checkpoint:=/path/to/model.pt")
         try:
-            detector = Detector.from_checkpoint(checkpoint, device=device, precision=precision)
-            self.get_logger().info(f"network precision {detector.precision.describe()}")
+            detector = Detector.from_checkpoint(checkpoint, device=device, precision=precision,
+                                                camera_normalization=self._camera_normalization,
+                                                max_input_size=self._max_input_size)
+            self.get_logger().info(f"network precision {detector.precision.describe()}; camera normalisation "
+                                   f"{detector.camera_normalization.value}, {detector.training_camera.describe()}")
             # Before subscribing: the first camera frame should not wait for the warm-up.
             self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
             return detector

@@ -191,7 +191,8 @@ def _kitti_ids(bag: Path, image: BagTopic) -> Optional[List[str]]:
 
 
 # ------------------------------------------------------------------------------ replay
-def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precision: str = "auto"):
+def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precision: str = "auto",
+                   camera_normalization: str = "focal"):
     from rtm3d_core.checkpoint import CheckpointError
     from rtm3d_core.detector import Detector
 
@@ -203,7 +204,8 @@ def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precisio
             raise ReplayError(f"no checkpoint given and the demo model models/{DEMO_MODEL} is missing "
                               f"(pass --checkpoint FILE)")
     try:
-        return Detector.from_checkpoint(checkpoint, device=device, precision=precision)
+        return Detector.from_checkpoint(checkpoint, device=device, precision=precision,
+                                        camera_normalization=camera_normalization)
     except CheckpointError as err:
         raise ReplayError(str(err)) from None
     except ValueError as err:  # e.g. a malformed device string
@@ -314,7 +316,8 @@ class _FrameSink:
 
 def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_topic: Optional[str] = None,
            camera_info_topic: Optional[str] = None, checkpoint: Optional[Union[str, Path]] = None,
-           device: str = "cpu", precision: str = "auto", detector: Any = None, score_threshold: Optional[float] = None,
+           device: str = "cpu", precision: str = "auto", camera_normalization: str = "focal", detector: Any = None,
+           score_threshold: Optional[float] = None,
            kitti_out: Optional[Union[str, Path]] = None, render: Optional[Union[str, Path]] = None,
            copy_input: bool = False, storage: Optional[str] = None, namespace: Optional[str] = None,
            overwrite: bool = False, progress: bool = False) -> ReplaySummary:
@@ -356,7 +359,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
             raise ReplayError(f"{input_bag}: output topics {', '.join(clash)} already exist in the input; "
                               f"--copy-input would mix them (choose --output-namespace)")
         if detector is None:
-            detector = _load_detector(checkpoint, device, precision)
+            detector = _load_detector(checkpoint, device, precision, camera_normalization)
         processor = FrameProcessor(detector, settings)
         kitti_dir = Path(kitti_out) if kitti_out is not None else None
         render_dir = Path(render) if render is not None else None
@@ -432,6 +435,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N (default: cpu)")
     parser.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
                         help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
+    parser.add_argument("--camera-normalization", choices=["focal", "off"], default="focal",
+                        help="focal (default): resample each image to the training focal length; off: fit it "
+                             "into the model's input size (the node's camera_normalization)")
     parser.add_argument("--score-threshold", type=float, metavar="X",
                         help="minimum detection score, 0..1 (default: the node's, 0.4)")
     parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
@@ -452,7 +458,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             summary = replay(args.input, args.out, image_topic=args.image_topic,
                              camera_info_topic=args.camera_info_topic, checkpoint=args.checkpoint,
                              device=args.device, precision=args.precision,
-                             score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
+                             camera_normalization=args.camera_normalization, score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
                              copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
                              overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())
     except (BagError, ReplayError) as err:

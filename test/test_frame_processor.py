@@ -542,7 +542,9 @@ def test_readme_parameter_table_agrees_with_the_parameter_table():
         if isinstance(spec.default, bool):
             expected = str(spec.default).lower()
         elif isinstance(spec.default, list):
-            expected = "`[]`"
+            expected = f"`[{', '.join(str(v) for v in spec.default)}]`"
+            assert default.startswith(expected), (spec.name, default, expected)
+            continue
         elif isinstance(spec.default, str):
             expected = f"`{spec.default}`"
         else:

@@ -38,6 +38,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="main-centre threshold (default: the checkpoint's, 0.4 as in the paper)")
     p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
                    help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
+    p.add_argument("--camera-normalization", choices=["focal", "off"], default="focal",
+                   help="focal (default): resample each image to the training focal length, so another "
+                        "camera gets the right distances; off: fit it into the model's input size")
+    p.add_argument("--max-input-size", type=int, nargs=2, default=[1280, 384], metavar=("W", "H"),
+                   help="largest network input focal normalisation may make (default 1280 384)")
     s = p.add_argument_group("solver (ablations; defaults are the checkpoint's)")
     s.add_argument("--priors-only", action="store_true",
                    help="no solver: boxes from the network's own dimension, orientation and depth")
@@ -83,7 +88,9 @@ def main(argv=None) -> int:
     from ..detector import Detector  # torch import only once the command line is valid
 
     try:
-        detector = Detector.from_checkpoint(args.checkpoint, device=args.device, precision=args.precision)
+        detector = Detector.from_checkpoint(args.checkpoint, device=args.device, precision=args.precision,
+                                            camera_normalization=args.camera_normalization,
+                                            max_input_size=tuple(args.max_input_size))
         if args.score_threshold is not None:
             detector.config.decode = replace(detector.config.decode, center_threshold=args.score_threshold)
         apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,

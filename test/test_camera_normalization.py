@@ -1,0 +1,133 @@
+"""Focal-length normalisation: another camera's image becomes a virtual camera with the training focal
+length, P and keypoints stay exact, and the training camera's own images are processed as before."""
+import numpy as np
+import pytest
+
+from conftest import make_tiny_checkpoint
+from rtm3d_core.camera_normalization import (CameraNormalization, TrainingCameraView, camera_mismatch,
+                                             training_camera_view)
+from rtm3d_core.detector import Detector
+from rtm3d_core.preprocess import apply_transform, fit_to_input, fit_transform, normalized_transform
+from rtm3d_core.synth.camera import kitti_like_calib
+
+INPUT = (640, 192)
+KITTI = training_camera_view(None, INPUT)
+
+
+def pinhole(w, h, f, cx=None, cy=None, fy=None):
+    cx = (w - 1) / 2 if cx is None else cx
+    cy = (h - 1) / 2 if cy is None else cy
+    return np.array([[f, 0.0, cx, 0.0], [0.0, f if fy is None else fy, cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+
+
+def normalise(size, P, max_input=(1280, 384)):
+    return normalized_transform(size, P[0, 0], (P[0, 2], P[1, 2]), KITTI.focal, INPUT, max_input)
+
+
+def test_default_training_camera_is_kittis_fitted_into_the_input():
+    assert KITTI.assumed
+    assert KITTI.focal == pytest.approx(721.5377 * fit_transform((1242, 375), INPUT).scale)
+    recorded = training_camera_view({"training_camera": {"fx": 400.0, "fy": 404.0, "principal_min": [300, 80],
+                                                         "principal_max": [320, 95]}}, INPUT)
+    assert not recorded.assumed and recorded.focal == 400.0 and recorded.aspect == pytest.approx(1.01)
+
+
+def test_the_training_camera_gets_exactly_the_fit_transform():
+    P = kitti_like_calib().P2
+    assert normalise((1242, 375), P) == fit_transform((1242, 375), INPUT)
+    image = np.random.default_rng(0).integers(0, 256, (375, 1242, 3), dtype=np.uint8)
+    t = normalise((1242, 375), P)
+    np.testing.assert_array_equal(apply_transform(image, t), fit_to_input(image, INPUT)[0])
+
+
+@pytest.mark.parametrize("size, hfov", [((1920, 1080), 60.0), ((1280, 720), 90.0), ((640, 480), 70.0),
+                                        ((320, 240), 120.0)])
+def test_other_cameras_become_the_training_focal_length(size, hfov):
+    w, h = size
+    f = (w / 2) / np.tan(np.radians(hfov) / 2)
+    P = pinhole(w, h, f)
+    t = normalise(size, P)
+    P_in = t.projection_to_input(P)
+    assert P_in[0, 0] == pytest.approx(KITTI.focal) and P_in[1, 1] == pytest.approx(KITTI.focal)
+    W, H = t.input_size
+    assert W % 32 == 0 and H % 32 == 0 and W <= 1280 and H <= 384
+    # keypoints in input pixels map back to the caller's pixels exactly
+    uv = np.array([[0.0, 0.0], [w - 1.0, h - 1.0], [w / 3, h / 5]])
+    in_px = (t.matrix() @ np.c_[uv, np.ones(3)].T).T[:, :2]
+    np.testing.assert_allclose(t.input_to_original(in_px), uv, atol=1e-9)
+    rw, rh = t.resampled_size()
+    if rh > H:  # cropped: the principal point stays in the middle of the input
+        assert P_in[1, 2] == pytest.approx(H / 2, abs=1.0)
+    else:
+        assert t.offset[1] == 0
+
+
+def test_apply_transform_puts_each_pixel_where_the_matrix_says():
+    w, h = 1280, 720
+    P = pinhole(w, h, 640.0)
+    t = normalise((w, h), P)
+    assert t.offset[1] > 0  # 90 degree camera: 416 rows after resampling, cropped to 384
+    image = np.zeros((h, w, 3), np.uint8)
+    u, v = 900, 500
+    image[v - 6: v + 7, u - 6: u + 7] = 255  # a white square, large enough to survive the resampling
+    out = apply_transform(image, t)
+    assert out.shape == (t.input_size[1], t.input_size[0], 3)
+    ys, xs = np.nonzero(out[..., 0] > 200)
+    expected = t.matrix() @ np.array([u, v, 1.0])
+    assert abs(xs.mean() - expected[0]) < 0.75 and abs(ys.mean() - expected[1]) < 0.75
+
+
+def test_camera_mismatch_warns_only_for_what_the_mode_does_not_correct():
+    P = pinhole(1280, 720, 640.0)
+    assert camera_mismatch(P, (1280, 720), KITTI, CameraNormalization.FOCAL, INPUT) == []
+    off = camera_mismatch(P, (1280, 720), KITTI, CameraNormalization.OFF, INPUT)
+    assert any("focal length" in m for m in off) and any("principal point" in m for m in off)
+    stretched = pinhole(1280, 720, 640.0, fy=700.0)
+    assert any("aspect" in m for m in camera_mismatch(stretched, (1280, 720), KITTI, CameraNormalization.FOCAL, INPUT))
+    assert camera_mismatch(kitti_like_calib().P2, (1242, 375), KITTI, CameraNormalization.OFF, INPUT) == []
+
+
+def test_bad_settings_are_typed_errors():
+    with pytest.raises(ValueError, match="camera_normalization"):
+        CameraNormalization.parse("fisheye")
+    with pytest.raises(ValueError, match="focal"):
+        normalized_transform((640, 480), 0.0, (320, 240), KITTI.focal, INPUT, (1280, 384))
+    with pytest.raises(ValueError, match="transform is for"):
+        apply_transform(np.zeros((10, 10, 3), np.uint8), fit_transform((20, 20), INPUT))
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+
+
+def test_detector_input_follows_the_camera_and_boxes_come_back_in_its_pixels(tiny_checkpoint):
+    from rtm3d_core.config import DecodeConfig
+
+    on = Detector.from_checkpoint(tiny_checkpoint, precision="fp32")
+    off = Detector.from_checkpoint(tiny_checkpoint, precision="fp32", camera_normalization="off")
+    assert on.camera_normalization is CameraNormalization.FOCAL
+    P = pinhole(1920, 1080, 1663.0)
+    image = np.random.default_rng(1).integers(0, 256, (1080, 1920, 3), dtype=np.uint8)
+    x_on, t_on = on.preprocess(image, P)
+    x_off, t_off = off.preprocess(image, P)
+    assert tuple(x_off.shape[-2:][::-1]) == tuple(on.input_size)
+    assert tuple(x_on.shape[-2:][::-1]) == t_on.input_size != tuple(on.input_size)
+    dets, _ = on.detect(image, P, decode=DecodeConfig(center_threshold=0.0, vertex_threshold=0.0, max_detections=5))
+    assert len(dets) > 0
+    for d in dets:  # keypoints in the caller's 1920x1080 pixels, not the network's
+        assert np.isfinite(d.keypoints).all() and d.keypoints[:, 0].max() > on.input_size[0] / 4
+    assert on.warm_up((1920, 1080), P) > 0
+
+
+def test_frame_processor_warns_about_a_camera_the_model_was_not_trained_for(tiny_checkpoint):
+    from msg_adapters import projection_to_camera_info
+    from rtm3d_ros.frame_processor import FrameProcessor
+
+    P = pinhole(1280, 720, 640.0)
+    off = FrameProcessor(Detector.from_checkpoint(tiny_checkpoint, precision="fp32", camera_normalization="off"))
+    check = off.check_camera_info(projection_to_camera_info(P, 1280, 720))
+    assert check.accepted and [w.kind for w in check.warnings] == ["training_camera", "training_camera"]
+    assert "training camera" in off.stats.snapshot().camera_info_warning
+    on = FrameProcessor(Detector.from_checkpoint(tiny_checkpoint, precision="fp32"))
+    assert on.check_camera_info(projection_to_camera_info(P, 1280, 720)).warnings == ()
