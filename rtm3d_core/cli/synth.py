@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import List, NoReturn, Optional
 
-from ..synth import KITTI_IMAGE_SIZE, generate_dataset
+from ..synth import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, CameraError, SyntheticCamera, generate_dataset
 
 _OWNED_DIRS = ("training/image_2", "training/image_3", "training/calib", "training/label_2")
 
@@ -59,6 +59,13 @@ def _image_side(text: str) -> int:
     return value
 
 
+def _finite(text: str) -> float:
+    value = _number(text, float, "a number")
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
 _EPILOG = """\
 labels (label_2, for image_2 / P2):
   2D box      projection of the 3D box, cut at the near plane and clipped to the image
@@ -68,6 +75,12 @@ labels (label_2, for image_2 / P2):
   dropped     objects with under 12 visible pixels or a centre behind the camera;
               small boxes keep their class (no DontCare lines)
 image_3 is the right camera (P3, ~0.53 m baseline) of the same scene; it has no labels.
+
+camera: without --focal/--hfov, KITTI's camera scaled to --width/--height (focal length and
+  cx with the width, cy with the height); with them, square pixels and the principal point at
+  the image centre unless --cx/--cy say otherwise. --pitch tilts the camera down; the road is
+  tilted in the camera frame and boxes stay upright in it (KITTI labels rotate about camera y
+  only), so keep it to a few degrees.
 """
 
 
@@ -92,10 +105,32 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"image width in pixels (default {KITTI_IMAGE_SIZE[0]})")
     parser.add_argument("--height", type=_image_side, default=KITTI_IMAGE_SIZE[1],
                         help=f"image height in pixels (default {KITTI_IMAGE_SIZE[1]})")
+    focal = parser.add_mutually_exclusive_group()
+    focal.add_argument("--focal", type=_finite, default=None, metavar="PX",
+                       help="focal length fx = fy in pixels (default: KITTI's 721.5 px scaled with the width)")
+    focal.add_argument("--hfov", type=_finite, default=None, metavar="DEG",
+                       help="horizontal field of view in degrees instead of --focal")
+    parser.add_argument("--cx", type=_finite, default=None, metavar="PX", help="principal point column in pixels")
+    parser.add_argument("--cy", type=_finite, default=None, metavar="PX", help="principal point row in pixels")
+    parser.add_argument("--camera-height", type=_finite, default=KITTI_CAMERA_HEIGHT, metavar="M",
+                        help=f"camera height above the road in metres (default KITTI's {KITTI_CAMERA_HEIGHT})")
+    parser.add_argument("--pitch", type=_finite, default=0.0, metavar="DEG",
+                        help="camera pitch in degrees, > 0 looking down (default 0)")
     parser.add_argument("--overwrite", action="store_true",
                         help="if OUT already holds a dataset, delete its image_2/image_3/calib/label_2 first")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
+
+
+def camera_from_args(args: argparse.Namespace) -> SyntheticCamera:
+    """The SyntheticCamera the options describe (CameraError with a one-line reason)."""
+    size = (args.width, args.height)
+    common = dict(cx=args.cx, cy=args.cy, height_above_ground=args.camera_height, pitch_deg=args.pitch)
+    if args.focal is not None:
+        return SyntheticCamera.from_focal(size, args.focal, **common)
+    if args.hfov is not None:
+        return SyntheticCamera.from_hfov(size, args.hfov, **common)
+    return SyntheticCamera.kitti(size, **common)
 
 
 def _existing_dataset(out: Path) -> bool:
@@ -106,6 +141,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     out: Path = args.out
+    try:
+        camera = camera_from_args(args)
+    except CameraError as exc:
+        parser.error(str(exc))
     if out.exists() and not out.is_dir():
         parser.error(f"OUT {out} exists and is not a folder")
     if _existing_dataset(out):
@@ -115,14 +154,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         for d in _OWNED_DIRS:
             shutil.rmtree(out / d, ignore_errors=True)
     try:
-        summary = generate_dataset(out, args.frames, args.seed, args.val_fraction,
-                                   (args.width, args.height), progress=not args.quiet)
+        summary = generate_dataset(out, args.frames, args.seed, args.val_fraction, progress=not args.quiet,
+                                   camera=camera)
     except OSError as exc:
         print(f"rtm3d-synth: error: {exc}", file=sys.stderr)
         return 1
     counts = ", ".join(f"{n} {name}" for name, n in summary.objects_per_class.items()) or "no objects"
     print(f"wrote {summary.frames} frames ({len(summary.train_ids)} train, {len(summary.val_ids)} val; {counts}) "
-          f"to {out} at {summary.frames_per_second:.1f} frames/s")
+          f"to {out} at {summary.frames_per_second:.1f} frames/s; camera {camera.describe()}")
     return 0
 
 

@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from ..geometry import projected_box2d, rotation_y_to_alpha
 from ..kitti import KittiCalib, KittiObjects, write_calib, write_label, write_split
-from .camera import KITTI_IMAGE_SIZE, kitti_like_calib
+from .camera import KITTI_IMAGE_SIZE, SyntheticCamera
 from .render import RenderedView, prepare_scene, render_view
 from .scene import SceneObject, sample_scene
 
@@ -103,14 +103,26 @@ def label_objects(objects: Sequence[SceneObject], view: RenderedView, P: np.ndar
     return kitti[keep]
 
 
-def render_frame(rng: np.random.Generator, image_size: Tuple[int, int] = KITTI_IMAGE_SIZE,
+def _camera_for(image_size: Optional[Tuple[int, int]], camera: Optional[SyntheticCamera]) -> SyntheticCamera:
+    """``camera``, or KITTI's scaled to ``image_size``; both given must agree on the size."""
+    if camera is None:
+        return SyntheticCamera.kitti(KITTI_IMAGE_SIZE if image_size is None else image_size)
+    if image_size is not None and tuple(image_size) != camera.image_size:
+        raise ValueError(f"image_size {tuple(image_size)} differs from the camera's {camera.image_size}")
+    return camera
+
+
+def render_frame(rng: np.random.Generator, image_size: Optional[Tuple[int, int]] = None,
                  objects: Optional[Sequence[SceneObject]] = None,
-                 calib: Optional[KittiCalib] = None) -> Frame:
-    """Render one stereo frame. With ``objects`` those boxes are placed (on a random backdrop)
-    instead of sampled ones; their y is used as given, so put them on y ~ 1.65 to stand on the
-    ground. Labels are for the left image (P2)."""
-    calib = kitti_like_calib(image_size) if calib is None else calib
-    scene = sample_scene(rng, calib.P2, image_size, objects)
+                 calib: Optional[KittiCalib] = None, camera: Optional[SyntheticCamera] = None) -> Frame:
+    """Render one stereo frame through ``camera`` (default: KITTI's, scaled to ``image_size``,
+    default KITTI's size). With ``objects`` those boxes are placed (on a random backdrop) instead of
+    sampled ones; their y is used as given, so put them on y ~ the camera height to stand on the
+    ground. ``calib`` replaces the camera's P0..P3. Labels are for the left image (P2)."""
+    camera = _camera_for(image_size, camera)
+    image_size = camera.image_size
+    calib = camera.calib() if calib is None else calib
+    scene = sample_scene(rng, calib.P2, image_size, objects, camera.height_above_ground, camera.pitch_deg)
     prepared = prepare_scene(scene)
     left = render_view(scene, calib.P2, image_size, rng, with_ids=True, prepared=prepared)
     right = render_view(scene, calib.P3, image_size, rng, prepared=prepared)
@@ -134,13 +146,16 @@ def _write_png(path: Path, image: np.ndarray) -> None:
 
 
 def generate_dataset(out_dir: Union[str, Path], frames: int, seed: int, val_fraction: float = 0.2,
-                     image_size: Tuple[int, int] = KITTI_IMAGE_SIZE, progress: bool = False) -> DatasetSummary:
-    """Write ``frames`` frames in KITTI's layout under ``out_dir``::
+                     image_size: Optional[Tuple[int, int]] = None, progress: bool = False,
+                     camera: Optional[SyntheticCamera] = None) -> DatasetSummary:
+    """Write ``frames`` frames seen through ``camera`` (default: KITTI's at ``image_size``, default
+    KITTI's size) in KITTI's layout under ``out_dir``::
 
         training/{image_2,image_3,calib,label_2}/000000.{png,txt}   ImageSets/{train,val}.txt
 
     Existing files of the same names are overwritten; nothing else is removed.
     """
+    camera = _camera_for(image_size, camera)
     if frames < 0:
         raise ValueError(f"frames must be >= 0, got {frames}")
     if seed < 0:
@@ -153,7 +168,7 @@ def generate_dataset(out_dir: Union[str, Path], frames: int, seed: int, val_frac
     counts: Counter = Counter()
     start = time.perf_counter()
     for index in tqdm(range(frames), desc="rtm3d-synth", unit="frame", file=sys.stderr, disable=not progress):
-        frame = render_frame(frame_rng(seed, index), image_size)
+        frame = render_frame(frame_rng(seed, index), camera=camera)
         name = f"{index:06d}"
         _write_png(dirs["image_2"] / f"{name}.png", frame.image_left)
         _write_png(dirs["image_3"] / f"{name}.png", frame.image_right)

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..geometry import box_keypoints, project_points
-from .camera import camera_center
+from .camera import camera_center, level_to_camera
 from .scene import Building, Color, Scene, SceneObject, bev_corners, separating_axis
 
 NEAR = 0.3  # metres; polygons are cut at this camera depth before projection
@@ -301,7 +301,8 @@ def _ground_quads(scene: Scene, lateral: np.ndarray, along: np.ndarray) -> np.nd
     lat = lateral[:, [0, 1, 1, 0]]
     alo = along[:, [0, 0, 1, 1]]
     xz = scene.road.to_camera(lat, alo)
-    return np.stack([xz[..., 0], np.full(lat.shape, scene.camera_height), xz[..., 1]], axis=-1)
+    level = np.stack([xz[..., 0], np.full(lat.shape, scene.camera_height), xz[..., 1]], axis=-1)
+    return level_to_camera(level, scene.pitch_deg)
 
 
 def _facade_quads(scene: Scene, lateral: float, along: np.ndarray, heights: np.ndarray) -> np.ndarray:
@@ -310,7 +311,7 @@ def _facade_quads(scene: Scene, lateral: float, along: np.ndarray, heights: np.n
     alo = along[:, [0, 1, 1, 0]]
     xz = scene.road.to_camera(np.full(alo.shape, lateral), alo)
     y = scene.camera_height - heights[:, [0, 0, 1, 1]]
-    return np.stack([xz[..., 0], y, xz[..., 1]], axis=-1)
+    return level_to_camera(np.stack([xz[..., 0], y, xz[..., 1]], axis=-1), scene.pitch_deg)
 
 
 def _building_quads(b: Building, scene: Scene) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -376,11 +377,19 @@ def prepare_scene(scene: Scene) -> PreparedScene:
 def _sky_and_ground(scene: Scene, P: np.ndarray, image_size: Tuple[int, int]) -> np.ndarray:
     """Sky gradient above the horizon, hazy ground below (one colour per row)."""
     w, h = image_size
-    horizon = P[1, 2] / P[2, 2]  # image row of points at infinity straight ahead
     rows = np.arange(h, dtype=np.float64)
+    if scene.pitch_deg == 0.0:
+        horizon = P[1, 2] / P[2, 2]  # image row of points at infinity straight ahead
+        depth = P[1, 1] * scene.camera_height / np.maximum(rows - horizon, 1e-3)  # flat ground
+    else:
+        ahead = level_to_camera(np.array([0.0, 0.0, 1.0]), scene.pitch_deg)
+        horizon = (P[1, :3] @ ahead) / (P[2, :3] @ ahead)
+        # Each row's ray (through the principal column) in the level frame, met with the ground.
+        ray = np.stack([np.zeros(h), (rows - P[1, 2] / P[2, 2]) / P[1, 1], np.ones(h)], axis=-1)
+        level = level_to_camera(ray, -scene.pitch_deg)
+        depth = scene.camera_height * level[:, 2] / np.maximum(level[:, 1], 1e-6)
     t_sky = np.clip(rows / max(horizon, 1.0), 0.0, 1.0)[:, None]
     sky = (1 - t_sky) * np.array(scene.sky_top) + t_sky * np.array(scene.sky_horizon)
-    depth = P[1, 1] * scene.camera_height / np.maximum(rows - horizon, 1e-3)  # flat ground
     haze = 0.6 * (1 - np.exp(-depth / 250.0))[:, None]
     ground = (1 - haze) * np.array(scene.ground_color) + haze * np.array(scene.sky_horizon)
     column = np.where((rows > horizon)[:, None], ground, sky).astype(np.uint8)[:, None, :]

@@ -12,6 +12,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from ..geometry import box_keypoints, projected_box2d, wrap_angle
+from .camera import KITTI_CAMERA_HEIGHT, level_to_camera
 
 CLASSES: Tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
 #: KITTI train-set statistics of (h, w, l): mean and standard deviation, metres.
@@ -28,6 +29,8 @@ BEV_MARGIN = 0.25
 # Objects whose 2D box would lie more than this share outside the image are re-drawn: they would
 # be a sliver at the border, useless as a training target.
 MAX_SAMPLED_TRUNCATION = 0.8
+# Per-frame jitter of the camera height around the rig's (suspension, load): sigma and clip, metres.
+CAMERA_HEIGHT_JITTER = (0.04, 0.10)
 
 Color = Tuple[int, int, int]  # BGR, like OpenCV
 _CAR_COLORS: Tuple[Color, ...] = (
@@ -111,7 +114,7 @@ class Building:
 class Scene:
     """Everything a frame renders: ground height, road, lighting, backdrop and the labelled boxes."""
 
-    camera_height: float  # ground plane is y = camera_height in the rectified frame
+    camera_height: float  # ground plane is y = camera_height in the level frame (see pitch_deg)
     road: Road
     sun: Tuple[float, float, float]  # unit vector towards the sun, camera frame (y down)
     sky_top: Color
@@ -120,7 +123,10 @@ class Scene:
     asphalt_color: Color
     sidewalk_color: Color
     buildings: Tuple[Building, ...]
-    objects: Tuple[SceneObject, ...]
+    objects: Tuple[SceneObject, ...]  # in the (pitched) camera frame, as labelled
+    # Camera pitch (> 0 down): the road and facades are built level and rotated into the camera
+    # frame by camera.level_to_camera; 0 = the level camera frame is the camera frame.
+    pitch_deg: float = 0.0
 
 
 def _pick(rng: np.random.Generator, palette: Sequence[Color], jitter: int = 18) -> Color:
@@ -246,8 +252,10 @@ def _truncation_ok(P: np.ndarray, image_size: Tuple[int, int], loc, dims, ry) ->
 
 
 def sample_objects(rng: np.random.Generator, road: Road, camera_height: float, P: np.ndarray,
-                   image_size: Tuple[int, int], count: int) -> List[SceneObject]:
-    """Up to ``count`` non-intersecting objects in front of the camera (rejection sampling)."""
+                   image_size: Tuple[int, int], count: int, pitch_deg: float = 0.0) -> List[SceneObject]:
+    """Up to ``count`` non-intersecting objects in front of the camera (rejection sampling), standing
+    on the ground y = camera_height of the level frame, labelled in the camera pitched by ``pitch_deg``
+    (upright in the camera frame: see SyntheticCamera)."""
     objects: List[SceneObject] = []
     footprints: List[np.ndarray] = []
     for _ in range(count * 12):
@@ -258,7 +266,8 @@ def sample_objects(rng: np.random.Generator, road: Road, camera_height: float, P
         x, z = road.to_camera(lateral, along)
         # Small ground unevenness, so the bottom height is not one constant per frame.
         y = camera_height + rng.normal(0.0, 0.02)
-        loc, dims, ry = _quantise(np.array([x, y, z]), sample_dimensions(rng, type_), heading)
+        bottom = level_to_camera(np.array([x, y, z]), pitch_deg)
+        loc, dims, ry = _quantise(bottom, sample_dimensions(rng, type_), heading)
         colors = object_colors(rng, type_)
         if not DEPTH_RANGE[0] <= loc[2] <= DEPTH_RANGE[1]:
             continue
@@ -313,10 +322,16 @@ def _sun_direction(rng: np.random.Generator) -> Tuple[float, float, float]:
 
 
 def sample_scene(rng: np.random.Generator, P: np.ndarray, image_size: Tuple[int, int],
-                 objects: Optional[Sequence[SceneObject]] = None) -> Scene:
-    """A random scene; with ``objects`` given, those boxes are used instead of sampled ones (the
+                 objects: Optional[Sequence[SceneObject]] = None, camera_height: float = KITTI_CAMERA_HEIGHT,
+                 pitch_deg: float = 0.0) -> Scene:
+    """A random scene for a camera ``camera_height`` metres above the road (jittered per frame by
+    CAMERA_HEIGHT_JITTER) pitched down by ``pitch_deg``, seen through P at image_size (for the
+    truncation test); with ``objects`` given, those boxes are used instead of sampled ones (the
     backdrop is still random) — the way to render a chosen arrangement, e.g. in tests."""
-    camera_height = float(np.clip(rng.normal(1.65, 0.04), 1.55, 1.75))
+    sigma, clip = CAMERA_HEIGHT_JITTER
+    # Rounded bounds: KITTI's 1.65 +- 0.1 must stay exactly [1.55, 1.75] (byte-identical default data).
+    low, high = round(camera_height - clip, 9), round(camera_height + clip, 9)
+    camera_height = float(np.clip(rng.normal(camera_height, sigma), low, high))
     road = sample_road(rng)
     overcast = rng.random() < 0.3
     sky_top = _pick(rng, ((170, 170, 165),) if overcast else ((200, 140, 80), (210, 160, 110)), 12)
@@ -324,7 +339,7 @@ def sample_scene(rng: np.random.Generator, P: np.ndarray, image_size: Tuple[int,
     scene_objects: Tuple[SceneObject, ...]
     if objects is None:
         count = int(rng.integers(0, MAX_OBJECTS + 1))
-        scene_objects = tuple(sample_objects(rng, road, camera_height, P, image_size, count))
+        scene_objects = tuple(sample_objects(rng, road, camera_height, P, image_size, count, pitch_deg))
     else:
         scene_objects = tuple(objects)
     return Scene(
@@ -333,7 +348,7 @@ def sample_scene(rng: np.random.Generator, P: np.ndarray, image_size: Tuple[int,
         ground_color=_pick(rng, ((70, 120, 90), (80, 110, 120), (60, 100, 70), (110, 130, 140)), 15),
         asphalt_color=_pick(rng, ((85, 85, 88), (100, 100, 100), (70, 72, 75)), 8),
         sidewalk_color=_pick(rng, ((145, 150, 155), (120, 125, 135), (160, 160, 160)), 10),
-        buildings=_sample_buildings(rng, road), objects=scene_objects,
+        buildings=_sample_buildings(rng, road), objects=scene_objects, pitch_deg=float(pitch_deg),
     )
 
 
