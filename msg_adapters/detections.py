@@ -9,7 +9,15 @@ Conventions (they go into the README):
 * **Pose** (``results[0].pose.pose`` and ``bbox.center``, identical): position = the geometric
   centre of the box, i.e. KITTI's bottom-face centre ``location`` raised by h/2 (``y - h/2``,
   because y points down); orientation = the quaternion of ``rotation_y`` about the optical y axis,
-  ``(x, y, z, w) = (0, sin(ry/2), 0, cos(ry/2))``. Pose covariance is left zero (unknown).
+  ``(x, y, z, w) = (0, sin(ry/2), 0, cos(ry/2))``.
+* **Pose covariance** (``results[0].pose.covariance``, 6x6 row-major over x, y, z and the rotations
+  about the optical frame's X, Y, Z axes, ROS's fixed-axis order): the solver's covariance of the
+  box centre and rotation_y (``Detection.covariance``). rotation_y is a rotation about the optical
+  *Y* axis, so its variance is element [4, 4] (the "pitch" slot of the optical frame) and its
+  correlations with x, y, z are row/column 4. The rotations about X and Z are not estimated (boxes
+  are upright): their diagonal elements [3, 3] and [5, 5] are ``UNESTIMATED_VARIANCE`` (1e6 rad^2,
+  "unknown" as robot_localization and most drivers read it) with zero correlations. A detection
+  without a covariance (the paper's energy) leaves all 36 elements zero, the message's "unknown".
 * **Size** (``bbox.size``) is measured along the box's own axes after that rotation:
   ``x = l`` (length, the heading direction: ``rotation_y = 0`` means the length points along +x
   of the optical frame), ``y = h`` (height, along the optical y axis, i.e. down), ``z = w`` (width).
@@ -50,6 +58,7 @@ from .common import copy_header
 __all__ = [
     "rotation_y_to_quaternion",
     "detection_pose",
+    "pose_covariance",
     "detections_to_detection3d_array",
     "detections_to_detection2d_array",
 ]
@@ -73,11 +82,30 @@ def detection_pose(detection: Detection) -> Pose:
     )
 
 
+#: Variance written for the rotations the solver does not estimate (about optical X and Z).
+UNESTIMATED_VARIANCE = 1.0e6
+# Detection.covariance axes (x, y, z, rotation_y) -> indices of the 6x6 (x, y, z, rot X, rot Y, rot Z).
+_POSE_SLOTS = (0, 1, 2, 4)
+
+
+def pose_covariance(detection: Detection) -> np.ndarray:
+    """The 6x6 pose covariance of one detection (see the module docstring); zeros without one."""
+    out = np.zeros((6, 6))
+    cov = detection.covariance
+    if cov is None or not np.isfinite(cov).all():
+        return out
+    slots = np.array(_POSE_SLOTS)
+    out[np.ix_(slots, slots)] = np.asarray(cov, dtype=np.float64).reshape(4, 4)
+    out[3, 3] = out[5, 5] = UNESTIMATED_VARIANCE
+    return out
+
+
 def _hypothesis(detection: Detection, pose: Pose) -> ObjectHypothesisWithPose:
     result = ObjectHypothesisWithPose()
     result.hypothesis.class_id = str(detection.class_name)
     result.hypothesis.score = float(detection.score)
     result.pose.pose = pose
+    result.pose.covariance = pose_covariance(detection).reshape(36)
     return result
 
 

@@ -255,12 +255,16 @@ def solve_objects(
     # A box the solver could only place wholly behind the camera has no 2D extent: not a detection.
     visible = np.isfinite(box2d).all(1) & (box2d[:, 2] > box2d[:, 0]) & (box2d[:, 3] > box2d[:, 1])
     visible &= (res.location[:, 2] > 0) & (res.location[:, 2] <= cfg.max_depth)
+    covariance = res.covariance
+    has_covariance = np.isfinite(covariance).all((1, 2)) if covariance is not None else np.zeros(len(res), bool)
+    rms = res.reprojection_rms if res.reprojection_rms is not None else np.full(len(res), np.nan)
     return [
         Detection(
             class_name=names[i], score=float(score[i]), box2d=box2d[i], location=res.location[i],
             dimensions=res.dimensions[i], rotation_y=float(res.rotation_y[i]), alpha=float(alpha_out[i]),
             keypoints=kp_orig[i], keypoint_confidences=np.where(res.weights[i] > 0, confidence[i], 0.0),
             solver_cost=float(res.cost[i]), converged=bool(res.converged[i]),
+            covariance=covariance[i].copy() if has_covariance[i] else None, reprojection_rms=float(rms[i]),
         )
         for i in np.flatnonzero(visible)
     ]

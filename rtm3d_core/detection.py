@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -17,6 +17,11 @@ class Detection:
     ``box2d`` is the projected 3D box clipped to the image (x1, y1, x2, y2) in the original image's
     pixels; ``keypoints`` [9, 2] are the network's keypoints handed to the solver (same pixels) with
     their ``keypoint_confidences`` [9] (0 = not used).
+
+    ``covariance`` [4, 4] is the solver's covariance of the box centre (:attr:`center`: x, y, z in
+    metres) and rotation_y (radians), in that order, or None when the energy gives none (the paper's
+    energy, a failed fit); ``reprojection_rms`` the RMS pixel distance between the fitted box's
+    projected keypoints and the used keypoints (see rtm3d_core.uncertainty).
     """
 
     class_name: str
@@ -30,6 +35,8 @@ class Detection:
     keypoint_confidences: np.ndarray = field(default_factory=lambda: np.zeros(9))
     solver_cost: float = float("nan")
     converged: bool = False
+    covariance: Optional[np.ndarray] = None  # [4, 4] over (centre x, y, z, rotation_y)
+    reprojection_rms: float = float("nan")  # pixels
 
     @property
     def center(self) -> np.ndarray:

@@ -38,6 +38,7 @@ import numpy as np
 
 from .config import SolverConfig
 from .geometry import KEYPOINT_UNIT, backproject, wrap_angle
+from .uncertainty import center_pose_covariance, parameter_covariance, reprojection_rms
 
 NUM_PARAMS = 7  # ry, Tx, Ty, Tz, h, w, l
 MIN_USABLE_KEYPOINTS = 3
@@ -179,6 +180,10 @@ class SolveResult:
     iterations: np.ndarray  # [N] LM iterations used
     converged: np.ndarray  # [N] bool
     weights: np.ndarray  # [N, 9] softmax keypoint weights (the paper's Sigma; 0 = unusable)
+    # [N, 4, 4] covariance of the box *centre's* (x, y, z) and yaw (rtm3d_core.uncertainty); None with
+    # the paper's energy, NaN rows for objects that kept their initial box.
+    covariance: Optional[np.ndarray] = None
+    reprojection_rms: Optional[np.ndarray] = None  # [N] pixels over the used keypoints, NaN if none
 
     def __len__(self) -> int:
         return len(self.rotation_y)
@@ -444,6 +449,14 @@ def solve(
         params[nonfinite, 2] += dims_p[nonfinite, 0] / 2.0
         params[nonfinite, 4:7] = dims_p[nonfinite]
     final_cost = np.where(np.isfinite(cost) & ~bad, cost, np.inf)
+    # Fit quality at the final parameters, once (not per iteration): see rtm3d_core.uncertainty.
+    r_final, J_final, _ = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
+    rms = reprojection_rms(r_final, sqrt_w)
+    rms[bad] = np.nan
+    covariance = None
+    if cfg.energy == "calibrated":
+        covariance = center_pose_covariance(parameter_covariance(J_final, prior.hessian(params, everyone)))
+        covariance[bad] = np.nan
     return SolveResult(
         location=params[:, 1:4].copy(),
         dimensions=params[:, 4:7].copy(),
@@ -452,6 +465,8 @@ def solve(
         iterations=iterations,
         converged=converged,
         weights=weights,
+        covariance=covariance,
+        reprojection_rms=rms,
     )
 
 

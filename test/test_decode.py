@@ -57,6 +57,10 @@ def test_perfect_outputs_recover_kitti_labels(kitti_sample, frame):
         assert abs(wrap_angle(det.rotation_y - labels.rotation_y[i])) < 1e-3
         assert det.converged and np.isfinite(det.box2d).all()
         assert np.all(det.box2d >= 0) and det.box2d[2] <= size[0] - 1 and det.box2d[3] <= size[1] - 1
+        # Exact keypoints: nothing left to reproject; a positive-definite (x, y, z, yaw) covariance.
+        assert det.reprojection_rms < 1e-2
+        assert det.covariance is not None and det.covariance.shape == (4, 4)
+        assert (np.linalg.eigvalsh(det.covariance) > 0).all()
 
 
 def test_perfect_outputs_recover_many_objects_and_resized_input(P2):

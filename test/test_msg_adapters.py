@@ -320,6 +320,31 @@ def test_detection2d_matches_box2d():
         np.testing.assert_allclose([p.x, p.y, p.z], det.center)  # the 3D pose rides along
 
 
+def test_pose_covariance_puts_rotation_y_on_the_quaternions_axis():
+    from msg_adapters.detections import UNESTIMATED_VARIANCE
+
+    det = random_detections(1, seed=3)[0]
+    a = np.arange(16, dtype=np.float64).reshape(4, 4) * 1e-3
+    det.covariance = a @ a.T + np.diag([0.04, 0.01, 0.25, 0.0025])  # (x, y, z, rotation_y)
+    header = make_header()
+    for array in (detections_to_detection3d_array([det], header), detections_to_detection2d_array([det], header)):
+        cov = np.asarray(array.detections[0].results[0].pose.covariance).reshape(6, 6)
+        q = array.detections[0].results[0].pose.pose.orientation
+        axis = np.array([q.x, q.y, q.z]) / math.sin(det.rotation_y / 2)  # the rotation's axis
+        slot = 3 + int(np.argmax(np.abs(axis)))  # ROS order: x, y, z, rot X, rot Y, rot Z
+        assert slot == 4
+        assert cov[slot, slot] == pytest.approx(det.covariance[3, 3])
+        np.testing.assert_allclose(cov[:3, :3], det.covariance[:3, :3])
+        np.testing.assert_allclose(cov[:3, slot], det.covariance[:3, 3])
+        np.testing.assert_allclose(cov, cov.T)
+        for unestimated in (3, 5):
+            assert cov[unestimated, unestimated] == UNESTIMATED_VARIANCE
+            assert np.count_nonzero(cov[unestimated]) == 1
+    det.covariance = None
+    cov = detections_to_detection3d_array([det], header).detections[0].results[0].pose.covariance
+    assert not np.any(np.asarray(cov))  # all zero: unknown
+
+
 def test_detection2d_skips_non_finite_box_but_keeps_ids():
     dets = random_detections(3, seed=2)
     dets[1].box2d = np.full(4, np.nan)  # wholly behind the camera
