@@ -19,6 +19,7 @@ Command line::
 
     python -m rtm3d_core.checkpoint init --backbone resnet18 [--head-width 64] [--input-size 1280 384] OUT
     python -m rtm3d_core.checkpoint info CKPT
+    python -m rtm3d_core.checkpoint set-camera CKPT --data ROOT [--split train] [--out OUT]
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ import argparse
 import os
 import sys
 import tempfile
-from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import nn
@@ -34,6 +35,9 @@ from torch import nn
 from rtm3d_core.config import BACKBONES, ConfigError, ModelConfig, RTM3DConfig, SolverConfig
 from rtm3d_core.encoding import DimensionStats
 from rtm3d_core.model import RTM3DNet, build_model
+
+if TYPE_CHECKING:
+    from rtm3d_core.training_camera import TrainingCamera
 
 FORMAT = "rtm3d-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -118,6 +122,16 @@ def update_solver_config(src: PathLike, solver: "SolverConfig", dst: PathLike) -
     # Only the solver section is rewritten: the rest stays as written (an older file's missing keys
     # keep meaning what they meant when it was saved).
     data["config"] = {**data["config"], "solver": _to_plain(solver)}
+    _write_atomic(os.fspath(dst), data)
+
+
+def set_training_camera(src: PathLike, camera: "TrainingCamera", dst: PathLike) -> None:
+    """Copy ``src`` to ``dst`` (may be the same file) with ``camera`` as its recorded training camera
+    (rtm3d_core.training_camera); everything else is kept."""
+    from rtm3d_core.training_camera import EXTRA_KEY
+
+    data = read_checkpoint(src)
+    data["extra"] = {**(data.get("extra") or {}), EXTRA_KEY: camera.to_dict()}
     _write_atomic(os.fspath(dst), data)
 
 
@@ -315,7 +329,27 @@ def _parser() -> argparse.ArgumentParser:
                     "the optimiser (a --resume from it starts a fresh Adam).")
     strip.add_argument("src", metavar="CKPT")
     strip.add_argument("dst", metavar="OUT")
+    camera = sub.add_parser(
+        "set-camera", help="record the training camera of a checkpoint from its training data",
+        description="Measure the camera of a KITTI-layout training split (focal lengths and principal-point "
+                    "range in network-input pixels, camera height from the labels) and record it in the "
+                    "checkpoint, for checkpoints written before rtm3d-train recorded it.")
+    camera.add_argument("path", metavar="CKPT")
+    camera.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
+    camera.add_argument("--split", default="train", help="split name or file (default train)")
+    camera.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
     return p
+
+
+def _set_camera(args: argparse.Namespace) -> str:
+    from rtm3d_core.training_camera import measure_training_camera
+
+    data = read_checkpoint(args.path)
+    input_size = (data["config"].get("model") or {}).get("input_size") or ModelConfig().input_size
+    camera = measure_training_camera(args.data, args.split, input_size)
+    out = args.out or args.path
+    set_training_camera(args.path, camera, out)
+    return f"wrote {out}: {camera.describe()}"
 
 
 def _strip(args: argparse.Namespace) -> str:
@@ -345,17 +379,21 @@ def _info(args: argparse.Namespace) -> str:
     data = read_checkpoint(args.path)
     m = data["config"].get("model", {})
     extra = data.get("extra") or {}
+    from rtm3d_core.training_camera import training_camera
+
     epoch = f", {int(extra['epoch']) + 1} epochs trained" if "epoch" in extra else ""  # saved 0-based
+    input_size = m.get("input_size") or ModelConfig().input_size
     return (
         f"{args.path}: {FORMAT} v{data['version']}, backbone {m.get('backbone')}, head_width {m.get('head_width')}, "
-        f"input {m.get('input_size')}, classes {data['class_names']}, {len(data['state_dict'])} tensors{epoch}"
+        f"input {m.get('input_size')}, classes {data['class_names']}, {len(data['state_dict'])} tensors{epoch}\n"
+        f"{training_camera(data, input_size).describe()}"
     )
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        line = {"init": _init, "info": _info, "strip": _strip}[args.command](args)
+        line = {"init": _init, "info": _info, "strip": _strip, "set-camera": _set_camera}[args.command](args)
     except (CheckpointError, ConfigError, ValueError, OSError) as exc:
         print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 1

@@ -42,6 +42,7 @@ from .losses import RTM3DLoss
 from .model.build import build_model
 from .precision import Precision, resolve_precision
 from .preprocess import fit_transform
+from .training_camera import EXTRA_KEY as TRAINING_CAMERA_KEY, measure_training_camera
 
 log = logging.getLogger("rtm3d.train")
 
@@ -250,6 +251,11 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
     val_set = None
     if options.val_split:
         val_set = KittiDataset(options.data, options.val_split, config, dim_stats, train=False)
+    # The camera the network learns depth and the ground plane for, stored with every checkpoint.
+    camera = measure_training_camera(options.data, options.train_split, config.model.input_size)
+    if rank == 0:
+        log.info("%s", camera.describe())
+    camera_record = {TRAINING_CAMERA_KEY: camera.to_dict()}
 
     criterion = RTM3DLoss(config.loss)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
@@ -327,10 +333,10 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
                 if metric > best:
                     best = metric
                     save_checkpoint(out / "best.pt", model, config, dim_stats,
-                                    {"epoch": epoch, "best": best, "metric": list(BEST_METRIC)})
+                                    {"epoch": epoch, "best": best, "metric": list(BEST_METRIC), **camera_record})
             history.append(row)
             extra = {"epoch": epoch, "history": history, "best": best,
-                     "optimizer": optimizer.state_dict()}
+                     "optimizer": optimizer.state_dict(), **camera_record}
             save_checkpoint(out / "last.pt", model, config, dim_stats, extra)
             _write_csv(history, out / "log.csv")
             _plot(history, out / "curves.png")

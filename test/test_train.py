@@ -14,6 +14,7 @@ from rtm3d_core.checkpoint import load_checkpoint
 from rtm3d_core.cli.train import main as train_main
 from rtm3d_core.detector import Detector
 from rtm3d_core.synth.dataset import generate_dataset
+from rtm3d_core.training_camera import training_camera
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -50,6 +51,12 @@ def test_short_training_lowers_loss_and_writes_loadable_checkpoint(tiny_synth, t
     assert float(rows[5]["lr"]) == pytest.approx(1e-3) and float(rows[6]["lr"]) == pytest.approx(1e-4)
     _, _, _, extra = load_checkpoint(out / "last.pt")
     assert extra["epoch"] == 6 and "optimizer" in extra
+    # Both checkpoints record the training camera: KITTI's rig scaled to 320 px wide, input 320x96.
+    for name in ("last.pt", "best.pt"):
+        camera = training_camera(load_checkpoint(out / name)[3], (320, 96))
+        assert not camera.assumed and camera.frames == 9
+        assert camera.fx == pytest.approx(721.5377 * 320 / 1242, rel=1e-6)
+        assert camera.camera_height == pytest.approx(1.65, abs=0.05)
 
 
 def test_bad_data_root_is_one_line(tmp_path, capsys):
