@@ -11,7 +11,11 @@ the label's 2D box centre), and the errors of what the solver is given are colle
   their accuracy follows the confidence far more steeply than the paper's softmax assumes;
 * dimensions (h, w, l) in metres, yaw (rotation_y prior, wrapped) in radians, log depth;
 * the ground plane, from the labels alone: the median and robust spread of the bottom-face centres'
-  height y in the camera frame (camera height above the road and how flat the road is).
+  height y in the camera frame (camera height above the road and how flat the road is);
+* the covariance scale per class: with the sigmas above, the matched objects are solved again and
+  their box-centre x and z errors compared with the solver's covariance (rtm3d_core.uncertainty);
+  the factor on its sigmas that puts the median |error| / sigma at a Gaussian's 0.6745 (network
+  errors are correlated and heavy-tailed, so the energy's own covariance is too confident).
 
 Each sigma is the robust standard deviation 1.4826 x median absolute error: keypoint and yaw errors
 have heavy tails (a swapped keypoint, a flipped heading) that a plain RMS would let decide the
@@ -35,7 +39,7 @@ import torch
 from tqdm import tqdm
 
 from .config import CONFIDENCE_BINS, RTM3DConfig, SolverConfig
-from .decode import decode_objects
+from .decode import decode_objects, solve_decoded
 from .encoding import DimensionStats, output_to_input_coords
 from .geometry import project_keypoints, wrap_angle
 from .precision import Precision, resolve_precision
@@ -45,6 +49,7 @@ log = logging.getLogger("rtm3d.calibrate")
 MAD_TO_SIGMA = 1.4826
 # Never trust a sigma below these (a perfect validation set must not make one term infinitely stiff).
 SIGMA_FLOOR = {"keypoint": 0.25, "dimension": 0.01, "yaw": 0.01, "log_depth": 0.01}
+HALF_NORMAL_MEDIAN = 0.6745  # median of |N(0, 1)|
 
 
 @dataclass
@@ -61,6 +66,7 @@ class Calibration:
     ground_height: float = 0.0  # metres (camera frame y of the ground); 0 = unknown
     ground_sigma: float = 0.0
     source: str = ""
+    covariance_scale: Optional[np.ndarray] = None  # [C] factor on the solver's pose sigmas; None = 1
 
     def apply(self, solver: SolverConfig) -> SolverConfig:
         """The solver config with these sigmas."""
@@ -69,6 +75,7 @@ class Calibration:
                        dimension_sigma=tuple(self.dimensions.reshape(-1).tolist()),
                        yaw_sigma=tuple(self.yaw.tolist()), log_depth_sigma=tuple(self.log_depth.tolist()),
                        ground_height=float(self.ground_height), ground_sigma=float(self.ground_sigma),
+                       covariance_scale=() if self.covariance_scale is None else tuple(self.covariance_scale.tolist()),
                        calibration=self.source)
 
     def table(self) -> str:
@@ -80,6 +87,9 @@ class Calibration:
         lines.append("vertex keypoint sigma (px) by confidence: " + " ".join(
             f"{i / len(self.keypoint_by_confidence):.1f}+:{v:.2f}" for i, v in enumerate(self.keypoint_by_confidence)))
         lines.append(f"ground plane: y = {self.ground_height:.3f} m, sigma {self.ground_sigma:.3f} m")
+        if self.covariance_scale is not None:
+            lines.append("covariance scale (factor on the solver's pose sigmas): " + " ".join(
+                f"{name} {v:.2f}" for name, v in zip(self.class_names, self.covariance_scale)))
         return "\n".join(lines)
 
 
@@ -119,6 +129,7 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     vertex_err: List[np.ndarray] = []  # [k, 2] per matched object: errors of its usable vertices
     vertex_conf: List[np.ndarray] = []
     ground_y: List[np.ndarray] = []
+    solved: List[tuple] = []  # per frame (objects, P, transform, labels, pairs): solved again at the end
     n = len(dataset) if limit is None else min(limit, len(dataset))
     for index in tqdm(range(n), desc="calibrate", disable=not progress, leave=False):
         x, _, meta = dataset[index]
@@ -135,7 +146,9 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
         radius = np.maximum(0.3 * size, 8.0 / transform.scale)
         gt_kp = project_keypoints(meta.P, labels.location, labels.dimensions, labels.rotation_y)
         w, h = meta.image_size
-        for i, j in match_objects(centers, objs.class_index, objs.score, gt_centers, labels.class_index, radius):
+        pairs = match_objects(centers, objs.class_index, objs.score, gt_centers, labels.class_index, radius)
+        solved.append((objs, meta.P, transform, labels, pairs))
+        for i, j in pairs:
             c = int(labels.class_index[j])
             usable = (objs.confidence[i] > 0) & (gt_kp[j, :, 0] >= 0) & (gt_kp[j, :, 0] <= w - 1) \
                 & (gt_kp[j, :, 1] >= 0) & (gt_kp[j, :, 1] <= h - 1)
@@ -170,8 +183,36 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
                                  np.concatenate(vertex_conf) if vertex_conf else np.zeros(0), min_objects)
     y = np.concatenate(ground_y) if ground_y else np.zeros(0)
     ground = (float(np.median(y)), _robust_sigma(y - np.median(y), 0.02)) if len(y) >= min_objects else (0.0, 0.0)
-    return Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
-                       ground[0], ground[1], source)
+    cal = Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
+                      ground[0], ground[1], source)
+    if config.solver.energy == "calibrated":
+        cal.covariance_scale = _covariance_scale(solved, cal.apply(replace(config.solver, covariance_scale=())),
+                                                 len(names), min_objects)
+    return cal
+
+
+def _covariance_scale(solved: Sequence[tuple], solver: SolverConfig, classes: int, min_objects: int) -> np.ndarray:
+    """Per class, median(|error| / sigma) / 0.6745 of the matched objects' box-centre x and z (pooled),
+    solved with ``solver``; 1 for a class with fewer than ``min_objects`` matches."""
+    ratios: List[List[np.ndarray]] = [[] for _ in range(classes)]
+    for objs, P, transform, labels, pairs in solved:
+        if not pairs:
+            continue
+        res = solve_decoded(objs, P, transform, solver)
+        i, j = (np.array(v) for v in zip(*pairs))
+        # x and z of the box centre are those of the bottom-face centre.
+        error = np.abs(res.location[i][:, [0, 2]] - labels.location[j][:, [0, 2]])
+        sigma = np.sqrt(np.stack([res.covariance[i, 0, 0], res.covariance[i, 2, 2]], 1))
+        for c in range(classes):
+            sel = labels.class_index[j] == c
+            ratios[c].append((error[sel] / sigma[sel]).reshape(-1))
+    scale = np.ones(classes)
+    for c in range(classes):
+        r = np.concatenate(ratios[c]) if ratios[c] else np.zeros(0)
+        r = r[np.isfinite(r)]
+        if len(r) >= 2 * min_objects:
+            scale[c] = float(np.median(r)) / HALF_NORMAL_MEDIAN
+    return scale
 
 
 def _sigma_by_confidence(errors: np.ndarray, confidence: np.ndarray, min_samples: int) -> np.ndarray:

@@ -184,11 +184,15 @@ class SolverConfig:
     default_dimension_sigma: Tuple[float, ...] = (0.1, 0.1, 0.2)
     default_yaw_sigma: float = 0.2
     default_log_depth_sigma: float = 0.1
+    # Per class: the factor on the solver's pose sigmas (covariance x factor^2) that makes them match
+    # the errors measured on validation data (rtm3d_core.calibrate): network errors are correlated
+    # and heavy-tailed where the energy assumes independent Gaussians. Empty = 1 (the energy's own).
+    covariance_scale: Tuple[float, ...] = ()
     calibration: str = ""  # where the sigmas were measured (empty: not calibrated)
 
     def __post_init__(self) -> None:
         for name in ("keypoint_sigma", "keypoint_sigma_by_confidence", "dimension_sigma", "yaw_sigma",
-                     "log_depth_sigma", "default_dimension_sigma"):
+                     "log_depth_sigma", "default_dimension_sigma", "covariance_scale"):
             setattr(self, name, tuple(float(v) for v in getattr(self, name)))
         if self.energy not in ("calibrated", "paper"):
             raise ConfigError(f"solver.energy must be 'calibrated' or 'paper', got {self.energy!r}")
@@ -196,6 +200,8 @@ class SolverConfig:
             raise ConfigError(f"solver.keypoint_sigma_by_confidence needs {CONFIDENCE_BINS} values (one per 0.1 of confidence)")
         if len(self.default_dimension_sigma) != 3:
             raise ConfigError("solver.default_dimension_sigma must hold (h, w, l)")
+        if any(not v > 0 for v in self.covariance_scale):
+            raise ConfigError(f"solver.covariance_scale must be > 0, got {self.covariance_scale}")
     # Real detections converge in 4-11 LM iterations from the network's priors (measured on the demo
     # model); the cap only bounds the time spent on junk peaks at low score thresholds.
     max_iterations: int = 15

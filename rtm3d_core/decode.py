@@ -42,7 +42,7 @@ from .detection import Detection
 from .encoding import DimensionStats, decode_alpha, decode_depth, decode_dimensions, output_to_input_coords
 from .geometry import alpha_to_rotation_y, backproject, projected_box2d, rotation_y_to_alpha
 from .preprocess import InputTransform
-from .solver import prior_sigmas, solve
+from .solver import SolveResult, prior_sigmas, solve
 
 NUM_KEYPOINTS = 9
 _HEATMAP_EPS = 1e-4
@@ -230,6 +230,23 @@ def decode_objects(
     return DecodedObjects(cls, score, cell, kp_orig, confidence, snapped, dims, yaw_prior, depth)
 
 
+def solve_decoded(objects: DecodedObjects, P: np.ndarray, transform: InputTransform,
+                  solver_config: Optional[SolverConfig] = None) -> SolveResult:
+    """The solver on every decoded object (rows as in ``objects``), with the calibrated sigmas of each
+    object's class; the covariance is scaled by the class's ``covariance_scale`` squared."""
+    scfg = solver_config or SolverConfig()
+    w, h = transform.original_size
+    sigmas = prior_sigmas(scfg, objects.class_index, 1.0 / transform.scale, objects.confidence)
+    res = solve(objects.keypoints, objects.confidence, P, objects.dimensions, objects.yaw, objects.depth,
+                image_size=(w, h), config=scfg, sigmas=sigmas)
+    if res.covariance is not None and scfg.covariance_scale:
+        table = np.asarray(scfg.covariance_scale, dtype=np.float64)
+        cls = np.asarray(objects.class_index, dtype=np.int64)
+        factor = np.where(cls < len(table), table[np.minimum(cls, len(table) - 1)], 1.0)
+        res.covariance *= (factor ** 2)[:, None, None]
+    return res
+
+
 def solve_objects(
     objects: Optional[DecodedObjects],
     P: np.ndarray,
@@ -242,14 +259,11 @@ def solve_objects(
     if objects is None or len(objects) == 0:
         return []
     cfg = decode_config or DecodeConfig()
-    scfg = solver_config or SolverConfig()
     P = np.asarray(P, dtype=np.float64)
     cls, score, kp_orig, confidence = objects.class_index, objects.score, objects.keypoints, objects.confidence
     names = [class_names[i] for i in cls]
     w, h = transform.original_size
-    sigmas = prior_sigmas(scfg, cls, 1.0 / transform.scale, confidence)
-    res = solve(kp_orig, confidence, P, objects.dimensions, objects.yaw, objects.depth, image_size=(w, h),
-                config=scfg, sigmas=sigmas)
+    res = solve_decoded(objects, P, transform, solver_config)
     box2d = projected_box2d(P, res.location, res.dimensions, res.rotation_y, image_size=(w, h))
     alpha_out = rotation_y_to_alpha(res.rotation_y, res.location)
     # A box the solver could only place wholly behind the camera has no 2D extent: not a detection.

@@ -54,6 +54,9 @@ def test_measured_sigmas_match_the_injected_noise(synth):
     assert np.median(cal.keypoint_by_confidence) == pytest.approx(2.0, rel=0.2)
     # the oracle's dimensions and yaw are exact: the sigmas sit on their floors
     assert cal.dimensions[car].max() < 0.02 and cal.yaw[car] < 0.02
+    # Independent Gaussian noise of the measured size is what the energy assumes: its covariance
+    # needs (almost) no scaling, unlike a real network's (1.7 for the demo model).
+    assert 0.75 < cal.covariance_scale[car] < 1.35
 
 
 def test_match_objects_is_one_to_one_by_class_and_radius():
@@ -75,5 +78,6 @@ def test_calibrate_checkpoint_writes_sigmas_into_the_file(synth, tmp_path):
     assert "5 frames of" in config.solver.calibration
     assert len(config.solver.keypoint_sigma) == len(config.model.class_names)
     assert len(config.solver.dimension_sigma) == 3 * len(config.model.class_names)
+    assert len(config.solver.covariance_scale) == len(config.model.class_names)
     # the source file is untouched
     assert load_checkpoint(ckpt)[1].solver.calibration == ""

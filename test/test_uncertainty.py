@@ -101,3 +101,20 @@ def test_exact_keypoints_fit_with_small_rms_and_paper_energy_has_no_covariance()
     paper = _solve(P, kp, priors, energy="paper")
     assert paper.covariance is None
     assert np.isfinite(paper.reprojection_rms).all()
+
+
+def test_covariance_scale_of_the_calibration_scales_each_class() -> None:
+    from rtm3d_core.decode import DecodedObjects, solve_decoded
+    from rtm3d_core.preprocess import InputTransform
+
+    P, kp, priors, _, _ = _noisy_scene(6, seed=6)
+    n = len(kp)
+    cls = np.array([0, 1, 2, 0, 1, 2])
+    objects = DecodedObjects(cls, np.ones(n), np.zeros((n, 2)), kp, np.ones((n, 9)), np.zeros((n, 9), bool),
+                             priors["dims_prior"], priors["yaw_prior"], priors["depth_prior"])
+    transform = InputTransform(1.0, IMAGE, (1280, 384))
+    plain = solve_decoded(objects, P, transform, SolverConfig())
+    scaled = solve_decoded(objects, P, transform, SolverConfig(covariance_scale=(2.0, 0.5)))
+    factor = np.array([4.0, 0.25, 1.0, 4.0, 0.25, 1.0])  # class 2 has no entry: unscaled
+    np.testing.assert_allclose(scaled.covariance, plain.covariance * factor[:, None, None])
+    np.testing.assert_array_equal(scaled.location, plain.location)  # the fit itself is unchanged
