@@ -21,6 +21,7 @@
     # classes: ["Car", "Pedestrian"]
     marker_lifetime: 0.0      # seconds, 0 = until the next frame's markers replace them
     publish_debug_image: true # drawn only while debug_image has subscribers
+    debug_keypoints: false    # also draw each detection's 9 keypoints on debug_image
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
     # QoS of the inputs (default: sensor data = best effort, depth 5) can be overridden, e.g.:

@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from rtm3d_core.detection import Detection, detections_to_boxes
-from rtm3d_core.visualize import class_color, draw_boxes
+from rtm3d_core.visualize import class_color, draw_boxes, draw_keypoints
 
 from .markers import detection_label
 
@@ -20,10 +20,12 @@ __all__ = ["make_debug_image"]
 
 
 def make_debug_image(
-    image_bgr: np.ndarray, P: np.ndarray, detections: Sequence[Detection], thickness: int = 2
+    image_bgr: np.ndarray, P: np.ndarray, detections: Sequence[Detection], thickness: int = 2,
+    keypoints: bool = False,
 ) -> np.ndarray:
     """A copy of ``image_bgr`` (``H x W x 3`` uint8) with each detection drawn through ``P`` (3x4,
-    the delivered image's projection). The input is never modified."""
+    the delivered image's projection), and with ``keypoints`` the 9 keypoints it was fitted to
+    (filled where the solver used them). The input is never modified."""
     image_bgr = np.asarray(image_bgr)
     if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
         raise ValueError(
@@ -31,11 +33,16 @@ def make_debug_image(
         )
     if not detections:
         return image_bgr.copy()
-    return draw_boxes(
+    colors = [class_color(d.class_name) for d in detections]
+    picture = draw_boxes(
         image_bgr,
         np.asarray(P, dtype=np.float64),
         detections_to_boxes(detections),
         labels=[detection_label(d) for d in detections],
-        colors=[class_color(d.class_name) for d in detections],
+        colors=colors,
         thickness=thickness,
     )
+    if keypoints:
+        picture = draw_keypoints(picture, np.stack([d.keypoints for d in detections]),
+                                 np.stack([d.keypoint_confidences for d in detections]), colors)
+    return picture

@@ -1,17 +1,20 @@
 """Pictures people would rather look at: 3D boxes drawn on the image, and a bird's-eye view.
 
 The front face of each box (keypoints 0, 1, 5, 4: the heading side) is drawn with a cross so that
-orientation can be read off the picture.
+orientation can be read off the picture. The bird's-eye view also draws each detection's 1-sigma
+ellipse of its centre's (x, z) from ``Detection.covariance``.
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from pathlib import Path
+from typing import Optional, Sequence, Tuple, Union
 
 import cv2
 import numpy as np
 
 from .detection import Detection, detections_to_boxes
 from .geometry import BOX_EDGES, FRONT_FACE, Boxes3D, box_keypoints, project_points
+from .kitti import read_label
 
 Color = Tuple[int, int, int]
 CLASS_COLORS = {
@@ -74,14 +77,44 @@ def draw_boxes(
     return out
 
 
+def draw_keypoints(image_bgr: np.ndarray, keypoints: np.ndarray, confidences: np.ndarray,
+                   colors: Sequence[Color], radius: int = 3) -> np.ndarray:
+    """A copy of the image with each object's keypoints [N, 9, 2] (pixels): the ones the solver used
+    (confidence > 0) filled, the others hollow; keypoint 8 (the 3D centre) larger."""
+    out = np.ascontiguousarray(image_bgr.copy())
+    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
+    conf = np.asarray(confidences, dtype=np.float64).reshape(-1, 9)
+    h, w = out.shape[:2]
+    for i in range(len(kp)):
+        color = tuple(int(c) for c in colors[i])
+        for j in range(9):
+            u, v = kp[i, j]
+            if not (np.isfinite(u) and np.isfinite(v)) or not (-w <= u <= 2 * w and -h <= v <= 2 * h):
+                continue
+            r = radius + 2 if j == 8 else radius
+            cv2.circle(out, (int(round(u)), int(round(v))), r, color, -1 if conf[i, j] > 0 else 1, cv2.LINE_AA)
+    return out
+
+
+def covariance_ellipse(center_xz: np.ndarray, covariance_xz: np.ndarray, sigmas: float = 1.0,
+                       points: int = 48) -> np.ndarray:
+    """Outline [points, 2] in (x, z) metres of the ``sigmas``-sigma ellipse of a 2x2 covariance."""
+    values, vectors = np.linalg.eigh(np.asarray(covariance_xz, dtype=np.float64).reshape(2, 2))
+    t = np.linspace(0.0, 2.0 * np.pi, points, endpoint=False)
+    circle = np.stack([np.cos(t), np.sin(t)], 1) * (sigmas * np.sqrt(np.maximum(values, 0.0)))
+    return np.asarray(center_xz, dtype=np.float64).reshape(1, 2) + circle @ vectors.T
+
+
 def birds_eye_view(
     boxes_sets: Sequence[Tuple[Boxes3D, Color]],
     x_range: Tuple[float, float] = (-25.0, 25.0),
     z_range: Tuple[float, float] = (0.0, 70.0),
     pixels_per_metre: float = 8.0,
+    ellipses: Sequence[Tuple[np.ndarray, Color]] = (),
 ) -> np.ndarray:
     """A top-down picture (camera at the bottom centre, z up the picture) of several box sets,
-    each drawn in its colour with its heading edge thicker; a 10 m grid for scale."""
+    each drawn in its colour with its heading edge thicker, and outlines [k, 2] of (x, z) points
+    (``ellipses``: e.g. :func:`covariance_ellipse`); a 10 m grid for scale."""
     w = int((x_range[1] - x_range[0]) * pixels_per_metre)
     h = int((z_range[1] - z_range[0]) * pixels_per_metre)
     img = np.full((h, w, 3), 30, np.uint8)
@@ -106,6 +139,10 @@ def birds_eye_view(
         for quad in px:
             cv2.polylines(img, [quad.reshape(-1, 1, 2)], True, color, 1, cv2.LINE_AA)
             cv2.line(img, tuple(quad[0]), tuple(quad[1]), color, 3, cv2.LINE_AA)  # front edge
+    for outline, color in ellipses:
+        px = np.round(to_px(outline[:, 0], outline[:, 1]))
+        if np.isfinite(px).all() and np.abs(px).max() < 1e5:
+            cv2.polylines(img, [px.astype(np.int32).reshape(-1, 1, 2)], True, color, 1, cv2.LINE_AA)
     return img
 
 
@@ -117,12 +154,34 @@ def side_by_side(image: np.ndarray, bev: np.ndarray) -> np.ndarray:
 
 
 WHITE: Color = (255, 255, 255)
+ELLIPSE_COLOR: Color = (255, 0, 255)
+
+
+def truth_boxes(label_path: Union[str, Path]) -> Optional[Boxes3D]:
+    """The labelled boxes of a KITTI label file (DontCare dropped) for drawing; None if there is no file."""
+    path = Path(label_path)
+    if not path.is_file():
+        return None
+    gt = read_label(path)
+    gt = gt[gt.type != "DontCare"]
+    return Boxes3D(gt.location, gt.dimensions, gt.rotation_y)
+
+
+def center_ellipses(detections: Sequence[Detection], sigmas: float = 1.0) -> list:
+    """(outline, colour) of the ``sigmas``-sigma (x, z) ellipse of each detection with a covariance."""
+    out = []
+    for d in detections:
+        if d.covariance is not None and np.isfinite(d.covariance).all():
+            cov = np.asarray(d.covariance)[np.ix_([0, 2], [0, 2])]
+            out.append((covariance_ellipse(d.center[[0, 2]], cov, sigmas), ELLIPSE_COLOR))
+    return out
 
 
 def render_detections(image_bgr: np.ndarray, P: np.ndarray, detections: Sequence[Detection],
                       truth: Optional[Boxes3D] = None) -> np.ndarray:
     """The picture rtm3d-detect and rtm3d-replay write: detections ("class score", class colours)
-    drawn on the image, ground truth in thin white when given, and a bird's-eye view beside it."""
+    drawn on the image, ground truth in thin white when given, and a bird's-eye view beside it with
+    each detection's 1-sigma ellipse of its centre (magenta)."""
     boxes = detections_to_boxes(detections)
     picture, sets = image_bgr, []
     if truth is not None and len(truth):
@@ -131,4 +190,4 @@ def render_detections(image_bgr: np.ndarray, P: np.ndarray, detections: Sequence
     picture = draw_boxes(picture, P, boxes, labels=[f"{d.class_name} {d.score:.2f}" for d in detections],
                          colors=[class_color(d.class_name) for d in detections])
     sets.append((boxes, (0, 200, 255)))
-    return side_by_side(picture, birds_eye_view(sets))
+    return side_by_side(picture, birds_eye_view(sets, ellipses=center_ellipses(detections)))

@@ -39,7 +39,8 @@ def run_demo(out: Path, frames: int, seed: int, checkpoint: Optional[str], stora
     made = make_bag(out / "synth", out / "drive_bag", storage=storage, progress=progress)
     print(f"[3/4] replaying it through the detector -> {out / 'detections_bag'}", flush=True)
     summary = replay(out / "drive_bag", out / "detections_bag", checkpoint=checkpoint, device=device, precision=precision,
-                     kitti_out=out / "predictions", render=out / "render", progress=progress)
+                     kitti_out=out / "predictions", render=out / "render", progress=progress,
+                     labels=out / "synth" / "training" / "label_2")
     print("[4/4] scoring the detections against the rendered ground truth (KITTI metric)", flush=True)
     result = evaluate(out / "synth" / "training" / "label_2", out / "predictions")
     table = format_table(result)

@@ -265,7 +265,7 @@ class FrameProcessor:
         t3 = time.perf_counter()
         debug = None
         if debug_image:
-            debug = bgr_to_image_msg(make_debug_image(bgr, P, dets), header)
+            debug = bgr_to_image_msg(make_debug_image(bgr, P, dets, keypoints=s.debug_keypoints), header)
         t4 = time.perf_counter()
         self.stats.count("processed")
         timings = {

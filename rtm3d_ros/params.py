@@ -93,6 +93,9 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
         ParamSpec("publish_debug_image", True, T.PARAMETER_BOOL,
                   "Publish debug_image (boxes drawn on the input); it is only drawn while the topic "
                   "has subscribers.", dynamic=True),
+        ParamSpec("debug_keypoints", False, T.PARAMETER_BOOL,
+                  "Also draw each detection's 9 keypoints on debug_image (filled: used by the 3D solver; "
+                  "hollow: ignored; the larger one is the projected 3D centre).", dynamic=True),
     ]
 
 
@@ -138,6 +141,7 @@ class NodeSettings:
     classes: Tuple[str, ...] = _default("classes")
     marker_lifetime: float = _default("marker_lifetime")
     publish_debug_image: bool = _default("publish_debug_image")
+    debug_keypoints: bool = _default("debug_keypoints")
 
     def updated(self, values: Dict[str, Any]) -> "NodeSettings":
         """A copy with ``values`` (names that are not settings are ignored)."""

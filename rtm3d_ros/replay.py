@@ -229,10 +229,11 @@ class _FrameSink:
 
     def __init__(self, processor, image: BagTopic, writer: BagWriter, outputs: Dict[str, str],
                  summary: ReplaySummary, bar, kitti_dir: Optional[Path], render_dir: Optional[Path],
-                 kitti_ids: Optional[List[str]]) -> None:
+                 kitti_ids: Optional[List[str]], labels_dir: Optional[Path] = None) -> None:
         self.processor, self.image, self.writer, self.outputs = processor, image, writer, outputs
         self.summary, self.bar = summary, bar
         self.kitti_dir, self.render_dir, self.kitti_ids = kitti_dir, render_dir, kitti_ids
+        self.labels_dir = labels_dir
         self.image_cls = message_class(image.msgtype)
 
     def run(self, reader, info: BagTopic, copy_input: bool) -> None:
@@ -304,11 +305,12 @@ class _FrameSink:
         if self.render_dir is not None:
             import cv2
 
-            from rtm3d_core.visualize import render_detections
+            from rtm3d_core.visualize import render_detections, truth_boxes
 
             # Converting again costs a little, only with --render; P is the one the processor just
             # used (camera infos are applied between frames only).
-            picture = render_detections(image_to_bgr(image_msg), self.processor.projection, result.detections)
+            truth = truth_boxes(self.labels_dir / f"{name}.txt") if self.labels_dir is not None else None
+            picture = render_detections(image_to_bgr(image_msg), self.processor.projection, result.detections, truth)
             cv2.imwrite(str(self.render_dir / f"{name}.png"), picture)
 
 
@@ -317,8 +319,12 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
            device: str = "cpu", precision: str = "auto", detector: Any = None, score_threshold: Optional[float] = None,
            kitti_out: Optional[Union[str, Path]] = None, render: Optional[Union[str, Path]] = None,
            copy_input: bool = False, storage: Optional[str] = None, namespace: Optional[str] = None,
-           overwrite: bool = False, progress: bool = False) -> ReplaySummary:
+           overwrite: bool = False, progress: bool = False,
+           labels: Optional[Union[str, Path]] = None) -> ReplaySummary:
     """Run the detector over ``input_bag`` and write ``output_bag``; see the module docstring.
+
+    ``labels``: a KITTI label_2 folder of the bag's frames (files named like the KITTI outputs); the
+    ``render`` pictures then show the ground truth too.
 
     ``detector`` (anything with the Detector's interface) overrides ``checkpoint``/``device``, so
     tests and scripts can reuse one loaded model. Raises BagError / ReplayError (one line) for bad
@@ -363,7 +369,10 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
         for folder in (kitti_dir, render_dir):
             if folder is not None:
                 folder.mkdir(parents=True, exist_ok=True)
-        kitti_ids = _kitti_ids(input_bag, image) if kitti_dir is not None else None
+        labels_dir = Path(labels) if labels is not None else None
+        if labels_dir is not None and not labels_dir.is_dir():
+            raise ReplayError(f"{labels_dir}: --labels is not a folder")
+        kitti_ids = _kitti_ids(input_bag, image) if kitti_dir is not None or labels_dir is not None else None
 
         summary = ReplaySummary(input_bag, output_bag, storage, image.name, info.name, outputs,
                                 kitti_names="" if kitti_dir is None else
@@ -372,7 +381,8 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
         with writer:
             _add_output_topics(writer, outputs, topics if copy_input else {}, summary)
             bar = tqdm(total=image.count, desc="rtm3d-replay", unit="frame", file=sys.stderr, disable=not progress)
-            sink = _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir, kitti_ids)
+            sink = _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir, kitti_ids,
+                              labels_dir)
             t0 = time.perf_counter()
             try:
                 sink.run(reader, info, copy_input)
@@ -436,6 +446,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="minimum detection score, 0..1 (default: the node's, 0.4)")
     parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
     parser.add_argument("--render", type=Path, metavar="DIR", help="also write pictures of the detections here")
+    parser.add_argument("--labels", type=Path, metavar="DIR",
+                        help="KITTI label_2 folder of the bag's frames: --render draws the ground truth too")
     parser.add_argument("--copy-input", action="store_true",
                         help="copy every input topic into the output bag too (one bag for rviz / Foxglove)")
     parser.add_argument("--storage", choices=STORAGES, help="output storage plugin (default: the input's)")
@@ -453,6 +465,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              camera_info_topic=args.camera_info_topic, checkpoint=args.checkpoint,
                              device=args.device, precision=args.precision,
                              score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
+                             labels=args.labels,
                              copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
                              overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())
     except (BagError, ReplayError) as err:

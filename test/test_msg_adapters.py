@@ -442,6 +442,21 @@ def test_debug_image_draws_boxes_and_leaves_input_alone():
     assert changed[int(y1):int(y2) + 1, int(x1):int(x2) + 1].any()
 
 
+def test_debug_image_draws_keypoints_only_when_asked():
+    image = np.full((375, 1242, 3), 40, np.uint8)
+    det = random_detections(1, seed=2)[0]
+    det.keypoints = np.array([[100.0 + 60 * j, 300.0] for j in range(9)])  # away from the box's lines
+    det.keypoint_confidences = np.array([0.9] * 4 + [0.0] * 5)
+    plain = make_debug_image(image, KITTI_P2, [det])
+    with_kp = make_debug_image(image, KITTI_P2, [det], keypoints=True)
+    for j, (u, v) in enumerate(det.keypoints.astype(int)):
+        if j < 4:  # used: a filled dot, centre pixel drawn
+            assert (with_kp[v, u] != plain[v, u]).any(), j
+        else:  # unused: a hollow ring, centre left alone, ring drawn
+            assert (with_kp[v, u] == plain[v, u]).all(), j
+            assert (with_kp[v - 6:v + 7, u - 6:u + 7] != plain[v - 6:v + 7, u - 6:u + 7]).any(), j
+
+
 def test_debug_image_without_detections_is_a_copy():
     image = np.random.default_rng(0).integers(0, 256, (20, 30, 3), dtype=np.uint8)
     out = make_debug_image(image, KITTI_P2, [])

@@ -181,6 +181,23 @@ def test_copy_input_render_and_storage_choice(dataset, detector, tmp_path):
     assert picture.shape[0] == SIZE[1] and picture.shape[1] > SIZE[0]  # image + bird's-eye view
 
 
+def test_render_with_labels_draws_the_ground_truth(dataset, detector, tmp_path):
+    bag = tmp_path / "bag"
+    make_bag(dataset, bag)
+    pictures = {}
+    for name, labels in (("plain", None), ("labelled", dataset / "training" / "label_2")):
+        render = tmp_path / name
+        replay.replay(bag, tmp_path / f"out_{name}", detector=detector, render=render, labels=labels)
+        pictures[name] = [cv2.imread(str(p)).astype(int) for p in sorted(render.glob("*.png"))]
+        assert len(pictures[name]) == 3
+    # Same detector, same frames: what the labelled pictures add is the ground truth, drawn white.
+    brighter = sum(int(((a - b).sum(axis=2) > 60).sum()) for a, b in zip(pictures["labelled"], pictures["plain"]))
+    darker = sum(int(((a - b).sum(axis=2) < -60).sum()) for a, b in zip(pictures["labelled"], pictures["plain"]))
+    assert brighter > 100 and brighter > 5 * darker
+    with pytest.raises(replay.ReplayError, match="not a folder"):
+        replay.replay(bag, tmp_path / "out_bad", detector=detector, render=tmp_path / "r", labels=tmp_path / "none")
+
+
 # ------------------------------------------------------------------------------ skipped frames
 def test_skipped_frames_are_reported_with_reasons(detector, tmp_path):
     t = 5_000_000_000

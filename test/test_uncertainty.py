@@ -103,6 +103,23 @@ def test_exact_keypoints_fit_with_small_rms_and_paper_energy_has_no_covariance()
     assert np.isfinite(paper.reprojection_rms).all()
 
 
+def test_birds_eye_view_draws_the_one_sigma_ellipse() -> None:
+    from rtm3d_core.geometry import Boxes3D
+    from rtm3d_core.visualize import ELLIPSE_COLOR, birds_eye_view, covariance_ellipse
+
+    outline = covariance_ellipse(np.array([0.0, 35.0]), np.diag([1.0, 4.0]))  # 1 m across, 2 m along z
+    radii = np.abs(outline - [0.0, 35.0])
+    assert radii[:, 0].max() == pytest.approx(1.0, abs=1e-6) and radii[:, 1].max() == pytest.approx(2.0, abs=1e-6)
+    bev = birds_eye_view([(Boxes3D.empty(), (0, 0, 255))], ellipses=[(outline, ELLIPSE_COLOR)])
+    b, g, r = (bev[..., k].astype(int) for k in range(3))
+    magenta = (b > 100) & (r > 100) & (g < 60)  # anti-aliased: the line's pixels blend with the background
+    ys, xs = np.nonzero(magenta)
+    # 8 px per metre, x = -25 m at column 0, z = 70 m at row 0
+    assert xs.min() == pytest.approx(25 * 8 - 8, abs=2) and xs.max() == pytest.approx(25 * 8 + 8, abs=2)
+    assert ys.min() == pytest.approx((70 - 37) * 8, abs=2) and ys.max() == pytest.approx((70 - 33) * 8, abs=2)
+    assert not magenta[(70 - 35) * 8, 25 * 8]  # an outline, not a disc
+
+
 def test_covariance_scale_of_the_calibration_scales_each_class() -> None:
     from rtm3d_core.decode import DecodedObjects, solve_decoded
     from rtm3d_core.preprocess import InputTransform

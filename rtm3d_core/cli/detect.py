@@ -21,9 +21,8 @@ from tqdm import tqdm
 from ..checkpoint import CheckpointError
 from ..data import resolve_split
 from ..detection import detections_to_kitti
-from ..geometry import Boxes3D
-from ..kitti import KittiFormatError, read_calib, read_label, write_label
-from ..visualize import render_detections
+from ..kitti import KittiFormatError, read_calib, write_label
+from ..visualize import render_detections, truth_boxes
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtm3d-detect", description=__doc__,
@@ -104,12 +103,7 @@ def main(argv=None) -> int:
             total += len(dets)
             write_label(args.out / f"{frame}.txt", detections_to_kitti(dets))
             if args.render:
-                truth = None
-                label_path = args.data / "training" / "label_2" / f"{frame}.txt"
-                if label_path.is_file():
-                    gt = read_label(label_path)
-                    gt = gt[gt.type != "DontCare"]
-                    truth = Boxes3D(gt.location, gt.dimensions, gt.rotation_y)
+                truth = truth_boxes(args.data / "training" / "label_2" / f"{frame}.txt")
                 cv2.imwrite(str(args.render / f"{frame}.png"), render_detections(image, P, dets, truth))
         seconds = time.perf_counter() - t0
     except (CheckpointError, KittiFormatError, OSError, ValueError) as exc:
