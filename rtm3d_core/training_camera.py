@@ -23,13 +23,10 @@ from typing import Any, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .preprocess import fit_transform
+from .synth.camera import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, kitti_like_calib
 
 #: Key of the record in a checkpoint's ``extra``.
 EXTRA_KEY = "training_camera"
-KITTI_CAMERA_HEIGHT = 1.65
-_KITTI_IMAGE_SIZE = (1242, 375)
-_KITTI_P2 = np.array([[721.5377, 0.0, 609.5593, 44.85728], [0.0, 721.5377, 172.854, 0.2163791],
-                      [0.0, 0.0, 1.0, 0.002745884]])
 
 
 class TrainingCameraError(ValueError):
@@ -91,7 +88,8 @@ def kitti_training_camera(input_size: Sequence[int], reason: str = "not recorded
     """KITTI's camera (2011_09_26 P2 on a 1242x375 image) fitted to ``input_size`` as preprocessing
     fits it, 1.65 m above the road; ``assumed = True``."""
     size = (int(input_size[0]), int(input_size[1]))
-    P = fit_transform(_KITTI_IMAGE_SIZE, size).projection_to_input(_KITTI_P2)
+    # The synthetic rig's P2 at KITTI's size is KITTI's own (2011_09_26).
+    P = fit_transform(KITTI_IMAGE_SIZE, size).projection_to_input(kitti_like_calib(KITTI_IMAGE_SIZE).P2)
     return TrainingCamera(size, float(P[0, 0]), float(P[1, 1]), (float(P[0, 2]),) * 2, (float(P[1, 2]),) * 2,
                           KITTI_CAMERA_HEIGHT, 0, reason, assumed=True)
 
