@@ -24,6 +24,7 @@ CENTER_POSE_FROM_PARAMS = np.array([
     [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
 ])
 POSE_AXES = ("x", "y", "z", "yaw")
+MAX_VARIANCE_INFLATION = 1e10
 
 
 def parameter_covariance(jacobian: np.ndarray, prior_hessian: np.ndarray) -> np.ndarray:
@@ -32,20 +33,22 @@ def parameter_covariance(jacobian: np.ndarray, prior_hessian: np.ndarray) -> np.
     ``jacobian`` [N, R, 7] of the whitened keypoint residuals, ``prior_hessian`` [N, 7, 7] the prior
     terms' J^T J (rtm3d_core.solver keeps them apart because their Jacobian is constant)."""
     J = np.asarray(jacobian, dtype=np.float64)
-    H = np.einsum("nri,nrj->nij", J, J) + np.asarray(prior_hessian, dtype=np.float64)
+    H = J.transpose(0, 2, 1) @ J + np.asarray(prior_hessian, dtype=np.float64)
     n, k = H.shape[0], H.shape[-1]
     cov = np.full((n, k, k), np.nan)
-    finite = np.isfinite(H).all((1, 2))
+    finite = np.isfinite(H).all((1, 2)) & (np.einsum("nii->ni", H) > 0).all(1)
     if finite.any():
+        # Scaled to a unit diagonal (metres vs radians no longer matter), the inverse's diagonal is
+        # 1 / (1 - R^2) of each parameter against the others: above MAX_VARIANCE_INFLATION a parameter
+        # is (nearly) unconstrained and the row is reported as NaN. The ridge only keeps inv from
+        # raising on an exactly singular row (it changes the others by ~1e-12 relative).
         Hf = H[finite]
-        d = 1.0 / np.sqrt(np.maximum(np.einsum("nii->ni", Hf), 1e-300))
+        d = 1.0 / np.sqrt(np.einsum("nii->ni", Hf))
         Hn = Hf * d[:, :, None] * d[:, None, :]
-        # Singular (or nearly) rows, e.g. a coordinate no residual constrains, stay NaN; the
-        # unit diagonal makes the condition test independent of metres vs radians.
-        ok = np.linalg.cond(Hn) < 1e12
-        inv = np.full_like(Hn, np.nan)
-        if ok.any():
-            inv[ok] = np.linalg.inv(Hn[ok]) * d[ok, :, None] * d[ok, None, :]
+        inv = np.linalg.inv(Hn + 1e-12 * np.eye(k))
+        bad = ~(np.einsum("nii->ni", inv) <= MAX_VARIANCE_INFLATION).all(1)
+        inv = inv * d[:, :, None] * d[:, None, :]
+        inv[bad] = np.nan
         cov[finite] = inv
     return cov
 
@@ -53,7 +56,7 @@ def parameter_covariance(jacobian: np.ndarray, prior_hessian: np.ndarray) -> np.
 def center_pose_covariance(params_covariance: np.ndarray) -> np.ndarray:
     """[N, 4, 4] covariance of the box centre's (x, y, z) and yaw from the parameters' [N, 7, 7]."""
     A = CENTER_POSE_FROM_PARAMS
-    return np.einsum("ai,nij,bj->nab", A, np.asarray(params_covariance, dtype=np.float64), A)
+    return A @ np.asarray(params_covariance, dtype=np.float64) @ A.T
 
 
 def reprojection_rms(residual: np.ndarray, sqrt_weight: np.ndarray) -> np.ndarray:
