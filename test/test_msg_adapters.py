@@ -320,6 +320,31 @@ def test_detection2d_matches_box2d():
         np.testing.assert_allclose([p.x, p.y, p.z], det.center)  # the 3D pose rides along
 
 
+def test_pose_covariance_puts_rotation_y_on_the_quaternions_axis():
+    from msg_adapters.detections import UNESTIMATED_VARIANCE
+
+    det = random_detections(1, seed=3)[0]
+    a = np.arange(16, dtype=np.float64).reshape(4, 4) * 1e-3
+    det.covariance = a @ a.T + np.diag([0.04, 0.01, 0.25, 0.0025])  # (x, y, z, rotation_y)
+    header = make_header()
+    for array in (detections_to_detection3d_array([det], header), detections_to_detection2d_array([det], header)):
+        cov = np.asarray(array.detections[0].results[0].pose.covariance).reshape(6, 6)
+        q = array.detections[0].results[0].pose.pose.orientation
+        axis = np.array([q.x, q.y, q.z]) / math.sin(det.rotation_y / 2)  # the rotation's axis
+        slot = 3 + int(np.argmax(np.abs(axis)))  # ROS order: x, y, z, rot X, rot Y, rot Z
+        assert slot == 4
+        assert cov[slot, slot] == pytest.approx(det.covariance[3, 3])
+        np.testing.assert_allclose(cov[:3, :3], det.covariance[:3, :3])
+        np.testing.assert_allclose(cov[:3, slot], det.covariance[:3, 3])
+        np.testing.assert_allclose(cov, cov.T)
+        for unestimated in (3, 5):
+            assert cov[unestimated, unestimated] == UNESTIMATED_VARIANCE
+            assert np.count_nonzero(cov[unestimated]) == 1
+    det.covariance = None
+    cov = detections_to_detection3d_array([det], header).detections[0].results[0].pose.covariance
+    assert not np.any(np.asarray(cov))  # all zero: unknown
+
+
 def test_detection2d_skips_non_finite_box_but_keeps_ids():
     dets = random_detections(3, seed=2)
     dets[1].box2d = np.full(4, np.nan)  # wholly behind the camera
@@ -415,6 +440,21 @@ def test_debug_image_draws_boxes_and_leaves_input_alone():
     # Some of the drawing lands inside the first box's projected 2D extent.
     x1, y1, x2, y2 = dets[0].box2d
     assert changed[int(y1):int(y2) + 1, int(x1):int(x2) + 1].any()
+
+
+def test_debug_image_draws_keypoints_only_when_asked():
+    image = np.full((375, 1242, 3), 40, np.uint8)
+    det = random_detections(1, seed=2)[0]
+    det.keypoints = np.array([[100.0 + 60 * j, 300.0] for j in range(9)])  # away from the box's lines
+    det.keypoint_confidences = np.array([0.9] * 4 + [0.0] * 5)
+    plain = make_debug_image(image, KITTI_P2, [det])
+    with_kp = make_debug_image(image, KITTI_P2, [det], keypoints=True)
+    for j, (u, v) in enumerate(det.keypoints.astype(int)):
+        if j < 4:  # used: a filled dot, centre pixel drawn
+            assert (with_kp[v, u] != plain[v, u]).any(), j
+        else:  # unused: a hollow ring, centre left alone, ring drawn
+            assert (with_kp[v, u] == plain[v, u]).all(), j
+            assert (with_kp[v - 6:v + 7, u - 6:u + 7] != plain[v - 6:v + 7, u - 6:u + 7]).any(), j
 
 
 def test_debug_image_without_detections_is_a_copy():
