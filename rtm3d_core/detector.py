@@ -27,14 +27,15 @@ import cv2
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint, resolve_device
+from .checkpoint import CheckpointError, load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
 from .decode import decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .precision import Precision, resolve_precision
-from .camera_normalization import CameraNormalization, TrainingCameraView, camera_mismatch, training_camera_view
+from .camera_normalization import CameraNormalization, camera_mismatch
 from .preprocess import InputTransform, apply_transform, fit_transform, normalized_transform
+from .training_camera import TrainingCamera, TrainingCameraError, kitti_training_camera, training_camera
 
 #: The largest network input focal normalisation may make (the paper's 1280x384): a camera with a
 #: wider view is centre-cropped, one with a longer focal length gets a smaller input.
@@ -48,12 +49,12 @@ class Detector:
                  device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto",
                  camera_normalization: Union[str, CameraNormalization] = "focal",
                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
-                 training_camera: Optional[TrainingCameraView] = None) -> None:
+                 training_camera: Optional[TrainingCamera] = None) -> None:
         self.camera_normalization = CameraNormalization.parse(camera_normalization)
         if len(max_input_size) != 2 or any(int(v) < 32 for v in max_input_size):
             raise ValueError(f"max_input_size must be (width, height), each at least 32, got {max_input_size}")
         self.max_input_size = (int(max_input_size[0]), int(max_input_size[1]))
-        self.training_camera = training_camera or training_camera_view(None, tuple(config.model.input_size))
+        self.training_camera = training_camera or kitti_training_camera(config.model.input_size)
         self._transforms: Dict[Tuple, InputTransform] = {}
         self.device = resolve_device(device)
         self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
@@ -77,8 +78,11 @@ class Detector:
         """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device,
         precision.PrecisionError on a precision the device cannot run."""
         model, config, dim_stats, extra = load_checkpoint(path, device=device)
-        return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size,
-                   training_camera_view(extra, tuple(config.model.input_size)))
+        try:
+            camera = training_camera(extra, config.model.input_size)
+        except TrainingCameraError as exc:
+            raise CheckpointError(f"checkpoint {path}: {exc}") from None
+        return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size, camera)
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:
@@ -93,7 +97,7 @@ class Detector:
         if t is None:
             if len(self._transforms) > 16:  # a camera whose P changes every frame: do not grow forever
                 self._transforms.clear()
-            t = normalized_transform(image_size, key[1], key[2:], self.training_camera.focal, self.input_size,
+            t = normalized_transform(image_size, key[1], key[2:], self.training_camera.fx, self.input_size,
                                      self.max_input_size)
             self._transforms[key] = t
         return t

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from conftest import make_tiny_checkpoint
-from rtm3d_core.camera_normalization import (CameraNormalization, TrainingCameraView, camera_mismatch,
-                                             training_camera_view)
+from rtm3d_core.camera_normalization import CameraNormalization, camera_mismatch
 from rtm3d_core.detector import Detector
 from rtm3d_core.preprocess import apply_transform, fit_to_input, fit_transform, normalized_transform
 from rtm3d_core.synth.camera import kitti_like_calib
+from rtm3d_core.training_camera import kitti_training_camera
 
 INPUT = (640, 192)
-KITTI = training_camera_view(None, INPUT)
+KITTI = kitti_training_camera(INPUT)
 
 
 def pinhole(w, h, f, cx=None, cy=None, fy=None):
@@ -21,15 +21,12 @@ def pinhole(w, h, f, cx=None, cy=None, fy=None):
 
 
 def normalise(size, P, max_input=(1280, 384)):
-    return normalized_transform(size, P[0, 0], (P[0, 2], P[1, 2]), KITTI.focal, INPUT, max_input)
+    return normalized_transform(size, P[0, 0], (P[0, 2], P[1, 2]), KITTI.fx, INPUT, max_input)
 
 
 def test_default_training_camera_is_kittis_fitted_into_the_input():
     assert KITTI.assumed
-    assert KITTI.focal == pytest.approx(721.5377 * fit_transform((1242, 375), INPUT).scale)
-    recorded = training_camera_view({"training_camera": {"fx": 400.0, "fy": 404.0, "principal_min": [300, 80],
-                                                         "principal_max": [320, 95]}}, INPUT)
-    assert not recorded.assumed and recorded.focal == 400.0 and recorded.aspect == pytest.approx(1.01)
+    assert KITTI.fx == pytest.approx(721.5377 * fit_transform((1242, 375), INPUT).scale)
 
 
 def test_the_training_camera_gets_exactly_the_fit_transform():
@@ -48,7 +45,7 @@ def test_other_cameras_become_the_training_focal_length(size, hfov):
     P = pinhole(w, h, f)
     t = normalise(size, P)
     P_in = t.projection_to_input(P)
-    assert P_in[0, 0] == pytest.approx(KITTI.focal) and P_in[1, 1] == pytest.approx(KITTI.focal)
+    assert P_in[0, 0] == pytest.approx(KITTI.fx) and P_in[1, 1] == pytest.approx(KITTI.fx)
     W, H = t.input_size
     assert W % 32 == 0 and H % 32 == 0 and W <= 1280 and H <= 384
     # keypoints in input pixels map back to the caller's pixels exactly
@@ -91,7 +88,7 @@ def test_bad_settings_are_typed_errors():
     with pytest.raises(ValueError, match="camera_normalization"):
         CameraNormalization.parse("fisheye")
     with pytest.raises(ValueError, match="focal"):
-        normalized_transform((640, 480), 0.0, (320, 240), KITTI.focal, INPUT, (1280, 384))
+        normalized_transform((640, 480), 0.0, (320, 240), KITTI.fx, INPUT, (1280, 384))
     with pytest.raises(ValueError, match="transform is for"):
         apply_transform(np.zeros((10, 10, 3), np.uint8), fit_transform((20, 20), INPUT))
 
@@ -131,3 +128,14 @@ def test_frame_processor_warns_about_a_camera_the_model_was_not_trained_for(tiny
     assert "training camera" in off.stats.snapshot().camera_info_warning
     on = FrameProcessor(Detector.from_checkpoint(tiny_checkpoint, precision="fp32"))
     assert on.check_camera_info(projection_to_camera_info(P, 1280, 720)).warnings == ()
+
+
+def test_detector_normalises_to_the_recorded_training_camera(tiny_checkpoint):
+    from dataclasses import replace as dc_replace
+
+    base = Detector.from_checkpoint(tiny_checkpoint, precision="fp32")
+    doubled = dc_replace(base.training_camera, fx=2 * base.training_camera.fx, fy=2 * base.training_camera.fy,
+                         assumed=False)
+    det = Detector(base.model, base.config, base.dim_stats, precision="fp32", training_camera=doubled)
+    P = pinhole(1280, 720, 640.0)
+    assert det.input_transform((1280, 720), P).scale == pytest.approx(2 * base.input_transform((1280, 720), P).scale)
