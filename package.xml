@@ -22,6 +22,10 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>
+  <!-- rtm3d-export and backend onnxruntime (pip pins in requirements.txt: onnx 1.23.1, onnxruntime 1.30.0) -->
+  <exec_depend>python3-onnx-pip</exec_depend>
+  <exec_depend>python3-onnxruntime-pip</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

@@ -19,6 +19,7 @@ CONSOLE_SCRIPTS = [
     ("rtm3d-synth", "rtm3d_core.cli.synth:main"),
     ("rtm3d-demo", "rtm3d_ros.demo:main"),
     ("rtm3d-calibrate", "rtm3d_core.calibrate:main"),
+    ("rtm3d-export", "rtm3d_core.export:main"),
 ]
 
 

@@ -7,36 +7,44 @@ Any image size is accepted (see preprocess.py); boxes come back in the caller's 
 image pixels. Thresholds, limits and the class filter are per call (``detect(..., decode=DecodeConfig)``;
 default: the checkpoint's), so a caller changing them from another thread never half-applies a change.
 ``precision`` (rtm3d_core.precision: auto | fp32 | bf16 | fp16) sets how the network
-runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). Decoding and
+runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). The network
+step is a runner (rtm3d_core.backends): torch, or ONNX Runtime for an ``.onnx`` export
+(``Detector.from_file("model.onnx")``); everything after it is the same code. Decoding and
 the solver always work in fp32/fp64. Thresholds can be changed on a live detector (``score_threshold``,
 ``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import replace
-from typing import Dict, List, Optional, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
 
+from .backends import NetworkRunner, OnnxRunner, TorchRunner, resolve_backend
 from .checkpoint import load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
 from .decode import decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
-from .precision import Precision, resolve_precision
+from .export import ExportError
+from .precision import Precision, PrecisionError
 from .preprocess import InputTransform, fit_to_input
 
 
 class Detector:
     """A loaded RTM3D model with its decode and solver settings."""
 
-    def __init__(self, model: torch.nn.Module, config: RTM3DConfig, dim_stats: DimensionStats,
+    def __init__(self, model: Union[torch.nn.Module, NetworkRunner], config: RTM3DConfig, dim_stats: DimensionStats,
                  device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto") -> None:
-        self.device = resolve_device(device)
-        self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
-        self.model = self.precision.prepare_model(model.to(self.device).eval())
+        """``model``: a torch network (run by a TorchRunner on ``device`` in ``precision``) or a ready
+        runner (rtm3d_core.backends: TorchRunner, OnnxRunner), which then brings its own device."""
+        if isinstance(model, torch.nn.Module):
+            model = TorchRunner(model, resolve_device(device), precision)
+        self.runner: NetworkRunner = model
+        self.device = model.device
         self.config = config
         self.dim_stats = dim_stats
         self.class_names = tuple(config.model.class_names)
@@ -46,12 +54,68 @@ class Detector:
         self._shift = -torch.tensor(IMAGE_MEAN, device=self.device) / torch.tensor(IMAGE_STD, device=self.device)
         self.last_timing: Dict[str, float] = {}
 
+    @property
+    def backend(self) -> str:
+        """'torch' or 'onnxruntime'."""
+        return self.runner.backend
+
+    @property
+    def backend_description(self) -> str:
+        """One phrase for logs and diagnostics: 'torch bf16 channels_last (auto: ...)',
+        'onnxruntime fp32 (CPUExecutionProvider, 2 threads)'."""
+        return self.runner.describe()
+
+    @property
+    def precision(self) -> Precision:
+        return self.runner.precision
+
+    @property
+    def model(self) -> Optional[torch.nn.Module]:
+        """The torch network (None with ONNX Runtime)."""
+        return getattr(self.runner, "model", None)
+
     @classmethod
     def from_checkpoint(cls, path, device: str = "cpu", precision: str = "auto") -> "Detector":
         """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device,
         precision.PrecisionError on a precision the device cannot run."""
         model, config, dim_stats, _ = load_checkpoint(path, device=device)
         return cls(model, config, dim_stats, device, precision)
+
+    @classmethod
+    def from_file(cls, path, backend: str = "auto", device: str = "cpu", precision: str = "auto",
+                  providers: Optional[Sequence[str]] = None) -> "Detector":
+        """A ``.pt`` checkpoint or an ``.onnx`` export (rtm3d-export) on ``backend``:
+
+        * ``auto``: by the extension (``.onnx`` -> onnxruntime, else torch);
+        * ``torch``: a ``.pt`` only, as ``from_checkpoint``;
+        * ``onnxruntime``: an ``.onnx`` file, or a ``.pt`` checkpoint exported in memory first (a few
+          seconds); the best execution provider installed (or ``providers``), fp32. ``device``
+          ``cuda:N`` picks the GPU of the GPU providers.
+
+        Errors, each one line naming the file: CheckpointError, export.ExportError (not an RTM3D
+        export), backends.BackendError (unknown backend, ONNX Runtime cannot load it),
+        PrecisionError (onnxruntime with bf16/fp16)."""
+        kind = resolve_backend(backend, path)
+        if kind == "torch":
+            return cls.from_checkpoint(path, device=device, precision=precision)
+        if str(precision).lower() not in ("auto", "fp32"):
+            raise PrecisionError(f"backend onnxruntime runs the exported fp32 graph; precision {precision!r} is for "
+                                 f"backend torch (TensorRT builds fp16 engines from the .onnx: see README)")
+        from .export import export_checkpoint, parse_metadata
+
+        where = os.fspath(path)
+        if where.lower().endswith(".onnx"):
+            if not os.path.isfile(where):
+                raise ExportError(f"{where}: no such file")
+            runner = OnnxRunner(where, device, providers)
+        else:
+            runner = OnnxRunner(export_checkpoint(where), device, providers, where=where)
+        info = parse_metadata(runner.metadata, where)
+        config = info.config
+        if runner.input_size is not None and runner.input_size != tuple(config.model.input_size):
+            # the graph is what runs: a fixed input shape decides the Detector's input size
+            config = replace(config, model=replace(config.model, input_size=runner.input_size))
+        return cls(runner, config, info.dim_stats)
 
     # ----------------------------------------------------------------- the checkpoint's defaults
     @property
@@ -100,9 +164,7 @@ class Detector:
         t0 = time.perf_counter()
         x, transform = self.preprocess(image_bgr)
         t1 = time.perf_counter()
-        outputs = self.precision.run(self.model, x)
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
+        outputs = self.runner(x)
         t2 = time.perf_counter()
         dets = decode_image(outputs, P, transform, self.class_names, self.dim_stats,
                             decode if decode is not None else self.config.decode, self.config.solver)
@@ -116,9 +178,7 @@ class Detector:
         """One untimed forward on a blank input, so the first real frame does not pay for allocator
         and kernel set-up (several times a normal frame on CPU). Returns its milliseconds."""
         t0 = time.perf_counter()
-        self.precision.run(self.model, torch.zeros(1, 3, self.input_size[1], self.input_size[0], device=self.device))
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
+        self.runner(torch.zeros(1, 3, self.input_size[1], self.input_size[0], device=self.device))
         return (time.perf_counter() - t0) * 1e3
 
     def __call__(self, image_bgr: np.ndarray, P: np.ndarray) -> List[Detection]:
