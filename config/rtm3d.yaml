@@ -2,8 +2,11 @@
 # "/**" applies them to the node whatever its namespace or name remap.
 /**:
   ros__parameters:
-    # RTM3D checkpoint (.pt). "" = the demo model installed as share/rtm3d_ros/models/rtm3d_demo.pt.
+    # RTM3D checkpoint (.pt) or ONNX export (.onnx, rtm3d-export). "" = the demo model installed as
+    # share/rtm3d_ros/models/rtm3d_demo.pt.
     checkpoint: ""
+    # Network runtime: auto (by the checkpoint's extension), torch or onnxruntime (read-only).
+    backend: "auto"
     # 'cpu', 'cuda' or 'cuda:N' (read-only: set at start).
     device: "cpu"
     # auto = bf16 + channels_last on a CPU with AMX/AVX512-BF16, the GPU's AMP dtype on CUDA,
@@ -23,6 +26,8 @@
     publish_debug_image: true # drawn only while debug_image has subscribers
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
+    # rtm3d_lifecycle_node only: configure + activate by itself (default: wait for ChangeState calls).
+    # autostart: false
     # QoS of the inputs (default: sensor data = best effort, depth 5) can be overridden, e.g.:
     # qos_overrides:
     #   /rtm3d/image:

@@ -19,9 +19,9 @@ from typing import Dict, List, Optional, Protocol, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from .config import RUNTIME_BACKENDS as BACKENDS
 from .precision import Precision, resolve_precision
 
-BACKENDS = ("auto", "torch", "onnxruntime")
 # Best first. TensorRT and CUDA come with the onnxruntime-gpu wheel (TensorRT also needs its libraries);
 # the pinned CPU wheel has only the CPU provider.
 PREFERRED_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")

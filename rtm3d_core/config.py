@@ -22,6 +22,9 @@ from typing import Any, Dict, Tuple
 logger = logging.getLogger(__name__)
 
 BACKBONES = ("resnet18", "dla34")
+# Network runtimes (rtm3d_core.backends; node parameter ``backend``, ``--backend``): auto = by the
+# model file's extension. Here, torch-free, so command lines and the node's parameter table can list them.
+RUNTIME_BACKENDS = ("auto", "torch", "onnxruntime")
 # Heads the paper (Table 5 / Sec. 3.1) calls optional; main_center, vertex_heatmap and
 # vertex_coords are fundamental and always built.
 OPTIONAL_HEADS = ("center_offset", "vertex_offset", "dimensions", "orientation", "depth")

@@ -92,8 +92,8 @@ def _fmt(value: Optional[float], digits: int = 1) -> str:
 
 
 def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name: str,
-                      hardware_id: str, precision: str = "", input_health: Optional[InputHealth] = None
-                      ) -> DiagnosticStatus:
+                      hardware_id: str, precision: str = "", input_health: Optional[InputHealth] = None,
+                      backend: str = "") -> DiagnosticStatus:
     """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
 
     Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
@@ -148,5 +148,7 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
         values += [(f"input problem: {p.issue.value}", p.message) for p in input_health.problems]
     if precision:
         values.append(("network precision", precision))
+    if backend:  # e.g. "onnxruntime fp32 (CPUExecutionProvider, 2 threads)": which runtime and provider
+        values.append(("network backend", backend))
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
                             values=[KeyValue(key=k, value=v) for k, v in values])

@@ -31,7 +31,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from typing import Any, List, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Tuple, Union
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -62,7 +62,7 @@ from .diagnostics import FrameStats, diagnostic_status
 from .input_monitor import InputMonitor
 from .params import NodeSettings, ParamSpec, default_checkpoint, descriptor, params, validate
 
-__all__ = ["Rtm3dNode", "StartupError", "main"]
+__all__ = ["DetectionNodeMixin", "Rtm3dNode", "StartupError", "main"]
 
 NODE_NAME = "rtm3d"
 THROTTLE_S = 5.0  # one line per problem per 5 s: a 30 Hz camera with a bad setting must not flood the log
@@ -77,88 +77,173 @@ class StartupError(RuntimeError):
 ImageMsg = Union[Image, CompressedImage]
 
 
-class Rtm3dNode(Node):
-    """``detector`` may be passed in (tests, benchmarks); otherwise the checkpoint parameter is loaded."""
+class DetectionNodeMixin:
+    """The wiring ``rtm3d_node`` (Rtm3dNode) and ``rtm3d_lifecycle_node`` (Rtm3dLifecycleNode) share,
+    in the steps the lifecycle node runs one transition at a time: parameters
+    (:meth:`_declare_parameters`), the detector (:meth:`_load_detector`, :meth:`_make_processor`), the
+    outputs (:meth:`_create_outputs`, given the node's publisher factory), the inputs
+    (:meth:`_subscribe`), the worker thread and the diagnostics timer, and every callback. Used with
+    an rclpy ``Node`` (or ``LifecycleNode``) as the other base; holds no logic of its own beyond the
+    wiring: the per-frame work is the FrameProcessor's."""
 
-    def __init__(self, detector: Optional[DetectorLike] = None, **node_kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
+    processor: Optional[FrameProcessor] = None
+    sub_image: Any = None
+    sub_camera_info: Any = None
+
+    def _init_wiring(self) -> None:
         self._worker: Optional[threading.Thread] = None
-        try:
-            self._setup(detector)
-        except BaseException:
-            super().destroy_node()  # nothing half-built lingers in the context
-            raise
+        # The mailbox: (message, arrival time.monotonic()) of the newest unprocessed image, or None.
+        self._mailbox: Optional[Tuple[ImageMsg, float]] = None
+        self._cv = threading.Condition()
+        self._stop = False
+        self._diag_timer: Any = None
+        self._loaded = False
+        self._checkpoint = ""
+        self.stats = FrameStats()
 
-    # ----------------------------------------------------------------- set-up
-    def _setup(self, detector: Optional[DetectorLike]) -> None:
-        values = self._declare_parameters()
+    # ----------------------------------------------------------------- parameters
+    def _declare_parameters(self, specs: Optional[List[ParamSpec]] = None, check: bool = True) -> Dict[str, Any]:
+        """Declare ``specs`` (default: the node's table) and return their values; StartupError on the first
+        value of the wrong type, or (``check``) malformed or out of range."""
+        values = {}
+        for spec in specs if specs is not None else params(default_checkpoint()):
+            try:
+                value = self._declare(spec)
+            except ParameterException as exc:
+                raise StartupError(f"invalid parameter {spec.name}: {exc}") from None
+            reason = validate(spec.name, value) if check else None
+            if reason:
+                raise StartupError(f"invalid parameter: {reason}")
+            values[spec.name] = value
+        return values
+
+    def _declare(self, spec: ParamSpec) -> Any:
+        if spec.type == ParameterType.PARAMETER_STRING_ARRAY and not spec.default:
+            # rclpy cannot infer a type from [], and ROS YAML cannot write an empty list either
+            # (it arrives unset): declare by type, read None back as "empty".
+            value = self.declare_parameter(spec.name, Parameter.Type.STRING_ARRAY, descriptor(spec)).value
+            if value is None:  # make `ros2 param get` show [] rather than "not set"
+                self.set_parameters([Parameter(spec.name, Parameter.Type.STRING_ARRAY, [])])
+                return []
+            return list(value)
+        return self.declare_parameter(spec.name, spec.default, descriptor(spec)).value
+
+    def _parameter_values(self) -> Dict[str, Any]:
+        """The current values of the node's parameters (validated again: StartupError)."""
+        values = {}
+        for spec in params(default_checkpoint()):
+            value = self.get_parameter(spec.name).value
+            value = list(value or []) if spec.type == ParameterType.PARAMETER_STRING_ARRAY else value
+            reason = validate(spec.name, value)
+            if reason:
+                raise StartupError(f"invalid parameter: {reason}")
+            values[spec.name] = value
+        return values
+
+    def _validate_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        names = self.processor.class_names if self.processor is not None else ()
+        for p in parameters:
+            reason = validate(p.name, p.value, names)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: List[Parameter]) -> None:
+        changes = {p.name: (list(p.value) if p.name == "classes" else p.value)
+                   for p in parameters if p.name in NodeSettings.__dataclass_fields__}
+        if changes and self.processor is not None:  # else configure reads them
+            self.processor.update_settings(**changes)
+            self.get_logger().info(f"parameters updated: {changes}")
+
+    # ----------------------------------------------------------------- the detector
+    def _load_detector(self, checkpoint: str, device: str, precision: str = "auto",
+                       backend: str = "auto") -> DetectorLike:
+        from rtm3d_core.checkpoint import CheckpointError
+        from rtm3d_core.detector import Detector
+        from rtm3d_core.export import ExportError
+        from rtm3d_core.precision import PrecisionError
+
+        from rtm3d_core.backends import BackendError
+
+        if not checkpoint:
+            raise StartupError("cannot load checkpoint '': no checkpoint given and no models/rtm3d_demo.pt "
+                               "installed; pass --ros-args -p checkpoint:=/path/to/model.pt")
+        try:
+            detector = Detector.from_file(checkpoint, backend=backend, device=device, precision=precision)
+            self.get_logger().info(f"network {detector.backend_description}")
+            # Before subscribing: the first camera frame should not wait for the warm-up.
+            self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
+            return detector
+        except (CheckpointError, ExportError) as exc:
+            reason = str(exc)
+            for prefix in (f"checkpoint {checkpoint}: ", f"{checkpoint}: "):
+                reason = reason[len(prefix):] if reason.startswith(prefix) else reason
+            raise StartupError(f"cannot load checkpoint {checkpoint}: {reason}") from None
+        except PrecisionError as exc:
+            raise StartupError(f"invalid parameter precision: {exc}") from None
+        except BackendError as exc:
+            raise StartupError(f"invalid parameter backend: {exc}") from None
+
+    def _make_processor(self, detector: Optional[DetectorLike], values: Dict[str, Any]) -> None:
+        """Load the checkpoint (unless ``detector`` is given) and build the FrameProcessor: StartupError."""
         # "" (e.g. from config/rtm3d.yaml) means the demo model, so the YAML need not know its path.
         self._checkpoint = str(values["checkpoint"]) or default_checkpoint()
-        self._device = str(values["device"])
-        self._precision = str(values["precision"])
-        self._compressed = bool(values["compressed"])
         self._loaded = detector is None
         if detector is None:
-            detector = self._load_detector(self._checkpoint, self._device, self._precision)
+            detector = self._load_detector(self._checkpoint, str(values["device"]), str(values["precision"]),
+                                           str(values["backend"]))
         if hasattr(detector, "set_camera_height"):
             self.get_logger().info(detector.set_camera_height(float(values["camera_height"])))
-        self.stats = FrameStats()
         settings = NodeSettings().updated({k: v for k, v in values.items() if k in NodeSettings.__dataclass_fields__})
         try:
             self.processor = FrameProcessor(detector, settings, self.stats)
         except ValueError as exc:
             raise StartupError(f"invalid parameter: {exc}") from None
-
-        # The mailbox: (message, arrival time.monotonic()) of the newest unprocessed image, or None.
-        self._mailbox: Optional[Tuple[ImageMsg, float]] = None
-        self._cv = threading.Condition()
-        self._stop = False
-
-        # CameraInfo and diagnostics on their own groups so a slow handler of one cannot delay the
-        # other under a MultiThreadedExecutor; the heavy work is on the worker thread anyway.
-        image_group = MutuallyExclusiveCallbackGroup()
-        info_group = MutuallyExclusiveCallbackGroup()
-        diag_group = MutuallyExclusiveCallbackGroup()
-        overrides = QoSOverridingOptions.with_default_policies()
-
-        self.pub_detections = self.create_publisher(Detection3DArray, "detections", OUTPUT_QOS,
-                                                    qos_overriding_options=overrides)
-        self.pub_detections_2d = self.create_publisher(Detection2DArray, "detections_2d", OUTPUT_QOS,
-                                                       qos_overriding_options=overrides)
-        self.pub_markers = self.create_publisher(MarkerArray, "markers", OUTPUT_QOS,
-                                                 qos_overriding_options=overrides)
-        self.pub_debug = self.create_publisher(Image, "debug_image", OUTPUT_QOS,
-                                               qos_overriding_options=overrides)
-        self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
-
-        if self._compressed:
-            # image_transport's convention: the compressed topic is the (remapped) base topic +
-            # "/compressed", so `image:=image_rect` also moves the compressed subscription.
-            topic, msg_type = self.resolve_topic_name("image") + "/compressed", CompressedImage
-        else:
-            topic, msg_type = "image", Image
-        self.input_monitor = InputMonitor(self.resolve_topic_name(topic))
-        self._camera_info_throttle = LogThrottle(THROTTLE_S)
-        self.sub_image = self._subscribe_image(msg_type, topic, image_group, overrides)
-        self.sub_camera_info = self.create_subscription(
-            CameraInfo, "camera_info", self._on_camera_info, qos_profile_sensor_data,
-            callback_group=info_group, qos_overriding_options=overrides)
-
         self._hardware_id = _hardware_id(detector)
         self._diag_name = f"{self.get_fully_qualified_name()}: detector"
-        self._last_snapshot = self.stats.snapshot()
-        # Steady time, not the node clock: under use_sim_time a ROS-time timer stops whenever /clock
-        # does (before a bag starts, after it ends, while it is paused), and a silent /diagnostics
-        # is exactly when the starvation diagnosis is needed. The stamps still follow the node clock.
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, callback_group=diag_group,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+    # ----------------------------------------------------------------- topics
+    def _create_outputs(self, create: Callable[..., Any]) -> None:
+        """The output publishers, made by ``create`` (create_publisher or create_lifecycle_publisher)."""
+        overrides = QoSOverridingOptions.with_default_policies()
+        self.pub_detections = create(Detection3DArray, "detections", OUTPUT_QOS, qos_overriding_options=overrides)
+        self.pub_detections_2d = create(Detection2DArray, "detections_2d", OUTPUT_QOS,
+                                        qos_overriding_options=overrides)
+        self.pub_markers = create(MarkerArray, "markers", OUTPUT_QOS, qos_overriding_options=overrides)
+        self.pub_debug = create(Image, "debug_image", OUTPUT_QOS, qos_overriding_options=overrides)
+        self.pub_diagnostics = create(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
 
-        self._worker = threading.Thread(target=self._run_worker, name="rtm3d-worker", daemon=True)
-        self._worker.start()
-        self._log_startup(detector, topic, msg_type)
+    def _outputs(self) -> List[Any]:
+        return [self.pub_detections, self.pub_detections_2d, self.pub_markers, self.pub_debug, self.pub_diagnostics]
+
+    def _image_topic(self, compressed: bool) -> Tuple[str, type]:
+        if compressed:
+            # image_transport's convention: the compressed topic is the (remapped) base topic +
+            # "/compressed", so `image:=image_rect` also moves the compressed subscription.
+            return self.resolve_topic_name("image") + "/compressed", CompressedImage
+        return "image", Image
+
+    def _subscribe(self, compressed: bool) -> None:
+        """The image and CameraInfo subscriptions (and the InputMonitor watching the image one)."""
+        # CameraInfo on its own group so a slow handler cannot delay the image callback under a
+        # MultiThreadedExecutor; the heavy work is on the worker thread anyway.
+        overrides = QoSOverridingOptions.with_default_policies()
+        topic, msg_type = self._image_topic(compressed)
+        self.input_monitor = InputMonitor(self.resolve_topic_name(topic))
+        self._camera_info_throttle = LogThrottle(THROTTLE_S)
+        self.sub_image = self._subscribe_image(msg_type, topic, MutuallyExclusiveCallbackGroup(), overrides)
+        self.sub_camera_info = self.create_subscription(
+            CameraInfo, "camera_info", self._on_camera_info, qos_profile_sensor_data,
+            callback_group=MutuallyExclusiveCallbackGroup(), qos_overriding_options=overrides)
+
+    def _unsubscribe(self) -> None:
+        """Undo :meth:`_subscribe` and drop an image waiting in the mailbox."""
+        for sub in (self.sub_image, self.sub_camera_info):
+            if sub is not None:
+                self.destroy_subscription(sub)
+        self.sub_image = self.sub_camera_info = None
+        with self._cv:
+            self._mailbox = None
 
     def _subscribe_image(self, msg_type: type, topic: str, group: MutuallyExclusiveCallbackGroup,
                          overrides: QoSOverridingOptions) -> Any:
@@ -177,80 +262,47 @@ class Rtm3dNode(Node):
         except UnsupportedEventTypeError:  # an RMW without the message-lost event: starvation still shows
             return subscribe(message_lost=False)
 
-    def _declare_parameters(self) -> dict:
-        values = {}
-        for spec in params(default_checkpoint()):
-            try:
-                value = self._declare(spec)
-            except ParameterException as exc:
-                raise StartupError(f"invalid parameter {spec.name}: {exc}") from None
-            reason = validate(spec.name, value)
-            if reason:
-                raise StartupError(f"invalid parameter: {reason}")
-            values[spec.name] = value
-        return values
+    # ----------------------------------------------------------------- worker and diagnostics
+    def _start_processing(self) -> None:
+        """The worker thread and the ~1 Hz diagnostics timer."""
+        self._last_snapshot = self.stats.snapshot()
+        # Steady time, not the node clock: under use_sim_time a ROS-time timer stops whenever /clock
+        # does (before a bag starts, after it ends, while it is paused), and a silent /diagnostics
+        # is exactly when the starvation diagnosis is needed. The stamps still follow the node clock.
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
+                                             callback_group=MutuallyExclusiveCallbackGroup(),
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        with self._cv:
+            self._stop = False
+        self._worker = threading.Thread(target=self._run_worker, name="rtm3d-worker", daemon=True)
+        self._worker.start()
 
-    def _declare(self, spec: ParamSpec) -> Any:
-        if spec.type == ParameterType.PARAMETER_STRING_ARRAY and not spec.default:
-            # rclpy cannot infer a type from [], and ROS YAML cannot write an empty list either
-            # (it arrives unset): declare by type, read None back as "empty".
-            value = self.declare_parameter(spec.name, Parameter.Type.STRING_ARRAY, descriptor(spec)).value
-            if value is None:  # make `ros2 param get` show [] rather than "not set"
-                self.set_parameters([Parameter(spec.name, Parameter.Type.STRING_ARRAY, [])])
-                return []
-            return list(value)
-        return self.declare_parameter(spec.name, spec.default, descriptor(spec)).value
+    def _stop_processing(self) -> None:
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        if self._worker is not None:
+            with self._cv:
+                self._stop = True
+                self._cv.notify_all()
+            # A frame in flight finishes first (a network call cannot be interrupted); do not hang.
+            self._worker.join(timeout=5.0)
+            self._worker = None
 
-    def _load_detector(self, checkpoint: str, device: str, precision: str = "auto") -> DetectorLike:
-        from rtm3d_core.checkpoint import CheckpointError
-        from rtm3d_core.detector import Detector
-        from rtm3d_core.precision import PrecisionError
-
-        if not checkpoint:
-            raise StartupError("cannot load checkpoint '': no checkpoint given and no models/rtm3d_demo.pt "
-                               "installed; pass --ros-args -p checkpoint:=/path/to/model.pt")
-        try:
-            detector = Detector.from_checkpoint(checkpoint, device=device, precision=precision)
-            self.get_logger().info(f"network precision {detector.precision.describe()}")
-            # Before subscribing: the first camera frame should not wait for the warm-up.
-            self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
-            return detector
-        except CheckpointError as exc:
-            reason = str(exc)
-            prefix = f"checkpoint {checkpoint}: "
-            reason = reason[len(prefix):] if reason.startswith(prefix) else reason
-            raise StartupError(f"cannot load checkpoint {checkpoint}: {reason}") from None
-        except PrecisionError as exc:
-            raise StartupError(f"invalid parameter precision: {exc}") from None
-
-    def _log_startup(self, detector: DetectorLike, image_topic: str, msg_type: type) -> None:
+    def _log_ready(self, compressed: bool) -> None:
+        detector = self.processor.detector
         cfg = getattr(detector, "config", None)
         source = self._checkpoint if self._loaded else f"(injected {type(detector).__name__})"
         model = (f"{source} ({cfg.model.backbone}, input {cfg.model.input_size[0]}x{cfg.model.input_size[1]})"
                  if cfg is not None else source)
         s = self.processor.settings
-        outputs = ", ".join(p.topic_name for p in (self.pub_detections, self.pub_detections_2d,
-                                                   self.pub_markers, self.pub_debug, self.pub_diagnostics))
+        outputs = ", ".join(p.topic_name for p in self._outputs())
+        topic, msg_type = self._image_topic(compressed)
         self.get_logger().info(
             f"rtm3d ready: model {model} on {self._hardware_id}, classes {list(self.processor.class_names)}; "
-            f"subscribed {self.sub_image.topic_name} ({msg_type.__name__}) and {self.sub_camera_info.topic_name}; "
-            f"publishing {outputs}; score_threshold {s.score_threshold}, max_detections {s.max_detections}, "
-            f"classes filter {list(s.classes) or 'all'}")
-
-    # ----------------------------------------------------------------- parameters
-    def _validate_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
-        for p in parameters:
-            reason = validate(p.name, p.value, self.processor.class_names)
-            if reason:
-                return SetParametersResult(successful=False, reason=reason)
-        return SetParametersResult(successful=True)
-
-    def _apply_parameters(self, parameters: List[Parameter]) -> None:
-        changes = {p.name: (list(p.value) if p.name == "classes" else p.value)
-                   for p in parameters if p.name in NodeSettings.__dataclass_fields__}
-        if changes:
-            self.processor.update_settings(**changes)
-            self.get_logger().info(f"parameters updated: {changes}")
+            f"subscribed {self.resolve_topic_name(topic)} ({msg_type.__name__}) and "
+            f"{self.resolve_topic_name('camera_info')}; publishing {outputs}; score_threshold {s.score_threshold}, "
+            f"max_detections {s.max_detections}, classes filter {list(s.classes) or 'all'}")
 
     # ----------------------------------------------------------------- callbacks
     def _on_image(self, msg: ImageMsg) -> None:
@@ -323,7 +375,7 @@ class Rtm3dNode(Node):
         log = self.get_logger()
         # One call site per reason: rclpy throttles per call site, so each problem gets its own line.
         if skip.reason is SkipReason.NO_CAMERA_INFO:
-            log.warning(f"no CameraInfo yet on {self.sub_camera_info.topic_name}: skipping images",
+            log.warning(f"no CameraInfo yet on {self.resolve_topic_name('camera_info')}: skipping images",
                         throttle_duration_sec=THROTTLE_S)
         elif skip.reason is SkipReason.SIZE_MISMATCH:
             log.error(f"rejected image: {skip.detail}", throttle_duration_sec=THROTTLE_S)
@@ -333,29 +385,49 @@ class Rtm3dNode(Node):
             log.error(skip.detail, throttle_duration_sec=THROTTLE_S)
 
     def _publish_diagnostics(self) -> None:
+        sub_image = self.sub_image
+        if sub_image is None or self.processor is None:  # a lifecycle node that is not active
+            return
         now = self.stats.snapshot()
-        health = self.input_monitor.check(time.monotonic(), self.sub_image.get_publisher_count(),
+        health = self.input_monitor.check(time.monotonic(), sub_image.get_publisher_count(),
                                           self.processor.image_size)
         for report in health.to_log:  # the monitor throttles: the onset, then every 30 s while it lasts
             self.get_logger().warning(report.message)
-        describe = getattr(getattr(self.processor.detector, "precision", None), "describe", None)
+        detector = self.processor.detector
+        describe = getattr(getattr(detector, "precision", None), "describe", None)
         status = diagnostic_status(now, self._last_snapshot, self._diag_name, self._hardware_id,
-                                   describe() if callable(describe) else "", input_health=health)
+                                   describe() if callable(describe) else "", input_health=health,
+                                   backend=str(getattr(detector, "backend_description", "")))
         self._last_snapshot = now
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()  # node clock: follows use_sim_time
         msg.status.append(status)
         self.pub_diagnostics.publish(msg)
 
-    # ----------------------------------------------------------------- shutdown
+
+class Rtm3dNode(DetectionNodeMixin, Node):
+    """``detector`` may be passed in (tests, benchmarks); otherwise the checkpoint parameter is loaded.
+    Everything is set up in the constructor: a bad parameter or checkpoint raises StartupError."""
+
+    def __init__(self, detector: Optional[DetectorLike] = None, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._init_wiring()
+        try:
+            values = self._declare_parameters()
+            self._make_processor(detector, values)
+            self._create_outputs(self.create_publisher)
+            self._subscribe(bool(values["compressed"]))
+            self.add_on_set_parameters_callback(self._validate_parameters)
+            self.add_post_set_parameters_callback(self._apply_parameters)
+            self._start_processing()
+            self._log_ready(bool(values["compressed"]))
+        except BaseException:
+            self._stop_processing()
+            super().destroy_node()  # nothing half-built lingers in the context
+            raise
+
     def destroy_node(self) -> None:
-        if self._worker is not None:
-            with self._cv:
-                self._stop = True
-                self._cv.notify_all()
-            # A frame in flight finishes first (a network call cannot be interrupted); do not hang.
-            self._worker.join(timeout=5.0)
-            self._worker = None
+        self._stop_processing()
         super().destroy_node()
 
 

@@ -14,11 +14,14 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
+from rtm3d_core.config import RUNTIME_BACKENDS
+
 from .package_files import package_file
 
 __all__ = [
     "ParamSpec",
     "PARAMS",
+    "LIFECYCLE_PARAMS",
     "DYNAMIC",
     "DEMO_MODEL",
     "DEVICE_PATTERN",
@@ -60,8 +63,14 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
     T = ParameterType
     return [
         ParamSpec("checkpoint", default_checkpoint, T.PARAMETER_STRING,
-                  "RTM3D checkpoint file (.pt, rtm3d_core.checkpoint format). Empty = the installed "
-                  "demo model models/rtm3d_demo.pt; without one it must be given.", dynamic=False),
+                  "RTM3D model file: a .pt checkpoint (rtm3d_core.checkpoint format) or an .onnx export "
+                  "(rtm3d-export). Empty = the installed demo model models/rtm3d_demo.pt; without one it "
+                  "must be given.", dynamic=False),
+        ParamSpec("backend", "auto", T.PARAMETER_STRING,
+                  "Network runtime: auto = by the checkpoint's extension (.onnx -> onnxruntime, else torch); "
+                  "onnxruntime runs fp32 on the best execution provider installed (TensorRT, CUDA, else CPU) "
+                  "and exports a .pt in memory first.", dynamic=False,
+                  constraints="'auto', 'torch' or 'onnxruntime'"),
         ParamSpec("device", "cpu", T.PARAMETER_STRING, "torch device the network runs on.",
                   dynamic=False, constraints="'cpu', 'cuda' or 'cuda:N'"),
         ParamSpec("precision", "auto", T.PARAMETER_STRING,
@@ -102,6 +111,12 @@ def params(default_checkpoint: str = "") -> List[ParamSpec]:
 
 
 PARAMS: List[ParamSpec] = _specs("")
+# rtm3d_lifecycle_node's own, besides PARAMS.
+LIFECYCLE_PARAMS: List[ParamSpec] = [
+    ParamSpec("autostart", False, ParameterType.PARAMETER_BOOL,
+              "rtm3d_lifecycle_node: configure and activate by itself at start (false = wait for a lifecycle "
+              "manager's ChangeState calls).", dynamic=False),
+]
 DYNAMIC = frozenset(p.name for p in PARAMS if p.dynamic)
 
 
@@ -171,6 +186,8 @@ def validate(name: str, value: Any, class_names: Sequence[str] = ()) -> Optional
             return f"{name} must be in [{lo}, {hi}], got {value!r}"
     if name == "precision" and str(value) not in ("auto", "fp32", "bf16", "fp16"):
         return f"precision must be 'auto', 'fp32', 'bf16' or 'fp16', got {value!r}"
+    if name == "backend" and str(value) not in RUNTIME_BACKENDS:
+        return f"backend must be 'auto', 'torch' or 'onnxruntime', got {value!r}"
     if name == "device" and not DEVICE_PATTERN.match(str(value)):
         return f"device must be 'cpu', 'cuda' or 'cuda:N', got {value!r}"
     if name == "classes":

@@ -33,6 +33,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from rtm3d_core.config import RUNTIME_BACKENDS
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
 
@@ -191,9 +192,11 @@ def _kitti_ids(bag: Path, image: BagTopic) -> Optional[List[str]]:
 
 
 # ------------------------------------------------------------------------------ replay
-def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precision: str = "auto"):
+def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precision: str = "auto",
+                   backend: str = "auto"):
     from rtm3d_core.checkpoint import CheckpointError
     from rtm3d_core.detector import Detector
+    from rtm3d_core.export import ExportError
 
     from .params import DEMO_MODEL, default_checkpoint
 
@@ -203,8 +206,8 @@ def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precisio
             raise ReplayError(f"no checkpoint given and the demo model models/{DEMO_MODEL} is missing "
                               f"(pass --checkpoint FILE)")
     try:
-        return Detector.from_checkpoint(checkpoint, device=device, precision=precision)
-    except CheckpointError as err:
+        return Detector.from_file(checkpoint, backend=backend, device=device, precision=precision)
+    except (CheckpointError, ExportError) as err:
         raise ReplayError(str(err)) from None
     except ValueError as err:  # e.g. a malformed device string
         raise ReplayError(f"{checkpoint}: {err}") from None
@@ -314,7 +317,7 @@ class _FrameSink:
 
 def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_topic: Optional[str] = None,
            camera_info_topic: Optional[str] = None, checkpoint: Optional[Union[str, Path]] = None,
-           device: str = "cpu", precision: str = "auto", detector: Any = None, score_threshold: Optional[float] = None,
+           device: str = "cpu", precision: str = "auto", backend: str = "auto", detector: Any = None, score_threshold: Optional[float] = None,
            kitti_out: Optional[Union[str, Path]] = None, render: Optional[Union[str, Path]] = None,
            copy_input: bool = False, storage: Optional[str] = None, namespace: Optional[str] = None,
            overwrite: bool = False, progress: bool = False) -> ReplaySummary:
@@ -356,7 +359,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
             raise ReplayError(f"{input_bag}: output topics {', '.join(clash)} already exist in the input; "
                               f"--copy-input would mix them (choose --output-namespace)")
         if detector is None:
-            detector = _load_detector(checkpoint, device, precision)
+            detector = _load_detector(checkpoint, device, precision, backend)
         processor = FrameProcessor(detector, settings)
         kitti_dir = Path(kitti_out) if kitti_out is not None else None
         render_dir = Path(render) if render is not None else None
@@ -428,10 +431,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--camera-info-topic", metavar="TOPIC",
                         help="CameraInfo topic (default: the bag's only one, or NS/camera_info)")
     parser.add_argument("--checkpoint", type=Path, metavar="FILE",
-                        help="RTM3D checkpoint (default: the demo model models/rtm3d_demo.pt)")
+                        help="RTM3D checkpoint (.pt) or ONNX export (.onnx, rtm3d-export) (default: the demo "
+                             "model models/rtm3d_demo.pt)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N (default: cpu)")
     parser.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
                         help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
+    parser.add_argument("--backend", default="auto", choices=list(RUNTIME_BACKENDS),
+                        help="network runtime (default auto: onnxruntime for an .onnx file, else torch)")
     parser.add_argument("--score-threshold", type=float, metavar="X",
                         help="minimum detection score, 0..1 (default: the node's, 0.4)")
     parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
@@ -451,7 +457,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         with terminate_as_interrupt():
             summary = replay(args.input, args.out, image_topic=args.image_topic,
                              camera_info_topic=args.camera_info_topic, checkpoint=args.checkpoint,
-                             device=args.device, precision=args.precision,
+                             device=args.device, precision=args.precision, backend=args.backend,
                              score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
                              copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
                              overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())

@@ -19,6 +19,7 @@ import cv2
 from tqdm import tqdm
 
 from ..checkpoint import CheckpointError
+from ..config import RUNTIME_BACKENDS
 from ..data import resolve_split
 from ..detection import detections_to_kitti
 from ..geometry import Boxes3D
@@ -28,7 +29,8 @@ from ..visualize import render_detections
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtm3d-detect", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, required=True, help="model file (rtm3d-train output)")
+    p.add_argument("--checkpoint", type=Path, required=True,
+                   help="model file: a .pt checkpoint (rtm3d-train output) or an .onnx export (rtm3d-export)")
     p.add_argument("--data", type=Path, required=True, help="KITTI root with training/{image_2,calib}")
     p.add_argument("--split", default=None, help="split name (ImageSets/NAME.txt) or file; default every labelled frame")
     p.add_argument("--out", type=Path, required=True, help="folder for the prediction files")
@@ -38,6 +40,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="main-centre threshold (default: the checkpoint's, 0.4 as in the paper)")
     p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
                    help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
+    p.add_argument("--backend", default="auto", choices=list(RUNTIME_BACKENDS),
+                   help="network runtime (default auto: onnxruntime for an .onnx file, else torch; onnxruntime "
+                        "with a .pt exports it in memory first)")
     s = p.add_argument_group("solver (ablations; defaults are the checkpoint's)")
     s.add_argument("--priors-only", action="store_true",
                    help="no solver: boxes from the network's own dimension, orientation and depth")
@@ -81,9 +86,11 @@ def _frames(root: Path, split):
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from ..detector import Detector  # torch import only once the command line is valid
+    from ..export import ExportError
 
     try:
-        detector = Detector.from_checkpoint(args.checkpoint, device=args.device, precision=args.precision)
+        detector = Detector.from_file(args.checkpoint, backend=args.backend, device=args.device,
+                                      precision=args.precision)
         if args.score_threshold is not None:
             detector.config.decode = replace(detector.config.decode, center_threshold=args.score_threshold)
         apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,
@@ -112,11 +119,11 @@ def main(argv=None) -> int:
                     truth = Boxes3D(gt.location, gt.dimensions, gt.rotation_y)
                 cv2.imwrite(str(args.render / f"{frame}.png"), render_detections(image, P, dets, truth))
         seconds = time.perf_counter() - t0
-    except (CheckpointError, KittiFormatError, OSError, ValueError) as exc:
+    except (CheckpointError, ExportError, KittiFormatError, OSError, ValueError) as exc:
         print(f"rtm3d-detect: {exc}", file=sys.stderr)
         return 1
     print(f"rtm3d-detect: {len(frames)} frames, {total} detections, {len(frames) / max(seconds, 1e-9):.1f} "
-          f"frames/s ({detector.precision.describe()}); predictions in {args.out}")
+          f"frames/s ({detector.backend_description}); predictions in {args.out}")
     return 0
 
 

@@ -1,0 +1,159 @@
+"""``rtm3d_lifecycle_node``: the rtm3d node as a managed (lifecycle) node.
+
+Same name (``rtm3d``), parameters, topics and per-frame code as ``rtm3d_node`` (the shared wiring is
+rtm3d_ros.node.DetectionNodeMixin, the per-frame logic rtm3d_ros.frame_processor.FrameProcessor);
+what differs is when things happen:
+
+    unconfigured  parameters declared; nothing loaded
+    configure     validates the parameters, loads the checkpoint and warms the model up, creates the
+                  (lifecycle) publishers, the worker thread and the diagnostics timer. A bad parameter
+                  or checkpoint fails the transition: one line logged, the node stays unconfigured
+                  (fix the parameter file and configure again after a restart, or try another call)
+    activate      subscribes to image and camera_info, enables the publishers
+    deactivate    unsubscribes (an image waiting is dropped, a frame in flight is not published),
+                  keeps the model loaded: activate again is instant
+    cleanup       frees the model, publishers and worker: back to unconfigured
+    shutdown      from any state: everything freed
+
+``autostart:=true`` walks unconfigured -> inactive -> active by itself at start (for launch files
+without a lifecycle manager); a failed configure then exits like rtm3d_node (one line, status 1).
+
+    ros2 run rtm3d_ros rtm3d_lifecycle_node
+    ros2 lifecycle set /rtm3d configure && ros2 lifecycle set /rtm3d activate
+"""
+from __future__ import annotations
+
+import gc
+import sys
+from typing import Any, List, Optional
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+
+from .frame_processor import DetectorLike
+from .node import NODE_NAME, DetectionNodeMixin, StartupError
+from .params import LIFECYCLE_PARAMS
+
+__all__ = ["Rtm3dLifecycleNode", "main"]
+
+
+class Rtm3dLifecycleNode(DetectionNodeMixin, LifecycleNode):
+    """``detector`` may be passed in (tests): configure then uses it instead of loading the checkpoint
+    (and cleanup forgets it)."""
+
+    def __init__(self, detector: Optional[DetectorLike] = None, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._init_wiring()
+        self._injected = detector
+        self._publishers_made = False
+        self.last_error = ""  # why the last configure failed
+        try:
+            # Types and ranges are checked here (rclpy refuses a wrong type at declaration); configure
+            # checks the values again, since it is where the lifecycle reports problems.
+            self._declare_parameters(check=False)
+            self.autostart = bool(self._declare_parameters(LIFECYCLE_PARAMS)["autostart"])
+        except BaseException:
+            super().destroy_node()
+            raise
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    # ----------------------------------------------------------------- transitions
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            values = self._parameter_values()
+            self._make_processor(self._injected, values)
+        except StartupError as exc:
+            self.last_error = str(exc)
+            self.get_logger().error(f"configure failed: {exc}")
+            self._free()
+            return TransitionCallbackReturn.FAILURE
+        self._compressed = bool(values["compressed"])
+        self._create_outputs(self.create_lifecycle_publisher)
+        self._publishers_made = True
+        self._start_processing()
+        self.get_logger().info("configured: model loaded; activate to subscribe")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._subscribe(self._compressed)
+        result = super().on_activate(state)  # enables the lifecycle publishers
+        self._log_ready(self._compressed)
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._unsubscribe()
+        result = super().on_deactivate(state)
+        self.get_logger().info("deactivated: not subscribed; the model stays loaded")
+        return result
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._free()
+        self.get_logger().info("cleaned up: model freed")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._free()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().error(f"error while in {state.label}: freeing everything")
+        self._free()
+        return TransitionCallbackReturn.SUCCESS  # -> unconfigured, ready to configure again
+
+    def _free(self) -> None:
+        """Whatever configure and activate made, in reverse order (safe to call in any state)."""
+        self._unsubscribe()
+        self._stop_processing()
+        if self._publishers_made:
+            for pub in self._outputs():
+                self.destroy_lifecycle_publisher(pub)
+            self._publishers_made = False
+        if self.processor is not None:
+            self.processor = None
+            gc.collect()  # the network's tensors go now, not at some later collection
+
+    def start(self) -> None:
+        """``autostart``: configure and activate; StartupError when configure fails."""
+        if not self.autostart:
+            return
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise StartupError(f"autostart: configure failed: {self.last_error}")
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            raise StartupError("autostart: activate failed")
+
+    def destroy_node(self) -> None:
+        self._free()
+        super().destroy_node()
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Entry point of ``rtm3d_lifecycle_node`` / ``ros2 run rtm3d_ros rtm3d_lifecycle_node``."""
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 -- e.g. malformed --ros-args: one line, not a traceback
+        print(f"[{NODE_NAME}] cannot start: {exc}", file=sys.stderr)
+        return 2
+    node: Optional[Rtm3dLifecycleNode] = None
+    status = 0
+    try:
+        node = Rtm3dLifecycleNode()
+        node.start()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except StartupError as exc:
+        print(f"[{NODE_NAME}] {exc}", file=sys.stderr)
+        status = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
