@@ -114,14 +114,17 @@ class Rtm3dLifecycleNode(DetectionNodeMixin, LifecycleNode):
             self.processor = None
             gc.collect()  # the network's tensors go now, not at some later collection
 
-    def start(self) -> None:
-        """``autostart``: configure and activate; StartupError when configure fails."""
+    def start(self) -> bool:
+        """``autostart``: configure and activate. False when configure failed (its reason is logged, one
+        line) or activate did."""
         if not self.autostart:
-            return
+            return True
         if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-            raise StartupError(f"autostart: configure failed: {self.last_error}")
+            return False
         if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
-            raise StartupError("autostart: activate failed")
+            self.get_logger().error("autostart: activate failed")
+            return False
+        return True
 
     def destroy_node(self) -> None:
         self._free()
@@ -139,7 +142,8 @@ def main(args: Optional[List[str]] = None) -> int:
     status = 0
     try:
         node = Rtm3dLifecycleNode()
-        node.start()
+        if not node.start():
+            return 1  # the reason is the one error line configure logged
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
