@@ -5,8 +5,12 @@
 Prints, per input size x backbone x head width x device, the median forward time of an untrained
 network (weights do not change the time) under torch.inference_mode(), batch 1, in three modes
 measured in the same run: fp32 NCHW (contiguous), fp32 channels_last and bf16 autocast +
-channels_last (rtm3d_core.precision; on CUDA fp16/bf16 autocast), with the ratios to fp32 NCHW. ``time_forward`` is
-importable for other benchmarks (e.g. a pre-processing + decode + solve ratio).
+channels_last (rtm3d_core.precision; on CUDA fp16/bf16 autocast), and ONNX Runtime fp32 (the
+rtm3d-export graph of the same network through rtm3d_core.backends.OnnxRunner, best provider
+installed, the same thread count; ``--no-onnx`` skips it), with the ratios to fp32 NCHW. With
+``--int8`` also ONNX Runtime int8 (static QDQ quantisation, calibrated on ``--calibration-frames``
+rtm3d-synth frames; speed only, the accuracy cost is ``benchmarks/quantize_accuracy.py``).
+``time_forward`` is importable for other benchmarks (e.g. a pre-processing + decode + solve ratio).
 """
 from __future__ import annotations
 
@@ -72,6 +76,35 @@ def time_forward(
     return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times), "runs": float(runs)}
 
 
+def _onnx_model(backbone: str, head_width: int, size: Tuple[int, int], use_kfpn: bool) -> bytes:
+    from rtm3d_core.config import RTM3DConfig
+    from rtm3d_core.encoding import DimensionStats
+    from rtm3d_core.export import export_model
+
+    cfg = RTM3DConfig(model=ModelConfig(backbone=backbone, head_width=head_width, input_size=tuple(size),
+                                        use_kfpn=use_kfpn))
+    return export_model(build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
+
+
+def time_onnxruntime(model: bytes, size: Tuple[int, int] = (1280, 384), runs: int = 5, warmup: int = 1,
+                     ) -> Dict[str, float]:
+    """Forward time of an exported model (bytes) through OnnxRunner, batch 1; like time_forward,
+    including the tensor <-> numpy conversions the Detector pays."""
+    from rtm3d_core.backends import OnnxRunner
+
+    runner = OnnxRunner(model)
+    w, h = size
+    x = torch.randn(1, 3, h, w)
+    times: List[float] = []
+    for i in range(warmup + runs):
+        t0 = time.perf_counter()
+        runner(x)
+        if i >= warmup:
+            times.append((time.perf_counter() - t0) * 1e3)
+    return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times), "runs": float(runs),
+            "provider": runner.provider}
+
+
 def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int = 3) -> Dict[str, float]:
     """Median pre-processing and decode + solve time per frame on a synthetic KITTI-sized frame,
     with the outputs a perfect network would give (so decoding sees a realistic object count)."""
@@ -131,6 +164,9 @@ def main(argv: Sequence[str] = ()) -> int:
     p.add_argument("--devices", nargs="+", default=None, help="default: cpu, plus cuda when available")
     p.add_argument("--no-kfpn", action="store_true")
     p.add_argument("--no-pipeline", action="store_true", help="skip the pre-processing + decode + solve timing")
+    p.add_argument("--no-onnx", action="store_true", help="skip the ONNX Runtime column")
+    p.add_argument("--int8", action="store_true", help="also ONNX Runtime int8 (static quantisation) on the CPU")
+    p.add_argument("--calibration-frames", type=int, default=8, help="rtm3d-synth frames calibrating int8 (default 8)")
     args = p.parse_args(list(argv) or None)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -142,7 +178,9 @@ def main(argv: Sequence[str] = ()) -> int:
     if "cuda" in " ".join(devices):
         print(f"CUDA device: {torch.cuda.get_device_name(0)}")
     print(f"{'input':<9} {'backbone':<9} {'head':>4} {'device':<6} {'fp32 NCHW':>10} {'fp32 NHWC':>10} "
-          f"{'low NHWC':>10} {'NHWC/NCHW':>10} {'low/NCHW':>9}   (ms; low = bf16 on CPU, fp16 on CUDA)")
+          f"{'low NHWC':>10} {'ORT fp32':>9} {'ORT int8':>9} {'NHWC/NCHW':>10} {'low/NCHW':>9} {'ORT/NCHW':>9} "
+          f"{'int8/NCHW':>9}   (ms; low = bf16 on CPU, fp16 on CUDA; ORT = onnxruntime, speed-ups over fp32 NCHW)")
+    providers = set()
     for (w, h) in sizes:
         for device in devices:
             low = torch.bfloat16 if device == "cpu" else torch.float16
@@ -151,10 +189,27 @@ def main(argv: Sequence[str] = ()) -> int:
                     t = [time_forward(backbone, hw, (w, h), device, args.runs, args.warmup, not args.no_kfpn,
                                       dtype, cl)["median_ms"]
                          for dtype, cl in ((None, False), (None, True), (low, True))]
+                    ort = int8 = float("nan")
+                    if not args.no_onnx and device == "cpu":  # the ORT row uses the providers, not --devices
+                        model = _onnx_model(backbone, hw, (w, h), not args.no_kfpn)
+                        r = time_onnxruntime(model, (w, h), args.runs, args.warmup)
+                        ort = r["median_ms"]
+                        providers.add(r["provider"])
+                        if args.int8:
+                            from rtm3d_core.quantize import quantize_static_bytes, synthetic_calibration
+
+                            calib = synthetic_calibration((w, h), args.calibration_frames)
+                            int8 = time_onnxruntime(quantize_static_bytes(model, calib), (w, h), args.runs,
+                                                    args.warmup)["median_ms"]
                     print(f"{f'{w}x{h}':<9} {backbone:<9} {hw:>4} {device:<6} {t[0]:>10.1f} {t[1]:>10.1f} {t[2]:>10.1f} "
-                          f"{t[0] / t[1]:>9.2f}x {t[0] / t[2]:>8.2f}x", flush=True)
+                          f"{ort:>9.1f} {int8:>9.1f} {t[0] / t[1]:>9.2f}x {t[0] / t[2]:>8.2f}x {t[0] / ort:>8.2f}x "
+                          f"{t[0] / int8:>8.2f}x", flush=True)
                     if backbone == "resnet18" and hw == 64 and device == "cpu" and (w, h) == sizes[-1]:
                         reference = (t[0], t[2])
+    if providers:
+        import onnxruntime
+
+        print(f"onnxruntime {onnxruntime.__version__}, provider {', '.join(sorted(providers))}")
     w, h = sizes[-1]
     if not args.no_pipeline:
         p = time_pipeline((w, h))

@@ -15,6 +15,11 @@ full-size image and Fast DDS's default transports lose most of those between pro
 the user already exported (FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE) is kept;
 ``fastdds_profile:=/my/profile.xml`` picks another, ``fastdds_profile:=''`` none. The camera driver
 publishing the images needs the same profile in *its* environment.
+
+Managed node: ``lifecycle:=true`` starts ``rtm3d_lifecycle_node`` instead (same parameters and
+topics; it waits unconfigured for a lifecycle manager, e.g. nav2_lifecycle_manager with
+``node_names: [<namespace>/rtm3d]``, or ``ros2 lifecycle set``); add ``autostart:=true`` for it to
+configure and activate by itself.
 """
 import os
 
@@ -22,7 +27,7 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
+from launch.substitutions import IfElseSubstitution, LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
 
 from rtm3d_ros.dds_profile import PROFILE_ENV_VARS, large_data_profile
@@ -39,6 +44,11 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("camera_info", default_value="/camera_info", description="CameraInfo of that image"),
         DeclareLaunchArgument("params_file", default_value=default_params, description="node parameters (YAML)"),
         DeclareLaunchArgument("log_level", default_value="info", description="debug, info, warn, error"),
+        DeclareLaunchArgument("lifecycle", default_value="false",
+                              description="true: the managed node rtm3d_lifecycle_node (configure / activate "
+                                          "through lifecycle_msgs) instead of rtm3d_node"),
+        DeclareLaunchArgument("autostart", default_value="false",
+                              description="with lifecycle:=true: configure and activate without a manager"),
         DeclareLaunchArgument("fastdds_profile", default_value=default_profile,
                               description="Fast DDS XML profile for the node ('' for none); the default "
                                           "carries full-size images over shared memory"),
@@ -49,10 +59,12 @@ def generate_launch_description() -> LaunchDescription:
     set_profile = [SetEnvironmentVariable(name, profile, condition=use_profile) for name in PROFILE_ENV_VARS]
     node = Node(
         package="rtm3d_ros",
-        executable="rtm3d_node",
+        executable=IfElseSubstitution(LaunchConfiguration("lifecycle"), if_value="rtm3d_lifecycle_node",
+                                      else_value="rtm3d_node"),
         name="rtm3d",
         namespace=LaunchConfiguration("namespace"),
-        parameters=[LaunchConfiguration("params_file")],
+        # autostart is rtm3d_lifecycle_node's; rtm3d_node does not declare it and ignores it.
+        parameters=[LaunchConfiguration("params_file"), {"autostart": LaunchConfiguration("autostart")}],
         remappings=[
             ("image", LaunchConfiguration("image")),
             ("camera_info", LaunchConfiguration("camera_info")),

@@ -159,4 +159,6 @@ class OnnxRunner:
     def describe(self) -> str:
         """e.g. 'onnxruntime fp32 (CPUExecutionProvider, 2 threads)'."""
         threads = f", {self.threads} thread{'s' if self.threads != 1 else ''}" if self.provider == "CPUExecutionProvider" else ""
-        return f"onnxruntime fp32 ({self.provider}{threads})"
+        # rtm3d_core.quantize marks its models; the outputs are fp32 either way
+        kind = self.metadata.get("rtm3d_quantization", "fp32")
+        return f"onnxruntime {kind} ({self.provider}{threads})"

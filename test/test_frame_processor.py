@@ -577,12 +577,13 @@ def _run_launch_file(monkeypatch, environ: Dict[str, str]):
 
     kinds = {}
     for name in ("LaunchDescription", "DeclareLaunchArgument", "GroupAction", "SetEnvironmentVariable",
-                 "IfCondition", "LaunchConfiguration", "NotEqualsSubstitution", "Node"):
+                 "IfCondition", "LaunchConfiguration", "NotEqualsSubstitution", "IfElseSubstitution", "Node"):
         kinds[name] = type(name, (Recorded,), {})
     modules = {
         "launch": ["LaunchDescription"], "launch.actions": ["DeclareLaunchArgument", "GroupAction",
                                                             "SetEnvironmentVariable"],
-        "launch.conditions": ["IfCondition"], "launch.substitutions": ["LaunchConfiguration", "NotEqualsSubstitution"],
+        "launch.conditions": ["IfCondition"],
+        "launch.substitutions": ["LaunchConfiguration", "NotEqualsSubstitution", "IfElseSubstitution"],
         "launch_ros": [], "launch_ros.actions": ["Node"],
     }
     for module, names in modules.items():
@@ -624,7 +625,21 @@ def test_launch_file_gives_the_node_the_large_image_profile_scoped(monkeypatch):
     assert declared["fastdds_profile"] == "/etc/my_profile.xml"
 
 
-def test_fastdds_profile_is_well_formed_xml_with_large_shm_and_udp():
+def test_launch_file_selects_the_lifecycle_node(monkeypatch):
+    declared, [group] = _run_launch_file(monkeypatch, {})
+    assert declared["lifecycle"] == "false" and declared["autostart"] == "false"
+    node = group.args[0][-1]
+    executable = node.kwargs["executable"]
+    assert type(executable).__name__ == "IfElseSubstitution"
+    assert executable.args[0].args == ("lifecycle",)
+    assert (executable.kwargs["if_value"], executable.kwargs["else_value"]) == ("rtm3d_lifecycle_node", "rtm3d_node")
+    params = node.kwargs["parameters"]
+    assert params[-1]["autostart"].args == ("autostart",)
+    # both executables are console scripts of the package (what `ros2 run` and launch look up)
+    setup_text = (REPO / "setup.py").read_text()
+    assert '("rtm3d_lifecycle_node", "rtm3d_ros.lifecycle_node:main")' in setup_text
+    assert '("rtm3d_node", "rtm3d_ros.node:main")' in setup_text
+
     import xml.etree.ElementTree as ET
 
     root = ET.parse(REPO / "config" / "fastdds_large_images.xml").getroot()
