@@ -1,13 +1,14 @@
 """int8 static quantisation of an rtm3d-export model with ONNX Runtime (CPU).
 
-    python -m rtm3d_core.quantize MODEL.onnx OUT.onnx [--frames 32] [--seed 4242] [--keep-heads-fp32]
+    python -m rtm3d_core.quantize MODEL.onnx OUT.onnx [--frames 16] [--seed 4242] [--all-ops]
 
 Calibration runs the fp32 model over synthetic frames rendered like rtm3d-synth's (``--seed``: pick one
 the evaluation never uses), pre-processed exactly as the Detector does (fit to the input size, RGB,
 ImageNet normalisation). QDQ format, int8 weights per output channel, uint8 activations, MinMax
-calibration; ``--keep-heads-fp32`` leaves every head's output convolution in fp32 (the regressions
-- depth, dimensions, offsets - are the most sensitive to rounding). The RTM3D metadata is copied, so
-the result runs anywhere the fp32 export does (``Detector.from_file("int8.onnx")``).
+calibration, **convolutions only** by default: quantising everything ONNX Runtime can (``--all-ops``:
+also KFPN's resize / softmax / weighted sum and the adds) cost the demo model 7 points of Car AP_BEV
+on 100 unseen frames, convolutions only 1.5 (README, figures). The RTM3D metadata is copied, so the
+result runs anywhere the fp32 export does (``Detector.from_file("int8.onnx")``).
 
 Whether it pays is measured, not assumed: ``benchmarks/network.py --int8`` (speed) and rtm3d-detect +
 rtm3d-eval on unseen frames (accuracy; README).
@@ -53,25 +54,19 @@ class _Reader:
         pass
 
 
-def head_output_convs(model_bytes: bytes) -> List[str]:
-    """Names of the Conv nodes that write a graph output (each head's last 1x1 conv)."""
-    import onnx
-
-    proto = onnx.load_from_string(model_bytes)
-    outputs = {o.name for o in proto.graph.output}
-    return [n.name for n in proto.graph.node if n.op_type == "Conv" and set(n.output) & outputs]
+CONV_ONLY = ("Conv",)
 
 
-def quantize_static_bytes(model_bytes: bytes, calibration: Sequence[np.ndarray], keep_heads_fp32: bool = False,
-                          op_types: Optional[Sequence[str]] = None) -> bytes:
-    """The int8 (QDQ) model of an fp32 export, with its metadata_props kept."""
+def quantize_static_bytes(model_bytes: bytes, calibration: Sequence[np.ndarray],
+                          op_types: Optional[Sequence[str]] = CONV_ONLY) -> bytes:
+    """The int8 (QDQ) model of an fp32 export, with its metadata_props kept; ``op_types`` None
+    quantises every op type ONNX Runtime can."""
     import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     src = onnx.load_from_string(model_bytes)
     name = src.graph.input[0].name
-    exclude = head_output_convs(model_bytes) if keep_heads_fp32 else []
     with tempfile.TemporaryDirectory(prefix="rtm3d-quant-") as tmp:
         fp32, pre, int8 = (os.path.join(tmp, f) for f in ("fp32.onnx", "pre.onnx", "int8.onnx"))
         with open(fp32, "wb") as fh:
@@ -79,15 +74,15 @@ def quantize_static_bytes(model_bytes: bytes, calibration: Sequence[np.ndarray],
         quant_pre_process(fp32, pre, skip_symbolic_shape=True)
         quantize_static(pre, int8, _Reader(name, calibration), quant_format=QuantFormat.QDQ,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
-                        calibrate_method=CalibrationMethod.MinMax, nodes_to_exclude=exclude,
-                        op_types_to_quantize=list(op_types) if op_types else None)
+                        calibrate_method=CalibrationMethod.MinMax, op_types_to_quantize=list(op_types) if op_types else None)
         out = onnx.load(int8)
     del out.metadata_props[:]
     for p in src.metadata_props:
         entry = out.metadata_props.add()
         entry.key, entry.value = p.key, p.value
     entry = out.metadata_props.add()
-    entry.key, entry.value = "rtm3d_quantization", "int8 static QDQ" + (" (heads fp32)" if keep_heads_fp32 else "")
+    what = "convolutions" if op_types == CONV_ONLY else ("all ops" if not op_types else "+".join(op_types))
+    entry.key, entry.value = "rtm3d_quantization", f"int8 static ({what})"
     return out.SerializeToString()
 
 
@@ -95,9 +90,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rtm3d_core.quantize", description=__doc__.split("\n\n")[0])
     p.add_argument("model", metavar="MODEL.onnx", help="fp32 rtm3d-export model")
     p.add_argument("out", metavar="OUT.onnx")
-    p.add_argument("--frames", type=int, default=32, help="synthetic calibration frames (default 32)")
+    p.add_argument("--frames", type=int, default=16, help="synthetic calibration frames (default 16)")
     p.add_argument("--seed", type=int, default=4242, help="their seed (default 4242)")
-    p.add_argument("--keep-heads-fp32", action="store_true", help="leave each head's output conv in fp32")
+    p.add_argument("--all-ops", action="store_true", help="quantise every op type, not only convolutions")
     args = p.parse_args(argv)
     from .export import ExportError, read_metadata, write_atomic
 
@@ -106,12 +101,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         with open(args.model, "rb") as fh:
             data = fh.read()
         calib = synthetic_calibration(info.config.model.input_size, args.frames, args.seed)
-        write_atomic(args.out, quantize_static_bytes(data, calib, args.keep_heads_fp32))
+        write_atomic(args.out, quantize_static_bytes(data, calib, None if args.all_ops else CONV_ONLY))
     except (ExportError, OSError, ValueError) as exc:
         print(f"rtm3d-quantize: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 1
-    print(f"wrote {args.out}: int8 static, {args.frames} calibration frames (seed {args.seed})"
-          + (", heads fp32" if args.keep_heads_fp32 else ""))
+    print(f"wrote {args.out}: int8 static ({'all ops' if args.all_ops else 'convolutions'}), {args.frames} "
+          f"calibration frames (seed {args.seed})")
     return 0
 
 

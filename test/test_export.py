@@ -198,3 +198,19 @@ def test_export_bytes_are_an_rtm3d_model(tiny):
     assert [i.name for i in proto.graph.input] == ["images"]
     dims = [d.dim_value for d in proto.graph.input[0].type.tensor_type.shape.dim]
     assert dims == [1, 3, H, W]
+
+
+def test_int8_static_quantisation_keeps_metadata_and_roughly_the_outputs(tiny, onnx_file):
+    from rtm3d_core.quantize import quantize_static_bytes, synthetic_calibration
+
+    calibration = synthetic_calibration((W, H), frames=2, seed=5)
+    assert calibration[0].shape == (1, 3, H, W) and calibration[0].dtype == np.float32
+    int8 = quantize_static_bytes(onnx_file.read_bytes(), calibration)
+    runner = OnnxRunner(int8)
+    assert runner.describe().startswith("onnxruntime int8 static (convolutions)")
+    assert runner.metadata["rtm3d_config"] == OnnxRunner(onnx_file).metadata["rtm3d_config"]
+    x = torch.from_numpy(calibration[1])
+    ref, got = OnnxRunner(onnx_file)(x), runner(x)
+    for name in ref:  # rounded, not wrong: the maps still agree closely in shape
+        a, b = ref[name].flatten().numpy(), got[name].flatten().numpy()
+        assert np.corrcoef(a, b)[0, 1] > 0.9, name
