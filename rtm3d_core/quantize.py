@@ -16,6 +16,7 @@ rtm3d-eval on unseen frames (accuracy; README).
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import tempfile
@@ -72,9 +73,18 @@ def quantize_static_bytes(model_bytes: bytes, calibration: Sequence[np.ndarray],
         with open(fp32, "wb") as fh:
             fh.write(model_bytes)
         quant_pre_process(fp32, pre, skip_symbolic_shape=True)
-        quantize_static(pre, int8, _Reader(name, calibration), quant_format=QuantFormat.QDQ,
-                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
-                        calibrate_method=CalibrationMethod.MinMax, op_types_to_quantize=list(op_types) if op_types else None)
+        # The quantiser warns on the root logger for every bias computed in the graph (e.g. folded
+        # batch norms): they stay fp32, which is what we want. Quiet it for this call only.
+        root = logging.getLogger()
+        level = root.level
+        root.setLevel(logging.ERROR)
+        try:
+            quantize_static(pre, int8, _Reader(name, calibration), quant_format=QuantFormat.QDQ,
+                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
+                            calibrate_method=CalibrationMethod.MinMax,
+                            op_types_to_quantize=list(op_types) if op_types else None)
+        finally:
+            root.setLevel(level)
         out = onnx.load(int8)
     del out.metadata_props[:]
     for p in src.metadata_props:

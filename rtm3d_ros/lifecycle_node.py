@@ -27,12 +27,10 @@ import gc
 import sys
 from typing import Any, List, Optional
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from .frame_processor import DetectorLike
-from .node import NODE_NAME, DetectionNodeMixin, StartupError
+from .node import NODE_NAME, DetectionNodeMixin, StartupError, run_node
 from .params import LIFECYCLE_PARAMS
 
 __all__ = ["Rtm3dLifecycleNode", "main"]
@@ -133,30 +131,7 @@ class Rtm3dLifecycleNode(DetectionNodeMixin, LifecycleNode):
 
 def main(args: Optional[List[str]] = None) -> int:
     """Entry point of ``rtm3d_lifecycle_node`` / ``ros2 run rtm3d_ros rtm3d_lifecycle_node``."""
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # noqa: BLE001 -- e.g. malformed --ros-args: one line, not a traceback
-        print(f"[{NODE_NAME}] cannot start: {exc}", file=sys.stderr)
-        return 2
-    node: Optional[Rtm3dLifecycleNode] = None
-    status = 0
-    try:
-        node = Rtm3dLifecycleNode()
-        if not node.start():
-            return 1  # the reason is the one error line configure logged
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except StartupError as exc:
-        print(f"[{NODE_NAME}] {exc}", file=sys.stderr)
-        status = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return run_node(Rtm3dLifecycleNode, args, start=lambda node: node.start())
 
 
 if __name__ == "__main__":

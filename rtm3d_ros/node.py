@@ -446,17 +446,21 @@ def _hardware_id(detector: DetectorLike) -> str:
     return text
 
 
-def main(args: Optional[List[str]] = None) -> int:
-    """Entry point of ``rtm3d_node`` / ``ros2 run rtm3d_ros rtm3d_node``; returns the exit status."""
+def run_node(make: Callable[[], Node], args: Optional[List[str]] = None,
+             start: Callable[[Any], bool] = lambda node: True) -> int:
+    """rclpy.init, ``make()`` the node, ``start(node)`` (False: exit 1, the reason already logged), spin
+    until Ctrl-C / launch shutdown; a StartupError is one line and exit status 1. Both nodes' main."""
     try:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: BLE001 -- e.g. malformed --ros-args: one line, not a traceback
         print(f"[{NODE_NAME}] cannot start: {exc}", file=sys.stderr)
         return 2
-    node: Optional[Rtm3dNode] = None
+    node: Optional[Node] = None
     status = 0
     try:
-        node = Rtm3dNode()
+        node = make()
+        if not start(node):
+            return 1
         # The worker thread does the heavy lifting; a single-threaded executor is enough for the
         # light callbacks and cheaper than rclpy's MultiThreadedExecutor.
         executor = SingleThreadedExecutor()
@@ -472,6 +476,11 @@ def main(args: Optional[List[str]] = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Entry point of ``rtm3d_node`` / ``ros2 run rtm3d_ros rtm3d_node``; returns the exit status."""
+    return run_node(Rtm3dNode, args)
 
 
 if __name__ == "__main__":

@@ -69,3 +69,34 @@ def make_tiny_checkpoint(path: Path, input_size=(320, 96), head_width: int = 16,
     cfg.model.input_size = tuple(input_size)
     save_checkpoint(path, build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names))
     return Path(path)
+
+
+def ros_env(domain_id: int) -> dict:
+    """The environment of a ROS process under test: its own domain, discovery on this host only."""
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", OMP_NUM_THREADS="1",
+               PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
+    return env
+
+
+def private_ros_context(domain_id: int):
+    """A generator for a module-scoped fixture: an rclpy Context of its own on ``domain_id``, discovery
+    limited to localhost, shut down and the environment restored afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY")}
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

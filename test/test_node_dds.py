@@ -17,7 +17,6 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 import pytest
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.context import Context
@@ -33,7 +32,7 @@ from vision_msgs.msg import Detection3DArray
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.detector import Detector
 from rtm3d_ros.node import Rtm3dNode
-from conftest import make_tiny_checkpoint
+from conftest import make_tiny_checkpoint, private_ros_context, ros_env
 
 pytestmark = pytest.mark.dds
 
@@ -44,11 +43,7 @@ RELIABLE = QoSProfile(depth=100)
 
 
 def _ros_env() -> Dict[str, str]:
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", OMP_NUM_THREADS="1",
-               PYTHONUNBUFFERED="1")
-    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
-    return env
+    return ros_env(DOMAIN_ID)
 
 
 @pytest.fixture(scope="module")
@@ -58,20 +53,7 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def context():
-    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY")}
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    yield from private_ros_context(DOMAIN_ID)
 
 
 class SlowDetector:
@@ -231,6 +213,7 @@ def test_namespace_remap_detections_markers_and_diagnostics(make_harness, tiny_c
     assert status.hardware_id == "cpu"
     values = {kv.key: kv.value for kv in status.values}
     assert values["network precision"].split()[0] in ("bf16", "fp32")  # auto: what this CPU supports
+    assert values["network backend"] == detector.backend_description and values["network backend"].startswith("torch ")
 
 
 def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make_harness, tiny_checkpoint, P2):
