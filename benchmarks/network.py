@@ -165,6 +165,9 @@ def main(argv: Sequence[str] = ()) -> int:
     p.add_argument("--no-kfpn", action="store_true")
     p.add_argument("--no-pipeline", action="store_true", help="skip the pre-processing + decode + solve timing")
     p.add_argument("--no-onnx", action="store_true", help="skip the ONNX Runtime column")
+    p.add_argument("--stat", choices=["median", "min"], default="median",
+                   help="per cell: median (default) or min of the runs (on a machine shared with other jobs "
+                        "the fastest run is the closest to the uncontended time)")
     p.add_argument("--int8", action="store_true", help="also ONNX Runtime int8 (static quantisation) on the CPU")
     p.add_argument("--calibration-frames", type=int, default=8, help="rtm3d-synth frames calibrating int8 (default 8)")
     args = p.parse_args(list(argv) or None)
@@ -173,8 +176,9 @@ def main(argv: Sequence[str] = ()) -> int:
     devices = args.devices or (["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
     sizes = [(args.sizes[i], args.sizes[i + 1]) for i in range(0, len(args.sizes) - 1, 2)]
     reference = None
+    stat = f"{args.stat}_ms"
     print(f"RTM3D forward, batch 1, KFPN {'off' if args.no_kfpn else 'on'}, torch {torch.__version__}, "
-          f"CPU threads {torch.get_num_threads()}, median of {args.runs} (one run: compare within a row)")
+          f"CPU threads {torch.get_num_threads()}, {args.stat} of {args.runs} (one run: compare within a row)")
     if "cuda" in " ".join(devices):
         print(f"CUDA device: {torch.cuda.get_device_name(0)}")
     print(f"{'input':<9} {'backbone':<9} {'head':>4} {'device':<6} {'fp32 NCHW':>10} {'fp32 NHWC':>10} "
@@ -187,20 +191,20 @@ def main(argv: Sequence[str] = ()) -> int:
             for backbone in args.backbones:
                 for hw in args.head_widths:
                     t = [time_forward(backbone, hw, (w, h), device, args.runs, args.warmup, not args.no_kfpn,
-                                      dtype, cl)["median_ms"]
+                                      dtype, cl)[stat]
                          for dtype, cl in ((None, False), (None, True), (low, True))]
                     ort = int8 = float("nan")
                     if not args.no_onnx and device == "cpu":  # the ORT row uses the providers, not --devices
                         model = _onnx_model(backbone, hw, (w, h), not args.no_kfpn)
                         r = time_onnxruntime(model, (w, h), args.runs, args.warmup)
-                        ort = r["median_ms"]
+                        ort = r[stat]
                         providers.add(r["provider"])
                         if args.int8:
                             from rtm3d_core.quantize import quantize_static_bytes, synthetic_calibration
 
                             calib = synthetic_calibration((w, h), args.calibration_frames)
                             int8 = time_onnxruntime(quantize_static_bytes(model, calib), (w, h), args.runs,
-                                                    args.warmup)["median_ms"]
+                                                    args.warmup)[stat]
                     print(f"{f'{w}x{h}':<9} {backbone:<9} {hw:>4} {device:<6} {t[0]:>10.1f} {t[1]:>10.1f} {t[2]:>10.1f} "
                           f"{ort:>9.1f} {int8:>9.1f} {t[0] / t[1]:>9.2f}x {t[0] / t[2]:>8.2f}x {t[0] / ort:>8.2f}x "
                           f"{t[0] / int8:>8.2f}x", flush=True)

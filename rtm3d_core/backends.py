@@ -121,6 +121,9 @@ class OnnxRunner:
         gpu = torch.device(device) if str(device).startswith("cuda") else torch.device("cuda", 0)
         available = ort.get_available_providers()
         wanted = list(providers) if providers is not None else choose_providers(available)
+        if gpu.type == "cuda" and str(device).startswith("cuda") and wanted == ["CPUExecutionProvider"]:
+            raise BackendError(f"{self.where}: device {device} asked, but this onnxruntime has no GPU execution "
+                               f"provider (available: {', '.join(available)}; install onnxruntime-gpu)")
         missing = [p for p in wanted if p not in available]
         if missing:
             raise BackendError(f"{self.where}: onnxruntime execution provider(s) {missing} not installed "

@@ -1,5 +1,7 @@
 """The rclpy node ``rtm3d``: a thin shell wiring topics, parameters, QoS and diagnostics to the
-FrameProcessor (rtm3d_ros/frame_processor.py), which holds all per-frame logic.
+FrameProcessor (rtm3d_ros/frame_processor.py), which holds all per-frame logic. The wiring is
+:class:`DetectionNodeMixin`, shared with the managed node ``rtm3d_lifecycle_node``
+(rtm3d_ros/lifecycle_node.py), which runs the same steps one lifecycle transition at a time.
 
 Topics (relative names, so ``__ns`` and remaps apply)::
 

@@ -144,6 +144,11 @@ def test_provider_choice_prefers_gpus(onnx_file):
         "TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]
     with pytest.raises(BackendError, match="NoSuchExecutionProvider.*not installed"):
         OnnxRunner(onnx_file, providers=["NoSuchExecutionProvider"])
+    import onnxruntime
+
+    if "CUDAExecutionProvider" not in onnxruntime.get_available_providers():  # the pinned CPU wheel
+        with pytest.raises(BackendError, match="device cuda asked.*onnxruntime-gpu"):
+            OnnxRunner(onnx_file, device="cuda")
 
 
 def test_backend_errors_are_one_line(tiny, onnx_file, tmp_path):
