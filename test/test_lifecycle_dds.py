@@ -228,3 +228,22 @@ def test_console_script_autostart(context, tiny_checkpoint, tmp_path, P2):
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0, out[-2000:]
+
+
+@pytest.mark.parametrize("override, reason", [
+    (Parameter("device", value="gpu"), "device must be"),
+    (Parameter("precision", value="fp16"), "invalid parameter precision"),
+    (Parameter("backend", value="tensorflow"), "backend must be"),
+])
+def test_configure_validates_parameters(context, tiny_checkpoint, override, reason):
+    """A bad value does not stop the node from starting; configure refuses it with the reason."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    node = Rtm3dLifecycleNode(context=context, namespace=NAMESPACE + "_params",
+                              parameter_overrides=[Parameter("checkpoint", value=str(tiny_checkpoint)), override])
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert reason in node.last_error and node.processor is None
+        assert node._state_machine.current_state[1] == "unconfigured"
+    finally:
+        node.destroy_node()

@@ -356,3 +356,15 @@ def test_sigterm_and_sighup_leave_a_valid_bag_like_sigint(storage, signum, check
     assert replay.main([str(small), "--out", str(out), "--overwrite", "--checkpoint", str(checkpoint),
                         "--no-progress"]) == 0
     assert bags.list_topics(out)["/cam/detections"].count == 1
+
+
+def test_backend_option_loads_onnx_and_refuses_a_mismatch(checkpoint, tmp_path):
+    from rtm3d_core.export import main as export_main
+
+    onnx_file = tmp_path / "model.onnx"
+    assert export_main([str(checkpoint), str(onnx_file)]) == 0
+    assert replay._load_detector(onnx_file, "cpu").backend == "onnxruntime"  # auto: by extension
+    assert replay._load_detector(checkpoint, "cpu", backend="onnxruntime").backend == "onnxruntime"
+    with pytest.raises(replay.ReplayError, match="backend torch needs a .pt"):
+        replay._load_detector(onnx_file, "cpu", backend="torch")
+    assert replay.build_parser().parse_args(["in", "--out", "o", "--backend", "onnxruntime"]).backend == "onnxruntime"
