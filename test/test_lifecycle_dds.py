@@ -18,7 +18,7 @@ from typing import Dict, List
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.context import Context
 from rclpy.executors import MultiThreadedExecutor
