@@ -7,7 +7,9 @@ Any image size is accepted (see preprocess.py); boxes come back in the caller's 
 image pixels. Thresholds, limits and the class filter are per call (``detect(..., decode=DecodeConfig)``;
 default: the checkpoint's), so a caller changing them from another thread never half-applies a change.
 ``precision`` (rtm3d_core.precision: auto | fp32 | bf16 | fp16) sets how the network
-runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). Decoding and
+runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). The network
+step is a runner (rtm3d_core.backends): torch, or ONNX Runtime for an ``.onnx`` export
+(``Detector.from_file("model.onnx")``); everything after it is the same code. Decoding and
 the solver always work in fp32/fp64. Thresholds can be changed on a live detector (``score_threshold``,
 ``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
 
@@ -19,21 +21,24 @@ processed exactly as with 'off', which fits every image into the checkpoint's in
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import replace
-from typing import Dict, List, Optional, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import cv2
 import numpy as np
 import torch
 
+from .backends import NetworkRunner, OnnxRunner, TorchRunner, resolve_backend
+from .camera_normalization import CameraNormalization, camera_mismatch
 from .checkpoint import CheckpointError, load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
 from .decode import decode_image
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
-from .precision import Precision, resolve_precision
-from .camera_normalization import CameraNormalization, camera_mismatch
+from .export import ExportError
+from .precision import Precision, PrecisionError
 from .preprocess import InputTransform, apply_transform, fit_transform, normalized_transform
 from .training_camera import TrainingCamera, TrainingCameraError, kitti_training_camera, training_camera
 
@@ -45,20 +50,26 @@ DEFAULT_MAX_INPUT_SIZE = (1280, 384)
 class Detector:
     """A loaded RTM3D model with its decode and solver settings."""
 
-    def __init__(self, model: torch.nn.Module, config: RTM3DConfig, dim_stats: DimensionStats,
+    def __init__(self, model: Union[torch.nn.Module, NetworkRunner], config: RTM3DConfig, dim_stats: DimensionStats,
                  device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto",
                  camera_normalization: Union[str, CameraNormalization] = "focal",
                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
                  training_camera: Optional[TrainingCamera] = None) -> None:
+        """``model``: a torch network (run by a TorchRunner on ``device`` in ``precision``) or a ready
+        runner (rtm3d_core.backends: TorchRunner, OnnxRunner), which then brings its own device. A
+        runner with a fixed input shape (an ONNX export without ``--dynamic``) keeps that shape under
+        focal normalisation: the resampled image is cropped or padded to it."""
         self.camera_normalization = CameraNormalization.parse(camera_normalization)
         if len(max_input_size) != 2 or any(int(v) < 32 for v in max_input_size):
             raise ValueError(f"max_input_size must be (width, height), each at least 32, got {max_input_size}")
         self.max_input_size = (int(max_input_size[0]), int(max_input_size[1]))
         self.training_camera = training_camera or kitti_training_camera(config.model.input_size)
         self._transforms: Dict[Tuple, InputTransform] = {}
-        self.device = resolve_device(device)
-        self.precision = precision if isinstance(precision, Precision) else resolve_precision(precision, self.device)
-        self.model = self.precision.prepare_model(model.to(self.device).eval())
+        self._fixed_input_size = None if isinstance(model, torch.nn.Module) else getattr(model, "input_size", None)
+        if isinstance(model, torch.nn.Module):
+            model = TorchRunner(model, resolve_device(device), precision)
+        self.runner: NetworkRunner = model
+        self.device = model.device
         self.config = config
         self.dim_stats = dim_stats
         self.class_names = tuple(config.model.class_names)
@@ -70,6 +81,26 @@ class Detector:
         self._normalise[[0, 1, 2], [2, 1, 0]] = 1.0 / (255.0 * std)
         self._normalise[:, 3] = -mean / std
         self.last_timing: Dict[str, float] = {}
+
+    @property
+    def backend(self) -> str:
+        """'torch' or 'onnxruntime'."""
+        return self.runner.backend
+
+    @property
+    def backend_description(self) -> str:
+        """One phrase for logs and diagnostics: 'torch bf16 channels_last (auto: ...)',
+        'onnxruntime fp32 (CPUExecutionProvider, 2 threads)'."""
+        return self.runner.describe()
+
+    @property
+    def precision(self) -> Precision:
+        return self.runner.precision
+
+    @property
+    def model(self) -> Optional[torch.nn.Module]:
+        """The torch network (None with ONNX Runtime)."""
+        return getattr(self.runner, "model", None)
 
     @classmethod
     def from_checkpoint(cls, path, device: str = "cpu", precision: str = "auto",
@@ -83,6 +114,49 @@ class Detector:
         except TrainingCameraError as exc:
             raise CheckpointError(f"checkpoint {path}: {exc}") from None
         return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size, camera)
+
+    @classmethod
+    def from_file(cls, path, backend: str = "auto", device: str = "cpu", precision: str = "auto",
+                  providers: Optional[Sequence[str]] = None, camera_normalization: str = "focal",
+                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE) -> "Detector":
+        """A ``.pt`` checkpoint or an ``.onnx`` export (rtm3d-export) on ``backend``:
+
+        * ``auto``: by the extension (``.onnx`` -> onnxruntime, else torch);
+        * ``torch``: a ``.pt`` only, as ``from_checkpoint``;
+        * ``onnxruntime``: an ``.onnx`` file, or a ``.pt`` checkpoint exported in memory first (a few
+          seconds); the best execution provider installed (or ``providers``), fp32. ``device``
+          ``cuda:N`` picks the GPU of the GPU providers.
+
+        Errors, each one line naming the file: CheckpointError, export.ExportError (not an RTM3D
+        export), backends.BackendError (unknown backend, ONNX Runtime cannot load it),
+        PrecisionError (onnxruntime with bf16/fp16)."""
+        kind = resolve_backend(backend, path)
+        if kind == "torch":
+            return cls.from_checkpoint(path, device=device, precision=precision,
+                                       camera_normalization=camera_normalization, max_input_size=max_input_size)
+        if str(precision).lower() not in ("auto", "fp32"):
+            raise PrecisionError(f"backend onnxruntime runs the exported fp32 graph; precision {precision!r} is for "
+                                 f"backend torch (TensorRT builds fp16 engines from the .onnx: see README)")
+        from .export import export_checkpoint, parse_metadata
+
+        where = os.fspath(path)
+        if where.lower().endswith(".onnx"):
+            if not os.path.isfile(where):
+                raise ExportError(f"{where}: no such file")
+            runner = OnnxRunner(where, device, providers)
+        else:
+            runner = OnnxRunner(export_checkpoint(where), device, providers, where=where)
+        info = parse_metadata(runner.metadata, where)
+        config = info.config
+        if runner.input_size is not None and runner.input_size != tuple(config.model.input_size):
+            # the graph is what runs: a fixed input shape decides the Detector's input size
+            config = replace(config, model=replace(config.model, input_size=runner.input_size))
+        try:
+            camera = training_camera(info.checkpoint.get("extra") or {}, config.model.input_size)
+        except TrainingCameraError as exc:
+            raise ExportError(f"{where}: {exc}") from None
+        return cls(runner, config, info.dim_stats, camera_normalization=camera_normalization,
+                   max_input_size=max_input_size, training_camera=camera)
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:
@@ -98,7 +172,7 @@ class Detector:
             if len(self._transforms) > 16:  # a camera whose P changes every frame: do not grow forever
                 self._transforms.clear()
             t = normalized_transform(image_size, key[1], key[2:], self.training_camera.fx, self.input_size,
-                                     self.max_input_size)
+                                     self.max_input_size, fixed_size=self._fixed_input_size)
             self._transforms[key] = t
         return t
 
@@ -161,9 +235,7 @@ class Detector:
         t0 = time.perf_counter()
         x, transform = self.preprocess(image_bgr, P)
         t1 = time.perf_counter()
-        outputs = self.precision.run(self.model, x)
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
+        outputs = self.runner(x)
         t2 = time.perf_counter()
         dets = decode_image(outputs, P, transform, self.class_names, self.dim_stats,
                             decode if decode is not None else self.config.decode, self.config.solver)
@@ -179,9 +251,7 @@ class Detector:
         (several times a normal frame on CPU). Returns its milliseconds."""
         W, H = self.input_transform(image_size, P).input_size if image_size is not None else self.input_size
         t0 = time.perf_counter()
-        self.precision.run(self.model, torch.zeros(1, 3, H, W, device=self.device))
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
+        self.runner(torch.zeros(1, 3, H, W, device=self.device))
         return (time.perf_counter() - t0) * 1e3
 
     def __call__(self, image_bgr: np.ndarray, P: np.ndarray) -> List[Detection]:

@@ -18,7 +18,7 @@ Padding uses the ImageNet mean colour, which normalises to 0. Training and infer
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Optional, Tuple
 
 import cv2
 import numpy as np
@@ -70,14 +70,15 @@ def fit_transform(image_size: Tuple[int, int], input_size: Tuple[int, int]) -> I
 def normalized_transform(image_size: Tuple[int, int], focal: float, principal_point: Tuple[float, float],
                          training_focal: float, training_input_size: Tuple[int, int],
                          max_input_size: Tuple[int, int], stride: int = 32,
-                         tolerance: float = 0.005) -> InputTransform:
+                         tolerance: float = 0.005, fixed_size: Optional[Tuple[int, int]] = None) -> InputTransform:
     """The focal-length-normalising transform (module docstring) for a camera of ``focal`` (pixels of
     the caller's image, P[0, 0]) and ``principal_point`` (cx, cy) whose images are ``image_size``.
 
     ``training_focal`` is the network-input focal length the model was trained with. When the image's
     own fit transform already gives that focal length within ``tolerance`` (relative; the training
     camera itself), that fit transform is returned unchanged, so the training camera's images are
-    processed exactly as with normalisation off.
+    processed exactly as with normalisation off. ``fixed_size``: a network that only takes one input
+    size (a fixed-shape ONNX export) gets exactly that size, the resampled image cropped or padded.
     """
     w, h = image_size
     if w <= 0 or h <= 0:
@@ -89,9 +90,12 @@ def normalized_transform(image_size: Tuple[int, int], focal: float, principal_po
     if abs(fit.scale * focal / training_focal - 1.0) <= tolerance:
         return fit
     rw, rh = max(1, round(w * scale)), max(1, round(h * scale))
-    mw, mh = (int(v) // stride * stride for v in max_input_size)
-    W = min(-(-rw // stride) * stride, mw)
-    H = min(-(-rh // stride) * stride, mh)
+    if fixed_size is not None:
+        W, H = int(fixed_size[0]), int(fixed_size[1])
+    else:
+        mw, mh = (int(v) // stride * stride for v in max_input_size)
+        W = min(-(-rw // stride) * stride, mw)
+        H = min(-(-rh // stride) * stride, mh)
     # Where the resampled image is larger than the input, keep the part centred on the optical axis
     # (the horizon, where the objects are); elsewhere pad on the right/bottom as fit_to_input does.
     cx, cy = ((c + 0.5) * scale - 0.5 for c in principal_point)

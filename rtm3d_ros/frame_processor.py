@@ -80,6 +80,9 @@ class Skip:
 class CameraInfoIssue:
     kind: str  # CameraInfoError.kind / CameraInfoWarning.kind: the key to throttle a log line by
     message: str
+    # False: a property of the camera, not of one message (the training-camera mismatch): log it once
+    # per distinct message, not every few seconds; /diagnostics keeps it while it lasts.
+    repeat: bool = True
 
 
 @dataclass(frozen=True)
@@ -215,7 +218,7 @@ class FrameProcessor:
             # Not the camera the model was trained for (focal length, principal point, aspect): the
             # boxes will be off by a predictable amount, which the user can usually fix.
             warnings += tuple(CameraInfoIssue("training_camera", f"camera (frame '{frame}') differs from the "
-                                              f"model's training camera: {m}") for m in mismatch(P, size))
+                                              f"model's training camera: {m}", repeat=False) for m in mismatch(P, size))
         with self._lock:
             self._P, self._size = P, size
         self.stats.set_camera_info_warning("; ".join(w.message for w in warnings))

@@ -1,0 +1,115 @@
+"""The shipped model on cameras that are not KITTI's, with and without focal-length normalisation.
+
+    .venv/bin/python benchmarks/cameras.py models/rtm3d_demo.pt [--frames 100] [--out runs/cameras]
+
+Renders ``--frames`` unseen synthetic frames (seed 6060) through each camera below (KITTI's height,
+1.65 m), runs the checkpoint over them with ``camera_normalization`` focal and off, and prints the
+KITTI metric (moderate, R40; loose AP_BEV / AP3D per class, strict Car AP2D) with each camera's
+difference to the KITTI-camera figure. Target (issue 13): with normalisation, Car moderate loose
+AP_BEV on every other camera within 10 points of the KITTI camera's. The frames are kept under
+``--out`` and reused on the next run.
+
+The moderate difficulty is KITTI's: a 2D box at least 25 px tall *in the camera's own image*, so a
+long-focal camera counts objects as moderate much farther away than KITTI's does (on 1920x1080 at
+60 degrees an object is 2.3x taller in pixels than on KITTI's camera at the same distance).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import cv2  # noqa: E402
+import torch  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from rtm3d_core.detector import Detector  # noqa: E402
+from rtm3d_core.evaluation import evaluate  # noqa: E402
+from rtm3d_core.detection import detections_to_kitti  # noqa: E402
+from rtm3d_core.kitti import read_calib, write_label  # noqa: E402
+from rtm3d_core.synth.camera import SyntheticCamera  # noqa: E402
+from rtm3d_core.synth.dataset import generate_dataset  # noqa: E402
+
+#: (name, (width, height, horizontal field of view in degrees) or None for KITTI's rig)
+CAMERAS: List[Tuple[str, Optional[Tuple[int, int, float]]]] = [
+    ("KITTI 1242x375", None),
+    ("1920x1080 60deg", (1920, 1080, 60.0)),
+    ("1280x720 90deg", (1280, 720, 90.0)),
+    ("640x480 70deg", (640, 480, 70.0)),
+]
+SEED = 6060
+CELLS = [("Car", "loose", "bev"), ("Car", "loose", "3d"), ("Car", "strict", "2d"),
+         ("Pedestrian", "loose", "bev"), ("Cyclist", "loose", "bev")]
+
+
+def make_frames(root: Path, spec: Optional[Tuple[int, int, float]], frames: int) -> Path:
+    if (root / "DONE").is_file() and (root / "DONE").read_text().strip() == str(frames):
+        return root
+    camera = SyntheticCamera.kitti() if spec is None else SyntheticCamera.from_hfov((spec[0], spec[1]), spec[2])
+    generate_dataset(root, frames=frames, seed=SEED, val_fraction=0.0, camera=camera, progress=True)
+    (root / "DONE").write_text(str(frames))
+    return root
+
+
+@torch.inference_mode()
+def detect_all(detector: Detector, root: Path, out: Path, desc: str) -> Tuple[int, int]:
+    """Predictions for every frame of ``root`` into ``out``; returns (frames, network input w x h)."""
+    out.mkdir(parents=True, exist_ok=True)
+    frames = sorted(p.stem for p in (root / "training" / "image_2").glob("*.png"))
+    size = (0, 0)
+    for frame in tqdm(frames, desc=desc, unit="frame", leave=False):
+        image = cv2.imread(str(root / "training" / "image_2" / f"{frame}.png"), cv2.IMREAD_COLOR)
+        P = read_calib(root / "training" / "calib" / f"{frame}.txt").P2
+        size = detector.input_transform((image.shape[1], image.shape[0]), P).input_size
+        dets, _ = detector.detect(image, P)
+        write_label(out / f"{frame}.txt", detections_to_kitti(dets))
+    return len(frames), size
+
+
+def scores(result: Dict, cls: str, setting: str, metric: str) -> float:
+    value = result[setting][cls][metric]["R40"][1]  # moderate
+    return float("nan") if value is None else float(value)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--out", type=Path, default=Path("runs/cameras"))
+    parser.add_argument("--json", type=Path, default=None, help="also write the table here")
+    args = parser.parse_args()
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+    detectors = {mode: Detector.from_checkpoint(args.checkpoint, camera_normalization=mode) for mode in ("focal", "off")}
+    rows = []
+    for name, spec in CAMERAS:
+        root = make_frames(args.out / name.split()[0].replace("x", "_"), spec, args.frames)
+        for mode, detector in detectors.items():
+            pred = args.out / "pred" / f"{name.split()[0]}_{mode}"
+            n, size = detect_all(detector, root, pred, f"{name} {mode}")
+            result = evaluate(root / "training" / "label_2", pred)
+            rows.append({"camera": name, "normalization": mode, "frames": n, "input": f"{size[0]}x{size[1]}",
+                         **{f"{c} {s} {m}": scores(result, c, s, m) for c, s, m in CELLS}})
+    base = {r["normalization"]: r for r in rows if r["camera"] == CAMERAS[0][0]}
+    print(f"\n{args.checkpoint} on {args.frames} unseen synthetic frames per camera (seed {SEED}), moderate, R40")
+    header = f"{'camera':<17}{'norm.':<7}{'input':>9}" + "".join(f"{c[:3] + ' ' + s[:5] + ' ' + m:>16}" for c, s, m in CELLS)
+    print(header + f"{'dCar bev':>10}")
+    for r in rows:
+        delta = r["Car loose bev"] - base["focal"]["Car loose bev"]
+        print(f"{r['camera']:<17}{r['normalization']:<7}{r['input']:>9}"
+              + "".join(f"{r[f'{c} {s} {m}']:>16.1f}" for c, s, m in CELLS) + f"{delta:>+10.1f}")
+    worst = min(r["Car loose bev"] - base["focal"]["Car loose bev"] for r in rows if r["normalization"] == "focal")
+    print(f"\ntarget: with normalisation, Car loose AP_BEV within 10 of the KITTI camera's on every camera: "
+          f"{'met' if worst >= -10 else 'NOT met'} (worst {worst:+.1f})")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
