@@ -172,7 +172,8 @@ class Detector:
             if len(self._transforms) > 16:  # a camera whose P changes every frame: do not grow forever
                 self._transforms.clear()
             t = normalized_transform(image_size, key[1], key[2:], self.training_camera.fx, self.input_size,
-                                     self.max_input_size, fixed_size=self._fixed_input_size)
+                                     self.max_input_size, fixed_size=self._fixed_input_size,
+                                     training_principal_row=float(np.mean(self.training_camera.cy_range)))
             self._transforms[key] = t
         return t
 

@@ -139,3 +139,26 @@ def test_detector_normalises_to_the_recorded_training_camera(tiny_checkpoint):
     det = Detector(base.model, base.config, base.dim_stats, precision="fp32", training_camera=doubled)
     P = pinhole(1280, 720, 640.0)
     assert det.input_transform((1280, 720), P).scale == pytest.approx(2 * base.input_transform((1280, 720), P).scale)
+
+
+@pytest.mark.parametrize("size, f, cy", [((1280, 720), 640.0, 359.5), ((640, 480), 457.0, 239.5),
+                                         ((1920, 1080), 1663.0, 100.0)])
+def test_the_principal_point_lands_on_the_training_row(size, f, cy):
+    """Cropped at the top (tall views) or padded there (a principal point high in the image), so the
+    horizon is on the row it had in training; pixels still land where the matrix says."""
+    w, h = size
+    P = pinhole(w, h, f, cy=cy)
+    row = KITTI.cy_range[0]
+    t = normalized_transform(size, f, (P[0, 2], P[1, 2]), KITTI.fx, INPUT, (1280, 384), training_principal_row=row)
+    P_in = t.projection_to_input(P)
+    assert P_in[1, 2] == pytest.approx(row, abs=0.5) and P_in[0, 0] == pytest.approx(KITTI.fx)
+    assert t.input_size[1] % 32 == 0 and t.input_size[1] <= 384
+    image = np.zeros((h, w, 3), np.uint8)
+    u, v = int(w * 0.6), int(min(h - 10, cy + 0.25 * h))
+    image[v - 8: v + 9, u - 8: u + 9] = 255
+    out = apply_transform(image, t)
+    ys, xs = np.nonzero(out[..., 0] > 200)
+    expected = t.matrix() @ np.array([u, v, 1.0])
+    assert abs(xs.mean() - expected[0]) < 0.75 and abs(ys.mean() - expected[1]) < 0.75
+    if cy * t.scale < row:  # padded on top: the first rows are the padding colour
+        np.testing.assert_array_equal(out[0, 0], np.array(fit_to_input(np.zeros((4, 4, 3), np.uint8), (32, 32))[0][-1, -1]))
