@@ -11,11 +11,16 @@ AP_BEV on every other camera within 10 points of the KITTI camera's. The frames 
 
 The moderate difficulty is KITTI's: a 2D box at least 25 px tall *in the camera's own image*, so a
 long-focal camera counts objects as moderate much farther away than KITTI's does (on 1920x1080 at
-60 degrees an object is 2.3x taller in pixels than on KITTI's camera at the same distance).
+60 degrees an object is 2.3x taller in pixels than on KITTI's camera at the same distance). The
+second Car column ("@KITTI f") therefore scores the same boxes with the difficulty judged at KITTI's
+focal length: every 2D box (labels and predictions alike) scaled by 721.5 / f_camera before
+evaluating, which leaves the 2D IoUs and everything 3D unchanged and puts the 25 px rule at the
+same distances as on KITTI's camera.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -32,8 +37,8 @@ from tqdm import tqdm  # noqa: E402
 from rtm3d_core.detector import Detector  # noqa: E402
 from rtm3d_core.evaluation import evaluate  # noqa: E402
 from rtm3d_core.detection import detections_to_kitti  # noqa: E402
-from rtm3d_core.kitti import read_calib, write_label  # noqa: E402
-from rtm3d_core.synth.camera import SyntheticCamera  # noqa: E402
+from rtm3d_core.kitti import read_calib, read_label, write_label  # noqa: E402
+from rtm3d_core.synth.camera import SyntheticCamera, kitti_like_calib  # noqa: E402
 from rtm3d_core.synth.dataset import generate_dataset  # noqa: E402
 
 #: (name, (width, height, horizontal field of view in degrees) or None for KITTI's rig)
@@ -72,6 +77,15 @@ def detect_all(detector: Detector, root: Path, out: Path, desc: str) -> Tuple[in
     return len(frames), size
 
 
+def rescaled_boxes(src: Path, dst: Path, factor: float) -> Path:
+    """A copy of the label or prediction folder ``src`` with every 2D box scaled by ``factor``."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for path in src.glob("*.txt"):
+        objects = read_label(path)
+        write_label(dst / path.name, dataclasses.replace(objects, bbox=objects.bbox * factor))
+    return dst
+
+
 def scores(result: Dict, cls: str, setting: str, metric: str) -> float:
     value = result[setting][cls][metric]["R40"][1]  # moderate
     return float("nan") if value is None else float(value)
@@ -83,6 +97,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--out", type=Path, default=Path("runs/cameras"))
     parser.add_argument("--json", type=Path, default=None, help="also write the table here")
+    parser.add_argument("--reuse", action="store_true", help="reuse the predictions of an earlier run in --out")
     args = parser.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detectors = {mode: Detector.from_checkpoint(args.checkpoint, camera_normalization=mode) for mode in ("focal", "off")}
@@ -91,21 +106,34 @@ def main() -> int:
         root = make_frames(args.out / name.split()[0].replace("x", "_"), spec, args.frames)
         for mode, detector in detectors.items():
             pred = args.out / "pred" / f"{name.split()[0]}_{mode}"
-            n, size = detect_all(detector, root, pred, f"{name} {mode}")
+            if args.reuse and (pred / "DONE").is_file():
+                n, size = int((pred / "DONE").read_text().split()[0]), tuple(int(v) for v in (pred / "DONE").read_text().split()[1:])
+            else:
+                n, size = detect_all(detector, root, pred, f"{name} {mode}")
+                (pred / "DONE").write_text(f"{n} {size[0]} {size[1]}")
             result = evaluate(root / "training" / "label_2", pred)
+            focal = read_calib(next((root / "training" / "calib").glob("*.txt"))).P2[0, 0]
+            k = kitti_like_calib().P2[0, 0] / focal
+            at_kitti = evaluate(rescaled_boxes(root / "training" / "label_2", args.out / "rescaled" / root.name, k),
+                                rescaled_boxes(pred, args.out / "rescaled" / pred.name, k))
             rows.append({"camera": name, "normalization": mode, "frames": n, "input": f"{size[0]}x{size[1]}",
-                         **{f"{c} {s} {m}": scores(result, c, s, m) for c, s, m in CELLS}})
+                         **{f"{c} {s} {m}": scores(result, c, s, m) for c, s, m in CELLS},
+                         "Car loose bev @KITTI f": scores(at_kitti, "Car", "loose", "bev")})
     base = {r["normalization"]: r for r in rows if r["camera"] == CAMERAS[0][0]}
     print(f"\n{args.checkpoint} on {args.frames} unseen synthetic frames per camera (seed {SEED}), moderate, R40")
     header = f"{'camera':<17}{'norm.':<7}{'input':>9}" + "".join(f"{c[:3] + ' ' + s[:5] + ' ' + m:>16}" for c, s, m in CELLS)
-    print(header + f"{'dCar bev':>10}")
+    print(header + f"{'dCar bev':>10}{'Car bev @KITTI f':>18}{'d':>7}")
+    ref = base["focal"]["Car loose bev"]
     for r in rows:
-        delta = r["Car loose bev"] - base["focal"]["Car loose bev"]
         print(f"{r['camera']:<17}{r['normalization']:<7}{r['input']:>9}"
-              + "".join(f"{r[f'{c} {s} {m}']:>16.1f}" for c, s, m in CELLS) + f"{delta:>+10.1f}")
-    worst = min(r["Car loose bev"] - base["focal"]["Car loose bev"] for r in rows if r["normalization"] == "focal")
-    print(f"\ntarget: with normalisation, Car loose AP_BEV within 10 of the KITTI camera's on every camera: "
-          f"{'met' if worst >= -10 else 'NOT met'} (worst {worst:+.1f})")
+              + "".join(f"{r[f'{c} {s} {m}']:>16.1f}" for c, s, m in CELLS)
+              + f"{r['Car loose bev'] - ref:>+10.1f}{r['Car loose bev @KITTI f']:>18.1f}"
+              + f"{r['Car loose bev @KITTI f'] - ref:>+7.1f}")
+    focal_rows = [r for r in rows if r["normalization"] == "focal"]
+    for key, label in (("Car loose bev", "each camera's own difficulty"), ("Car loose bev @KITTI f", "difficulty at KITTI's focal length")):
+        worst = min(r[key] - ref for r in focal_rows)
+        print(f"target: with normalisation, Car loose AP_BEV within 10 of the KITTI camera's on every camera "
+              f"({label}): {'met' if worst >= -10 else 'NOT met'} (worst {worst:+.1f})")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
