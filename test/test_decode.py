@@ -180,25 +180,39 @@ def test_shared_vertex_offset_is_what_breaks_snapping():
 
 @pytest.mark.parametrize("kernel", [1, 3, 5])
 def test_window_max_is_max_pool(kernel):
-    """Peak finding runs in OpenCV for speed; it must be exactly torch's 3x3 max-pool NMS."""
+    """Peak finding runs in OpenCV for speed; it must be exactly torch's max-pool NMS."""
     import torch.nn.functional as F
 
-    from rtm3d_core.decode import _peaks, _window_max
+    from rtm3d_core.decode import _window_max
 
     heat = np.random.default_rng(kernel).random((9, 13, 21)).astype(np.float32)
     heat[0, 4:7, 4:7] = 0.5  # a plateau: every cell of it is a maximum, as with max_pool2d
     ref = F.max_pool2d(torch.from_numpy(heat)[None], kernel, stride=1, padding=kernel // 2)[0].numpy()
     np.testing.assert_array_equal(_window_max(heat, kernel), ref)
-    peaks = _peaks(heat, kernel)
-    np.testing.assert_array_equal(peaks, np.where(ref == heat, heat, 0.0))
 
 
-def test_top_k_matches_torch_topk():
-    from rtm3d_core.decode import _top_k
+@pytest.mark.parametrize("threshold", [0.0, 0.1, 0.4, 0.9])
+def test_peaks_above_match_max_pool_nms_then_topk_then_threshold(threshold):
+    """What decoding did in torch (sigmoid, clamp, 3x3 max-pool NMS, top-K, threshold), found in logit
+    space on the few peaks only: the same cells and scores."""
+    import torch.nn.functional as F
 
-    values = np.random.default_rng(0).random((9, 500)).astype(np.float32)
-    top, idx = _top_k(values, 100)
-    ref_v, ref_i = torch.topk(torch.from_numpy(values), 100, dim=1)
-    np.testing.assert_array_equal(top, ref_v.numpy())
-    np.testing.assert_array_equal(idx, ref_i.numpy())
-    np.testing.assert_array_equal(_top_k(values[:1, :7], 100)[0], np.sort(values[:1, :7])[:, ::-1])
+    from rtm3d_core.decode import _HEATMAP_EPS, _peaks_above
+
+    logits = np.random.default_rng(7).normal(0.0, 3.0, (3, 24, 40)).astype(np.float32)
+    logits[1, 5:8, 5:8] = 12.0  # saturated: clamps to a plateau of peaks, as the probabilities did
+    heat = torch.sigmoid(torch.from_numpy(logits)).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
+    peaks = heat * (F.max_pool2d(heat[None], 3, 1, 1)[0] == heat)
+    top, flat = torch.topk(peaks.reshape(-1), 100)
+    keep = top >= threshold
+    ref = {(int(f) // (24 * 40), int(f) % (24 * 40) // 40, int(f) % 40): float(v)
+           for f, v in zip(flat[keep], top[keep]) if v > 0}
+    c, y, x, score = _peaks_above(logits, 3, threshold)
+    got = {(int(a), int(b), int(d)): float(v) for a, b, d, v in zip(c[:100], y[:100], x[:100], score[:100])}
+    assert np.all(np.diff(score) <= 0)  # best first
+    if threshold > 0:
+        assert got.keys() == ref.keys()
+        for key, value in ref.items():
+            assert got[key] == pytest.approx(value, rel=1e-5)
+    else:  # top-K cuts among equal scores may differ; the best 50 must agree
+        assert sorted(ref.values(), reverse=True)[:50] == pytest.approx(sorted(got.values(), reverse=True)[:50], rel=1e-5)
