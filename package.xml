@@ -22,6 +22,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>
+  <!-- the solver's compiled iterations (pip pin in requirements.txt: numba 0.68.0) -->
+  <exec_depend>python3-numba</exec_depend>
   <!-- rtm3d-export and backend onnxruntime (pip pins in requirements.txt: onnx 1.23.1, onnxruntime 1.30.0) -->
   <exec_depend>python3-onnx-pip</exec_depend>
   <exec_depend>python3-onnxruntime-pip</exec_depend>

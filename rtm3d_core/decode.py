@@ -66,7 +66,10 @@ def _window_max(heat: np.ndarray, kernel: int) -> np.ndarray:
     if kernel <= 1:
         return heat
     element = np.ones((kernel, kernel), np.uint8)
-    return np.stack([cv2.dilate(c, element, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf) for c in heat])
+    out = np.empty_like(heat)
+    for c in range(heat.shape[0]):
+        cv2.dilate(heat[c], element, dst=out[c], borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+    return out
 
 
 def _peaks_above(logits: np.ndarray, kernel: int, threshold: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -76,7 +79,9 @@ def _peaks_above(logits: np.ndarray, kernel: int, threshold: float) -> Tuple[np.
     The same peaks as max-pool NMS on the probabilities followed by a top-K and the threshold, found
     in logit space (the sigmoid is monotonic, the clamp is applied to the logits), so only the few
     peaks get a sigmoid and a sort instead of the whole map (0.1 ms instead of 0.5 ms per map)."""
-    x = np.clip(logits, -_LOGIT_LIMIT, _LOGIT_LIMIT)
+    x = np.ascontiguousarray(logits, dtype=np.float32)
+    if not (-_LOGIT_LIMIT <= x.min() and x.max() <= _LOGIT_LIMIT):  # saturated somewhere: a plateau
+        x = np.clip(x, -_LOGIT_LIMIT, _LOGIT_LIMIT)
     if threshold > _HEATMAP_EPS:
         t = np.float32(np.log(threshold / (1.0 - threshold))) if threshold < 1.0 else np.float32(np.inf)
         mask = x >= t

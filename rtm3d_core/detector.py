@@ -35,6 +35,7 @@ from .camera_normalization import CameraNormalization, camera_mismatch
 from .checkpoint import CheckpointError, load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
 from .decode import decode_image
+from .solver import warm_up_solver
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .export import ExportError
@@ -253,6 +254,7 @@ class Detector:
         W, H = self.input_transform(image_size, P).input_size if image_size is not None else self.input_size
         t0 = time.perf_counter()
         self.runner(torch.zeros(1, 3, H, W, device=self.device))
+        warm_up_solver()  # the compiled iterations: compiled once (seconds), then loaded from the cache
         return (time.perf_counter() - t0) * 1e3
 
     def __call__(self, image_bgr: np.ndarray, P: np.ndarray) -> List[Detection]:

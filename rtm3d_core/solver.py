@@ -31,6 +31,7 @@ iteration is a handful of numpy array operations on [N, ...] arrays, no Python l
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
@@ -348,51 +349,36 @@ def _sanitise_priors(n: int, dims_prior, yaw_prior, depth_prior):
     return dims, wrap_angle(yaw), depth, yaw_ok
 
 
-def solve(
-    keypoints: np.ndarray,
-    confidences: np.ndarray,
-    P: np.ndarray,
-    dims_prior: np.ndarray,
-    yaw_prior: np.ndarray,
-    depth_prior: Optional[np.ndarray] = None,
-    image_size: Optional[Tuple[float, float]] = None,
-    config: Optional[SolverConfig] = None,
-    sigmas: Optional[PriorSigmas] = None,
-) -> SolveResult:
-    """Fit rotation_y, location and dimensions of N objects to their 9 keypoints at once.
+def _use_kernel(kernel: Optional[bool]) -> bool:
+    """The compiled iterations (rtm3d_core.solver_kernel) unless asked not to (``kernel=False``, or
+    the environment variable RTM3D_SOLVER=numpy) or numba is missing."""
+    if kernel is False or (kernel is None and os.environ.get("RTM3D_SOLVER", "").lower() == "numpy"):
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        if kernel:
+            raise
+        return False
+    return True
 
-    keypoints [N, 9, 2] in pixels, confidences [N, 9], P the full 3x4 projection, dims_prior [N, 3]
-    (h, w, l), yaw_prior [N] (rotation_y), depth_prior [N] or None (camera z of the 3D centre),
-    image_size (w, h) or None, sigmas the calibrated energy's standard deviations (None: the
-    uncalibrated ``PriorSigmas.defaults``; ignored by the paper's energy). Never raises on degenerate objects and never returns a non-finite
-    box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
-    camera keeps its prior-based initial box with ``converged = False``.
-    """
-    cfg = config or SolverConfig()
-    P = np.asarray(P, dtype=np.float64)
-    if P.shape != (3, 4) or not np.isfinite(P).all():
-        raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
-    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
-    n = kp.shape[0]
-    conf = np.asarray(confidences, dtype=np.float64).reshape(n, 9)
-    dims_p, yaw_p, depth_p, yaw_ok = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
-    weights = keypoint_weights(kp, conf, image_size)
-    kp_clean = np.where(weights[..., None] > 0, kp, 0.0)
-    ew = energy_weights(weights, cfg, depth_p, sigmas)
-    sqrt_w = np.sqrt(ew.keypoint)
-    prior = _PriorTerms(dims_p, yaw_p, ew)
+
+def warm_up_solver() -> None:
+    """Compile or load the compiled iterations now (a no-op with the numpy loop)."""
+    if _use_kernel(None):
+        from . import solver_kernel
+
+        solver_kernel.warm_up()
+
+
+def _iterate_numpy(params, r, J, cost, active, lam, prior, kp_clean, sqrt_w, P, cfg):
+    """The LM iterations for all active objects at once, in numpy (the reference for
+    rtm3d_core.solver_kernel, which runs the same steps compiled); updates params, cost, active and
+    lam in place and returns (iterations [N], converged [N])."""
+    n = params.shape[0]
     everyone = slice(None)
-
-    params = _initial_parameters(kp_clean, weights, P, dims_p, yaw_p, depth_p)
-    initial = params.copy()
-    r, J, invalid = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
-    cost = np.einsum("nr,nr->n", r, r) + prior.cost(params, everyone)
-    solvable = (weights > 0).sum(1) >= MIN_USABLE_KEYPOINTS
-    solvable &= ~invalid & np.isfinite(cost) & np.isfinite(params).all(1) & yaw_ok
-    active = solvable.copy()
     converged = np.zeros(n, dtype=bool)
     iterations = np.zeros(n, dtype=np.int64)
-    lam = np.full(n, cfg.initial_damping)
     eye = np.eye(NUM_PARAMS)
 
     for _ in range(cfg.max_iterations):
@@ -436,6 +422,62 @@ def solve(
     if still.size:
         grad = np.einsum("nri,nr->ni", J[still], r[still]) + prior.gradient(params[still], still)
         converged[still] = np.abs(grad).max(1) <= 1e-6 * (1.0 + cost[still])
+    return iterations, converged
+
+
+def solve(
+    keypoints: np.ndarray,
+    confidences: np.ndarray,
+    P: np.ndarray,
+    dims_prior: np.ndarray,
+    yaw_prior: np.ndarray,
+    depth_prior: Optional[np.ndarray] = None,
+    image_size: Optional[Tuple[float, float]] = None,
+    config: Optional[SolverConfig] = None,
+    sigmas: Optional[PriorSigmas] = None,
+    kernel: Optional[bool] = None,
+) -> SolveResult:
+    """Fit rotation_y, location and dimensions of N objects to their 9 keypoints at once.
+
+    keypoints [N, 9, 2] in pixels, confidences [N, 9], P the full 3x4 projection, dims_prior [N, 3]
+    (h, w, l), yaw_prior [N] (rotation_y), depth_prior [N] or None (camera z of the 3D centre),
+    image_size (w, h) or None, sigmas the calibrated energy's standard deviations (None: the
+    uncalibrated ``PriorSigmas.defaults``; ignored by the paper's energy). Never raises on degenerate objects and never returns a non-finite
+    box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
+    camera keeps its prior-based initial box with ``converged = False``.
+    """
+    cfg = config or SolverConfig()
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (3, 4) or not np.isfinite(P).all():
+        raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
+    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
+    n = kp.shape[0]
+    conf = np.asarray(confidences, dtype=np.float64).reshape(n, 9)
+    dims_p, yaw_p, depth_p, yaw_ok = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
+    weights = keypoint_weights(kp, conf, image_size)
+    kp_clean = np.where(weights[..., None] > 0, kp, 0.0)
+    ew = energy_weights(weights, cfg, depth_p, sigmas)
+    sqrt_w = np.sqrt(ew.keypoint)
+    prior = _PriorTerms(dims_p, yaw_p, ew)
+    everyone = slice(None)
+
+    params = _initial_parameters(kp_clean, weights, P, dims_p, yaw_p, depth_p)
+    initial = params.copy()
+    r, J, invalid = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
+    cost = np.einsum("nr,nr->n", r, r) + prior.cost(params, everyone)
+    solvable = (weights > 0).sum(1) >= MIN_USABLE_KEYPOINTS
+    solvable &= ~invalid & np.isfinite(cost) & np.isfinite(params).all(1) & yaw_ok
+    active = solvable.copy()
+    lam = np.full(n, cfg.initial_damping)
+    if _use_kernel(kernel):
+        from . import solver_kernel
+
+        iterations, converged = solver_kernel.iterate(
+            params, kp_clean, sqrt_w, P, dims_p, yaw_p, ew.dimensions, ew.yaw, ew.depth, ew.log_depth_prior,
+            ew.ground, ew.ground_height, active, lam, cost, cfg.max_iterations, cfg.tolerance, _MIN_DEPTH,
+            _MIN_DIMENSION, KEYPOINT_UNIT)
+    else:
+        iterations, converged = _iterate_numpy(params, r, J, cost, active, lam, prior, kp_clean, sqrt_w, P, cfg)
     params[:, 0] = wrap_angle(params[:, 0])
     bad = ~solvable | ~np.isfinite(params).all(1)
     params[bad] = initial[bad]

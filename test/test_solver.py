@@ -233,3 +233,37 @@ def test_ground_term_pins_depth_to_the_bottom_keypoints(P2):
     b = solve(kp, np.ones((n, 9)), P2, dims_p, ry, z_p, config=SolverConfig(energy="paper", ground_height=1.65,
                                                                            ground_sigma=0.03))
     assert np.array_equal(a.location, b.location)
+
+
+@pytest.mark.parametrize("cfg", [SolverConfig(), SolverConfig(energy="paper"), SolverConfig(ground_term=True, ground_sigma=0.05),
+                                 SolverConfig(max_iterations=3)], ids=["calibrated", "paper", "ground", "capped"])
+def test_compiled_iterations_are_the_numpy_iterations(P2, cfg):
+    """rtm3d_core.solver_kernel runs the numpy loop's steps compiled: same boxes, iteration counts and
+    convergence flags, on noisy, degenerate and behind-the-camera objects alike."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(11)
+    loc, dims, ry, kp = _scene(rng, 40, P2)
+    kp = kp + rng.normal(0.0, 3.0, kp.shape)
+    conf = rng.uniform(0.0, 1.0, (40, 9))
+    conf[0, 3:] = 0.0
+    kp[1] = np.nan
+    z_prior = loc[:, 2] * rng.normal(1.0, 0.1, 40)
+    z_prior[2] = -5.0
+    dims_prior = dims + rng.normal(0.0, 0.1, dims.shape)
+    ry_prior = wrap_angle(ry + rng.normal(0.0, 0.2, 40))
+    a = solve(kp, conf, P2, dims_prior, ry_prior, z_prior, image_size=(1242, 375), config=cfg, kernel=False)
+    b = solve(kp, conf, P2, dims_prior, ry_prior, z_prior, image_size=(1242, 375), config=cfg, kernel=True)
+    for field in ("location", "dimensions", "rotation_y", "cost"):
+        np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-9, atol=1e-9, err_msg=field)
+    np.testing.assert_array_equal(b.iterations, a.iterations)
+    np.testing.assert_array_equal(b.converged, a.converged)
+    assert a.iterations.max() > 1  # the loop really ran
+
+
+def test_rtm3d_solver_numpy_selects_the_numpy_loop(P2, monkeypatch):
+    from rtm3d_core import solver as solver_module
+
+    monkeypatch.setenv("RTM3D_SOLVER", "numpy")
+    assert not solver_module._use_kernel(None)
+    monkeypatch.delenv("RTM3D_SOLVER")
+    assert solver_module._use_kernel(None) == (pytest.importorskip("numba") is not None)
