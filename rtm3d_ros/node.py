@@ -339,6 +339,8 @@ class DetectionNodeMixin:
         for warning in check.warnings:
             if not warning.repeat:
                 if warning.message not in self._logged_once:
+                    if len(self._logged_once) >= 64:  # a P that changes every frame: do not grow forever
+                        self._logged_once.clear()
                     self._logged_once.add(warning.message)
                     self.get_logger().warning(warning.message)
             elif self._camera_info_throttle.ready("implausible:" + warning.kind, now):
