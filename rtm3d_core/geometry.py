@@ -142,22 +142,16 @@ def projected_box2d(
     pts = np.concatenate([corners, cut], axis=1)  # [N, 20, 3]
     valid = np.concatenate([corners[..., 2] >= near, crosses], axis=1)
     uv, _ = project_points(P, pts)
-    big = np.inf
-    x = np.where(valid, uv[..., 0], np.nan)
-    y = np.where(valid, uv[..., 1], np.nan)
     out = np.full((n, 4), np.nan)
     any_valid = valid.any(axis=1)
     if any_valid.any():
-        xv, yv = x[any_valid], y[any_valid]
+        # Invalid (and NaN) points can neither be the minimum nor the maximum: +-inf in their place,
+        # then plain min/max (np.nanmin/nanmax cost 4x as much on these small arrays).
+        ok = valid[any_valid] & np.isfinite(uv[any_valid]).all(-1)
+        xv, yv = uv[any_valid, :, 0], uv[any_valid, :, 1]
         out[any_valid] = np.stack(
-            [
-                np.nanmin(np.where(np.isnan(xv), big, xv), 1),
-                np.nanmin(np.where(np.isnan(yv), big, yv), 1),
-                np.nanmax(np.where(np.isnan(xv), -big, xv), 1),
-                np.nanmax(np.where(np.isnan(yv), -big, yv), 1),
-            ],
-            axis=1,
-        )
+            [np.where(ok, xv, np.inf).min(1), np.where(ok, yv, np.inf).min(1),
+             np.where(ok, xv, -np.inf).max(1), np.where(ok, yv, -np.inf).max(1)], axis=1)
     if image_size is not None:
         w, h = image_size
         out[:, [0, 2]] = np.clip(out[:, [0, 2]], 0.0, w - 1.0)
