@@ -107,7 +107,7 @@ def main() -> int:
         for mode, detector in detectors.items():
             pred = args.out / "pred" / f"{name.split()[0]}_{mode}"
             if args.reuse and (pred / "DONE").is_file():
-                n, size = int((pred / "DONE").read_text().split()[0]), tuple(int(v) for v in (pred / "DONE").read_text().split()[1:])
+                n, *size = (int(v) for v in (pred / "DONE").read_text().split())
             else:
                 n, size = detect_all(detector, root, pred, f"{name} {mode}")
                 (pred / "DONE").write_text(f"{n} {size[0]} {size[1]}")

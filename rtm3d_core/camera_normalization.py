@@ -47,7 +47,7 @@ def camera_mismatch(P: np.ndarray, image_size: Tuple[int, int], camera: Training
     """What about this camera (3x4 P of images of ``image_size``) differs from the training camera by
     more than the tolerances above, given the normalisation mode; [] when nothing does."""
     P = np.asarray(P, dtype=np.float64)
-    fx, fy, cx, cy = P[0, 0], P[1, 1], P[0, 2], P[1, 2]
+    fx, fy = P[0, 0], P[1, 1]
     problems: List[str] = []
     aspect, trained = (fy / fx if fx else float("inf")), camera.fy / camera.fx
     if abs(aspect / trained - 1.0) > ASPECT_TOLERANCE:
@@ -55,13 +55,13 @@ def camera_mismatch(P: np.ndarray, image_size: Tuple[int, int], camera: Training
                         f"vertical distances are off by {100 * (aspect / trained - 1):+.1f} %")
     if mode is CameraNormalization.FOCAL:
         return problems
-    t = fit_transform(image_size, input_size)
-    f_in = fx * t.scale
+    P_in = fit_transform(image_size, input_size).projection_to_input(P)
+    f_in = P_in[0, 0]
     if abs(f_in / camera.fx - 1.0) > FOCAL_TOLERANCE:
         problems.append(f"focal length {f_in:.1f} px at the network input, the model was trained at "
                         f"{camera.fx:.1f} px: distances will be off by about {100 * (camera.fx / f_in - 1):+.0f} % "
                         f"(camera_normalization 'focal' corrects this)")
-    pp = np.array([t.scale * (cx + 0.5) - 0.5, t.scale * (cy + 0.5) - 0.5])
+    pp = P_in[:2, 2] / P_in[2, 2]
     slack = PRINCIPAL_POINT_TOLERANCE * np.asarray(input_size, np.float64)
     (x0, x1), (y0, y1) = camera.cx_range, camera.cy_range
     low, high = np.array([x0, y0]) - slack, np.array([x1, y1]) + slack

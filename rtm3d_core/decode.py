@@ -197,12 +197,11 @@ def _center_peaks(out: Dict[str, np.ndarray], cfg: DecodeConfig, class_names: Op
     return cls, score, np.stack([xs, ys], 1).astype(np.float64), ys, xs
 
 
-def _vertex_peaks(out: Dict[str, np.ndarray], vertex_logits: np.ndarray,
-                  cfg: DecodeConfig) -> Tuple[np.ndarray, np.ndarray]:
+def _vertex_peaks(out: Dict[str, np.ndarray], cfg: DecodeConfig) -> Tuple[np.ndarray, np.ndarray]:
     """Step 2's peaks: (positions [9, K, 2] refined by the vertex offsets, scores [9, K], 0 = none) of
     each vertex-heatmap channel's peaks scoring at least the vertex threshold (its top_k best), best
     first; K = the most peaks any channel has (at least 1)."""
-    ch, vys, vxs, vscore = _peaks_above(vertex_logits, cfg.pool_kernel, cfg.vertex_threshold)
+    ch, vys, vxs, vscore = _peaks_above(out["vertex_heatmap"], cfg.pool_kernel, cfg.vertex_threshold)
     # rank within each channel (the list is sorted by score, so a stable sort by channel keeps that)
     order = np.argsort(ch, kind="stable")
     ch, vys, vxs, vscore = ch[order], vys[order], vxs[order], vscore[order]
@@ -271,7 +270,7 @@ def decode_objects(
     n = len(cls)
     regressed = cell[:, None, :] + _gather(out["vertex_coords"], ys, xs).reshape(n, NUM_KEYPOINTS, 2)
     if cfg.snap:
-        peak_xy, peak_score = _vertex_peaks(out, out["vertex_heatmap"], cfg)
+        peak_xy, peak_score = _vertex_peaks(out, cfg)
         keypoints, snapped, best_score = _snap_keypoints(regressed, peak_xy, peak_score, cfg)
     else:
         keypoints, snapped, best_score = regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool), np.zeros((n, NUM_KEYPOINTS))

@@ -8,9 +8,10 @@ Two ways (``InputTransform`` records either, so keypoints map back exactly):
   an image that does not fit (never enlarge: the network learned KITTI's pixel scale).
 * **focal normalisation** (``normalized_transform``; inference default): a monocular network learns
   depth from apparent size at its training focal length, so another camera's image is resampled by
-  s = f_train / f_camera, which makes it a virtual camera with the training focal length; the input
-  size then follows from the camera (the resampled image rounded up to multiples of 32, padded on
-  the right and bottom, and centre-cropped on the principal point where it exceeds
+  s = f_train / f_camera, which makes it a virtual camera with the training focal length, and shifted
+  vertically so its principal point lies on the training camera's principal-point row; the input
+  size then follows from the camera (the rest of the image rounded up to multiples of 32, padded on
+  the right and bottom, centre-cropped horizontally and cut at the bottom where it exceeds
   ``max_input_size``). An image of the training camera gets exactly the fit transform.
 
 Padding uses the ImageNet mean colour, which normalises to 0. Training and inference share this module.
@@ -125,7 +126,7 @@ def apply_transform(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
     if (w, h) != tuple(t.original_size):
         raise ValueError(f"image is {w}x{h} but the transform is for {t.original_size[0]}x{t.original_size[1]}")
     if t == fit_transform((w, h), t.input_size):
-        return fit_to_input(image_bgr, t.input_size)[0]  # bit for bit what training saw
+        return _fit_image(image_bgr, t)  # bit for bit what training saw
     return _paste(_resample(image_bgr, t), t.input_size, (max(-t.offset[0], 0), max(-t.offset[1], 0)))
 
 
@@ -162,7 +163,13 @@ def fit_to_input(image_bgr: np.ndarray, input_size: Tuple[int, int]) -> Tuple[np
     _check_image(image_bgr)
     h, w = image_bgr.shape[:2]
     t = fit_transform((w, h), input_size)
+    return _fit_image(image_bgr, t), t
+
+
+def _fit_image(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
+    """The image of a fit transform: shrunk to the size training used, padded right/bottom."""
     if t.scale != 1.0:
-        nw, nh = min(input_size[0], round(w * t.scale)), min(input_size[1], round(h * t.scale))
+        h, w = image_bgr.shape[:2]
+        nw, nh = min(t.input_size[0], round(w * t.scale)), min(t.input_size[1], round(h * t.scale))
         image_bgr = cv2.resize(image_bgr, (nw, nh), interpolation=cv2.INTER_AREA)
-    return _paste(image_bgr, input_size), t
+    return _paste(image_bgr, t.input_size)
