@@ -6,7 +6,10 @@ import pytest
 from conftest import make_tiny_checkpoint
 from rtm3d_core.camera_normalization import CameraNormalization, camera_mismatch
 from rtm3d_core.detector import Detector
-from rtm3d_core.preprocess import apply_transform, fit_to_input, fit_transform, normalized_transform
+import cv2
+
+from rtm3d_core.preprocess import (apply_transform, fit_to_input, fit_transform, normalized_transform, shrink_by,
+                                  shrink_to)
 from rtm3d_core.synth.camera import kitti_like_calib
 from rtm3d_core.training_camera import kitti_training_camera
 
@@ -72,6 +75,25 @@ def test_apply_transform_puts_each_pixel_where_the_matrix_says():
     ys, xs = np.nonzero(out[..., 0] > 200)
     expected = t.matrix() @ np.array([u, v, 1.0])
     assert abs(xs.mean() - expected[0]) < 0.75 and abs(ys.mean() - expected[1]) < 0.75
+
+
+@pytest.mark.parametrize("scale", [0.515, 0.224, 0.5, 0.6021, 0.9])
+def test_shrinking_matches_inter_area_and_maps_pixels_like_cv2(scale):
+    rng = np.random.default_rng(3)
+    # A smooth random image (what cameras see) plus a horizontal ramp to check the pixel mapping.
+    noise = cv2.GaussianBlur(rng.uniform(0, 255, (375, 1242, 3)).astype(np.float32), (0, 0), 3)
+    image = np.clip(noise, 0, 255).astype(np.uint8)
+    reference = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    fast = shrink_by(image, scale)
+    assert fast.shape == reference.shape
+    assert np.abs(fast.astype(float) - reference).mean() < 0.5
+    ramp = np.tile(np.arange(1242, dtype=np.float32)[None, :, None] * 0.2, (40, 1, 3))
+    out = shrink_by(ramp, scale)[5, 2:-2, 0]
+    j = np.arange(2, len(out) + 2)
+    np.testing.assert_allclose(out, ((j + 0.5) / scale - 0.5) * 0.2, atol=1e-3)
+    size = (round(1242 * scale), round(375 * scale) - 1)  # dsize mapping, unequal ratios as in fitting
+    reference = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    assert np.abs(shrink_to(image, size).astype(float) - reference).mean() < 0.5
 
 
 def test_camera_mismatch_warns_only_for_what_the_mode_does_not_correct():
