@@ -98,11 +98,15 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/cameras"))
     parser.add_argument("--json", type=Path, default=None, help="also write the table here")
     parser.add_argument("--reuse", action="store_true", help="reuse the predictions of an earlier run in --out")
+    parser.add_argument("--cameras", nargs="*", default=None,
+                        help="only these cameras (the first word of the names above, e.g. 1920x1080)")
     args = parser.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detectors = {mode: Detector.from_checkpoint(args.checkpoint, camera_normalization=mode) for mode in ("focal", "off")}
     rows = []
     for name, spec in CAMERAS:
+        if args.cameras and name.split()[0] not in args.cameras and spec is not None:
+            continue  # (the KITTI camera always runs: it is the reference)
         root = make_frames(args.out / name.split()[0].replace("x", "_"), spec, args.frames)
         for mode, detector in detectors.items():
             pred = args.out / "pred" / f"{name.split()[0]}_{mode}"
