@@ -15,7 +15,11 @@ the label's 2D box centre), and the errors of what the solver is given are colle
 * the covariance scale per class: with the sigmas above, the matched objects are solved again and
   their box-centre x and z errors compared with the solver's covariance (rtm3d_core.uncertainty);
   the factor on its sigmas that puts the median |error| / sigma at a Gaussian's 0.6745 (network
-  errors are correlated and heavy-tailed, so the energy's own covariance is too confident).
+  errors are correlated and heavy-tailed, so the energy's own covariance is too confident);
+* which classes the ground term is for: the matched objects solved with and without it, and a class
+  whose share of boxes overlapping their label in the bird's-eye view above KITTI's loose threshold
+  (0.5 cars, 0.25 others: what its loose AP_BEV counts) is at least 2 points higher without it is
+  listed in ``SolverConfig.ground_skip_classes``.
 
 Each sigma is the robust standard deviation 1.4826 x median absolute error: keypoint and yaw errors
 have heavy tails (a swapped keypoint, a flipped heading) that a plain RMS would let decide the
@@ -37,6 +41,9 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import torch
 from tqdm import tqdm
+
+from .evaluation.devkit_rules import min_overlap
+from .evaluation.rotated_iou import bev_iou_pairs
 
 from .config import CONFIDENCE_BINS, RTM3DConfig, SolverConfig
 from .decode import decode_objects, solve_decoded
@@ -67,6 +74,8 @@ class Calibration:
     ground_sigma: float = 0.0
     source: str = ""
     covariance_scale: Optional[np.ndarray] = None  # [C] factor on the solver's pose sigmas; None = 1
+    ground_skip: Sequence[int] = ()  # class indices the ground term makes worse
+    ground_hits: Optional[np.ndarray] = None  # [C, 2] share of loose BEV hits with / without it
 
     def apply(self, solver: SolverConfig) -> SolverConfig:
         """The solver config with these sigmas."""
@@ -76,7 +85,7 @@ class Calibration:
                        yaw_sigma=tuple(self.yaw.tolist()), log_depth_sigma=tuple(self.log_depth.tolist()),
                        ground_height=float(self.ground_height), ground_sigma=float(self.ground_sigma),
                        covariance_scale=() if self.covariance_scale is None else tuple(self.covariance_scale.tolist()),
-                       calibration=self.source)
+                       ground_skip_classes=tuple(int(c) for c in self.ground_skip), calibration=self.source)
 
     def table(self) -> str:
         lines = [f"{'class':<11}{'objects':>8}{'kp px':>8}{'h m':>7}{'w m':>7}{'l m':>7}{'yaw rad':>9}{'log z':>7}"]
@@ -90,6 +99,10 @@ class Calibration:
         if self.covariance_scale is not None:
             lines.append("covariance scale (factor on the solver's pose sigmas): " + " ".join(
                 f"{name} {v:.2f}" for name, v in zip(self.class_names, self.covariance_scale)))
+        if self.ground_hits is not None:
+            lines.append("loose BEV hits with / without the ground term: " + ", ".join(
+                f"{name} {100 * a:.1f} / {100 * b:.1f} %" + (" (not used)" if c in self.ground_skip else "")
+                for c, (name, (a, b)) in enumerate(zip(self.class_names, self.ground_hits))))
         return "\n".join(lines)
 
 
@@ -188,7 +201,49 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     if config.solver.energy == "calibrated":
         cal.covariance_scale = _covariance_scale(solved, cal.apply(replace(config.solver, covariance_scale=())),
                                                  len(names), min_objects)
+        if config.solver.ground_term and cal.ground_sigma > 0:
+            cal.ground_hits = _ground_hits(solved, cal.apply(config.solver), names)
+            cal.ground_skip = tuple(int(c) for c in range(len(names)) if counts[c] >= min_objects
+                                    and cal.ground_hits[c, 1] >= cal.ground_hits[c, 0] + GROUND_SKIP_GAIN)
     return cal
+
+
+#: A class skips the ground term when it gains at least this share of loose BEV hits without it.
+GROUND_SKIP_GAIN = 0.02
+
+
+def _loose_bev_threshold(name: str) -> float:
+    try:
+        return min_overlap("loose", "bev", name)
+    except (KeyError, ValueError):
+        return 0.5  # a class KITTI's metric does not know: the car rule
+
+
+def _ground_hits(solved: Sequence[tuple], solver: SolverConfig, names: Sequence[str]) -> np.ndarray:
+    """[C, 2]: per class, the share of matched objects whose solved box overlaps its label in the
+    bird's-eye view above the class's loose threshold, with the ground term (every class) and
+    without it; NaN for a class without matches."""
+    hits = [[[], []] for _ in names]
+    for k, cfg in enumerate((replace(solver, ground_skip_classes=()), replace(solver, ground_term=False))):
+        for objs, P, transform, labels, pairs in solved:
+            if not pairs:
+                continue
+            res = solve_decoded(objs, P, transform, cfg)
+            i, j = (np.array(v) for v in zip(*pairs))
+            # BEV boxes (x, z, l, w, ry): KITTI dimensions are (h, w, l).
+            pred = np.column_stack([res.location[i][:, [0, 2]], res.dimensions[i][:, [2, 1]], res.rotation_y[i]])
+            gt = np.column_stack([labels.location[j][:, [0, 2]], labels.dimensions[j][:, [2, 1]], labels.rotation_y[j]])
+            iou = bev_iou_pairs(pred, gt)
+            for c, name in enumerate(names):
+                sel = labels.class_index[j] == c
+                hits[c][k].append(iou[sel] > _loose_bev_threshold(name))
+    out = np.full((len(names), 2), np.nan)
+    for c in range(len(names)):
+        for k in range(2):
+            h = np.concatenate(hits[c][k]) if hits[c][k] else np.zeros(0)
+            if len(h):
+                out[c, k] = float(h.mean())
+    return out
 
 
 def _covariance_scale(solved: Sequence[tuple], solver: SolverConfig, classes: int, min_objects: int) -> np.ndarray:

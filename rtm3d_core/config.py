@@ -167,6 +167,10 @@ class SolverConfig:
     ground_term: bool = True
     ground_height: float = 0.0
     ground_sigma: float = 0.0
+    # Class indices the ground term is not applied to, chosen by rtm3d_core.calibrate where it makes
+    # the class's boxes worse on the validation split (the demo model: pedestrians, whose bottom
+    # keypoints are too close together to pin the depth; their loose AP_BEV lost 3.5 points to it).
+    ground_skip_classes: Tuple[int, ...] = ()
     dimension_weight: float = 1.0  # the paper's omega_d (paper energy)
     rotation_weight: float = 1.0  # the paper's omega_r (paper energy)
     # Standard deviations of the calibrated energy, per class in ModelConfig.class_names order,
@@ -205,6 +209,12 @@ class SolverConfig:
             raise ConfigError("solver.default_dimension_sigma must hold (h, w, l)")
         if any(not v > 0 for v in self.covariance_scale):
             raise ConfigError(f"solver.covariance_scale must be > 0, got {self.covariance_scale}")
+        try:
+            self.ground_skip_classes = tuple(sorted({int(v) for v in self.ground_skip_classes}))
+        except (TypeError, ValueError):
+            raise ConfigError(f"solver.ground_skip_classes must be class indices, got {self.ground_skip_classes!r}") from None
+        if any(v < 0 for v in self.ground_skip_classes):
+            raise ConfigError(f"solver.ground_skip_classes must be class indices >= 0, got {self.ground_skip_classes}")
     # Real detections converge in 4-11 LM iterations from the network's priors (measured on the demo
     # model); the cap only bounds the time spent on junk peaks at low score thresholds.
     max_iterations: int = 15

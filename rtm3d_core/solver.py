@@ -64,6 +64,7 @@ class PriorSigmas:
     yaw: np.ndarray  # [N]
     log_depth: np.ndarray  # [N]
     by_confidence: bool = False
+    ground: Optional[np.ndarray] = None  # [N] bool: the ground term applies (None: to every object)
 
     @classmethod
     def uniform(cls, n: int, keypoint: float, dimensions: Sequence[float], yaw: float,
@@ -85,6 +86,8 @@ class PriorSigmas:
         self.dimensions = np.asarray(self.dimensions, dtype=np.float64).reshape(n, 3)
         self.yaw = np.asarray(self.yaw, dtype=np.float64).reshape(n)
         self.log_depth = np.asarray(self.log_depth, dtype=np.float64).reshape(n)
+        if self.ground is not None:
+            self.ground = np.asarray(self.ground, dtype=bool).reshape(n)
 
 
 def prior_sigmas(config: SolverConfig, class_index: np.ndarray, pixels_per_input_pixel: float = 1.0,
@@ -115,6 +118,7 @@ def prior_sigmas(config: SolverConfig, class_index: np.ndarray, pixels_per_input
         per_class(config.yaw_sigma, config.default_yaw_sigma),
         per_class(config.log_depth_sigma, config.default_log_depth_sigma),
         by_confidence=by_confidence,
+        ground=~np.isin(cls, config.ground_skip_classes) if config.ground_skip_classes else None,
     )
 
 
@@ -165,7 +169,8 @@ def energy_weights(
     wz = np.where(has_depth, 1.0 / np.maximum(sig.log_depth, 1e-6) ** 2, 0.0) if config.depth_term else np.zeros(n)
     ground = no_ground
     if config.ground_term and config.ground_sigma > 0:
-        ground = (np.full(n, 1.0 / config.ground_sigma ** 2), np.full(n, config.ground_height))
+        on = np.ones(n) if sig.ground is None else sig.ground.astype(np.float64)
+        ground = (on / config.ground_sigma ** 2, np.full(n, config.ground_height))
     return EnergyWeights(kp_w, 1.0 / np.maximum(sig.dimensions, 1e-6) ** 2, 1.0 / np.maximum(sig.yaw, 1e-6) ** 2,
                          wz, log_z, *ground)
 

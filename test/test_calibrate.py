@@ -81,3 +81,32 @@ def test_calibrate_checkpoint_writes_sigmas_into_the_file(synth, tmp_path):
     assert len(config.solver.covariance_scale) == len(config.model.class_names)
     # the source file is untouched
     assert load_checkpoint(ckpt)[1].solver.calibration == ""
+
+
+def test_the_ground_term_is_dropped_for_a_class_it_makes_worse(synth, tmp_path):
+    """Pedestrians relabelled 0.8 m above the road (and a 'network' that sees them there): the ground
+    term pulls them down and misplaces them, so calibration lists them in ground_skip_classes; cars,
+    which stand on the road, keep it (it helps them: the depth head is noisy)."""
+    import shutil
+    from dataclasses import replace
+    from rtm3d_core.kitti import read_label, write_label
+
+    root = tmp_path / "floating"
+    shutil.copytree(synth, root)
+    for path in (root / "training" / "label_2").glob("*.txt"):
+        objects = read_label(path)
+        location = objects.location.copy()
+        location[objects.type == "Pedestrian", 1] -= 0.8
+        write_label(path, replace(objects, location=location))
+    config = RTM3DConfig()
+    config.model.input_size = (640, 192)
+    config.decode.snap = False
+    dataset = KittiDataset(root, None, config, train=False)
+    targets = [dataset[i][1] for i in range(len(dataset))]
+    model = NoisyOracle(targets, np.random.default_rng(1), keypoint_cells=0.3, log_depth=0.15)
+    cal = measure(model, dataset, config, dataset.dim_stats, torch.device("cpu"), min_objects=20)
+    car, ped = (config.model.class_names.index(n) for n in ("Car", "Pedestrian"))
+    assert cal.counts[ped] >= 20 and abs(cal.ground_height - 1.65) < 0.05
+    assert ped in cal.ground_skip and car not in cal.ground_skip, cal.ground_hits
+    assert cal.ground_hits[car, 0] > cal.ground_hits[car, 1]
+    assert cal.apply(config.solver).ground_skip_classes == tuple(cal.ground_skip)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
+from rtm3d_core.config import ConfigError
 from rtm3d_core.geometry import project_keypoints, projected_box2d, wrap_angle
 from rtm3d_core.solver import (
     PriorSigmas,
@@ -267,3 +268,14 @@ def test_rtm3d_solver_numpy_selects_the_numpy_loop(P2, monkeypatch):
     assert not solver_module._use_kernel(None)
     monkeypatch.delenv("RTM3D_SOLVER")
     assert solver_module._use_kernel(None) == (pytest.importorskip("numba") is not None)
+
+
+def test_ground_term_is_skipped_for_the_listed_classes():
+    cfg = SolverConfig(ground_sigma=0.05, ground_height=1.65, ground_skip_classes=[1])
+    assert cfg.ground_skip_classes == (1,)
+    sig = prior_sigmas(cfg, np.array([0, 1, 2]))
+    weights = energy_weights(np.full((3, 9), 1 / 9), cfg, np.full(3, 20.0), sig)
+    assert weights.ground.tolist() == [1 / 0.05 ** 2, 0.0, 1 / 0.05 ** 2]
+    assert prior_sigmas(SolverConfig(), np.array([0, 1])).ground is None  # default: every class
+    with pytest.raises(ConfigError):
+        SolverConfig(ground_skip_classes=(-1,))
