@@ -84,3 +84,23 @@ def test_checkpoints_stay_fp32_and_contiguous_after_bf16_channels_last(tiny_chec
     state = read_checkpoint(tmp_path / "again.pt")["state_dict"]
     floats = [v for v in state.values() if v.is_floating_point()]
     assert floats and all(v.dtype == torch.float32 and v.is_contiguous() for v in floats)
+
+
+def test_head_output_layers_run_in_fp32_under_autocast():
+    """bf16 carries 8 significant bits: a bf16 log depth near 3.5 would come in steps of 1.6 % of the
+    depth. The heads' output layer computes in fp32 from the bf16 hidden features instead."""
+    from rtm3d_core.model.heads import Head
+
+    torch.manual_seed(0)
+    head = Head(16, 1, 8).eval()
+    with torch.no_grad():
+        head.out.bias.fill_(3.5)  # log depth of 33 m
+        x = torch.randn(1, 16, 12, 20)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            y = head(x)
+            hidden = head.relu(head.conv(x))
+        assert y.dtype == torch.float32
+        exact = torch.nn.functional.conv2d(hidden.float(), head.out.weight, head.out.bias)
+        assert torch.equal(y, exact)
+        # a bf16 output could only take values on the 2^-6 grid near 3.5; these do not
+        assert (torch.remainder(y, 2.0 ** -6) != 0).float().mean() > 0.9

@@ -24,4 +24,11 @@ class Head(nn.Module):
         nn.init.constant_(self.out.bias, HEATMAP_BIAS if heatmap else 0.0)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.out(self.relu(self.conv(x)))
+        hidden = self.relu(self.conv(x))
+        if torch.is_autocast_enabled(hidden.device.type):
+            # The output layer in fp32 under autocast: a bf16 output carries 8 significant bits, so
+            # log depth near 3.5 (33 m) would come out in steps of 0.016 (1.6 % of the depth) and
+            # heatmap logits in steps of 0.03; the layer is a small share of the head's work.
+            with torch.autocast(hidden.device.type, enabled=False):
+                return self.out(hidden.float())
+        return self.out(hidden)
