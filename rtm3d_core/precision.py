@@ -1,6 +1,7 @@
 """Numeric precision of the network: one setting (``auto | fp32 | bf16 | fp16``) for every entry point.
 
-Only the convolutional trunk, neck and heads run in reduced precision (``torch.autocast``); the
+Only the convolutional trunk, neck and heads run in reduced precision (``torch.autocast``; each
+head's output layer computes in fp32 from the reduced-precision features, see model.heads); the
 outputs are cast back to fp32 before anything reads them, so decoding (peaks, offsets, exp of log
 depth, multi-bin angles), the solver and the training losses always see fp32. Weights stay fp32
 (master weights in training; checkpoints on disk are fp32 whatever trained them).
