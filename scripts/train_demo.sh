@@ -9,14 +9,19 @@
 # vertex offset head (new, the rest of the weights carried over by --init-from) and the depth loss
 # weight 1.0: 19 epochs, lr 5e-4, x0.1 after epoch 16. (It was run as 2 + 5 + 12 epochs with --resume,
 # the same schedule.) Training ends by measuring the solver's sigmas on the val split (then
-# recalibrated on all 150 val frames); the shipped file is the final epoch's weights without the
-# optimiser state.
+# recalibrated on all 150 val frames).
+# Stage 4 (more data, issue 10): 12000 frames of the same generator (seed 1000; the first 3000 are
+# stage 1-3's), resumed from stage 3 at epoch 20 with a fresh Adam: lr 2e-4 for epochs 20-22, 2e-5 for
+# epoch 23 (run as 20-22, then a resume with --epochs 23 --lr-steps 22), then calibrated on the 600
+# val frames. The shipped file is the final epoch's weights without the optimiser state.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 data="${1:-$root/runs/synth_train}"
 out="${2:-$root/runs/demo}"
 bin="$root/.venv/bin"
+big="${3:-$root/runs/synth_train12k}"
 [ -d "$data/training" ] || "$bin/rtm3d-synth" "$data" --frames 3000 --seed 1000 --val-fraction 0.05
+[ -d "$big/training" ] || "$bin/rtm3d-synth" "$big" --frames 12000 --seed 1000 --val-fraction 0.05
 common=(--data "$data" --workers 1 --val-every 1 --val-frames 100)
 "$bin/rtm3d-train" "${common[@]}" --out "$out/stage1" --backbone resnet18 --head-width 64 \
   --input-size 640 192 --batch-size 8 --epochs 7 --lr 5e-4 --lr-steps 6 --seed 0 --precision fp32 --shared-vertex-offset \
@@ -25,5 +30,8 @@ common=(--data "$data" --workers 1 --val-every 1 --val-frames 100)
   --epochs 14 --lr 5e-4 --lr-steps 12 --precision fp32
 "$bin/rtm3d-train" "${common[@]}" --out "$out/stage3" --init-from "$out/stage2/last.pt" --backbone resnet18 \
   --head-width 64 --input-size 640 192 --batch-size 8 --epochs 19 --lr 5e-4 --lr-steps 16 --seed 0
-"$bin/python" -m rtm3d_core.checkpoint strip "$out/stage3/last.pt" "$out/rtm3d_demo.pt"
-"$bin/python" -m rtm3d_core.calibrate "$out/rtm3d_demo.pt" --data "$data" --split val
+"$bin/python" -m rtm3d_core.checkpoint strip "$out/stage3/last.pt" "$out/stage3/weights.pt"  # fresh Adam
+"$bin/rtm3d-train" --data "$big" --workers 1 --val-every 1 --val-frames 100 --out "$out/stage4" \
+  --resume "$out/stage3/weights.pt" --epochs 23 --lr 2e-4 --lr-steps 22
+"$bin/python" -m rtm3d_core.checkpoint strip "$out/stage4/last.pt" "$out/rtm3d_demo.pt"
+"$bin/python" -m rtm3d_core.calibrate "$out/rtm3d_demo.pt" --data "$big" --split val
