@@ -42,12 +42,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .evaluation.devkit_rules import min_overlap
-from .evaluation.rotated_iou import bev_iou_pairs
-
 from .config import CONFIDENCE_BINS, RTM3DConfig, SolverConfig
 from .decode import decode_objects, solve_decoded
 from .encoding import DimensionStats, output_to_input_coords
+from .evaluation.devkit_rules import min_overlap
+from .evaluation.rotated_iou import bev_iou_pairs
 from .geometry import project_keypoints, wrap_angle
 from .precision import Precision, resolve_precision
 from .preprocess import fit_transform
@@ -199,12 +198,14 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     cal = Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
                       ground[0], ground[1], source)
     if config.solver.energy == "calibrated":
-        cal.covariance_scale = _covariance_scale(solved, cal.apply(replace(config.solver, covariance_scale=())),
-                                                 len(names), min_objects)
+        # Which classes keep the ground term first: the covariance scale is then measured on the
+        # energy the Detector will solve.
         if config.solver.ground_term and cal.ground_sigma > 0:
             cal.ground_hits = _ground_hits(solved, cal.apply(config.solver), names)
             cal.ground_skip = tuple(int(c) for c in range(len(names)) if counts[c] >= min_objects
                                     and cal.ground_hits[c, 1] >= cal.ground_hits[c, 0] + GROUND_SKIP_GAIN)
+        cal.covariance_scale = _covariance_scale(solved, cal.apply(replace(config.solver, covariance_scale=())),
+                                                 len(names), min_objects)
     return cal
 
 
@@ -215,7 +216,7 @@ GROUND_SKIP_GAIN = 0.02
 def _loose_bev_threshold(name: str) -> float:
     try:
         return min_overlap("loose", "bev", name)
-    except (KeyError, ValueError):
+    except ValueError:
         return 0.5  # a class KITTI's metric does not know: the car rule
 
 

@@ -168,8 +168,8 @@ class SolverConfig:
     ground_height: float = 0.0
     ground_sigma: float = 0.0
     # Class indices the ground term is not applied to, chosen by rtm3d_core.calibrate where it makes
-    # the class's boxes worse on the validation split (the demo model: pedestrians, whose bottom
-    # keypoints are too close together to pin the depth; their loose AP_BEV lost 3.5 points to it).
+    # the class's boxes worse on the validation split (a class whose bottom keypoints are too close
+    # together to pin the depth; the demo model keeps it for every class).
     ground_skip_classes: Tuple[int, ...] = ()
     dimension_weight: float = 1.0  # the paper's omega_d (paper energy)
     rotation_weight: float = 1.0  # the paper's omega_r (paper energy)

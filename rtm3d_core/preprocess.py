@@ -179,8 +179,8 @@ def _fit_image(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
 # measured in issue 9), but OpenCV's INTER_AREA is slow for a non-integer ratio (2.0 ms for
 # 1242x375 -> 640x192 here) and fast for an integer one. So: a bilinear *enlargement* (no aliasing) to
 # k times the target, k = ceil(ratio), then INTER_AREA's integer k x k box average. The pixel mapping
-# composes exactly ((u + 0.5) * k r - 0.5, then (u + 0.5) / k - 0.5) and the result is within about
-# 0.1 grey levels of INTER_AREA's (mean |difference| on the synthetic frames) at 0.85 ms.
+# composes exactly ((u + 0.5) * k r - 0.5, then (u + 0.5) / k - 0.5) and the result is within 0.1-0.3
+# grey levels of INTER_AREA's (mean |difference| on the synthetic frames) at 0.85 ms.
 
 def _box_factor(ratio: float) -> int:
     return max(1, int(np.ceil(ratio - 1e-9)))
@@ -202,8 +202,6 @@ def shrink_by(image_bgr: np.ndarray, scale: float) -> np.ndarray:
     h, w = image_bgr.shape[:2]
     nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
     k = _box_factor(1.0 / scale)
-    if k == 1:
-        return cv2.resize(image_bgr, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     big = image_bgr if k * scale == 1.0 else cv2.resize(image_bgr, None, fx=k * scale, fy=k * scale,
                                                         interpolation=cv2.INTER_LINEAR)
     # The enlargement is round(w k scale) wide, which can miss k * nw by a pixel or two: the box
