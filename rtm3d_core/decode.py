@@ -78,18 +78,33 @@ def _peaks_above(logits: np.ndarray, kernel: int, threshold: float) -> Tuple[np.
 
     The same peaks as max-pool NMS on the probabilities followed by a top-K and the threshold, found
     in logit space (the sigmoid is monotonic, the clamp is applied to the logits), so only the few
-    peaks get a sigmoid and a sort instead of the whole map (0.1 ms instead of 0.5 ms per map)."""
+    peaks get a sigmoid and a sort instead of the whole map (0.1 ms instead of 0.5 ms per map). With
+    a threshold, only the cells above it are candidates, and each is compared with its own window:
+    a few hundred cells instead of nine dilated maps (0.13 instead of 0.24 ms for the 9 vertex maps
+    of a street frame, 0.04 instead of 0.09 ms for the main centres)."""
     x = np.ascontiguousarray(logits, dtype=np.float32)
-    if not (-_LOGIT_LIMIT <= x.min() and x.max() <= _LOGIT_LIMIT):  # saturated somewhere: a plateau
-        x = np.clip(x, -_LOGIT_LIMIT, _LOGIT_LIMIT)
-    if threshold > _HEATMAP_EPS:
-        t = np.float32(np.log(threshold / (1.0 - threshold))) if threshold < 1.0 else np.float32(np.inf)
-        mask = x >= t
+    if threshold <= _HEATMAP_EPS:  # every cell is a candidate: NMS over the whole maps
+        x = np.clip(x, -_LOGIT_LIMIT, _LOGIT_LIMIT)  # saturated cells form a plateau, as probabilities do
+        c, y, xx = np.nonzero(_window_max(x, kernel) == x)
+        score = _sigmoid(x[c, y, xx])
     else:
-        mask = np.ones(x.shape, dtype=bool)
-    mask &= _window_max(x, kernel) == x
-    c, y, xx = np.nonzero(mask)
-    score = _sigmoid(x[c, y, xx])
+        t = np.float32(np.log(threshold / (1.0 - threshold))) if threshold < 1.0 else np.float32(np.inf)
+        _, h, w = x.shape
+        flat = x.reshape(-1)
+        limit = np.float32(_LOGIT_LIMIT)
+        # a threshold above the clamp's ceiling is out of reach, as for the clamped probabilities
+        cand = np.flatnonzero(flat >= t) if t <= limit else np.zeros(0, np.int64)
+        r = kernel // 2
+        dy, dx = np.mgrid[-r:r + 1, -r:r + 1].reshape(2, -1)
+        c, rest = np.divmod(cand, h * w)
+        y, xx = np.divmod(rest, w)
+        ny, nx = y[:, None] + dy, xx[:, None] + dx
+        inside = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)  # outside the map: -inf, never larger
+        window = np.minimum(flat[np.where(inside, cand[:, None] + (dy * w + dx), cand[:, None])], limit)
+        centre = window[:, (kernel * kernel) // 2]
+        peak = window.max(1) <= centre  # a plateau's cells are all maxima, as with max_pool2d
+        c, y, xx = c[peak], y[peak], xx[peak]
+        score = _sigmoid(centre[peak])
     order = np.argsort(-score, kind="stable")
     return c[order], y[order], xx[order], score[order]
 

@@ -144,13 +144,16 @@ def _resample(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
 
 def _paste(image_bgr: np.ndarray, input_size: Tuple[int, int], at: Tuple[int, int] = (0, 0)) -> np.ndarray:
     """``image_bgr`` on a padding-coloured canvas of ``input_size``, its top-left corner at ``at``."""
-    out = np.empty((input_size[1], input_size[0], 3), np.uint8)
-    out[:] = PAD_BGR
+    W, H = input_size
     x0, y0 = at
-    h, w = min(image_bgr.shape[0], input_size[1] - y0), min(image_bgr.shape[1], input_size[0] - x0)
-    if h > 0 and w > 0:
-        out[y0: y0 + h, x0: x0 + w] = image_bgr[:h, :w]
-    return out
+    h, w = min(image_bgr.shape[0], H - y0), min(image_bgr.shape[1], W - x0)
+    if h <= 0 or w <= 0:
+        out = np.empty((H, W, 3), np.uint8)
+        out[:] = PAD_BGR
+        return out
+    # One OpenCV pass (0.05 ms at 640x192; numpy's broadcast fill of the canvas alone took 0.4 ms).
+    return cv2.copyMakeBorder(np.ascontiguousarray(image_bgr[:h, :w]), y0, H - y0 - h, x0, W - x0 - w,
+                              cv2.BORDER_CONSTANT, value=tuple(int(v) for v in PAD_BGR))
 
 
 def _check_image(image_bgr: np.ndarray) -> None:

@@ -39,7 +39,7 @@ import numpy as np
 
 from .config import SolverConfig
 from .geometry import KEYPOINT_UNIT, backproject, wrap_angle
-from .uncertainty import center_pose_covariance, parameter_covariance, reprojection_rms
+from .uncertainty import MAX_VARIANCE_INFLATION, center_pose_covariance, parameter_covariance, reprojection_rms
 
 NUM_PARAMS = 7  # ry, Tx, Ty, Tz, h, w, l
 MIN_USABLE_KEYPOINTS = 3
@@ -468,15 +468,23 @@ def solve(
 
     params = _initial_parameters(kp_clean, weights, P, dims_p, yaw_p, depth_p)
     initial = params.copy()
-    r, J, invalid = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
-    cost = np.einsum("nr,nr->n", r, r) + prior.cost(params, everyone)
+    compiled = _use_kernel(kernel)
+    if compiled:
+        # The same set-up and wrap-up as the numpy lines below, compiled: in numpy each is a few dozen
+        # operations on a handful of numbers (about 0.3 ms a frame of the node's 6 ms outside the network).
+        from . import solver_kernel
+
+        cost, invalid = solver_kernel.start(params, kp_clean, sqrt_w, P, dims_p, yaw_p, ew.dimensions, ew.yaw,
+                                            ew.depth, ew.log_depth_prior, ew.ground, ew.ground_height,
+                                            _MIN_DEPTH, KEYPOINT_UNIT)
+    else:
+        r, J, invalid = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
+        cost = np.einsum("nr,nr->n", r, r) + prior.cost(params, everyone)
     solvable = (weights > 0).sum(1) >= MIN_USABLE_KEYPOINTS
     solvable &= ~invalid & np.isfinite(cost) & np.isfinite(params).all(1) & yaw_ok
     active = solvable.copy()
     lam = np.full(n, cfg.initial_damping)
-    if _use_kernel(kernel):
-        from . import solver_kernel
-
+    if compiled:
         iterations, converged = solver_kernel.iterate(
             params, kp_clean, sqrt_w, P, dims_p, yaw_p, ew.dimensions, ew.yaw, ew.depth, ew.log_depth_prior,
             ew.ground, ew.ground_height, active, lam, cost, cfg.max_iterations, cfg.tolerance, _MIN_DEPTH,
@@ -497,13 +505,21 @@ def solve(
         params[nonfinite, 4:7] = dims_p[nonfinite]
     final_cost = np.where(np.isfinite(cost) & ~bad, cost, np.inf)
     # Fit quality at the final parameters, once (not per iteration): see rtm3d_core.uncertainty.
-    r_final, J_final, _ = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
-    rms = reprojection_rms(r_final, sqrt_w)
+    with_covariance = cfg.energy == "calibrated"
+    if compiled:
+        rms, covariance = solver_kernel.wrap_up(params, kp_clean, sqrt_w, P, ew.dimensions, ew.yaw, ew.depth,
+                                                ew.ground, _MIN_DEPTH, KEYPOINT_UNIT, MAX_VARIANCE_INFLATION,
+                                                with_covariance)
+    else:
+        r_final, J_final, _ = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
+        rms = reprojection_rms(r_final, sqrt_w)
+        if with_covariance:
+            covariance = center_pose_covariance(parameter_covariance(J_final, prior.hessian(params, everyone)))
     rms[bad] = np.nan
-    covariance = None
-    if cfg.energy == "calibrated":
-        covariance = center_pose_covariance(parameter_covariance(J_final, prior.hessian(params, everyone)))
+    if with_covariance:
         covariance[bad] = np.nan
+    else:
+        covariance = None
     return SolveResult(
         location=params[:, 1:4].copy(),
         dimensions=params[:, 4:7].copy(),

@@ -187,3 +187,92 @@ def warm_up() -> None:
     iterate(params, np.zeros((n, 9, 2)), np.ones((n, 9)), np.eye(3, 4), np.array([[1.5, 1.6, 3.9]]), np.zeros(n),
             np.ones((n, 3)), np.ones(n), np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n), np.ones(n, np.bool_),
             np.ones(n), np.zeros(n), 1, 1e-6, 0.1, 0.05, _UNIT)
+    start(params, np.zeros((n, 9, 2)), np.ones((n, 9)), np.eye(3, 4), np.array([[1.5, 1.6, 3.9]]), np.zeros(n),
+          np.ones((n, 3)), np.ones(n), np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n), 0.1, _UNIT)
+    wrap_up(params, np.zeros((n, 9, 2)), np.ones((n, 9)), np.eye(3, 4), np.ones((n, 3)), np.ones(n), np.ones(n),
+            np.zeros(n), 0.1, _UNIT, 1e10, True)
+
+
+@njit(cache=True, nogil=True)
+def start(params, kp, sqrt_w, P, dims, yaw, wd, wr, wz, log_z, wg, yg, min_depth, U):
+    """(cost [N], invalid [N]) of the initial boxes: as solver.solve's numpy set-up computes them from
+    ``solver._residuals_and_jacobian`` and the prior terms, without the Jacobian nobody reads."""
+    n = params.shape[0]
+    cost = np.empty(n)
+    invalid = np.zeros(n, np.bool_)
+    r = np.empty(18)
+    J = np.empty((18, 7))
+    for i in range(n):
+        invalid[i] = _residuals(params[i], kp[i], sqrt_w[i], P, U, min_depth, r, J, False)
+        e = 0.0
+        for k in range(18):
+            e += r[k] * r[k]
+        cost[i] = e + _prior_cost(params[i], dims[i], yaw[i], wd[i], wr[i], wz[i], log_z[i], wg[i], yg[i], min_depth)
+    return cost, invalid
+
+
+@njit(cache=True, nogil=True)
+def wrap_up(params, kp, sqrt_w, P, wd, wr, wz, wg, min_depth, U, max_inflation, with_covariance):
+    """(reprojection RMS [N] in pixels, centre-pose covariance [N, 4, 4]) at the final parameters:
+    rtm3d_core.uncertainty's ``reprojection_rms``, ``parameter_covariance`` and
+    ``center_pose_covariance`` (the reference, used by the numpy path) for one object at a time.
+    The covariance is NaN where it is not requested, singular or nearly unconstrained."""
+    n = params.shape[0]
+    rms = np.full(n, np.nan)
+    cov = np.full((n, 4, 4), np.nan)
+    r = np.empty(18)
+    J = np.empty((18, 7))
+    eye = np.eye(7)
+    for i in range(n):
+        _residuals(params[i], kp[i], sqrt_w[i], P, U, min_depth, r, J, with_covariance)
+        used = 0
+        squared = 0.0
+        for k in range(9):
+            if sqrt_w[i, k] > 0:
+                used += 1
+                ex = r[2 * k] / sqrt_w[i, k]
+                ey = r[2 * k + 1] / sqrt_w[i, k]
+                squared += ex * ex + ey * ey
+        if used:
+            rms[i] = math.sqrt(squared / used)
+        if not with_covariance:
+            continue
+        H = J.T @ J
+        tz = max(params[i, 3], min_depth)
+        H[0, 0] += wr[i]
+        H[2, 2] += wg[i]
+        H[3, 3] += wz[i] / (tz * tz)
+        for d in range(3):
+            H[4 + d, 4 + d] += wd[i, d]
+        if not np.isfinite(H).all():
+            continue
+        ok = True
+        for d in range(7):
+            ok = ok and H[d, d] > 0
+        if not ok:
+            continue
+        scale = np.empty(7)
+        for d in range(7):
+            scale[d] = 1.0 / math.sqrt(H[d, d])
+        Hn = np.empty((7, 7))
+        for a in range(7):
+            for b in range(7):
+                Hn[a, b] = H[a, b] * scale[a] * scale[b]
+        inv = np.linalg.inv(Hn + 1e-12 * eye)
+        for d in range(7):
+            ok = ok and inv[d, d] <= max_inflation  # NaN compares False
+        if not ok:
+            continue
+        for a in range(7):
+            for b in range(7):
+                inv[a, b] *= scale[a] * scale[b]
+        # Pose rows (x, y, z, yaw) from (ry, Tx, Ty, Tz, h, w, l): x = Tx, y = Ty - h / 2, z = Tz, yaw = ry
+        # (uncertainty.CENTER_POSE_FROM_PARAMS).
+        A = np.zeros((4, 7))
+        A[0, 1] = 1.0
+        A[1, 2] = 1.0
+        A[1, 4] = -0.5
+        A[2, 3] = 1.0
+        A[3, 0] = 1.0
+        cov[i] = A @ inv @ A.T
+    return rms, cov

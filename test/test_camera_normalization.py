@@ -77,6 +77,24 @@ def test_apply_transform_puts_each_pixel_where_the_matrix_says():
     assert abs(xs.mean() - expected[0]) < 0.75 and abs(ys.mean() - expected[1]) < 0.75
 
 
+@pytest.mark.parametrize("image_size, input_size, at", [((640, 192), (640, 192), (0, 0)), ((600, 150), (640, 192), (0, 0)),
+                                                      ((429, 242), (448, 224), (3, 10)), ((700, 300), (640, 192), (5, 0)),
+                                                      ((100, 50), (64, 32), (70, 40))])
+def test_pasting_onto_the_padding_colour(image_size, input_size, at):
+    """The image at ``at`` on a canvas of the padding colour, cropped to it (one OpenCV border call)."""
+    from rtm3d_core.preprocess import PAD_BGR, _paste
+
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 256, (image_size[1], image_size[0] + 7, 3), dtype=np.uint8)[:, 7:]  # not contiguous
+    W, H = input_size
+    expected = np.empty((H, W, 3), np.uint8)
+    expected[:] = PAD_BGR
+    x0, y0 = at
+    h, w = max(0, min(image_size[1], H - y0)), max(0, min(image_size[0], W - x0))
+    expected[y0: y0 + h, x0: x0 + w] = image[:h, :w]
+    np.testing.assert_array_equal(_paste(image, input_size, at), expected)
+
+
 @pytest.mark.parametrize("scale", [0.515, 0.224, 0.5, 0.6021, 0.9])
 def test_shrinking_matches_inter_area_and_maps_pixels_like_cv2(scale):
     rng = np.random.default_rng(3)

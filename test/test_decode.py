@@ -191,8 +191,9 @@ def test_window_max_is_max_pool(kernel):
     np.testing.assert_array_equal(_window_max(heat, kernel), ref)
 
 
-@pytest.mark.parametrize("threshold", [0.0, 0.1, 0.4, 0.9])
-def test_peaks_above_match_max_pool_nms_then_topk_then_threshold(threshold):
+@pytest.mark.parametrize("kernel", [3, 5])
+@pytest.mark.parametrize("threshold", [0.0, 0.1, 0.4, 0.9, 0.99995])
+def test_peaks_above_match_max_pool_nms_then_topk_then_threshold(threshold, kernel):
     """What decoding did in torch (sigmoid, clamp, 3x3 max-pool NMS, top-K, threshold), found in logit
     space on the few peaks only: the same cells and scores."""
     import torch.nn.functional as F
@@ -202,12 +203,12 @@ def test_peaks_above_match_max_pool_nms_then_topk_then_threshold(threshold):
     logits = np.random.default_rng(7).normal(0.0, 3.0, (3, 24, 40)).astype(np.float32)
     logits[1, 5:8, 5:8] = 12.0  # saturated: clamps to a plateau of peaks, as the probabilities did
     heat = torch.sigmoid(torch.from_numpy(logits)).clamp(_HEATMAP_EPS, 1 - _HEATMAP_EPS)
-    peaks = heat * (F.max_pool2d(heat[None], 3, 1, 1)[0] == heat)
+    peaks = heat * (F.max_pool2d(heat[None], kernel, 1, kernel // 2)[0] == heat)
     top, flat = torch.topk(peaks.reshape(-1), 100)
     keep = top >= threshold
     ref = {(int(f) // (24 * 40), int(f) % (24 * 40) // 40, int(f) % 40): float(v)
            for f, v in zip(flat[keep], top[keep]) if v > 0}
-    c, y, x, score = _peaks_above(logits, 3, threshold)
+    c, y, x, score = _peaks_above(logits, kernel, threshold)
     got = {(int(a), int(b), int(d)): float(v) for a, b, d, v in zip(c[:100], y[:100], x[:100], score[:100])}
     assert np.all(np.diff(score) <= 0)  # best first
     if threshold > 0:

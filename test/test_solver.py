@@ -254,11 +254,18 @@ def test_compiled_iterations_are_the_numpy_iterations(P2, cfg):
     ry_prior = wrap_angle(ry + rng.normal(0.0, 0.2, 40))
     a = solve(kp, conf, P2, dims_prior, ry_prior, z_prior, image_size=(1242, 375), config=cfg, kernel=False)
     b = solve(kp, conf, P2, dims_prior, ry_prior, z_prior, image_size=(1242, 375), config=cfg, kernel=True)
-    for field in ("location", "dimensions", "rotation_y", "cost"):
+    for field in ("location", "dimensions", "rotation_y", "cost", "reprojection_rms"):
         np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-9, atol=1e-9, err_msg=field)
     np.testing.assert_array_equal(b.iterations, a.iterations)
     np.testing.assert_array_equal(b.converged, a.converged)
     assert a.iterations.max() > 1  # the loop really ran
+    # the compiled wrap-up: the same covariance (NaN in the same places), none with the paper's energy
+    if cfg.energy == "paper":
+        assert a.covariance is None and b.covariance is None
+    else:
+        np.testing.assert_array_equal(np.isnan(b.covariance), np.isnan(a.covariance))
+        assert np.isfinite(a.covariance).all((1, 2)).sum() >= 30
+        np.testing.assert_allclose(b.covariance, a.covariance, rtol=1e-7, atol=1e-12)
 
 
 def test_rtm3d_solver_numpy_selects_the_numpy_loop(P2, monkeypatch):
