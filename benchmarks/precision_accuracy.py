@@ -6,6 +6,14 @@ Prints Car / Pedestrian / Cyclist AP2D, AP_BEV and AP3D (moderate, R40, loose an
 precisions with their difference, the median |location difference| of the boxes matched between the
 two (same class, nearest projected centre), and the network time per frame of each. Targets (issue 9):
 every AP within 1.0 point, median |delta location| <= 2 cm.
+
+Why an AP moves while the boxes hardly do: a box counts as found when its IoU with its label is at
+least the class's threshold (loose 3D: 0.5 Car, 0.25 Pedestrian/Cyclist), so a centimetre can move a
+box that sits just at the threshold across it. For each class the script counts the boxes matched
+between the precisions whose best loose-3D IoU with a label of their class lies on different sides of
+the threshold ("crossings": found only in bf16 / only in fp32, out of the boxes that have a label
+with IoU > 0): an AP difference made of a handful of crossings in both directions is the noise of
+that frame set, not a shift of the boxes.
 """
 from __future__ import annotations
 
@@ -24,10 +32,22 @@ from rtm3d_core.data import resolve_split  # noqa: E402
 from rtm3d_core.detection import detections_to_kitti  # noqa: E402
 from rtm3d_core.detector import Detector  # noqa: E402
 from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
+from rtm3d_core.evaluation.rotated_iou import iou_3d  # noqa: E402
 from rtm3d_core.kitti import read_calib, read_label  # noqa: E402
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 CELLS = [("strict", "2d"), ("loose", "bev"), ("loose", "3d"), ("strict", "bev"), ("strict", "3d")]
+LOOSE_3D = {"Car": 0.5, "Pedestrian": 0.25, "Cyclist": 0.25}
+
+
+def best_label_iou(det, labels) -> float:
+    """The detection's largest 3D IoU with a label of its class (0 without one)."""
+    same = np.flatnonzero(labels.type == det.class_name)
+    if not same.size:
+        return 0.0
+    box = np.r_[det.location, det.dimensions, det.rotation_y][None]
+    gt = np.c_[labels.location[same], labels.dimensions[same], labels.rotation_y[same]]
+    return float(iou_3d(box, gt).max())
 
 
 def main(argv=None) -> int:
@@ -43,6 +63,7 @@ def main(argv=None) -> int:
     preds = {name: [] for name in detectors}
     net_ms = {name: [] for name in detectors}
     deltas, gts = [], []
+    crossings = {c: [0, 0, 0] for c in CLASSES}  # found only in low, found only in fp32, boxes near a label
     for frame in tqdm(frames, desc="frames"):
         image = cv2.imread(str(args.data / "training" / "image_2" / f"{frame}.png"), cv2.IMREAD_COLOR)
         P = read_calib(args.data / "training" / "calib" / f"{frame}.txt").P2
@@ -57,6 +78,12 @@ def main(argv=None) -> int:
             if same:
                 b = min(same, key=lambda b: np.linalg.norm(b.keypoints[8] - a.keypoints[8]))
                 deltas.append(float(np.linalg.norm(b.location - a.location)))
+                if a.class_name in crossings:
+                    ia, ib = best_label_iou(a, gts[-1]), best_label_iou(b, gts[-1])
+                    t, count = LOOSE_3D[a.class_name], crossings[a.class_name]
+                    count[0] += ib >= t > ia
+                    count[1] += ia >= t > ib
+                    count[2] += max(ia, ib) > 0
     results = {name: evaluate_objects(gts, preds[name]) for name in detectors}
     print(f"\n{args.checkpoint} on {len(frames)} frames of {args.data}; moderate, R40")
     print(f"{'class':<11}{'metric':<12}{'fp32':>8}{args.low:>8}{'delta':>8}")
@@ -70,6 +97,9 @@ def main(argv=None) -> int:
     if deltas:
         print(f"boxes matched: {len(deltas)}; |delta location| median {100 * statistics.median(deltas):.2f} cm, "
               f"90th percentile {100 * np.percentile(deltas, 90):.2f} cm (target median <= 2 cm)")
+    print(f"loose-3D threshold crossings between the precisions (found only in {args.low} / only in fp32, "
+          "of the matched boxes overlapping a label): "
+          + ", ".join(f"{c} {v[0]} / {v[1]} of {v[2]}" for c, v in crossings.items()))
     print("network ms/frame (median): " + ", ".join(f"{n} {statistics.median(v):.1f}" for n, v in net_ms.items()))
     return 0
 
