@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/cameras.py models/rtm3d_demo.pt [--frames 100] [--out runs/cameras]
 
 Renders ``--frames`` unseen synthetic frames (seed 6060) through each camera below (KITTI's height,
-1.65 m), runs the checkpoint over them with ``camera_normalization`` focal and off, and prints the
+1.65 m), runs the checkpoint over them with ``camera_normalization`` focal (the default: the training
+camera's focal length and rows), focal_full (every row kept) and off, and prints the
 KITTI metric (moderate, R40; loose AP_BEV / AP3D per class, strict Car AP2D) with each camera's
 difference to the KITTI-camera figure. Target (issue 13): with normalisation, Car moderate loose
 AP_BEV on every other camera within 10 points of the KITTI camera's. The frames are kept under
@@ -102,7 +103,7 @@ def main() -> int:
                         help="only these cameras (the first word of the names above, e.g. 1920x1080)")
     args = parser.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
-    detectors = {mode: Detector.from_checkpoint(args.checkpoint, camera_normalization=mode) for mode in ("focal", "off")}
+    detectors = {mode: Detector.from_checkpoint(args.checkpoint, camera_normalization=mode) for mode in ("focal", "focal_full", "off")}
     rows = []
     for name, spec in CAMERAS:
         if args.cameras and name.split()[0] not in args.cameras and spec is not None:
@@ -125,11 +126,11 @@ def main() -> int:
                          "Car loose bev @KITTI f": scores(at_kitti, "Car", "loose", "bev")})
     base = {r["normalization"]: r for r in rows if r["camera"] == CAMERAS[0][0]}
     print(f"\n{args.checkpoint} on {args.frames} unseen synthetic frames per camera (seed {SEED}), moderate, R40")
-    header = f"{'camera':<17}{'norm.':<7}{'input':>9}" + "".join(f"{c[:3] + ' ' + s[:5] + ' ' + m:>16}" for c, s, m in CELLS)
+    header = f"{'camera':<17}{'norm.':<11}{'input':>9}" + "".join(f"{c[:3] + ' ' + s[:5] + ' ' + m:>16}" for c, s, m in CELLS)
     print(header + f"{'dCar bev':>10}{'Car bev @KITTI f':>18}{'d':>7}")
     ref = base["focal"]["Car loose bev"]
     for r in rows:
-        print(f"{r['camera']:<17}{r['normalization']:<7}{r['input']:>9}"
+        print(f"{r['camera']:<17}{r['normalization']:<11}{r['input']:>9}"
               + "".join(f"{r[f'{c} {s} {m}']:>16.1f}" for c, s, m in CELLS)
               + f"{r['Car loose bev'] - ref:>+10.1f}{r['Car loose bev @KITTI f']:>18.1f}"
               + f"{r['Car loose bev @KITTI f'] - ref:>+7.1f}")

@@ -19,7 +19,7 @@ from .preprocess import fit_transform
 from .training_camera import TrainingCamera
 
 __all__ = ["CameraNormalization", "camera_mismatch", "FOCAL_TOLERANCE", "ASPECT_TOLERANCE",
-           "PRINCIPAL_POINT_TOLERANCE"]
+           "PRINCIPAL_POINT_TOLERANCE", "MODES_HELP"]
 
 #: A focal length this far (relative) from the training one scales distances by as much: 2 % is about
 #: the demo model's median depth error, so more is worth a warning.
@@ -31,15 +31,38 @@ PRINCIPAL_POINT_TOLERANCE = 0.05
 
 
 class CameraNormalization(str, enum.Enum):
-    FOCAL = "focal"  # resample every image to the training focal length (default)
+    # Resample every image to the training focal length, with the training camera's rows: its
+    # principal point on the training row and as many rows above and below it as in training (the
+    # width follows the camera). The default: the network sees the layout it was trained on.
+    FOCAL = "focal"
+    # The same resampling, keeping every row of the image (up to max_input_size): the near field
+    # below the training camera's bottom row stays in view, at some accuracy (README, "Other cameras").
+    FOCAL_FULL = "focal_full"
     OFF = "off"  # fit the image into the configured input size, as in training
+
+    @classmethod
+    def names(cls) -> Tuple[str, ...]:
+        return tuple(m.value for m in cls)
 
     @classmethod
     def parse(cls, value: "str | CameraNormalization") -> "CameraNormalization":
         try:
             return cls(value)
         except ValueError:
-            raise ValueError(f"camera_normalization must be 'focal' or 'off', got {value!r}") from None
+            raise ValueError(f"camera_normalization must be one of {', '.join(cls.names())}, got {value!r}") from None
+
+    @property
+    def resamples(self) -> bool:
+        """Whether images are resampled to the training focal length."""
+        return self is not CameraNormalization.OFF
+
+
+#: One line per mode, for --help texts and the node's parameter description.
+MODES_HELP = ("focal (default): resample each image to the training focal length, its principal point on the "
+              "training camera's row and its rows cut to the training camera's, so another camera gets the "
+              "right distances (the width follows the camera, up to max_input_size); focal_full: the same but "
+              "every row kept (the near field stays in view, slightly less accurate); off: fit the image "
+              "into the model's input size as in training (distances scale with the focal-length ratio)")
 
 
 def camera_mismatch(P: np.ndarray, image_size: Tuple[int, int], camera: TrainingCamera,
@@ -53,7 +76,7 @@ def camera_mismatch(P: np.ndarray, image_size: Tuple[int, int], camera: Training
     if abs(aspect / trained - 1.0) > ASPECT_TOLERANCE:
         problems.append(f"pixel aspect fy/fx = {aspect:.3f}, the model was trained at {trained:.3f}: "
                         f"vertical distances are off by {100 * (aspect / trained - 1):+.1f} %")
-    if mode is CameraNormalization.FOCAL:
+    if mode.resamples:
         return problems
     P_in = fit_transform(image_size, input_size).projection_to_input(P)
     f_in = P_in[0, 0]

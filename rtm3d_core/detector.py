@@ -13,11 +13,13 @@ step is a runner (rtm3d_core.backends): torch, or ONNX Runtime for an ``.onnx`` 
 the solver always work in fp32/fp64. Thresholds can be changed on a live detector (``score_threshold``,
 ``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
 
-``camera_normalization`` ('focal', default, or 'off'; rtm3d_core.camera_normalization): with 'focal'
-each image is resampled so its focal length in network pixels is the training camera's, and the
-network input size follows from the camera (multiples of 32, at most ``max_input_size``), so a
-camera that is not KITTI's still gets the right distances; the training camera's own images are
-processed exactly as with 'off', which fits every image into the checkpoint's input size.
+``camera_normalization`` ('focal', default, 'focal_full' or 'off'; rtm3d_core.camera_normalization):
+with 'focal' each image is resampled so its focal length in network pixels is the training camera's,
+its principal point on the training camera's row and its rows cut or padded to the training camera's
+(the width follows from the camera: a multiple of 32, at most ``max_input_size``), so a camera that
+is not KITTI's still gets the right distances; 'focal_full' keeps every row (up to ``max_input_size``);
+the training camera's own images are processed exactly as with 'off', which fits every image into
+the checkpoint's input size.
 """
 from __future__ import annotations
 
@@ -164,7 +166,7 @@ class Detector:
         """How an image of ``image_size`` from the camera ``P`` becomes the network input: resampled
         to the training focal length (camera_normalization 'focal', with P), else fitted into the
         configured input size. Cached per camera."""
-        if self.camera_normalization is CameraNormalization.OFF or P is None:
+        if not self.camera_normalization.resamples or P is None:
             return fit_transform(image_size, self.input_size)
         P = np.asarray(P, dtype=np.float64)
         key = (tuple(image_size), float(P[0, 0]), float(P[0, 2]), float(P[1, 2]))
@@ -174,7 +176,8 @@ class Detector:
                 self._transforms.clear()
             t = normalized_transform(image_size, key[1], key[2:], self.training_camera.fx, self.input_size,
                                      self.max_input_size, fixed_size=self._fixed_input_size,
-                                     training_principal_row=float(np.mean(self.training_camera.cy_range)))
+                                     training_principal_row=float(np.mean(self.training_camera.cy_range)),
+                                     full_height=self.camera_normalization is CameraNormalization.FOCAL_FULL)
             self._transforms[key] = t
         return t
 

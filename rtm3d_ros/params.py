@@ -14,6 +14,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
+from rtm3d_core.camera_normalization import MODES_HELP, CameraNormalization
 from rtm3d_core.config import RUNTIME_BACKENDS
 
 from .package_files import package_file
@@ -82,12 +83,8 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
                   "checkpoint's (measured from its training labels; KITTI 1.65), > 0 = this rig's, < 0 = no "
                   "ground prior (e.g. a camera that is not on a vehicle).", dynamic=False,
                   float_range=(-1.0, 100.0)),
-        ParamSpec("camera_normalization", "focal", T.PARAMETER_STRING,
-                  "focal = resample each image to the focal length the model was trained at (a virtual "
-                  "camera; the network input size follows from the camera), so a camera that is not "
-                  "KITTI's gets the right distances; off = fit the image into the model's input size as "
-                  "in training (distances scale with the focal-length ratio).", dynamic=False,
-                  constraints="'focal' or 'off'"),
+        ParamSpec("camera_normalization", "focal", T.PARAMETER_STRING, MODES_HELP + ".", dynamic=False,
+                  constraints=" | ".join(CameraNormalization.names())),
         ParamSpec("max_input_size", [1280, 384], T.PARAMETER_INTEGER_ARRAY,
                   "Largest network input [width, height] that focal normalisation may make (wider views "
                   "are centre-cropped on the principal point); bounds the per-frame cost.", dynamic=False,
@@ -200,8 +197,8 @@ def validate(name: str, value: Any, class_names: Sequence[str] = ()) -> Optional
             return f"{name} must be in [{lo}, {hi}], got {value!r}"
     if name == "precision" and str(value) not in ("auto", "fp32", "bf16", "fp16"):
         return f"precision must be 'auto', 'fp32', 'bf16' or 'fp16', got {value!r}"
-    if name == "camera_normalization" and str(value) not in ("focal", "off"):
-        return f"camera_normalization must be 'focal' or 'off', got {value!r}"
+    if name == "camera_normalization" and str(value) not in CameraNormalization.names():
+        return f"camera_normalization must be one of {', '.join(CameraNormalization.names())}, got {value!r}"
     if name == "max_input_size":
         values = list(value or [])
         if len(values) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 32 for v in values):

@@ -33,6 +33,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from rtm3d_core.camera_normalization import MODES_HELP, CameraNormalization
 from rtm3d_core.config import RUNTIME_BACKENDS
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
@@ -448,9 +449,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N (default: cpu)")
     parser.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
                         help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
-    parser.add_argument("--camera-normalization", choices=["focal", "off"], default="focal",
-                        help="focal (default): resample each image to the training focal length; off: fit it "
-                             "into the model's input size (the node's camera_normalization)")
+    parser.add_argument("--camera-normalization", choices=list(CameraNormalization.names()), default="focal",
+                        help=MODES_HELP)
     parser.add_argument("--backend", default="auto", choices=list(RUNTIME_BACKENDS),
                         help="network runtime (default auto: onnxruntime for an .onnx file, else torch)")
     parser.add_argument("--score-threshold", type=float, metavar="X",

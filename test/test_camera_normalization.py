@@ -185,16 +185,22 @@ def test_detector_normalises_to_the_recorded_training_camera(tiny_checkpoint):
                                          ((1920, 1080), 1663.0, 100.0)])
 def test_the_principal_point_lands_on_the_training_row(size, f, cy):
     """Cropped at the top (tall views) or padded there (a principal point high in the image), so the
-    horizon is on the row it had in training; pixels still land where the matrix says."""
+    horizon is on the row it had in training, and exactly the training input's rows (cut or padded at
+    the bottom); pixels still land where the matrix says."""
     w, h = size
     P = pinhole(w, h, f, cy=cy)
     row = KITTI.cy_range[0]
     t = normalized_transform(size, f, (P[0, 2], P[1, 2]), KITTI.fx, INPUT, (1280, 384), training_principal_row=row)
     P_in = t.projection_to_input(P)
     assert P_in[1, 2] == pytest.approx(row, abs=0.5) and P_in[0, 0] == pytest.approx(KITTI.fx)
-    assert t.input_size[1] % 32 == 0 and t.input_size[1] <= 384
+    assert t.input_size[1] == INPUT[1]
+    full = normalized_transform(size, f, (P[0, 2], P[1, 2]), KITTI.fx, INPUT, (1280, 384), training_principal_row=row,
+                                full_height=True)  # every row kept, up to the cap
+    assert full.offset == t.offset and full.input_size[0] == t.input_size[0]
+    assert full.input_size[1] % 32 == 0 and full.input_size[1] <= 384
+    assert full.input_size[1] >= min(384, -(-(full.resampled_size()[1] - full.offset[1]) // 32) * 32)
     image = np.zeros((h, w, 3), np.uint8)
-    u, v = int(w * 0.6), int(min(h - 10, cy + 0.25 * h))
+    u, v = int(w * 0.6), int(min(h - 10, cy + 60 / t.scale))  # 60 rows below the horizon in the input
     image[v - 8: v + 9, u - 8: u + 9] = 255
     out = apply_transform(image, t)
     ys, xs = np.nonzero(out[..., 0] > 200)

@@ -521,6 +521,7 @@ def test_param_validation_table():
     assert validate("device", "cuda:1") is None and validate("device", "gpu")
     assert validate("max_detections", True) and validate("max_detections", 5) is None
     assert validate("classes", ["Car"], ("Car",)) is None and validate("classes", ["Bus"], ("Car",))
+    assert validate("camera_normalization", "focal_full") is None and "focal_full" in validate("camera_normalization", "zoom")
     assert validate("use_sim_time", True) is None  # not ours
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
+from ..camera_normalization import MODES_HELP, CameraNormalization
 from ..checkpoint import CheckpointError
 from ..config import RUNTIME_BACKENDS
 from ..data import resolve_split
@@ -39,9 +40,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="main-centre threshold (default: the checkpoint's, 0.4 as in the paper)")
     p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
                    help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
-    p.add_argument("--camera-normalization", choices=["focal", "off"], default="focal",
-                   help="focal (default): resample each image to the training focal length, so another "
-                        "camera gets the right distances; off: fit it into the model's input size")
+    p.add_argument("--camera-normalization", choices=list(CameraNormalization.names()), default="focal",
+                   help=MODES_HELP)
     p.add_argument("--max-input-size", type=int, nargs=2, default=[1280, 384], metavar=("W", "H"),
                    help="largest network input focal normalisation may make (default 1280 384)")
     p.add_argument("--backend", default="auto", choices=list(RUNTIME_BACKENDS),
