@@ -93,7 +93,7 @@ def _fmt(value: Optional[float], digits: int = 1) -> str:
 
 def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name: str,
                       hardware_id: str, precision: str = "", input_health: Optional[InputHealth] = None,
-                      backend: str = "") -> DiagnosticStatus:
+                      backend: str = "", inactive: bool = False) -> DiagnosticStatus:
     """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
 
     Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
@@ -102,7 +102,8 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
     image subscription (its message then replaces the bare "no images received", because it names
     the likely cause and the fix), or when the CameraInfo in use is implausible; OK otherwise.
     Dropped frames alone are not a warning: under input faster than the detector, dropping all but
-    the newest frame is the design.
+    the newest frame is the design. ``inactive`` (a configured managed node that is not subscribed:
+    a state its manager chose) is OK with a message saying so.
     """
     dt = (now.time - before.time) if before else 0.0
 
@@ -113,7 +114,9 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
     failed = delta("rejected") + delta("detector_errors")
     waiting = delta("skipped_no_camera_info")
     rate = processed / dt if dt > 0 else 0.0
-    if received > 0 and processed == 0 and failed > 0:
+    if inactive:
+        level, message = DiagnosticStatus.OK, "inactive: model loaded, not subscribed to images (activate to detect)"
+    elif received > 0 and processed == 0 and failed > 0:
         level, message = DiagnosticStatus.ERROR, "every frame failed: " + (now.last_error or "see log")
     elif waiting > 0 and processed == 0:
         level, message = DiagnosticStatus.WARN, "waiting for CameraInfo"

@@ -6,7 +6,9 @@ what differs is when things happen:
 
     unconfigured  parameters declared; nothing loaded
     configure     validates the parameters, loads the checkpoint and warms the model up, creates the
-                  (lifecycle) publishers, the worker thread and the diagnostics timer. A bad parameter
+                  (lifecycle) publishers, the worker thread and the diagnostics timer (/diagnostics
+                  is published from here on, inactive or active: "inactive" at level OK while the
+                  node is not subscribed). A bad parameter
                   or checkpoint fails the transition: one line logged, the node stays unconfigured
                   (fix the parameter file and configure again after a restart, or try another call)
     activate      subscribes to image and camera_info, enables the publishers
@@ -107,6 +109,7 @@ class Rtm3dLifecycleNode(DetectionNodeMixin, LifecycleNode):
         if self._publishers_made:
             for pub in self._outputs():
                 self.destroy_lifecycle_publisher(pub)
+            self.destroy_publisher(self.pub_diagnostics)
             self._publishers_made = False
         if self.processor is not None:
             self.processor = None

@@ -211,17 +211,19 @@ class DetectionNodeMixin:
 
     # ----------------------------------------------------------------- topics
     def _create_outputs(self, create: Callable[..., Any]) -> None:
-        """The output publishers, made by ``create`` (create_publisher or create_lifecycle_publisher)."""
+        """The output publishers, made by ``create`` (create_publisher or create_lifecycle_publisher);
+        /diagnostics is always a plain publisher: a managed node reports while inactive too."""
         overrides = QoSOverridingOptions.with_default_policies()
         self.pub_detections = create(Detection3DArray, "detections", OUTPUT_QOS, qos_overriding_options=overrides)
         self.pub_detections_2d = create(Detection2DArray, "detections_2d", OUTPUT_QOS,
                                         qos_overriding_options=overrides)
         self.pub_markers = create(MarkerArray, "markers", OUTPUT_QOS, qos_overriding_options=overrides)
         self.pub_debug = create(Image, "debug_image", OUTPUT_QOS, qos_overriding_options=overrides)
-        self.pub_diagnostics = create(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+        self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
 
     def _outputs(self) -> List[Any]:
-        return [self.pub_detections, self.pub_detections_2d, self.pub_markers, self.pub_debug, self.pub_diagnostics]
+        """The publishers ``create`` made in ``_create_outputs`` (not /diagnostics)."""
+        return [self.pub_detections, self.pub_detections_2d, self.pub_markers, self.pub_debug]
 
     def _image_topic(self, compressed: bool) -> Tuple[str, type]:
         if compressed:
@@ -303,7 +305,7 @@ class DetectionNodeMixin:
         model = (f"{source} ({cfg.model.backbone}, input {cfg.model.input_size[0]}x{cfg.model.input_size[1]})"
                  if cfg is not None else source)
         s = self.processor.settings
-        outputs = ", ".join(p.topic_name for p in self._outputs())
+        outputs = ", ".join(p.topic_name for p in self._outputs() + [self.pub_diagnostics])
         topic, msg_type = self._image_topic(compressed)
         self.get_logger().info(
             f"rtm3d ready: model {model} on {self._hardware_id}, classes {list(self.processor.class_names)}; "
@@ -403,19 +405,22 @@ class DetectionNodeMixin:
             log.error(skip.detail, throttle_duration_sec=THROTTLE_S)
 
     def _publish_diagnostics(self) -> None:
-        sub_image = self.sub_image
-        if sub_image is None or self.processor is None:  # a lifecycle node that is not active
+        if self.processor is None:  # a lifecycle node being cleaned up
             return
+        sub_image = self.sub_image
         now = self.stats.snapshot()
-        health = self.input_monitor.check(time.monotonic(), sub_image.get_publisher_count(),
-                                          self.processor.image_size)
-        for report in health.to_log:  # the monitor throttles: the onset, then every 30 s while it lasts
-            self.get_logger().warning(report.message)
+        health = None
+        if sub_image is not None:  # not an inactive lifecycle node: check the input
+            health = self.input_monitor.check(time.monotonic(), sub_image.get_publisher_count(),
+                                              self.processor.image_size)
+            for report in health.to_log:  # the monitor throttles: the onset, then every 30 s while it lasts
+                self.get_logger().warning(report.message)
         detector = self.processor.detector
         describe = getattr(getattr(detector, "precision", None), "describe", None)
         status = diagnostic_status(now, self._last_snapshot, self._diag_name, self._hardware_id,
                                    describe() if callable(describe) else "", input_health=health,
-                                   backend=str(getattr(detector, "backend_description", "")))
+                                   backend=str(getattr(detector, "backend_description", "")),
+                                   inactive=sub_image is None)
         self._last_snapshot = now
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()  # node clock: follows use_sim_time

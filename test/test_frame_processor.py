@@ -417,6 +417,9 @@ def test_diagnostic_status_levels():
     t0 = stats.snapshot()
     s = diagnostic_status(stats.snapshot(), t0, "/ns/rtm3d: detector", "cpu")
     assert s.level == DiagnosticStatus.WARN and s.message == "no images received"
+    # an inactive managed node receives nothing by its manager's choice: OK, and it says why
+    s = diagnostic_status(stats.snapshot(), t0, "/ns/rtm3d: detector", "cpu", inactive=True)
+    assert s.level == DiagnosticStatus.OK and s.message.startswith("inactive")
     assert s.name == "/ns/rtm3d: detector" and s.hardware_id == "cpu"
     stats.count("received", 3)
     stats.count("skipped_no_camera_info", 3)

@@ -18,6 +18,7 @@ from typing import Dict, List
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.context import Context
@@ -68,6 +69,8 @@ class Manager:
         self.lock = threading.Lock()
         self.detections: List[Detection3DArray] = []
         self.peer.create_subscription(Detection3DArray, "detections", self._on_detections, RELIABLE)
+        self.diagnostics: List[str] = []  # the node's status messages, in order
+        self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, QoSProfile(depth=10))
         self.executor = MultiThreadedExecutor(num_threads=3, context=ctx)
         self.executor.add_node(self.peer)
         self.spun = spin_node
@@ -92,6 +95,14 @@ class Manager:
     def count(self) -> int:
         with self.lock:
             return len(self.detections)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        with self.lock:
+            self.diagnostics += [s.message for s in msg.status if s.name.endswith("rtm3d: detector")]
+
+    def last_diagnostic(self) -> str:
+        with self.lock:
+            return self.diagnostics[-1] if self.diagnostics else ""
 
     def _call(self, client, request, timeout: float = 60.0):
         assert client.wait_for_service(timeout_sec=20.0), f"{client.srv_name} not available"
@@ -143,6 +154,8 @@ def test_transitions_gate_detections(context, tiny_checkpoint, P2):
         assert m.pub_image.get_subscription_count() == 0  # inactive: not subscribed
         m.send_frames(P2, 5)
         assert m.count() == 0
+        # /diagnostics reports the inactive state (a plain publisher: not gated by the lifecycle)
+        assert m.wait_for(lambda: m.last_diagnostic().startswith("inactive"), 10.0), m.diagnostics
 
         assert m.transition(Transition.TRANSITION_ACTIVATE)
         assert m.state() == "active"
@@ -150,6 +163,7 @@ def test_transitions_gate_detections(context, tiny_checkpoint, P2):
                           10.0)
         m.send_frames(P2, 10)
         assert m.wait_for(lambda: m.count() >= 3, 15.0), f"only {m.count()} detection arrays while active"
+        assert m.wait_for(lambda: not m.last_diagnostic().startswith("inactive"), 10.0), m.diagnostics
         assert all(0 < len(d.detections) <= 5 for d in m.detections)
 
         assert m.transition(Transition.TRANSITION_DEACTIVATE)
