@@ -11,7 +11,24 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-_SKIP_DIRS = {".venv", ".git", "build", "install", "log", "__pycache__", ".pytest_cache", ".hypothesis", "out"}
+_SKIP_DIRS = {".venv", ".git", "build", "install", "log", "__pycache__", ".pytest_cache", ".hypothesis", "out", "runs"}
+
+
+def _copy_sources(dst: Path) -> None:
+    """The package's source files into ``dst``: what git tracks or would track (not ignored: no runs/,
+    .venv/, training data or checkpoints, which can be tens of GB in a working copy), else the tree
+    without the usual build and data folders."""
+    try:
+        listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO,
+                                capture_output=True, check=True, timeout=60).stdout.split(b"\0")
+    except (OSError, subprocess.SubprocessError):
+        shutil.copytree(REPO, dst, ignore=lambda d, names: [n for n in names if n in _SKIP_DIRS or n.endswith(".egg-info")])
+        return
+    for name in filter(None, (n.decode() for n in listed)):
+        source = REPO / name
+        if source.is_file():
+            (dst / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, dst / name)
 
 
 def _console_scripts():
@@ -24,7 +41,7 @@ def test_colcon_build_installs_ros2_run_layout(tmp_path):
     if not colcon.exists():
         pytest.skip("colcon is not installed in this environment (scripts/setup_env.sh installs it)")
     src = tmp_path / "ws" / "src" / "rtm3d_ros"
-    shutil.copytree(REPO, src, ignore=lambda d, names: [n for n in names if n in _SKIP_DIRS or n.endswith(".egg-info")])
+    _copy_sources(src)
     # The vendored vision_msgs definitions are built by set-up, not as part of this package.
     (src / "interfaces" / "COLCON_IGNORE").touch()
     env = dict(os.environ)
