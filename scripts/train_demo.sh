@@ -13,7 +13,11 @@
 # Stage 4 (more data, issue 10): 12000 frames of the same generator (seed 1000; the first 3000 are
 # stage 1-3's), resumed from stage 3 at epoch 20 with a fresh Adam: lr 2e-4 for epochs 20-22, 2e-5 for
 # epoch 23 (run as 20-22, then a resume with --epochs 23 --lr-steps 22), then calibrated on the 600
-# val frames. The shipped file is the final epoch's weights without the optimiser state.
+# val frames.
+# Stage 5 (issue 10): stage 4's last checkpoint (with its Adam state) resumed on the same data: lr 2e-4
+# again for epochs 24-26, 2e-5 for epoch 27 (run as 24-25, then a resume with --epochs 27 --lr-steps 26),
+# then calibrated on the 600 val frames. The shipped file is the final epoch's weights without the
+# optimiser state.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 data="${1:-$root/runs/synth_train}"
@@ -33,5 +37,7 @@ common=(--data "$data" --workers 1 --val-every 1 --val-frames 100)
 "$bin/python" -m rtm3d_core.checkpoint strip "$out/stage3/last.pt" "$out/stage3/weights.pt"  # fresh Adam
 "$bin/rtm3d-train" --data "$big" --workers 1 --val-every 1 --val-frames 100 --out "$out/stage4" \
   --resume "$out/stage3/weights.pt" --epochs 23 --lr 2e-4 --lr-steps 22
+"$bin/rtm3d-train" --data "$big" --workers 1 --val-every 1 --val-frames 100 --out "$out/stage4" \
+  --resume "$out/stage4/last.pt" --epochs 27 --lr 2e-4 --lr-steps 26
 "$bin/python" -m rtm3d_core.checkpoint strip "$out/stage4/last.pt" "$out/rtm3d_demo.pt"
 "$bin/python" -m rtm3d_core.calibrate "$out/rtm3d_demo.pt" --data "$big" --split val
