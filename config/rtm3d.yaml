@@ -15,9 +15,10 @@
     # Camera height above the road (m) for the solver's ground-plane prior: 0 = the checkpoint's
     # (measured from its training labels), > 0 = this rig's, < 0 = off (read-only).
     camera_height: 0.0
-    # focal = resample each image to the focal length the model was trained at (the input size then
-    # follows from the camera, at most max_input_size [w, h]); off = fit into the model's input
-    # size as in training (read-only).
+    # focal = resample each image to the focal length the model was trained at, with the training
+    # camera's rows (the width follows from the camera, at most max_input_size [w, h]); focal_full =
+    # the same, every row kept (up to max_input_size); off = fit into the model's input size as in
+    # training (read-only).
     camera_normalization: "focal"
     max_input_size: [1280, 384]
     # Run-time changeable (ros2 param set /rtm3d score_threshold 0.5):
