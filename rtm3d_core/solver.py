@@ -39,7 +39,8 @@ import numpy as np
 
 from .config import SolverConfig
 from .geometry import KEYPOINT_UNIT, backproject, wrap_angle
-from .uncertainty import MAX_VARIANCE_INFLATION, center_pose_covariance, parameter_covariance, reprojection_rms
+from .uncertainty import (CENTER_POSE_FROM_PARAMS, MAX_VARIANCE_INFLATION, center_pose_covariance,
+                          parameter_covariance, reprojection_rms)
 
 NUM_PARAMS = 7  # ry, Tx, Ty, Tz, h, w, l
 MIN_USABLE_KEYPOINTS = 3
@@ -509,17 +510,17 @@ def solve(
     if compiled:
         rms, covariance = solver_kernel.wrap_up(params, kp_clean, sqrt_w, P, ew.dimensions, ew.yaw, ew.depth,
                                                 ew.ground, _MIN_DEPTH, KEYPOINT_UNIT, MAX_VARIANCE_INFLATION,
-                                                with_covariance)
+                                                CENTER_POSE_FROM_PARAMS, with_covariance)
     else:
         r_final, J_final, _ = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
         rms = reprojection_rms(r_final, sqrt_w)
-        if with_covariance:
-            covariance = center_pose_covariance(parameter_covariance(J_final, prior.hessian(params, everyone)))
+        covariance = (center_pose_covariance(parameter_covariance(J_final, prior.hessian(params, everyone)))
+                      if with_covariance else None)
     rms[bad] = np.nan
-    if with_covariance:
-        covariance[bad] = np.nan
+    if not with_covariance:
+        covariance = None  # the paper's weights are not inverse variances
     else:
-        covariance = None
+        covariance[bad] = np.nan
     return SolveResult(
         location=params[:, 1:4].copy(),
         dimensions=params[:, 4:7].copy(),

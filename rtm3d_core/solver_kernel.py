@@ -190,7 +190,7 @@ def warm_up() -> None:
     start(params, np.zeros((n, 9, 2)), np.ones((n, 9)), np.eye(3, 4), np.array([[1.5, 1.6, 3.9]]), np.zeros(n),
           np.ones((n, 3)), np.ones(n), np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n), 0.1, _UNIT)
     wrap_up(params, np.zeros((n, 9, 2)), np.ones((n, 9)), np.eye(3, 4), np.ones((n, 3)), np.ones(n), np.ones(n),
-            np.zeros(n), 0.1, _UNIT, 1e10, True)
+            np.zeros(n), 0.1, _UNIT, 1e10, np.eye(4, 7), True)
 
 
 @njit(cache=True, nogil=True)
@@ -212,11 +212,12 @@ def start(params, kp, sqrt_w, P, dims, yaw, wd, wr, wz, log_z, wg, yg, min_depth
 
 
 @njit(cache=True, nogil=True)
-def wrap_up(params, kp, sqrt_w, P, wd, wr, wz, wg, min_depth, U, max_inflation, with_covariance):
+def wrap_up(params, kp, sqrt_w, P, wd, wr, wz, wg, min_depth, U, max_inflation, pose_rows, with_covariance):
     """(reprojection RMS [N] in pixels, centre-pose covariance [N, 4, 4]) at the final parameters:
     rtm3d_core.uncertainty's ``reprojection_rms``, ``parameter_covariance`` and
-    ``center_pose_covariance`` (the reference, used by the numpy path) for one object at a time.
-    The covariance is NaN where it is not requested, singular or nearly unconstrained."""
+    ``center_pose_covariance`` (the reference, used by the numpy path; ``pose_rows`` is its
+    CENTER_POSE_FROM_PARAMS) for one object at a time. The covariance is NaN where it is not
+    requested, singular or nearly unconstrained."""
     n = params.shape[0]
     rms = np.full(n, np.nan)
     cov = np.full((n, 4, 4), np.nan)
@@ -266,13 +267,5 @@ def wrap_up(params, kp, sqrt_w, P, wd, wr, wz, wg, min_depth, U, max_inflation, 
         for a in range(7):
             for b in range(7):
                 inv[a, b] *= scale[a] * scale[b]
-        # Pose rows (x, y, z, yaw) from (ry, Tx, Ty, Tz, h, w, l): x = Tx, y = Ty - h / 2, z = Tz, yaw = ry
-        # (uncertainty.CENTER_POSE_FROM_PARAMS).
-        A = np.zeros((4, 7))
-        A[0, 1] = 1.0
-        A[1, 2] = 1.0
-        A[1, 4] = -0.5
-        A[2, 3] = 1.0
-        A[3, 0] = 1.0
-        cov[i] = A @ inv @ A.T
+        cov[i] = pose_rows @ inv @ pose_rows.T
     return rms, cov

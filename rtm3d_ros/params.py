@@ -197,8 +197,11 @@ def validate(name: str, value: Any, class_names: Sequence[str] = ()) -> Optional
             return f"{name} must be in [{lo}, {hi}], got {value!r}"
     if name == "precision" and str(value) not in ("auto", "fp32", "bf16", "fp16"):
         return f"precision must be 'auto', 'fp32', 'bf16' or 'fp16', got {value!r}"
-    if name == "camera_normalization" and str(value) not in CameraNormalization.names():
-        return f"camera_normalization must be one of {', '.join(CameraNormalization.names())}, got {value!r}"
+    if name == "camera_normalization":
+        try:
+            CameraNormalization.parse(str(value))
+        except ValueError as exc:
+            return str(exc)
     if name == "max_input_size":
         values = list(value or [])
         if len(values) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 32 for v in values):
