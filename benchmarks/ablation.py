@@ -1,6 +1,7 @@
 """What the solver adds: a checkpoint's KITTI AP with the solver off, the paper's energy, the calibrated
 energy, with and without its depth and ground terms and keypoint snapping (like the paper's Table 4).
-The last row is the default pipeline.
+The last row is the default pipeline; "ground" is the ground term at each image's estimated ground
+height (rtm3d_core.ground), "fixed ground" the calibrated plane for every image.
 
     .venv/bin/python benchmarks/ablation.py CKPT --data SYNTH_ROOT [--split NAME] [--frames N] [--json OUT]
 
@@ -43,6 +44,7 @@ def variants(config):
         ("paper energy, no snap", off, paper),
         ("calibrated, snap", on, replace(cal, depth_term=False, ground_term=False)),
         ("calibrated + depth, snap", on, replace(cal, ground_term=False)),
+        ("calibrated + depth + fixed ground, snap", on, replace(cal, ground_per_image=False)),
         ("calibrated + depth + ground, no snap", off, cal),
         ("calibrated + depth + ground, snap", on, cal),
     ]
@@ -95,9 +97,9 @@ def main(argv=None) -> int:
         r = row(evaluate_objects(gts, preds[k]))
         table[name] = r
         if header is None:
-            header = f"{'pipeline':<38}" + "".join(f"{c:>14}" for c in r)
+            header = f"{'pipeline':<42}" + "".join(f"{c:>14}" for c in r)
             print(header)
-        print(f"{name:<38}" + "".join(f"{v:>14.1f}" for v in r.values()))
+        print(f"{name:<42}" + "".join(f"{v:>14.1f}" for v in r.values()))
     if args.json:
         args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "frames": n, "rows": table}, indent=1))
     return 0

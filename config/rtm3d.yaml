@@ -15,6 +15,13 @@
     # Camera height above the road (m) for the solver's ground-plane prior: 0 = the checkpoint's
     # (measured from its training labels), > 0 = this rig's, < 0 = off (read-only).
     camera_height: 0.0
+    # Estimate each image's ground height from its own objects around camera_height (the camera
+    # moves by centimetres with suspension and load); false = the fixed plane (read-only).
+    ground_per_image: true
+    # Second network pass on the view's centre at this zoom for objects beyond far_field_depth (m):
+    # their depth error halves, the network time nearly doubles; 0 = one pass (read-only).
+    far_field_zoom: 2.0
+    far_field_depth: 25.0
     # focal = resample each image to the focal length the model was trained at, with the training
     # camera's rows (the width follows from the camera, at most max_input_size [w, h]); focal_full =
     # the same, every row kept (up to max_input_size); off = fit into the model's input size as in

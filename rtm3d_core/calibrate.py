@@ -11,7 +11,11 @@ the label's 2D box centre), and the errors of what the solver is given are colle
   their accuracy follows the confidence far more steeply than the paper's softmax assumes;
 * dimensions (h, w, l) in metres, yaw (rotation_y prior, wrapped) in radians, log depth;
 * the ground plane, from the labels alone: the median and robust spread of the bottom-face centres'
-  height y in the camera frame (camera height above the road and how flat the road is);
+  height y in the camera frame (camera height above the road and how flat the road is), and that
+  spread split into the part shared by one image's objects (the camera's height moving from frame
+  to frame) and the objects' own around their image's ground, for the per-image ground estimate
+  (rtm3d_core.ground), with the spread per class of a box's bottom height solved without the
+  ground term around its image's ground (the weight of each box in that estimate);
 * the covariance scale per class: with the sigmas above, the matched objects are solved again and
   their box-centre x and z errors compared with the solver's covariance (rtm3d_core.uncertainty);
   the factor on its sigmas that puts the median |error| / sigma at a Gaussian's 0.6745 (network
@@ -71,6 +75,9 @@ class Calibration:
     counts: np.ndarray  # [C] matched objects
     ground_height: float = 0.0  # metres (camera frame y of the ground); 0 = unknown
     ground_sigma: float = 0.0
+    ground_image_sigma: float = 0.0  # of each image's ground height around ground_height; 0 = unknown
+    ground_object_sigma: float = 0.0  # of objects around their image's ground
+    ground_free: Optional[np.ndarray] = None  # [C] bottom of a box solved without the ground term, around it
     source: str = ""
     covariance_scale: Optional[np.ndarray] = None  # [C] factor on the solver's pose sigmas; None = 1
     ground_skip: Sequence[int] = ()  # class indices the ground term makes worse
@@ -83,6 +90,9 @@ class Calibration:
                        dimension_sigma=tuple(self.dimensions.reshape(-1).tolist()),
                        yaw_sigma=tuple(self.yaw.tolist()), log_depth_sigma=tuple(self.log_depth.tolist()),
                        ground_height=float(self.ground_height), ground_sigma=float(self.ground_sigma),
+                       ground_image_sigma=float(self.ground_image_sigma),
+                       ground_object_sigma=float(self.ground_object_sigma),
+                       ground_free_sigma=() if self.ground_free is None else tuple(self.ground_free.tolist()),
                        covariance_scale=() if self.covariance_scale is None else tuple(self.covariance_scale.tolist()),
                        ground_skip_classes=tuple(int(c) for c in self.ground_skip), calibration=self.source)
 
@@ -94,7 +104,11 @@ class Calibration:
                          f"{d[2]:>7.3f}{self.yaw[c]:>9.3f}{self.log_depth[c]:>7.3f}")
         lines.append("vertex keypoint sigma (px) by confidence: " + " ".join(
             f"{i / len(self.keypoint_by_confidence):.1f}+:{v:.2f}" for i, v in enumerate(self.keypoint_by_confidence)))
-        lines.append(f"ground plane: y = {self.ground_height:.3f} m, sigma {self.ground_sigma:.3f} m")
+        lines.append(f"ground plane: y = {self.ground_height:.3f} m, sigma {self.ground_sigma:.3f} m "
+                     f"(between images {self.ground_image_sigma:.3f}, objects within an image {self.ground_object_sigma:.3f})")
+        if self.ground_free is not None:
+            lines.append("bottom height of a box solved without the ground term, sigma around its image's ground (m): "
+                         + " ".join(f"{name} {v:.3f}" for name, v in zip(self.class_names, self.ground_free)))
         if self.covariance_scale is not None:
             lines.append("covariance scale (factor on the solver's pose sigmas): " + " ".join(
                 f"{name} {v:.2f}" for name, v in zip(self.class_names, self.covariance_scale)))
@@ -141,6 +155,7 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     vertex_err: List[np.ndarray] = []  # [k, 2] per matched object: errors of its usable vertices
     vertex_conf: List[np.ndarray] = []
     ground_y: List[np.ndarray] = []
+    ground_class: List[np.ndarray] = []
     solved: List[tuple] = []  # per frame (objects, P, transform, labels, pairs): solved again at the end
     n = len(dataset) if limit is None else min(limit, len(dataset))
     for index in tqdm(range(n), desc="calibrate", disable=not progress, leave=False):
@@ -150,6 +165,7 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
         objs = decode_objects(outputs, meta.P, transform, dim_stats, config.decode)
         labels = labels_to_objects(dataset.labels(index), names)
         ground_y.append(labels.location[:, 1])
+        ground_class.append(labels.class_index)
         if objs is None or len(labels) == 0:
             continue
         centers = transform.input_to_original(output_to_input_coords(objs.center_cell))
@@ -196,17 +212,70 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     y = np.concatenate(ground_y) if ground_y else np.zeros(0)
     ground = (float(np.median(y)), _robust_sigma(y - np.median(y), 0.02)) if len(y) >= min_objects else (0.0, 0.0)
     cal = Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
-                      ground[0], ground[1], source)
+                      ground[0], ground[1], source=source)
     if config.solver.energy == "calibrated":
-        # Which classes keep the ground term first: the covariance scale is then measured on the
-        # energy the Detector will solve.
+        # Which classes keep the ground term first (tested on the fixed plane: whether the class
+        # stands on the road at all); the per-image estimate then rests on those classes, and the
+        # covariance scale is measured last, on the energy the Detector will solve.
         if config.solver.ground_term and cal.ground_sigma > 0:
-            cal.ground_hits = _ground_hits(solved, cal.apply(config.solver), names)
+            cal.ground_hits = _ground_hits(solved, replace(cal.apply(config.solver), ground_per_image=False), names)
             cal.ground_skip = tuple(int(c) for c in range(len(names)) if counts[c] >= min_objects
                                     and cal.ground_hits[c, 1] >= cal.ground_hits[c, 0] + GROUND_SKIP_GAIN)
+            grounded = [y[~np.isin(k, cal.ground_skip)] for y, k in zip(ground_y, ground_class)]
+            cal.ground_image_sigma, cal.ground_object_sigma = ground_spreads(grounded, min_objects)
+            if cal.ground_image_sigma > 0:
+                cal.ground_free = _ground_free_sigma(solved, cal.apply(config.solver), len(names), min_objects)
         cal.covariance_scale = _covariance_scale(solved, cal.apply(replace(config.solver, covariance_scale=())),
                                                  len(names), min_objects)
     return cal
+
+
+#: The smallest ground spread calibration reports (metres): label files round to a centimetre.
+GROUND_SIGMA_FLOOR = 0.005
+
+
+def ground_spreads(heights: Sequence[np.ndarray], min_images: int = 20) -> tuple:
+    """(between images, within an image) robust spreads of the labelled bottom heights ``heights``
+    (one array per image): the within-image one from the images with two or more objects (each
+    residual from its image's mean corrected for the mean's own share), the between-image one from
+    the images' mean heights less what their objects' spread contributes to a mean of n. (0, 0) with
+    fewer than ``min_images`` images of two or more objects: the per-image estimate stays off."""
+    groups = [np.asarray(y, dtype=np.float64) for y in heights if len(y)]
+    within = [(y - y.mean()) * np.sqrt(len(y) / (len(y) - 1)) for y in groups if len(y) >= 2]
+    if len(within) < min_images:
+        return 0.0, 0.0
+    objects = _robust_sigma(np.concatenate(within), GROUND_SIGMA_FLOOR)
+    means = np.array([y.mean() for y in groups])
+    spread = _robust_sigma(means - np.median(means), 0.0) ** 2 - float(np.mean([objects ** 2 / len(y) for y in groups]))
+    return float(np.sqrt(max(spread, GROUND_SIGMA_FLOOR ** 2))), float(objects)
+
+
+def _ground_free_sigma(solved: Sequence[tuple], solver: SolverConfig, classes: int, min_objects: int) -> np.ndarray:
+    """Per class, the robust spread of the matched objects' bottom height solved without the ground
+    term around their image's labelled ground (the mean bottom height of its labels); classes with
+    fewer than ``min_objects`` matches take the largest measured value."""
+    free = replace(solver, ground_term=False)
+    errors: List[List[np.ndarray]] = [[] for _ in range(classes)]
+    for objs, P, transform, labels, pairs in solved:
+        if not pairs:
+            continue
+        grounded = ~np.isin(labels.class_index, solver.ground_skip_classes)
+        if not grounded.any():
+            continue
+        res = solve_decoded(objs, P, transform, free)
+        i, j = (np.array(v) for v in zip(*pairs))
+        ok = res.converged[i]
+        for c in range(classes):
+            sel = ok & (labels.class_index[j] == c)
+            errors[c].append(res.location[i[sel], 1] - labels.location[grounded, 1].mean())
+    values = np.full(classes, np.nan)
+    for c in range(classes):
+        e = np.concatenate(errors[c]) if errors[c] else np.zeros(0)
+        if len(e) >= min_objects:
+            values[c] = _robust_sigma(e - np.median(e), 0.01)
+    if np.isnan(values).all():
+        return np.full(classes, 0.1)  # nothing matched: a weak vote per object
+    return np.where(np.isnan(values), np.nanmax(values), values)
 
 
 #: A class skips the ground term when it gains at least this share of loose BEV hits without it.

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Dict, Tuple
@@ -140,6 +141,13 @@ class DecodeConfig:
     snap_min_radius: float = 2.0
     # Detections are returned best first, at most this many per image.
     max_detections: int = 100
+    # Not in the paper: a detection's score is its main-centre score times exp(-sigma_z / this), with
+    # sigma_z the solver's (calibrated) standard deviation of the box centre's depth in metres: KITTI's
+    # AP ranks boxes by score, and a box the solver places precisely is more often right in 3D (the
+    # uncertainty-aware score of GUPNet and MonoFlex). Thresholds still apply to the main-centre score.
+    # Measured on the demo model (600 val frames, moderate loose AP_BEV Car / Ped / Cyc): 72.1 / 30.9 /
+    # 55.7 with the heatmap score, 74.6 / 38.3 / 58.6 with 2 m (1-4 m within 0.6). 0 = the paper's score.
+    depth_score_scale: float = 2.0
     # Only these class names are decoded (their peaks alone compete for top_k and max_detections,
     # and no other class reaches the solver); empty = every class of the model.
     classes: Tuple[str, ...] = ()
@@ -149,6 +157,9 @@ class DecodeConfig:
 
     def __post_init__(self) -> None:
         self.classes = tuple(str(c) for c in self.classes)
+        if not (math.isfinite(float(self.depth_score_scale)) and self.depth_score_scale >= 0):
+            raise ConfigError(f"decode.depth_score_scale must be >= 0 metres (0 = the paper's score), "
+                              f"got {self.depth_score_scale}")
 
 
 @dataclass
@@ -171,6 +182,16 @@ class SolverConfig:
     # the class's boxes worse on the validation split (a class whose bottom keypoints are too close
     # together to pin the depth; the demo model keeps it for every class).
     ground_skip_classes: Tuple[int, ...] = ()
+    # With the ground term, not in the paper: each image's ground height estimated from its own
+    # objects (rtm3d_core.ground), the camera height moving by centimetres from frame to frame. The
+    # prior is ground_height with spread ground_image_sigma between images; objects stand
+    # ground_object_sigma around their image's ground (both from the labels); a box solved without
+    # the ground term has its bottom ground_free_sigma (per class, from the validation split) around
+    # it. All measured by rtm3d_core.calibrate (unknown: the fixed plane y = ground_height).
+    ground_per_image: bool = True
+    ground_image_sigma: float = 0.0
+    ground_object_sigma: float = 0.0
+    ground_free_sigma: Tuple[float, ...] = ()
     dimension_weight: float = 1.0  # the paper's omega_d (paper energy)
     rotation_weight: float = 1.0  # the paper's omega_r (paper energy)
     # Standard deviations of the calibrated energy, per class in ModelConfig.class_names order,
@@ -199,7 +220,7 @@ class SolverConfig:
 
     def __post_init__(self) -> None:
         for name in ("keypoint_sigma", "keypoint_sigma_by_confidence", "dimension_sigma", "yaw_sigma",
-                     "log_depth_sigma", "default_dimension_sigma", "covariance_scale"):
+                     "log_depth_sigma", "default_dimension_sigma", "covariance_scale", "ground_free_sigma"):
             setattr(self, name, tuple(float(v) for v in getattr(self, name)))
         if self.energy not in ("calibrated", "paper"):
             raise ConfigError(f"solver.energy must be 'calibrated' or 'paper', got {self.energy!r}")
@@ -215,6 +236,23 @@ class SolverConfig:
             raise ConfigError(f"solver.ground_skip_classes must be class indices, got {self.ground_skip_classes!r}") from None
         if any(v < 0 for v in self.ground_skip_classes):
             raise ConfigError(f"solver.ground_skip_classes must be class indices >= 0, got {self.ground_skip_classes}")
+        if any(not v > 0 for v in self.ground_free_sigma):
+            raise ConfigError(f"solver.ground_free_sigma must be > 0, got {self.ground_free_sigma}")
+        for name in ("ground_sigma", "ground_image_sigma", "ground_object_sigma"):
+            if not (math.isfinite(float(getattr(self, name))) and getattr(self, name) >= 0):
+                raise ConfigError(f"solver.{name} must be >= 0 metres, got {getattr(self, name)}")
+
+    @property
+    def uses_ground(self) -> bool:
+        """Whether the energy has the ground term (calibrated, switched on, a measured plane)."""
+        return self.energy == "calibrated" and self.ground_term and self.ground_sigma > 0
+
+    @property
+    def ground_from_image(self) -> bool:
+        """Whether each image's ground height is estimated from its objects (rtm3d_core.ground)."""
+        return (self.uses_ground and self.ground_per_image and self.ground_image_sigma > 0
+                and self.ground_object_sigma > 0 and bool(self.ground_free_sigma) and self.max_iterations > 0)
+
     # Real detections converge in 4-11 LM iterations from the network's priors (measured on the demo
     # model); the cap only bounds the time spent on junk peaks at low score thresholds.
     max_iterations: int = 15

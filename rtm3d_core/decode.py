@@ -21,7 +21,8 @@ Per image:
     prior rotation_y = alpha + azimuth of the ray through keypoint 8 back-projected at the depth
     prior (``decode_objects`` returns these as :class:`DecodedObjects`).
  5. ``solver.solve`` for all objects of the image at once, with the calibrated sigmas of each
-    object's class (``solve_objects``).
+    object's class (``solve_objects``); with the ground term, the image's ground height is first
+    estimated from its objects (rtm3d_core.ground, ``SolverConfig.ground_from_image``).
 
 Snapping (step 2) is ``DecodeConfig.snap``.
 
@@ -30,7 +31,7 @@ the caller's own P and image size; ``InputTransform`` records how the image was 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import cv2
@@ -40,6 +41,7 @@ import torch
 from .config import DecodeConfig, SolverConfig
 from .detection import Detection
 from .encoding import DimensionStats, decode_alpha, decode_depth, decode_dimensions, output_to_input_coords
+from .ground import estimate_ground
 from .geometry import alpha_to_rotation_y, backproject, projected_box2d, rotation_y_to_alpha
 from .preprocess import InputTransform
 from .solver import SolveResult, prior_sigmas, solve
@@ -300,18 +302,47 @@ def decode_objects(
 def solve_decoded(objects: DecodedObjects, P: np.ndarray, transform: InputTransform,
                   solver_config: Optional[SolverConfig] = None) -> SolveResult:
     """The solver on every decoded object (rows as in ``objects``), with the calibrated sigmas of each
-    object's class; the covariance is scaled by the class's ``covariance_scale`` squared."""
+    object's class; the covariance is scaled by the class's ``covariance_scale`` squared. With
+    ``SolverConfig.ground_from_image``, the image's ground height is estimated from these objects
+    first (rtm3d_core.ground: a solve without the ground term, then one with it); the estimate is
+    ``SolveResult.ground``."""
     scfg = solver_config or SolverConfig()
     w, h = transform.original_size
     sigmas = prior_sigmas(scfg, objects.class_index, 1.0 / transform.scale, objects.confidence)
-    res = solve(objects.keypoints, objects.confidence, P, objects.dimensions, objects.yaw, objects.depth,
-                image_size=(w, h), config=scfg, sigmas=sigmas)
-    if res.covariance is not None and scfg.covariance_scale:
-        table = np.asarray(scfg.covariance_scale, dtype=np.float64)
-        cls = np.asarray(objects.class_index, dtype=np.int64)
-        factor = np.where(cls < len(table), table[np.minimum(cls, len(table) - 1)], 1.0)
-        res.covariance *= (factor ** 2)[:, None, None]
+
+    def run(config: SolverConfig) -> SolveResult:
+        res = solve(objects.keypoints, objects.confidence, P, objects.dimensions, objects.yaw, objects.depth,
+                    image_size=(w, h), config=config, sigmas=sigmas)
+        if res.covariance is not None:
+            res.covariance *= (_covariance_factor(scfg, objects.class_index) ** 2)[:, None, None]
+        return res
+
+    if not scfg.ground_from_image:
+        return run(scfg)
+    free = run(replace(scfg, ground_term=False))
+    # Each box's bottom height is weighted by its class's measured spread, not by the solver's
+    # covariance: that grows with distance, the real spread does not (the depth error of a box
+    # fitted to its size is a share of its distance, and the bottom's height is that share of the
+    # camera height). Measured on the demo model's 600 val frames: 3.0 cm RMS error of the estimate
+    # weighted by class against 3.4 cm by covariance (4.2 cm for the fixed plane).
+    table = np.asarray(scfg.ground_free_sigma, dtype=np.float64)
+    cls = np.asarray(objects.class_index, dtype=np.int64)
+    variance = np.where(cls < len(table), table[np.minimum(cls, len(table) - 1)], table.max()) ** 2
+    usable = free.converged if sigmas.ground is None else free.converged & sigmas.ground
+    ground = estimate_ground(free.location[:, 1], variance, scfg.ground_height, scfg.ground_image_sigma, usable)
+    res = run(replace(scfg, ground_height=ground.height,
+                      ground_sigma=float(np.hypot(scfg.ground_object_sigma, ground.sigma))))
+    res.ground = ground
     return res
+
+
+def _covariance_factor(scfg: SolverConfig, class_index: np.ndarray) -> np.ndarray:
+    """[N] each object's class's calibrated covariance scale (1 where there is none)."""
+    cls = np.asarray(class_index, dtype=np.int64)
+    if not scfg.covariance_scale:
+        return np.ones(len(cls))
+    table = np.asarray(scfg.covariance_scale, dtype=np.float64)
+    return np.where(cls < len(table), table[np.minimum(cls, len(table) - 1)], 1.0)
 
 
 def solve_objects(
@@ -325,12 +356,20 @@ def solve_objects(
     """Step 5: the solver for all objects at once, then the boxes that are detections."""
     if objects is None or len(objects) == 0:
         return []
+    P = np.asarray(P, dtype=np.float64)
+    return to_detections(objects, solve_decoded(objects, P, transform, solver_config), P, transform, class_names,
+                         decode_config)
+
+
+def to_detections(objects: DecodedObjects, res: SolveResult, P: np.ndarray, transform: InputTransform,
+                  class_names: Sequence[str], decode_config: Optional[DecodeConfig] = None) -> List[Detection]:
+    """The solved boxes ``res`` of ``objects`` that are detections: in front of the camera, within
+    ``max_depth``, with a 2D extent in the image."""
     cfg = decode_config or DecodeConfig()
     P = np.asarray(P, dtype=np.float64)
     cls, score, kp_orig, confidence = objects.class_index, objects.score, objects.keypoints, objects.confidence
     names = [class_names[i] for i in cls]
     w, h = transform.original_size
-    res = solve_decoded(objects, P, transform, solver_config)
     box2d = projected_box2d(P, res.location, res.dimensions, res.rotation_y, image_size=(w, h))
     alpha_out = rotation_y_to_alpha(res.rotation_y, res.location)
     # A box the solver could only place wholly behind the camera has no 2D extent: not a detection.
@@ -339,13 +378,19 @@ def solve_objects(
     covariance = res.covariance
     has_covariance = np.isfinite(covariance).all((1, 2)) if covariance is not None else np.zeros(len(res), bool)
     rms = res.reprojection_rms if res.reprojection_rms is not None else np.full(len(res), np.nan)
+    final = np.asarray(score, dtype=np.float64)
+    if cfg.depth_score_scale > 0 and covariance is not None:
+        sigma_z = np.sqrt(np.where(has_covariance, covariance[:, 2, 2], 0.0))
+        final = np.where(has_covariance, final * np.exp(-sigma_z / cfg.depth_score_scale), final)
+    order = [int(i) for i in np.argsort(-final, kind="stable") if visible[i]]  # best first
     return [
         Detection(
-            class_name=names[i], score=float(score[i]), box2d=box2d[i], location=res.location[i],
+            class_name=names[i], score=float(final[i]), box2d=box2d[i], location=res.location[i],
             dimensions=res.dimensions[i], rotation_y=float(res.rotation_y[i]), alpha=float(alpha_out[i]),
             keypoints=kp_orig[i], keypoint_confidences=np.where(res.weights[i] > 0, confidence[i], 0.0),
             solver_cost=float(res.cost[i]), converged=bool(res.converged[i]),
             covariance=covariance[i].copy() if has_covariance[i] else None, reprojection_rms=float(rms[i]),
+            center_score=float(score[i]),
         )
-        for i in np.flatnonzero(visible)
+        for i in order
     ]

@@ -37,6 +37,9 @@ class Detection:
     converged: bool = False
     covariance: Optional[np.ndarray] = None  # [4, 4] over (centre x, y, z, rotation_y)
     reprojection_rms: float = float("nan")  # pixels
+    # The main-centre heatmap score the thresholds apply to; ``score`` is it times the depth
+    # confidence (DecodeConfig.depth_score_scale), or the same where that is off. NaN: not recorded.
+    center_score: float = float("nan")
 
     @property
     def center(self) -> np.ndarray:

@@ -36,7 +36,9 @@ from .backends import NetworkRunner, OnnxRunner, TorchRunner, resolve_backend
 from .camera_normalization import CameraNormalization, camera_mismatch
 from .checkpoint import CheckpointError, load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
-from .decode import decode_image
+from .decode import decode_objects, solve_decoded, to_detections
+from .far_field import FarFieldConfig, far_field_solver, far_field_transform, merge_far_field, needs_far_field, view_box
+from .ground import GroundEstimate
 from .solver import warm_up_solver
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
@@ -57,11 +59,15 @@ class Detector:
                  device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto",
                  camera_normalization: Union[str, CameraNormalization] = "focal",
                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
-                 training_camera: Optional[TrainingCamera] = None) -> None:
+                 training_camera: Optional[TrainingCamera] = None,
+                 far_field: Optional[FarFieldConfig] = None) -> None:
         """``model``: a torch network (run by a TorchRunner on ``device`` in ``precision``) or a ready
         runner (rtm3d_core.backends: TorchRunner, OnnxRunner), which then brings its own device. A
         runner with a fixed input shape (an ONNX export without ``--dynamic``) keeps that shape under
-        focal normalisation: the resampled image is cropped or padded to it."""
+        focal normalisation: the resampled image is cropped or padded to it. ``far_field``: the
+        second, zoomed look at the far field (rtm3d_core.far_field; default on, ``FarFieldConfig(zoom=0)``
+        = off); an attribute that may be replaced between calls."""
+        self.far_field = far_field if far_field is not None else FarFieldConfig()
         self.camera_normalization = CameraNormalization.parse(camera_normalization)
         if len(max_input_size) != 2 or any(int(v) < 32 for v in max_input_size):
             raise ValueError(f"max_input_size must be (width, height), each at least 32, got {max_input_size}")
@@ -84,6 +90,7 @@ class Detector:
         self._normalise[[0, 1, 2], [2, 1, 0]] = 1.0 / (255.0 * std)
         self._normalise[:, 3] = -mean / std
         self.last_timing: Dict[str, float] = {}
+        self.last_ground: Optional[GroundEstimate] = None
 
     @property
     def backend(self) -> str:
@@ -108,7 +115,8 @@ class Detector:
     @classmethod
     def from_checkpoint(cls, path, device: str = "cpu", precision: str = "auto",
                         camera_normalization: str = "focal",
-                        max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE) -> "Detector":
+                        max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
+                        far_field: Optional[FarFieldConfig] = None) -> "Detector":
         """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device,
         precision.PrecisionError on a precision the device cannot run."""
         model, config, dim_stats, extra = load_checkpoint(path, device=device)
@@ -116,12 +124,14 @@ class Detector:
             camera = training_camera(extra, config.model.input_size)
         except TrainingCameraError as exc:
             raise CheckpointError(f"checkpoint {path}: {exc}") from None
-        return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size, camera)
+        return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size, camera,
+                   far_field)
 
     @classmethod
     def from_file(cls, path, backend: str = "auto", device: str = "cpu", precision: str = "auto",
                   providers: Optional[Sequence[str]] = None, camera_normalization: str = "focal",
-                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE) -> "Detector":
+                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
+                  far_field: Optional[FarFieldConfig] = None) -> "Detector":
         """A ``.pt`` checkpoint or an ``.onnx`` export (rtm3d-export) on ``backend``:
 
         * ``auto``: by the extension (``.onnx`` -> onnxruntime, else torch);
@@ -136,7 +146,8 @@ class Detector:
         kind = resolve_backend(backend, path)
         if kind == "torch":
             return cls.from_checkpoint(path, device=device, precision=precision,
-                                       camera_normalization=camera_normalization, max_input_size=max_input_size)
+                                       camera_normalization=camera_normalization, max_input_size=max_input_size,
+                                       far_field=far_field)
         if str(precision).lower() not in ("auto", "fp32"):
             raise PrecisionError(f"backend onnxruntime runs the exported fp32 graph; precision {precision!r} is for "
                                  f"backend torch (TensorRT builds fp16 engines from the .onnx: see README)")
@@ -159,7 +170,7 @@ class Detector:
         except TrainingCameraError as exc:
             raise ExportError(f"{where}: {exc}") from None
         return cls(runner, config, info.dim_stats, camera_normalization=camera_normalization,
-                   max_input_size=max_input_size, training_camera=camera)
+                   max_input_size=max_input_size, training_camera=camera, far_field=far_field)
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:
@@ -196,30 +207,41 @@ class Detector:
     def keypoint_threshold(self) -> float:
         return self.config.decode.vertex_threshold
 
-    def set_camera_height(self, height: float) -> str:
+    def set_camera_height(self, height: float, per_image: bool = True) -> str:
         """The camera's height above the road (metres) for the solver's ground-plane prior: > 0 uses it
         (with the checkpoint's measured spread, at least 5 cm), 0 keeps the checkpoint's (measured
         from its training labels), < 0 turns the prior off. A model trained on one rig and run on
-        another needs this. Returns a phrase for logs."""
+        another needs this. ``per_image``: estimate each image's height from its objects around that
+        prior (rtm3d_core.ground; needs a checkpoint calibrated with the spreads), else the fixed
+        plane. Returns a phrase for logs."""
         s = self.config.solver
         if height < 0:
             self.config.solver = replace(s, ground_term=False)
             return "ground-plane prior off"
         if height > 0:
-            self.config.solver = replace(s, ground_term=True, ground_height=float(height),
-                                         ground_sigma=max(s.ground_sigma, 0.05))
-        s = self.config.solver
-        if s.energy != "calibrated" or not s.ground_term or s.ground_sigma <= 0:
+            s = replace(s, ground_term=True, ground_height=float(height), ground_sigma=max(s.ground_sigma, 0.05))
+        self.config.solver = s = replace(s, ground_per_image=bool(per_image))
+        if not s.uses_ground:
             return "no ground-plane prior (uncalibrated checkpoint or paper energy)"
-        return f"ground plane {s.ground_height:.2f} m below the camera (sigma {s.ground_sigma:.3f} m)"
+        fixed = f"ground plane {s.ground_height:.2f} m below the camera (sigma {s.ground_sigma:.3f} m)"
+        if s.ground_from_image:
+            return (f"ground plane estimated in each image from its objects around {s.ground_height:.2f} m below "
+                    f"the camera (sigma {s.ground_image_sigma:.3f} m between images, "
+                    f"{s.ground_object_sigma:.3f} m for objects)")
+        if per_image and s.ground_image_sigma <= 0:
+            return fixed + "; no per-image estimate (the checkpoint's calibration predates it: rtm3d-calibrate)"
+        return fixed
 
     # ----------------------------------------------------------------- inference
-    def preprocess(self, image_bgr: np.ndarray, P: Optional[np.ndarray] = None) -> Tuple[torch.Tensor, InputTransform]:
-        """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used (``input_transform``)."""
+    def preprocess(self, image_bgr: np.ndarray, P: Optional[np.ndarray] = None,
+                   transform: Optional[InputTransform] = None) -> Tuple[torch.Tensor, InputTransform]:
+        """Network input [1, 3, H, W] (RGB, normalised) and the InputTransform used (``transform``, else
+        ``input_transform``)."""
         image_bgr = np.asarray(image_bgr)
         if image_bgr.ndim != 3:
             raise ValueError(f"expected a uint8 HxWx3 BGR image, got {image_bgr.dtype} {image_bgr.shape}")
-        transform = self.input_transform((image_bgr.shape[1], image_bgr.shape[0]), P)
+        if transform is None:
+            transform = self.input_transform((image_bgr.shape[1], image_bgr.shape[0]), P)
         fitted = apply_transform(image_bgr, transform)
         # HWC uint8 BGR -> HWC float RGB, normalised, in one OpenCV pass (0.17 ms at 640x192; torch's
         # flip + multiply + add took 0.5 ms, and 20 ms whenever another process held the cores, its
@@ -232,22 +254,60 @@ class Detector:
     @torch.inference_mode()
     def detect(self, image_bgr: np.ndarray, P: np.ndarray,
                decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
-        """(detections, timings in ms: preprocess, network, decode) for one image; ``decode`` (thresholds,
-        top-K, max_detections, classes) replaces the checkpoint's decode settings for this call."""
+        """(detections, timings in ms: preprocess, network, decode, each over both passes when the
+        far-field pass ran, and far_field: the second pass's share of them, 0 when it did not run)
+        for one image; ``decode``
+        (thresholds, top-K, max_detections, classes) replaces the checkpoint's decode settings for
+        this call. The image's ground estimate (rtm3d_core.ground) is ``last_ground`` afterwards."""
         P = np.asarray(P, dtype=np.float64)
         if P.shape != (3, 4) or not np.isfinite(P).all():
             raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
+        dcfg = decode if decode is not None else self.config.decode
         t0 = time.perf_counter()
         x, transform = self.preprocess(image_bgr, P)
         t1 = time.perf_counter()
         outputs = self.runner(x)
         t2 = time.perf_counter()
-        dets = decode_image(outputs, P, transform, self.class_names, self.dim_stats,
-                            decode if decode is not None else self.config.decode, self.config.solver)
+        dets, ground = self.decode_outputs(outputs, P, transform, dcfg, self.config.solver)
         t3 = time.perf_counter()
-        timing = {"preprocess": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "decode": (t3 - t2) * 1e3}
+        timing = {"preprocess": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "decode": (t3 - t2) * 1e3,
+                  "far_field": 0.0}
+        far = self.far_field
+        if far.enabled:
+            zoomed = far_field_transform(transform, P[:2, 2] / P[2, 2], far.zoom)
+            box = view_box(zoomed)
+            if needs_far_field(dets, box, far):
+                x, _ = self.preprocess(image_bgr, P, zoomed)
+                t4 = time.perf_counter()
+                outputs = self.runner(x)
+                t5 = time.perf_counter()
+                second, _ = self.decode_outputs(outputs, P, zoomed, dcfg, far_field_solver(self.config.solver, ground),
+                                         depth_scale=far.zoom)
+                dets = merge_far_field(dets, second, box, far)
+                if len(dets) > dcfg.max_detections:  # the cap holds for the merged list too
+                    best = sorted(np.argsort([-d.score for d in dets], kind="stable")[:dcfg.max_detections])
+                    dets = [dets[i] for i in best]
+                t6 = time.perf_counter()
+                timing["preprocess"] += (t4 - t3) * 1e3
+                timing["network"] += (t5 - t4) * 1e3
+                timing["decode"] += (t6 - t5) * 1e3
+                timing["far_field"] = (t6 - t3) * 1e3
         self.last_timing = timing
+        self.last_ground = ground
         return dets, timing
+
+    def decode_outputs(self, outputs, P: np.ndarray, transform: InputTransform, dcfg: DecodeConfig, scfg,
+                depth_scale: float = 1.0) -> Tuple[List[Detection], Optional[GroundEstimate]]:
+        """Decode + solve one network pass's ``outputs`` (its input made with ``transform``):
+        (detections, the image's ground estimate or None). ``depth_scale``: what the network's depth
+        is multiplied by (a zoomed view makes everything look that much closer)."""
+        objects = decode_objects(outputs, P, transform, self.dim_stats, dcfg, self.class_names)
+        if objects is None or len(objects) == 0:
+            return [], None
+        if depth_scale != 1.0 and objects.depth is not None:
+            objects = replace(objects, depth=objects.depth * depth_scale)
+        res = solve_decoded(objects, P, transform, scfg)
+        return to_detections(objects, res, P, transform, self.class_names, dcfg), res.ground
 
     @torch.inference_mode()
     def warm_up(self, image_size: Optional[Tuple[int, int]] = None, P: Optional[np.ndarray] = None) -> float:

@@ -39,6 +39,7 @@ import numpy as np
 
 from .config import SolverConfig
 from .geometry import KEYPOINT_UNIT, backproject, wrap_angle
+from .ground import GroundEstimate
 from .uncertainty import (CENTER_POSE_FROM_PARAMS, MAX_VARIANCE_INFLATION, center_pose_covariance,
                           parameter_covariance, reprojection_rms)
 
@@ -191,6 +192,9 @@ class SolveResult:
     # the paper's energy, NaN rows for objects that kept their initial box.
     covariance: Optional[np.ndarray] = None
     reprojection_rms: Optional[np.ndarray] = None  # [N] pixels over the used keypoints, NaN if none
+    # The image's ground plane the ground term used when it was estimated from these objects
+    # (rtm3d_core.ground, set by decode.solve_decoded); None for the fixed plane or no ground term.
+    ground: Optional[GroundEstimate] = None
 
     def __len__(self) -> int:
         return len(self.rotation_y)

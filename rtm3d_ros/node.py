@@ -199,8 +199,15 @@ class DetectionNodeMixin:
             detector = self._load_detector(self._checkpoint, str(values["device"]), str(values["precision"]),
                                            str(values["backend"]), str(values["camera_normalization"]),
                                            tuple(int(v) for v in values["max_input_size"]))
+        if hasattr(detector, "far_field"):
+            from rtm3d_core.far_field import FarFieldConfig
+
+            detector.far_field = FarFieldConfig(zoom=float(values["far_field_zoom"]),
+                                                min_depth=float(values["far_field_depth"]))
+            self.get_logger().info(detector.far_field.describe())
         if hasattr(detector, "set_camera_height"):
-            self.get_logger().info(detector.set_camera_height(float(values["camera_height"])))
+            self.get_logger().info(detector.set_camera_height(float(values["camera_height"]),
+                                                              bool(values["ground_per_image"])))
         settings = NodeSettings().updated({k: v for k, v in values.items() if k in NodeSettings.__dataclass_fields__})
         try:
             self.processor = FrameProcessor(detector, settings, self.stats)

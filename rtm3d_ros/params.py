@@ -83,6 +83,19 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
                   "checkpoint's (measured from its training labels; KITTI 1.65), > 0 = this rig's, < 0 = no "
                   "ground prior (e.g. a camera that is not on a vehicle).", dynamic=False,
                   float_range=(-1.0, 100.0)),
+        ParamSpec("ground_per_image", True, T.PARAMETER_BOOL,
+                  "Estimate each image's ground height from its own objects around camera_height (the "
+                  "camera moves by centimetres with suspension and load, a 2-3 % error in every distance "
+                  "otherwise); false = the fixed plane at camera_height. Needs a checkpoint calibrated "
+                  "with the ground spreads (rtm3d-calibrate).", dynamic=False),
+        ParamSpec("far_field_zoom", 2.0, T.PARAMETER_DOUBLE,
+                  "A second network pass on the centre of the view at this many times the resolution, for "
+                  "the objects beyond far_field_depth (their depth error halves; the network's time per frame "
+                  "nearly doubles when far objects are in view); 0 = one pass.", dynamic=False,
+                  float_range=(0.0, 4.0)),
+        ParamSpec("far_field_depth", 25.0, T.PARAMETER_DOUBLE,
+                  "Objects beyond this camera depth (m) come from the far-field pass.", dynamic=False,
+                  float_range=(0.0, 200.0)),
         ParamSpec("camera_normalization", "focal", T.PARAMETER_STRING, MODES_HELP + ".", dynamic=False,
                   constraints=" | ".join(CameraNormalization.names())),
         ParamSpec("max_input_size", [1280, 384], T.PARAMETER_INTEGER_ARRAY,

@@ -50,7 +50,9 @@ def test_perfect_outputs_recover_kitti_labels(kitti_sample, frame):
     dets = _decode_truth(labels, P, size, stats)
     for det, i in _match(dets, labels):
         assert det.class_name == CLASSES[labels.class_index[i]]
-        assert det.score > 0.99
+        assert det.center_score > 0.99
+        # the score is the centre's times the depth confidence exp(-sigma_z / 2 m)
+        assert 0 < det.score <= det.center_score
         # Exact: one vertex-offset map per keypoint and mutual-nearest snapping.
         assert np.linalg.norm(det.location - labels.location[i]) < 1e-3
         assert np.abs(det.dimensions - labels.dimensions[i]).max() < 1e-3
@@ -96,7 +98,7 @@ def test_thresholds_and_empty_output():
     empty["main_center"][0, 0, 48, 160] = 0.0
     empty["depth"][0, 0] = np.log(20.0)
     one = decode_image(empty, P, InputTransform(1.0, (1280, 384), INPUT), CLASSES, stats)
-    assert len(one) == 1 and abs(one[0].score - 0.5) < 1e-6
+    assert len(one) == 1 and abs(one[0].center_score - 0.5) < 1e-6 and 0 < one[0].score <= 0.5
     assert decode_image(empty, P, InputTransform(1.0, (1280, 384), INPUT), CLASSES, stats,
                         DecodeConfig(center_threshold=0.6)) == []
 

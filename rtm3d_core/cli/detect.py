@@ -47,6 +47,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="auto", choices=list(RUNTIME_BACKENDS),
                    help="network runtime (default auto: onnxruntime for an .onnx file, else torch; onnxruntime "
                         "with a .pt exports it in memory first)")
+    p.add_argument("--far-field-zoom", type=float, default=2.0, metavar="Z",
+                   help="second network pass on the view's centre at Z times the resolution for far "
+                        "objects (rtm3d_core.far_field; default 2, 0 = off: one pass, half the network time)")
+    p.add_argument("--far-field-depth", type=float, default=25.0, metavar="M",
+                   help="objects beyond this camera depth (m) are the far-field pass's (default 25)")
     s = p.add_argument_group("solver (ablations; defaults are the checkpoint's)")
     s.add_argument("--priors-only", action="store_true",
                    help="no solver: boxes from the network's own dimension, orientation and depth")
@@ -54,9 +59,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="solver energy: calibrated (sigmas measured on validation data) or the paper's")
     s.add_argument("--no-depth-term", action="store_true", help="calibrated energy without the log-depth prior")
     s.add_argument("--snap", choices=["on", "off"], default=None, help="snap keypoints to vertex-heatmap peaks")
+    s.add_argument("--paper-score", action="store_true",
+                   help="score each box by its main-centre heatmap value alone (the paper), not times its "
+                        "depth confidence")
     s.add_argument("--camera-height", type=float, default=0.0,
                    help="camera height above the road (m) for the ground-plane prior: 0 = the checkpoint's, "
                         "< 0 = no ground prior")
+    s.add_argument("--fixed-ground", action="store_true",
+                   help="the ground prior at the fixed plane for every image, not estimated per image from "
+                        "its objects")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -91,16 +102,21 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from ..detector import Detector  # torch import only once the command line is valid
     from ..export import ExportError
+    from ..far_field import FarFieldConfig
 
     try:
         detector = Detector.from_file(args.checkpoint, backend=args.backend, device=args.device,
                                       precision=args.precision, camera_normalization=args.camera_normalization,
-                                      max_input_size=tuple(args.max_input_size))
+                                      max_input_size=tuple(args.max_input_size),
+                                      far_field=FarFieldConfig(zoom=args.far_field_zoom,
+                                                               min_depth=args.far_field_depth))
         if args.score_threshold is not None:
             detector.config.decode = replace(detector.config.decode, center_threshold=args.score_threshold)
         apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,
                        None if args.snap is None else args.snap == "on")
-        detector.set_camera_height(args.camera_height)
+        detector.set_camera_height(args.camera_height, per_image=not args.fixed_ground)
+        if args.paper_score:
+            detector.config.decode = replace(detector.config.decode, depth_score_scale=0.0)
         frames = _frames(args.data, args.split)
         args.out.mkdir(parents=True, exist_ok=True)
         if args.render:
@@ -119,7 +135,7 @@ def main(argv=None) -> int:
                 truth = truth_boxes(args.data / "training" / "label_2" / f"{frame}.txt")
                 cv2.imwrite(str(args.render / f"{frame}.png"), render_detections(image, P, dets, truth))
         seconds = time.perf_counter() - t0
-    except (CheckpointError, ExportError, KittiFormatError, OSError, ValueError) as exc:
+    except (CheckpointError, ExportError, KittiFormatError, OSError, ValueError) as exc:  # ConfigError is a ValueError
         print(f"rtm3d-detect: {exc}", file=sys.stderr)
         return 1
     print(f"rtm3d-detect: {len(frames)} frames, {total} detections, {len(frames) / max(seconds, 1e-9):.1f} "
