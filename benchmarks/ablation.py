@@ -1,7 +1,10 @@
 """What the solver adds: a checkpoint's KITTI AP with the solver off, the paper's energy, the calibrated
 energy, with and without its depth and ground terms and keypoint snapping (like the paper's Table 4).
-The last row is the default pipeline; "ground" is the ground term at each image's estimated ground
-height (rtm3d_core.ground), "fixed ground" the calibrated plane for every image.
+The last row is the default pipeline of one network pass; "ground" is the ground term at each image's
+estimated ground height (rtm3d_core.ground), "fixed ground" the calibrated plane for every image;
+"heatmap score" scores boxes by the main-centre heatmap alone, as the paper does (the default
+multiplies it by the depth confidence, DecodeConfig.depth_score_scale). The far-field pass, which
+needs the image, is measured on top of this by benchmarks/far_field.py.
 
     .venv/bin/python benchmarks/ablation.py CKPT --data SYNTH_ROOT [--split NAME] [--frames N] [--json OUT]
 
@@ -46,6 +49,7 @@ def variants(config):
         ("calibrated + depth, snap", on, replace(cal, ground_term=False)),
         ("calibrated + depth + fixed ground, snap", on, replace(cal, ground_per_image=False)),
         ("calibrated + depth + ground, no snap", off, cal),
+        ("calibrated + depth + ground, snap, heatmap score", replace(on, depth_score_scale=0.0), cal),
         ("calibrated + depth + ground, snap", on, cal),
     ]
 
@@ -97,9 +101,9 @@ def main(argv=None) -> int:
         r = row(evaluate_objects(gts, preds[k]))
         table[name] = r
         if header is None:
-            header = f"{'pipeline':<42}" + "".join(f"{c:>14}" for c in r)
+            header = f"{'pipeline':<50}" + "".join(f"{c:>14}" for c in r)
             print(header)
-        print(f"{name:<42}" + "".join(f"{v:>14.1f}" for v in r.values()))
+        print(f"{name:<50}" + "".join(f"{v:>14.1f}" for v in r.values()))
     if args.json:
         args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "frames": n, "rows": table}, indent=1))
     return 0

@@ -33,6 +33,8 @@ class StatsSnapshot:
     last_error: str
     camera_info_implausible: int = 0  # accepted CameraInfo messages with warnings
     camera_info_warning: str = ""  # the CameraInfo in use is implausible: why ("" if it is not)
+    ground_height_m: Optional[float] = None  # median over recent frames of the per-image ground estimate
+    far_field_frames: int = 0  # processed frames that took the far-field pass
 
 
 class FrameStats:
@@ -44,6 +46,8 @@ class FrameStats:
         self._latency: Deque[float] = deque(maxlen=window)
         self._stamp_age: Deque[float] = deque(maxlen=window)
         self._processing: Deque[float] = deque(maxlen=window)
+        self._ground: Deque[float] = deque(maxlen=window)
+        self.far_field_frames = 0
         self.received = self.processed = self.dropped = 0
         self.skipped_no_camera_info = self.rejected = self.detector_errors = 0
         self.camera_info_rejected = self.camera_info_implausible = 0
@@ -73,6 +77,14 @@ class FrameStats:
             if stamp_age_ms is not None and math.isfinite(stamp_age_ms):
                 self._stamp_age.append(stamp_age_ms)
 
+    def frame_estimates(self, ground_height_m: Optional[float], far_field: bool) -> None:
+        """What the detector estimated for a processed frame: its ground height (None: no estimate)
+        and whether the far-field pass ran."""
+        with self._lock:
+            if ground_height_m is not None and math.isfinite(ground_height_m):
+                self._ground.append(ground_height_m)
+            self.far_field_frames += bool(far_field)
+
     def snapshot(self) -> StatsSnapshot:
         def med(values: Deque[float]) -> Optional[float]:
             return statistics.median(values) if values else None
@@ -83,7 +95,7 @@ class FrameStats:
                 self.skipped_no_camera_info, self.rejected, self.detector_errors,
                 self.camera_info_rejected, med(self._latency), med(self._stamp_age),
                 med(self._processing), self.last_error, self.camera_info_implausible,
-                self.camera_info_warning,
+                self.camera_info_warning, med(self._ground), self.far_field_frames,
             )
 
 
@@ -145,6 +157,10 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
         ("CameraInfo implausible", str(now.camera_info_implausible)),
         ("CameraInfo warning", now.camera_info_warning),
         ("last error", now.last_error),
+        # The camera's height above the road as the solver estimated it from each image's objects
+        # (rtm3d_core.ground): a drift from the rig's height is a loaded car, a slope, or a bad calibration.
+        ("ground height below camera (m, median)", _fmt(now.ground_height_m, 3)),
+        ("frames with the far-field pass", str(now.far_field_frames)),
     ]
     if input_health is not None:
         values += list(input_health.values)

@@ -283,6 +283,9 @@ class FrameProcessor:
             debug = bgr_to_image_msg(make_debug_image(bgr, P, dets, keypoints=s.debug_keypoints), header)
         t4 = time.perf_counter()
         self.stats.count("processed")
+        ground = getattr(self.detector, "last_ground", None)
+        self.stats.frame_estimates(ground.height if ground is not None and ground.objects else None,
+                                   bool((det_timing or {}).get("far_field", 0.0)))
         timings = {
             "conversion": (t1 - t0) * 1e3,
             **{k: float(v) for k, v in (det_timing or {}).items()},

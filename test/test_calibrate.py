@@ -57,6 +57,12 @@ def test_measured_sigmas_match_the_injected_noise(synth):
     # Independent Gaussian noise of the measured size is what the energy assumes: its covariance
     # needs (almost) no scaling, unlike a real network's (1.7 for the demo model).
     assert 0.75 < cal.covariance_scale[car] < 1.35
+    # rtm3d-synth moves its camera 4 cm from frame to frame and the ground under objects by 2 cm: the
+    # per-image ground estimate gets both spreads and each class's weight, and is switched on
+    assert 0.02 < cal.ground_image_sigma < 0.07 and 0.012 < cal.ground_object_sigma < 0.03
+    assert cal.ground_free is not None and (cal.ground_free >= 0.01).all()
+    solver = cal.apply(config.solver)
+    assert solver.ground_from_image and len(solver.ground_free_sigma) == len(config.model.class_names)
 
 
 def test_match_objects_is_one_to_one_by_class_and_radius():

@@ -683,3 +683,15 @@ def test_rviz_config_is_valid_yaml_with_markers_image_and_grid():
     assert displays["rviz_default_plugins/MarkerArray"]["Topic"]["Value"] == "/rtm3d/markers"
     assert displays["rviz_default_plugins/Image"]["Topic"]["Value"] == "/rtm3d/debug_image"
     assert "rviz_default_plugins/Grid" in displays
+
+
+def test_diagnostics_report_the_ground_estimate_and_the_far_field_pass():
+    stats = FrameStats()
+    t0 = stats.snapshot()
+    for height, far in ((1.62, True), (1.66, False), (None, True), (1.70, False), (float("nan"), False)):
+        stats.frame_estimates(height, far)
+    values = {kv.key: kv.value for kv in diagnostic_status(stats.snapshot(), t0, "n", "cpu").values}
+    assert values["ground height below camera (m, median)"] == "1.660"  # no estimate / NaN frames left out
+    assert values["frames with the far-field pass"] == "2"
+    assert {kv.key: kv.value for kv in diagnostic_status(t0, None, "n", "cpu").values}[
+        "ground height below camera (m, median)"] == "n/a"
