@@ -47,6 +47,7 @@ from std_msgs.msg import Header  # noqa: E402
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info  # noqa: E402
 from rtm3d_core.config import RTM3DConfig  # noqa: E402
 from rtm3d_core.detector import Detector  # noqa: E402
+from rtm3d_core.far_field import FarFieldConfig  # noqa: E402
 from rtm3d_core.encoding import DimensionStats  # noqa: E402
 from rtm3d_core.model.build import build_model  # noqa: E402
 from rtm3d_ros.frame_processor import FrameProcessor, Skip  # noqa: E402
@@ -65,14 +66,15 @@ def rss_mib() -> float:
 
 def make_detector(args, precision: str = "auto") -> Detector:
     if args.checkpoint:
-        return Detector.from_checkpoint(args.checkpoint, device=args.device, precision=precision)
+        return Detector.from_checkpoint(args.checkpoint, device=args.device, precision=precision,
+                                        far_field=FarFieldConfig(zoom=args.far_field_zoom))
     torch.manual_seed(0)
     cfg = RTM3DConfig()
     cfg.model.backbone = args.backbone
     cfg.model.head_width = args.head_width
     cfg.model.input_size = tuple(args.input_size)
     return Detector(build_model(cfg.model), cfg, DimensionStats.defaults(cfg.model.class_names), args.device,
-                    precision)
+                    precision, far_field=FarFieldConfig(zoom=args.far_field_zoom))
 
 
 def camera(args):
@@ -138,7 +140,8 @@ def per_frame(args, detector: Detector) -> Dict[str, float]:
     rss1 = rss_mib()
     out = {k: statistics.median(v) for k, v in rows.items()}
     out.update(rss0=rss0, rss1=rss1, fps=args.frames / wall, detections=statistics.median(n_dets),
-               mean_detections=statistics.mean(n_dets))
+               mean_detections=statistics.mean(n_dets),
+               far_field_share=sum(v > 0 for v in rows.get("far_field", [])) / max(args.frames, 1))
     return out
 
 
@@ -232,6 +235,8 @@ def main() -> int:
                         "untrained one; its input size and head width then apply")
     parser.add_argument("--precisions", nargs="+", default=["auto"], choices=["auto", "fp32", "bf16", "fp16"],
                         help="network precisions to time side by side (default auto)")
+    parser.add_argument("--far-field-zoom", type=float, default=2.0,
+                        help="the Detector's far-field pass (default 2, the node's default; 0 = one network pass)")
     args = parser.parse_args()
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
     results = {}
@@ -249,12 +254,15 @@ def main() -> int:
     print(f"\nper frame (FrameProcessor, no DDS; medians; {scene})")
     print(f"  {'stage (ms)':<34}" + "".join(f"{n.split(' (')[0]:>26}" for n in names))
     for key, label in [("conversion", "conversion (Image -> BGR)"), ("preprocess", "preprocess (fit, normalise)"),
-                       ("network", "network"), ("decode", "decode + 3D solve"),
+                       ("network", "network (both passes)"), ("decode", "decode + 3D solve"),
+                       ("far_field", "far-field pass (of the above)"),
                        ("messages_3d", "Detection3DArray"), ("messages_2d", "Detection2DArray"),
                        ("markers", "MarkerArray"), ("total", "total, every output"),
                        ("total_lean", "total, detections only")]:
         print(f"  {label:<34}" + "".join(f"{results[n][key]:>26.2f}" for n in names))
     print(f"  {'frames/s':<34}" + "".join(f"{results[n]['fps']:>26.1f}" for n in names))
+    print(f"  {'frames with the far-field pass':<34}" + "".join(
+        f"{100 * results[n]['far_field_share']:>25.0f}%" for n in names))
     print(f"  {'non-network share, every output':<34}" + "".join(
         f"{100 * results[n]['share_all']:>25.1f}%" for n in names))
     print(f"  {'non-network share, detections only':<34}" + "".join(

@@ -17,7 +17,8 @@
 # Stage 5 (issue 10): stage 4's last checkpoint (with its Adam state) resumed on the same data: lr 2e-4
 # again for epochs 24-26, 2e-5 for epoch 27 (run as 24-25, then a resume with --epochs 27 --lr-steps 26),
 # then calibrated on the 600 val frames. The shipped file is the final epoch's weights without the
-# optimiser state.
+# optimiser state. Stage 6 trained nothing: the calibration below, run again with this release's
+# rtm3d-calibrate, adds the per-image ground spreads (rtm3d_core.ground) to the same weights.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 data="${1:-$root/runs/synth_train}"
