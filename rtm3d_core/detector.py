@@ -20,6 +20,11 @@ its principal point on the training camera's row and its rows cut or padded to t
 is not KITTI's still gets the right distances; 'focal_full' keeps every row (up to ``max_input_size``);
 the training camera's own images are processed exactly as with 'off', which fits every image into
 the checkpoint's input size.
+
+``far_field`` (rtm3d_core.far_field.FarFieldConfig, default on): a second network pass on the centre
+of the view at twice the resolution, whose boxes replace or add to the first pass's beyond 25 m. The
+solver estimates each image's ground plane from its objects (rtm3d_core.ground) when the checkpoint's
+calibration has the spreads it needs.
 """
 from __future__ import annotations
 
@@ -256,9 +261,9 @@ class Detector:
                decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
         """(detections, timings in ms: preprocess, network, decode, each over both passes when the
         far-field pass ran, and far_field: the second pass's share of them, 0 when it did not run)
-        for one image; ``decode``
-        (thresholds, top-K, max_detections, classes) replaces the checkpoint's decode settings for
-        this call. The image's ground estimate (rtm3d_core.ground) is ``last_ground`` afterwards."""
+        for one image; ``decode`` (thresholds, top-K, max_detections, classes) replaces the
+        checkpoint's decode settings for this call. The image's ground estimate (rtm3d_core.ground)
+        is ``last_ground`` afterwards."""
         P = np.asarray(P, dtype=np.float64)
         if P.shape != (3, 4) or not np.isfinite(P).all():
             raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
