@@ -33,7 +33,9 @@ pytestmark = pytest.mark.dds
 
 BIN = Path(sys.executable).parent
 FRAMES = 12
-RATE = 0.5  # the bag is 10 Hz: 5 Hz here, which the demo model keeps up with on 2 busy CPU cores
+# The bag is 10 Hz: 2 Hz here, which the demo model with its far-field pass keeps up with on 2 busy
+# CPU cores without AMX (0.22 s a frame in fp32 alone, 0.36 s under the test suite's load).
+RATE = 0.2
 DOMAIN_ID = 220 + os.getpid() % 12  # apart from test_node_dds (1..200) and test_play_dds (150..219)
 
 

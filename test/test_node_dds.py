@@ -31,6 +31,7 @@ from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.detector import Detector
+from rtm3d_core.far_field import FarFieldConfig
 from rtm3d_ros.node import Rtm3dNode
 from conftest import make_tiny_checkpoint, private_ros_context, ros_env
 
@@ -162,6 +163,7 @@ def make_harness(context):
 
 def test_namespace_remap_detections_markers_and_diagnostics(make_harness, tiny_checkpoint, P2):
     detector = Detector.from_checkpoint(tiny_checkpoint)
+    detector.warm_up()  # as the node does with a detector it loads: the solver's compiled kernels are ready
     h = make_harness(detector, [Parameter("score_threshold", value=0.0), Parameter("max_detections", value=5)])
     assert h.node.sub_image.topic_name == "/cam_front/image_rect"
     assert h.node.pub_detections.topic_name == "/cam_front/detections"
@@ -217,7 +219,9 @@ def test_namespace_remap_detections_markers_and_diagnostics(make_harness, tiny_c
 
 
 def test_latest_frame_only_latency_bounded_drops_counted_bad_image_survived(make_harness, tiny_checkpoint, P2):
-    slow = SlowDetector(Detector.from_checkpoint(tiny_checkpoint), delay_s=0.1)
+    # One network pass: the bound below is in processing times, and the untrained model at threshold 0
+    # would take the far-field pass on some frames and not others (a latency outlier under CI load).
+    slow = SlowDetector(Detector.from_checkpoint(tiny_checkpoint, far_field=FarFieldConfig(zoom=0)), delay_s=0.1)
     h = make_harness(slow, [Parameter("score_threshold", value=0.0), Parameter("max_detections", value=3)])
     h.wait_connected()
     period, n = 1.0 / 30.0, 90  # 30 Hz for 3 s, about 3x faster than the detector
