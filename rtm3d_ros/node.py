@@ -488,12 +488,14 @@ def run_node(make: Callable[[], Node], args: Optional[List[str]] = None,
     node: Optional[Node] = None
     status = 0
     try:
+        # The worker thread does the heavy lifting; a single-threaded executor is enough for the
+        # light callbacks and cheaper than rclpy's MultiThreadedExecutor. Made before the node: a
+        # Ctrl-C just after "rtm3d ready" must not land in its constructor (rclpy's __del__ of a
+        # half-built executor prints a traceback at exit).
+        executor = SingleThreadedExecutor()
         node = make()
         if not start(node):
             return 1
-        # The worker thread does the heavy lifting; a single-threaded executor is enough for the
-        # light callbacks and cheaper than rclpy's MultiThreadedExecutor.
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except StartupError as exc:
