@@ -67,6 +67,13 @@ def row(result):
     }
 
 
+def print_row(name: str, r: dict, first: bool, width: int) -> None:
+    """One table row (``r``: column -> value), preceded by the header on the ``first`` row."""
+    if first:
+        print(f"{'pipeline':<{width}}" + "".join(f"{c:>14}" for c in r))
+    print(f"{name:<{width}}" + "".join(f"{v:>14.1f}" for v in r.values()))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", type=Path)
@@ -96,14 +103,9 @@ def main(argv=None) -> int:
     table = {}
     print(f"\n{args.checkpoint} on {n} frames of {args.data} ({precision.describe()}); "
           f"sigmas: {config.solver.calibration or 'uncalibrated defaults'}")
-    header = None
     for k, (name, _, _) in enumerate(rows):
-        r = row(evaluate_objects(gts, preds[k]))
-        table[name] = r
-        if header is None:
-            header = f"{'pipeline':<50}" + "".join(f"{c:>14}" for c in r)
-            print(header)
-        print(f"{name:<50}" + "".join(f"{v:>14.1f}" for v in r.values()))
+        table[name] = r = row(evaluate_objects(gts, preds[k]))
+        print_row(name, r, k == 0, 50)
     if args.json:
         args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "frames": n, "rows": table}, indent=1))
     return 0

@@ -23,7 +23,7 @@ import cv2  # noqa: E402
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from benchmarks.ablation import row  # noqa: E402
+from benchmarks.ablation import print_row, row  # noqa: E402
 from rtm3d_core.detection import detections_to_kitti  # noqa: E402
 from rtm3d_core.detector import Detector  # noqa: E402
 from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     solver, dcfg = detector.config.solver, detector.config.decode
     print(f"\n{args.checkpoint} on {len(cache)} frames of {args.data} ({detector.backend_description}); "
           f"per-image ground: {'calibrated' if solver.ground_from_image else 'NOT calibrated (fixed plane in every row)'}")
-    table, header = {}, None
+    table = {}
     for name, far, per_image in variants():
         scfg = replace(solver, ground_per_image=per_image)
         preds, ran = [], 0
@@ -86,11 +86,8 @@ def main(argv=None) -> int:
             preds.append(detections_to_kitti(dets))
         r = row(evaluate_objects(gts, preds))
         r["second pass %"] = 100.0 * ran / max(len(cache), 1)
+        print_row(name, r, not table, 44)
         table[name] = r
-        if header is None:
-            header = f"{'pipeline':<44}" + "".join(f"{c:>14}" for c in r)
-            print(header)
-        print(f"{name:<44}" + "".join(f"{v:>14.1f}" for v in r.values()))
     if args.json:
         args.json.write_text(json.dumps({"checkpoint": str(args.checkpoint), "frames": len(cache), "rows": table},
                                         indent=1))

@@ -310,24 +310,22 @@ def solve_decoded(objects: DecodedObjects, P: np.ndarray, transform: InputTransf
     w, h = transform.original_size
     sigmas = prior_sigmas(scfg, objects.class_index, 1.0 / transform.scale, objects.confidence)
 
-    def run(config: SolverConfig) -> SolveResult:
+    def run(config: SolverConfig, covariance: bool = True) -> SolveResult:
         res = solve(objects.keypoints, objects.confidence, P, objects.dimensions, objects.yaw, objects.depth,
-                    image_size=(w, h), config=config, sigmas=sigmas)
+                    image_size=(w, h), config=config, sigmas=sigmas, covariance=covariance)
         if res.covariance is not None:
-            res.covariance *= (_covariance_factor(scfg, objects.class_index) ** 2)[:, None, None]
+            res.covariance *= (_per_class(scfg.covariance_scale, objects.class_index, 1.0) ** 2)[:, None, None]
         return res
 
     if not scfg.ground_from_image:
         return run(scfg)
-    free = run(replace(scfg, ground_term=False))
+    free = run(replace(scfg, ground_term=False), covariance=False)
     # Each box's bottom height is weighted by its class's measured spread, not by the solver's
     # covariance: that grows with distance, the real spread does not (the depth error of a box
     # fitted to its size is a share of its distance, and the bottom's height is that share of the
     # camera height). Measured on the demo model's 600 val frames: 3.0 cm RMS error of the estimate
     # weighted by class against 3.4 cm by covariance (4.2 cm for the fixed plane).
-    table = np.asarray(scfg.ground_free_sigma, dtype=np.float64)
-    cls = np.asarray(objects.class_index, dtype=np.int64)
-    variance = np.where(cls < len(table), table[np.minimum(cls, len(table) - 1)], table.max()) ** 2
+    variance = _per_class(scfg.ground_free_sigma, objects.class_index, max(scfg.ground_free_sigma)) ** 2
     usable = free.converged if sigmas.ground is None else free.converged & sigmas.ground
     ground = estimate_ground(free.location[:, 1], variance, scfg.ground_height, scfg.ground_image_sigma, usable)
     res = run(replace(scfg, ground_height=ground.height,
@@ -336,13 +334,14 @@ def solve_decoded(objects: DecodedObjects, P: np.ndarray, transform: InputTransf
     return res
 
 
-def _covariance_factor(scfg: SolverConfig, class_index: np.ndarray) -> np.ndarray:
-    """[N] each object's class's calibrated covariance scale (1 where there is none)."""
+def _per_class(values: Sequence[float], class_index: np.ndarray, missing: float) -> np.ndarray:
+    """[N] the entry of a per-class table (SolverConfig) for each object's class; ``missing`` for a
+    class the table has no entry for (or an empty table)."""
     cls = np.asarray(class_index, dtype=np.int64)
-    if not scfg.covariance_scale:
-        return np.ones(len(cls))
-    table = np.asarray(scfg.covariance_scale, dtype=np.float64)
-    return np.where(cls < len(table), table[np.minimum(cls, len(table) - 1)], 1.0)
+    if not len(values):
+        return np.full(len(cls), float(missing))
+    table = np.asarray(values, dtype=np.float64)
+    return np.where(cls < len(table), table[np.minimum(cls, len(table) - 1)], missing)
 
 
 def solve_objects(

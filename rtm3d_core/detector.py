@@ -286,12 +286,11 @@ class Detector:
                 t4 = time.perf_counter()
                 outputs = self.runner(x)
                 t5 = time.perf_counter()
-                second, _ = self.decode_outputs(outputs, P, zoomed, dcfg, far_field_solver(self.config.solver, ground),
-                                         depth_scale=far.zoom)
-                dets = merge_far_field(dets, second, box, far)
-                if len(dets) > dcfg.max_detections:  # the cap holds for the merged list too
-                    best = sorted(np.argsort([-d.score for d in dets], kind="stable")[:dcfg.max_detections])
-                    dets = [dets[i] for i in best]
+                second, _ = self.decode_outputs(outputs, P, zoomed, dcfg,
+                                                far_field_solver(self.config.solver, ground), depth_scale=far.zoom)
+                # Best first and at most max_detections, as one pass returns them.
+                merged = merge_far_field(dets, second, box, far)
+                dets = sorted(merged, key=lambda d: -d.score)[:dcfg.max_detections]
                 t6 = time.perf_counter()
                 timing["preprocess"] += (t4 - t3) * 1e3
                 timing["network"] += (t5 - t4) * 1e3
@@ -302,7 +301,7 @@ class Detector:
         return dets, timing
 
     def decode_outputs(self, outputs, P: np.ndarray, transform: InputTransform, dcfg: DecodeConfig, scfg,
-                depth_scale: float = 1.0) -> Tuple[List[Detection], Optional[GroundEstimate]]:
+                       depth_scale: float = 1.0) -> Tuple[List[Detection], Optional[GroundEstimate]]:
         """Decode + solve one network pass's ``outputs`` (its input made with ``transform``):
         (detections, the image's ground estimate or None). ``depth_scale``: what the network's depth
         is multiplied by (a zoomed view makes everything look that much closer)."""

@@ -446,6 +446,7 @@ def solve(
     config: Optional[SolverConfig] = None,
     sigmas: Optional[PriorSigmas] = None,
     kernel: Optional[bool] = None,
+    covariance: bool = True,
 ) -> SolveResult:
     """Fit rotation_y, location and dimensions of N objects to their 9 keypoints at once.
 
@@ -454,7 +455,8 @@ def solve(
     image_size (w, h) or None, sigmas the calibrated energy's standard deviations (None: the
     uncalibrated ``PriorSigmas.defaults``; ignored by the paper's energy). Never raises on degenerate objects and never returns a non-finite
     box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
-    camera keeps its prior-based initial box with ``converged = False``.
+    camera keeps its prior-based initial box with ``converged = False``. ``covariance`` False: no
+    covariance (``SolveResult.covariance`` None), for callers that only want the boxes.
     """
     cfg = config or SolverConfig()
     P = np.asarray(P, dtype=np.float64)
@@ -510,7 +512,9 @@ def solve(
         params[nonfinite, 4:7] = dims_p[nonfinite]
     final_cost = np.where(np.isfinite(cost) & ~bad, cost, np.inf)
     # Fit quality at the final parameters, once (not per iteration): see rtm3d_core.uncertainty.
-    with_covariance = cfg.energy == "calibrated"
+    # ``covariance`` False: a caller that only wants the boxes (the ground-free solve of the
+    # per-image ground estimate) skips it.
+    with_covariance = cfg.energy == "calibrated" and covariance
     if compiled:
         rms, covariance = solver_kernel.wrap_up(params, kp_clean, sqrt_w, P, ew.dimensions, ew.yaw, ew.depth,
                                                 ew.ground, _MIN_DEPTH, KEYPOINT_UNIT, MAX_VARIANCE_INFLATION,
