@@ -20,6 +20,7 @@ CONSOLE_SCRIPTS = [
     ("rtm3d-demo", "rtm3d_ros.demo:main"),
     ("rtm3d-calibrate", "rtm3d_core.calibrate:main"),
     ("rtm3d-export", "rtm3d_core.export:main"),
+    ("rtm3d-import", "rtm3d_core.cli.import_km3d:main"),
     ("rtm3d_lifecycle_node", "rtm3d_ros.lifecycle_node:main"),
 ]
 

@@ -15,7 +15,7 @@ from typing import List, Tuple
 
 import numpy as np
 
-from .preprocess import fit_transform
+from .preprocess import native_transform
 from .training_camera import TrainingCamera
 
 __all__ = ["CameraNormalization", "camera_mismatch", "FOCAL_TOLERANCE", "ASPECT_TOLERANCE",
@@ -66,9 +66,10 @@ MODES_HELP = ("focal (default): resample each image to the training focal length
 
 
 def camera_mismatch(P: np.ndarray, image_size: Tuple[int, int], camera: TrainingCamera,
-                    mode: CameraNormalization, input_size: Tuple[int, int]) -> List[str]:
+                    mode: CameraNormalization, input_size: Tuple[int, int], convention: str = "rtm3d") -> List[str]:
     """What about this camera (3x4 P of images of ``image_size``) differs from the training camera by
-    more than the tolerances above, given the normalisation mode; [] when nothing does."""
+    more than the tolerances above, given the normalisation mode and the model's input convention
+    (ModelConfig.input_convention); [] when nothing does."""
     P = np.asarray(P, dtype=np.float64)
     fx, fy = P[0, 0], P[1, 1]
     problems: List[str] = []
@@ -78,7 +79,7 @@ def camera_mismatch(P: np.ndarray, image_size: Tuple[int, int], camera: Training
                         f"vertical distances are off by {100 * (aspect / trained - 1):+.1f} %")
     if mode.resamples:
         return problems
-    P_in = fit_transform(image_size, input_size).projection_to_input(P)
+    P_in = native_transform(image_size, input_size, convention).projection_to_input(P)
     f_in = P_in[0, 0]
     if abs(f_in / camera.fx - 1.0) > FOCAL_TOLERANCE:
         problems.append(f"focal length {f_in:.1f} px at the network input, the model was trained at "

@@ -10,6 +10,10 @@ The file is ``torch.save`` of a plain dict, loadable with ``torch.load(weights_o
     state_dict    the network's state_dict (CPU tensors)
     extra         optional dict, e.g. {"epoch": int, "optimizer": optimizer.state_dict()}
 
+A checkpoint of the authors' KM3D release (github.com/Banconxuan/RTM3D: ``{'epoch', 'state_dict'}``)
+is recognised by its keys and converted in memory (rtm3d_core.km3d); ``rtm3d-import`` writes the
+conversion as one of ours.
+
 Every problem loading a file (missing, truncated, not a torch file, a torch file of something
 else, a newer version, a state_dict that does not fit its config, NaN/inf weights or optimiser
 state, an unavailable device) raises :class:`CheckpointError` with a one-line message naming the
@@ -239,8 +243,17 @@ def read_checkpoint(path: PathLike) -> Dict[str, Any]:
             reason = "holds objects other than tensors and plain python types"
         raise CheckpointError(f"checkpoint {path}: not a readable torch file ({reason[:200]})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        what = type(data).__name__ if not isinstance(data, dict) else f"dict with keys {sorted(map(str, data))[:6]}"
-        raise CheckpointError(f"checkpoint {path}: not an RTM3D checkpoint (expected format {FORMAT!r}, found a {what})")
+        from rtm3d_core import km3d
+
+        if km3d.official_state_dict(data) is not None:  # the authors' release: converted in memory
+            try:
+                data = km3d.convert_checkpoint(data, path)
+            except km3d.KM3DFormatError as exc:
+                raise CheckpointError(f"checkpoint {exc}") from None
+        else:
+            what = type(data).__name__ if not isinstance(data, dict) else f"dict with keys {sorted(map(str, data))[:6]}"
+            raise CheckpointError(f"checkpoint {path}: neither an RTM3D checkpoint (format {FORMAT!r}) nor one of the "
+                                  f"authors' KM3D release ({{'epoch', 'state_dict'}} with hm.*/hps.* keys): found a {what}")
     version = data.get("version")
     if not isinstance(version, int) or version < 1 or version > CHECKPOINT_VERSION:
         raise CheckpointError(f"checkpoint {path}: unsupported version {version!r} (this code reads 1..{CHECKPOINT_VERSION})")

@@ -30,6 +30,22 @@ RUNTIME_BACKENDS = ("auto", "torch", "onnxruntime")
 # vertex_coords are fundamental and always built.
 OPTIONAL_HEADS = ("center_offset", "vertex_offset", "dimensions", "orientation", "depth")
 FUNDAMENTAL_HEADS = ("main_center", "vertex_heatmap", "vertex_coords")
+# The up-sampling path between backbone and heads (rtm3d_core.model.build_neck): "upsample" is the
+# paper's (three bilinear x2 stages with 1x1 convs, strides 16/8/4 for KFPN); "deconv" the authors'
+# released ResNet-18 (three 4x4 stride-2 transposed convolutions to 256 channels, stride 4 only);
+# "dla_up" their released DLA-34 (DLA-up + IDA-up with modulated deformable convolutions, stride 4).
+NECKS = ("upsample", "deconv", "dla_up")
+# What the heads are and how their outputs are encoded: "rtm3d" ours (rtm3d_core.encoding); "km3d" the
+# authors' KM3D / RTM3D++ release (rtm3d_core.km3d: hm, wh, hps, rot, dim, prob, reg, hm_hp, hp_offset).
+HEAD_LAYOUTS = ("rtm3d", "km3d")
+# How an image becomes the network input (rtm3d_core.preprocess): "rtm3d" ours (RGB, fitted at the
+# top left, padded with the mean colour); "km3d" the authors' (their BGR channels normalised with the
+# RGB-ordered ImageNet constants, the image centre on the input centre scaled by W / max(w, h), black
+# border). Each is what the model's weights were trained on.
+INPUT_CONVENTIONS = ("rtm3d", "km3d")
+# The heads of the km3d layout under our names (rtm3d_core.km3d.OFFICIAL_HEADS maps the authors').
+KM3D_HEADS = ("main_center", "vertex_heatmap", "vertex_coords", "center_offset", "vertex_offset",
+              "dimensions", "orientation", "box_size", "box_score")
 
 
 CONFIDENCE_BINS = 10  # SolverConfig.keypoint_sigma_by_confidence: bins of width 0.1 over [0, 1]
@@ -65,6 +81,11 @@ class ModelConfig:
     dimensions: bool = True
     orientation: bool = True
     depth: bool = True
+    # NECKS, HEAD_LAYOUTS, INPUT_CONVENTIONS above; the defaults are ours, the other values describe
+    # the authors' released KITTI networks (rtm3d-import, or their file loaded directly).
+    neck: str = "upsample"
+    head_layout: str = "rtm3d"
+    input_convention: str = "rtm3d"
 
     def __post_init__(self) -> None:
         self.class_names = tuple(str(c) for c in self.class_names)
@@ -77,6 +98,16 @@ class ModelConfig:
             raise ConfigError("model.class_names must name at least one class")
         if len(self.input_size) != 2 or any(v <= 0 or v % 32 for v in self.input_size):
             raise ConfigError(f"model.input_size must be (width, height), multiples of 32, got {self.input_size}")
+        for name, choices in (("neck", NECKS), ("head_layout", HEAD_LAYOUTS), ("input_convention", INPUT_CONVENTIONS)):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"model.{name} must be one of {choices}, got {getattr(self, name)!r}")
+        if self.neck != "upsample" and self.use_kfpn:
+            raise ConfigError(f"model.neck {self.neck!r} gives one stride-4 map: KFPN needs the 'upsample' neck's "
+                              f"three scales (set use_kfpn false)")
+        if self.neck == "dla_up" and self.backbone != "dla34":
+            raise ConfigError("model.neck 'dla_up' is DLA-34's up-path (backbone dla34)")
+        if self.head_layout == "km3d" and self.depth:
+            raise ConfigError("model.head_layout 'km3d' has no depth head (set depth false)")
 
     @property
     def num_classes(self) -> int:
@@ -84,6 +115,8 @@ class ModelConfig:
 
     def enabled_heads(self) -> Tuple[str, ...]:
         """Names of the heads the network builds, fundamental ones first."""
+        if self.head_layout == "km3d":
+            return KM3D_HEADS
         return FUNDAMENTAL_HEADS + tuple(h for h in OPTIONAL_HEADS if getattr(self, h))
 
 

@@ -26,6 +26,11 @@ Per image:
 
 Snapping (step 2) is ``DecodeConfig.snap``.
 
+A network of the authors' KM3D layout (``ModelConfig.head_layout == "km3d"``, rtm3d_core.km3d) is
+decoded the same way with their meaning of each head: their output-map coordinates, dimensions in
+metres, their orientation decoding and rotation_y, no depth head (the solver starts from the
+keypoints' pixel heights), and their box-quality head (``prob``) as a factor on the score.
+
 Keypoints are mapped back to the *original* image's pixels before solving, so the solver works with
 the caller's own P and image size; ``InputTransform`` records how the image was resized and padded.
 """
@@ -38,6 +43,7 @@ import cv2
 import numpy as np
 import torch
 
+from . import km3d
 from .config import DecodeConfig, SolverConfig
 from .detection import Detection
 from .encoding import DimensionStats, decode_alpha, decode_depth, decode_dimensions, output_to_input_coords
@@ -161,6 +167,9 @@ class DecodedObjects:
     dimensions: np.ndarray  # [N, 3] (h, w, l) prior
     yaw: np.ndarray  # [N] rotation_y prior
     depth: Optional[np.ndarray]  # [N] camera-z of the 3D centre, or None without a depth head
+    # [N] the network's own estimate of the box's quality in [0, 1] (the km3d layout's prob head,
+    # sigmoid), a factor on the detection's score; None for our heads
+    quality: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return len(self.score)
@@ -185,13 +194,14 @@ def decode_image(
     dim_stats: DimensionStats,
     decode_config: Optional[DecodeConfig] = None,
     solver_config: Optional[SolverConfig] = None,
+    layout: str = "rtm3d",
 ) -> List[Detection]:
     """Detections of ONE image from its outputs (each [ch, H/4, W/4] or [1, ch, H/4, W/4]).
 
     ``P`` is the caller's projection for the original image; boxes come back in that camera and in
-    the original image's pixels.
+    the original image's pixels. ``layout``: the network's ModelConfig.head_layout.
     """
-    objects = decode_objects(outputs, P, transform, dim_stats, decode_config, class_names)
+    objects = decode_objects(outputs, P, transform, dim_stats, decode_config, class_names, layout)
     return solve_objects(objects, P, transform, class_names, decode_config, solver_config)
 
 
@@ -254,6 +264,19 @@ def _keypoint_confidences(regressed: np.ndarray, snapped: np.ndarray, peak_score
     return confidence
 
 
+def map_to_input(u_out: np.ndarray, layout: str = "rtm3d") -> np.ndarray:
+    """Output-map coordinates -> network-input pixels in the convention of ``layout`` (head_layout)."""
+    return km3d.output_to_input_coords(u_out) if layout == "km3d" else output_to_input_coords(u_out)
+
+
+def _km3d_priors(out: Dict[str, np.ndarray], ys, xs, P: np.ndarray, center_kp: np.ndarray):
+    """Step 4 for the authors' heads (rtm3d_core.km3d): (dimensions, rotation_y, None, quality)."""
+    dims = km3d.decode_dimensions(_gather(out["dimensions"], ys, xs))
+    yaw = km3d.rotation_y(km3d.decode_alpha(_gather(out["orientation"], ys, xs)), center_kp[:, 0], P)
+    quality = km3d.box_score(_gather(out["box_score"], ys, xs)[:, 0]) if "box_score" in out else None
+    return dims, yaw, None, quality
+
+
 def _priors(out: Dict[str, np.ndarray], cls: np.ndarray, ys, xs, dim_stats: DimensionStats, P: np.ndarray,
             center_kp: np.ndarray) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
     """Step 4: (dimensions [N, 3], rotation_y [N], depth [N] or None) read at the center cells; the yaw
@@ -276,8 +299,10 @@ def decode_objects(
     dim_stats: DimensionStats,
     decode_config: Optional[DecodeConfig] = None,
     class_names: Optional[Sequence[str]] = None,
+    layout: str = "rtm3d",
 ) -> Optional[DecodedObjects]:
-    """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object)."""
+    """Steps 1-4 of the module docstring: the objects' keypoints and priors (None: no object).
+    ``layout``: the network's ModelConfig.head_layout (what its heads mean)."""
     cfg = decode_config or DecodeConfig()
     out = _as_numpy(outputs)
     found = _center_peaks(out, cfg, class_names)
@@ -293,10 +318,13 @@ def decode_objects(
         keypoints, snapped, best_score = regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool), np.zeros((n, NUM_KEYPOINTS))
     confidence = _keypoint_confidences(regressed, snapped, best_score, out["vertex_heatmap"], score, cfg)
     # Output-map coordinates -> network-input pixels -> original image pixels.
-    kp_orig = transform.input_to_original(output_to_input_coords(keypoints))
+    kp_orig = transform.input_to_original(map_to_input(keypoints, layout))
     P = np.asarray(P, dtype=np.float64)
-    dims, yaw_prior, depth = _priors(out, cls, ys, xs, dim_stats, P, kp_orig[:, 8])
-    return DecodedObjects(cls, score, cell, kp_orig, confidence, snapped, dims, yaw_prior, depth)
+    if layout == "km3d":
+        dims, yaw_prior, depth, quality = _km3d_priors(out, ys, xs, P, kp_orig[:, 8])
+    else:
+        (dims, yaw_prior, depth), quality = _priors(out, cls, ys, xs, dim_stats, P, kp_orig[:, 8]), None
+    return DecodedObjects(cls, score, cell, kp_orig, confidence, snapped, dims, yaw_prior, depth, quality)
 
 
 def solve_decoded(objects: DecodedObjects, P: np.ndarray, transform: InputTransform,
@@ -378,6 +406,8 @@ def to_detections(objects: DecodedObjects, res: SolveResult, P: np.ndarray, tran
     has_covariance = np.isfinite(covariance).all((1, 2)) if covariance is not None else np.zeros(len(res), bool)
     rms = res.reprojection_rms if res.reprojection_rms is not None else np.full(len(res), np.nan)
     final = np.asarray(score, dtype=np.float64)
+    if objects.quality is not None:
+        final = final * objects.quality
     if cfg.depth_score_scale > 0 and covariance is not None:
         sigma_z = np.sqrt(np.where(has_covariance, covariance[:, 2, 2], 0.0))
         final = np.where(has_covariance, final * np.exp(-sigma_z / cfg.depth_score_scale), final)

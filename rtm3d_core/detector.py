@@ -49,7 +49,7 @@ from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .export import ExportError
 from .precision import Precision, PrecisionError
-from .preprocess import InputTransform, apply_transform, fit_transform, normalized_transform
+from .preprocess import InputTransform, apply_transform, native_transform, normalized_transform, pad_colour
 from .training_camera import TrainingCamera, TrainingCameraError, kitti_training_camera, training_camera
 
 #: The largest network input focal normalisation may make (the paper's 1280x384): a camera with a
@@ -89,11 +89,17 @@ class Detector:
         self.class_names = tuple(config.model.class_names)
         self.input_size = tuple(config.model.input_size)
         # BGR -> RGB and (x / 255 - mean) / std as one 3x4 colour transform: row c picks the input
-        # channel 2 - c, scales it and adds the shift.
+        # channel 2 - c, scales it and adds the shift. The authors' models (input_convention km3d)
+        # were trained on cv2's BGR channels normalised with the RGB-ordered constants: channel c
+        # is input channel c, with constant c (rtm3d_core.km3d).
+        self.input_convention = config.model.input_convention
+        self.head_layout = config.model.head_layout
         mean, std = np.asarray(IMAGE_MEAN, np.float64), np.asarray(IMAGE_STD, np.float64)
         self._normalise = np.zeros((3, 4), np.float32)
-        self._normalise[[0, 1, 2], [2, 1, 0]] = 1.0 / (255.0 * std)
+        source = [0, 1, 2] if self.input_convention == "km3d" else [2, 1, 0]
+        self._normalise[[0, 1, 2], source] = 1.0 / (255.0 * std)
         self._normalise[:, 3] = -mean / std
+        self._pad = pad_colour(self.input_convention)
         self.last_timing: Dict[str, float] = {}
         self.last_ground: Optional[GroundEstimate] = None
 
@@ -183,7 +189,7 @@ class Detector:
         to the training focal length (camera_normalization 'focal', with P), else fitted into the
         configured input size. Cached per camera."""
         if not self.camera_normalization.resamples or P is None:
-            return fit_transform(image_size, self.input_size)
+            return native_transform(image_size, self.input_size, self.input_convention)
         P = np.asarray(P, dtype=np.float64)
         key = (tuple(image_size), float(P[0, 0]), float(P[0, 2]), float(P[1, 2]))
         t = self._transforms.get(key)
@@ -193,14 +199,16 @@ class Detector:
             t = normalized_transform(image_size, key[1], key[2:], self.training_camera.fx, self.input_size,
                                      self.max_input_size, fixed_size=self._fixed_input_size,
                                      training_principal_row=float(np.mean(self.training_camera.cy_range)),
-                                     full_height=self.camera_normalization is CameraNormalization.FOCAL_FULL)
+                                     full_height=self.camera_normalization is CameraNormalization.FOCAL_FULL,
+                                     convention=self.input_convention)
             self._transforms[key] = t
         return t
 
     def camera_mismatch(self, P: np.ndarray, image_size: Tuple[int, int]) -> List[str]:
         """What about this camera the model was not trained for, given the normalisation in use
         ([] when nothing): the node warns about it once and reports it in /diagnostics."""
-        return camera_mismatch(P, image_size, self.training_camera, self.camera_normalization, self.input_size)
+        return camera_mismatch(P, image_size, self.training_camera, self.camera_normalization, self.input_size,
+                               self.input_convention)
 
     # ----------------------------------------------------------------- the checkpoint's defaults
     @property
@@ -247,7 +255,7 @@ class Detector:
             raise ValueError(f"expected a uint8 HxWx3 BGR image, got {image_bgr.dtype} {image_bgr.shape}")
         if transform is None:
             transform = self.input_transform((image_bgr.shape[1], image_bgr.shape[0]), P)
-        fitted = apply_transform(image_bgr, transform)
+        fitted = apply_transform(image_bgr, transform, self._pad)
         # HWC uint8 BGR -> HWC float RGB, normalised, in one OpenCV pass (0.17 ms at 640x192; torch's
         # flip + multiply + add took 0.5 ms, and 20 ms whenever another process held the cores, its
         # intra-op threads waiting for each other). The NCHW view of HWC is channels_last, which is
@@ -305,7 +313,7 @@ class Detector:
         """Decode + solve one network pass's ``outputs`` (its input made with ``transform``):
         (detections, the image's ground estimate or None). ``depth_scale``: what the network's depth
         is multiplied by (a zoomed view makes everything look that much closer)."""
-        objects = decode_objects(outputs, P, transform, self.dim_stats, dcfg, self.class_names)
+        objects = decode_objects(outputs, P, transform, self.dim_stats, dcfg, self.class_names, self.head_layout)
         if objects is None or len(objects) == 0:
             return [], None
         if depth_scale != 1.0 and objects.depth is not None:

@@ -14,7 +14,13 @@ Two ways (``InputTransform`` records either, so keypoints map back exactly):
   the right and bottom, centre-cropped horizontally and cut at the bottom where it exceeds
   ``max_input_size``). An image of the training camera gets exactly the fit transform.
 
-Padding uses the ImageNet mean colour, which normalises to 0. Training and inference share this module.
+A model of the authors' KM3D release (``ModelConfig.input_convention == "km3d"``) was trained on their
+own fit instead, **centred** (``centered_transform``): scaled by W / max(w, h) with the image centre
+on the input centre, sub-pixel offsets and a black border, as their pre-processing's affine warp
+makes it; ``native_transform`` picks the model's fit, which focal normalisation then starts from.
+
+Padding uses the ImageNet mean colour, which normalises to 0 (KM3D: black, their warp's border).
+Training and inference share this module.
 """
 from __future__ import annotations
 
@@ -36,7 +42,14 @@ class InputTransform:
     scale: float
     original_size: Tuple[int, int]  # (w, h) of the caller's image
     input_size: Tuple[int, int]  # (W, H) of the network input
-    offset: Tuple[int, int] = (0, 0)  # (x, y) pixels of the resampled image cropped away on the left/top
+    # (x, y) pixels of the resampled image cropped away on the left/top (negative: padding there).
+    # Whole pixels but for the centred fit of the authors' models (warped, see apply_transform).
+    offset: Tuple[float, float] = (0, 0)
+
+    @property
+    def whole_pixel(self) -> bool:
+        """Whether the offset is whole pixels (a resize and a crop make it; else an affine warp)."""
+        return all(float(v).is_integer() for v in self.offset)
 
     def matrix(self) -> np.ndarray:
         s = self.scale
@@ -57,6 +70,8 @@ class InputTransform:
 
 PAD_RGB = tuple(int(round(255 * m)) for m in IMAGE_MEAN)
 PAD_BGR = PAD_RGB[::-1]
+#: The authors' pre-processing warps with OpenCV's default border: black.
+PAD_KM3D = (0, 0, 0)
 
 
 def fit_transform(image_size: Tuple[int, int], input_size: Tuple[int, int]) -> InputTransform:
@@ -68,17 +83,45 @@ def fit_transform(image_size: Tuple[int, int], input_size: Tuple[int, int]) -> I
     return InputTransform(scale=scale, original_size=(int(w), int(h)), input_size=tuple(input_size))
 
 
+def centered_transform(image_size: Tuple[int, int], input_size: Tuple[int, int]) -> InputTransform:
+    """The authors' fit (their detector's ``fix_res`` pre-processing, src/lib/detectors/base_detector.py
+    with get_affine_transform of src/lib/utils/image.py): scale s = W / max(w, h), the image centre
+    (w / 2, h / 2) on the input centre (W / 2, H / 2), i.e. u_in = s (u - w / 2) + W / 2, whatever is
+    outside cut and the rest filled black. As an InputTransform (u_in = s (u + 0.5) - 0.5 - offset):
+    offset = s (w + 1) / 2 - 0.5 - W / 2, and likewise for y (sub-pixel: applied by a warp)."""
+    w, h = image_size
+    if w <= 0 or h <= 0:
+        raise ValueError(f"image size must be positive, got {w}x{h}")
+    W, H = int(input_size[0]), int(input_size[1])
+    s = W / max(w, h)
+    return InputTransform(scale=s, original_size=(int(w), int(h)), input_size=(W, H),
+                          offset=(s * (w + 1) / 2 - 0.5 - W / 2, s * (h + 1) / 2 - 0.5 - H / 2))
+
+
+def native_transform(image_size: Tuple[int, int], input_size: Tuple[int, int], convention: str = "rtm3d") -> InputTransform:
+    """The fit a model of ``convention`` (ModelConfig.input_convention) was trained with."""
+    if convention == "km3d":
+        return centered_transform(image_size, input_size)
+    return fit_transform(image_size, input_size)
+
+
+def pad_colour(convention: str = "rtm3d") -> Tuple[int, int, int]:
+    """BGR padding of a model of ``convention``: what its training inputs had around the image."""
+    return PAD_KM3D if convention == "km3d" else PAD_BGR
+
+
 def normalized_transform(image_size: Tuple[int, int], focal: float, principal_point: Tuple[float, float],
                          training_focal: float, training_input_size: Tuple[int, int],
                          max_input_size: Tuple[int, int], stride: int = 32,
                          tolerance: float = 0.005, fixed_size: Optional[Tuple[int, int]] = None,
-                         training_principal_row: Optional[float] = None, full_height: bool = False) -> InputTransform:
+                         training_principal_row: Optional[float] = None, full_height: bool = False,
+                         convention: str = "rtm3d") -> InputTransform:
     """The focal-length-normalising transform (module docstring) for a camera of ``focal`` (pixels of
     the caller's image, P[0, 0]) and ``principal_point`` (cx, cy) whose images are ``image_size``.
 
     ``training_focal`` is the network-input focal length the model was trained with. When the image's
-    own fit transform already gives that focal length within ``tolerance`` (relative; the training
-    camera itself), that fit transform is returned unchanged, so the training camera's images are
+    own fit transform (``native_transform`` of ``convention``) already gives that focal length within
+    ``tolerance`` (relative; the training camera itself), that fit transform is returned unchanged, so the training camera's images are
     processed exactly as with normalisation off. ``fixed_size``: a network that only takes one input
     size (a fixed-shape ONNX export) gets exactly that size, the resampled image cropped or padded.
 
@@ -103,7 +146,7 @@ def normalized_transform(image_size: Tuple[int, int], focal: float, principal_po
         raise ValueError(f"image size must be positive, got {w}x{h}")
     if not (np.isfinite(focal) and focal > 0 and np.isfinite(training_focal) and training_focal > 0):
         raise ValueError(f"focal lengths must be positive, got camera {focal}, training {training_focal}")
-    fit = fit_transform(image_size, training_input_size)
+    fit = native_transform(image_size, training_input_size, convention)
     scale = training_focal / focal
     if abs(fit.scale * focal / training_focal - 1.0) <= tolerance:
         return fit
@@ -129,15 +172,22 @@ def normalized_transform(image_size: Tuple[int, int], focal: float, principal_po
     return InputTransform(scale=scale, original_size=(int(w), int(h)), input_size=(W, H), offset=(ox, oy))
 
 
-def apply_transform(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
-    """The network-input image uint8 [H, W, 3] BGR of ``t`` (resample, crop, pad right/bottom)."""
+def apply_transform(image_bgr: np.ndarray, t: InputTransform, pad: Tuple[int, int, int] = PAD_BGR) -> np.ndarray:
+    """The network-input image uint8 [H, W, 3] BGR of ``t`` (resample, crop, pad with ``pad``, BGR).
+
+    A transform with a sub-pixel offset (the authors' centred fit) is one bilinear affine warp, as
+    their pre-processing makes it (cv2.warpAffine, ``pad`` outside)."""
     _check_image(image_bgr)
     h, w = image_bgr.shape[:2]
     if (w, h) != tuple(t.original_size):
         raise ValueError(f"image is {w}x{h} but the transform is for {t.original_size[0]}x{t.original_size[1]}")
+    if not t.whole_pixel:
+        return cv2.warpAffine(image_bgr, t.matrix()[:2], tuple(int(v) for v in t.input_size), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=tuple(int(v) for v in pad))
     if t == fit_transform((w, h), t.input_size):
-        return _fit_image(image_bgr, t)  # bit for bit what training saw
-    return _paste(_resample(image_bgr, t), t.input_size, (max(-t.offset[0], 0), max(-t.offset[1], 0)))
+        return _fit_image(image_bgr, t, pad)  # bit for bit what training saw
+    ox, oy = int(t.offset[0]), int(t.offset[1])
+    return _paste(_resample(image_bgr, t), t.input_size, (max(-ox, 0), max(-oy, 0)), pad)
 
 
 def _resample(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
@@ -147,23 +197,24 @@ def _resample(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
         # fx/fy (not dsize) so OpenCV maps pixels with exactly ``scale``, as matrix() says.
         out = (shrink_by(image_bgr, t.scale) if t.scale < 1.0
                else cv2.resize(image_bgr, None, fx=t.scale, fy=t.scale, interpolation=cv2.INTER_LINEAR))
-    ox, oy = t.offset  # negative: that many padding pixels before the image
+    ox, oy = int(t.offset[0]), int(t.offset[1])  # negative: that many padding pixels before the image
     W, H = t.input_size
     return out[max(oy, 0): max(oy, 0) + H, max(ox, 0): max(ox, 0) + W]
 
 
-def _paste(image_bgr: np.ndarray, input_size: Tuple[int, int], at: Tuple[int, int] = (0, 0)) -> np.ndarray:
-    """``image_bgr`` on a padding-coloured canvas of ``input_size``, its top-left corner at ``at``."""
+def _paste(image_bgr: np.ndarray, input_size: Tuple[int, int], at: Tuple[int, int] = (0, 0),
+           pad: Tuple[int, int, int] = PAD_BGR) -> np.ndarray:
+    """``image_bgr`` on a ``pad``-coloured canvas of ``input_size``, its top-left corner at ``at``."""
     W, H = input_size
     x0, y0 = at
     h, w = min(image_bgr.shape[0], H - y0), min(image_bgr.shape[1], W - x0)
     if h <= 0 or w <= 0:
         out = np.empty((H, W, 3), np.uint8)
-        out[:] = PAD_BGR
+        out[:] = pad
         return out
     # One OpenCV pass (0.05 ms at 640x192; numpy's broadcast fill of the canvas alone took 0.4 ms).
     return cv2.copyMakeBorder(np.ascontiguousarray(image_bgr[:h, :w]), y0, H - y0 - h, x0, W - x0 - w,
-                              cv2.BORDER_CONSTANT, value=tuple(int(v) for v in PAD_BGR))
+                              cv2.BORDER_CONSTANT, value=tuple(int(v) for v in pad))
 
 
 def _check_image(image_bgr: np.ndarray) -> None:
@@ -179,13 +230,13 @@ def fit_to_input(image_bgr: np.ndarray, input_size: Tuple[int, int]) -> Tuple[np
     return _fit_image(image_bgr, t), t
 
 
-def _fit_image(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:
+def _fit_image(image_bgr: np.ndarray, t: InputTransform, pad: Tuple[int, int, int] = PAD_BGR) -> np.ndarray:
     """The image of a fit transform: shrunk to the size training used, padded right/bottom."""
     if t.scale != 1.0:
         h, w = image_bgr.shape[:2]
         nw, nh = min(t.input_size[0], round(w * t.scale)), min(t.input_size[1], round(h * t.scale))
         image_bgr = shrink_to(image_bgr, (nw, nh))
-    return _paste(image_bgr, t.input_size)
+    return _paste(image_bgr, t.input_size, (0, 0), pad)
 
 
 # Shrinking. A monocular network needs an anti-aliased shrink (bilinear cost 2.3 points of Car AP_BEV,

@@ -78,7 +78,8 @@ class TrainingCamera:
         cx, cy = self.cx_range
         def rng(lo: float, hi: float) -> str:
             return f"{lo:.1f}" if abs(hi - lo) < 0.05 else f"{lo:.1f}..{hi:.1f}"
-        what = f"assumed KITTI's: {self.source}" if self.assumed else f"measured on {self.frames} frames of {self.source}"
+        what = (f"assumed KITTI's: {self.source}" if self.assumed else
+                f"measured on {self.frames} frames of {self.source}" if self.frames else self.source)
         return (f"training camera ({what}): fx {self.fx:.2f} fy {self.fy:.2f} px at input "
                 f"{self.input_size[0]}x{self.input_size[1]}, cx {rng(*self.cx_range)} cy {rng(*self.cy_range)} px, "
                 f"{self.camera_height:.2f} m above the road")

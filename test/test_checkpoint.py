@@ -92,10 +92,10 @@ def test_foreign_files(tmp_path):
     _assert_error(text, "not a readable torch file")
     tensor = tmp_path / "tensor.pt"
     torch.save(torch.zeros(3), tensor)
-    _assert_error(tensor, "not an RTM3D checkpoint")
+    _assert_error(tensor, "neither an RTM3D checkpoint")
     state = tmp_path / "state_dict.pth"
     torch.save(build_model(_config()).backbone.state_dict(), state)
-    _assert_error(state, "not an RTM3D checkpoint")
+    _assert_error(state, "neither an RTM3D checkpoint")
     # A pickle of an arbitrary object is refused by weights_only, reported in one line.
     evil = tmp_path / "object.pt"
     torch.save({"format": "rtm3d-checkpoint", "x": ValueError("boom")}, evil)

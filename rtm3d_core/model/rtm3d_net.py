@@ -24,6 +24,12 @@ orientation       8    multi-bin observation angle alpha: ``encoding.decode_alph
 depth             1    log of camera-z of the 3D centre: ``encoding.decode_depth``
 ================  ===  ===========================================================================
 
+With ``ModelConfig.head_layout == "km3d"`` (the authors' released networks, rtm3d_core.km3d) the
+heads are theirs under these names (main_center, vertex_heatmap, vertex_coords, center_offset,
+vertex_offset with 2 shared channels, dimensions in metres, orientation in their decoding, box_size
+and box_score), every head reads the neck's one stride-4 map, and output-map coordinates are theirs
+(u_in = 4 u_out); rtm3d_core.km3d describes each.
+
 Output-map coordinates convert to input pixels with ``encoding.output_to_input_coords``
 (u = 4 (u_out + 0.5) - 0.5); a cell index j is the coordinate of that cell's centre.
 """
@@ -37,6 +43,7 @@ from torch import nn
 from rtm3d_core.config import ModelConfig
 from rtm3d_core.encoding import ORIENTATION_CHANNELS, OUTPUT_STRIDE
 
+from .deconv_neck import DeconvNeck
 from .dla import DLA34
 from .resnet import ResNet18
 from .heads import Head
@@ -53,6 +60,9 @@ REGRESSION_CHANNELS = {
     "depth": 1,
 }
 HEATMAP_HEADS = ("main_center", "vertex_heatmap")
+# The km3d layout's heads that ours do not have: the 2D box (w, h) in output cells, and the logit of
+# the 3D IoU the authors' geometric module would reach (rtm3d_core.km3d).
+KM3D_EXTRA_CHANNELS = {"box_size": 2, "box_score": 1}
 
 
 def build_backbone(name: str) -> nn.Module:
@@ -61,6 +71,19 @@ def build_backbone(name: str) -> nn.Module:
     if name == "dla34":
         return DLA34()
     raise ValueError(f"unknown backbone {name!r} (expected resnet18 or dla34)")
+
+
+def build_neck(name: str, backbone_channels) -> nn.Module:
+    """The up-sampling path ``name`` (config.NECKS); every neck returns its maps coarse to fine."""
+    if name == "upsample":
+        return UpsampleNeck(backbone_channels)
+    if name == "deconv":
+        return DeconvNeck(backbone_channels)
+    if name == "dla_up":
+        from .dla_up import DLAUpNeck
+
+        return DLAUpNeck(backbone_channels)
+    raise ValueError(f"unknown neck {name!r} (expected upsample, deconv or dla_up)")
 
 
 class RTM3DNet(nn.Module):
@@ -72,8 +95,8 @@ class RTM3DNet(nn.Module):
         super().__init__()
         self.config = config
         self.backbone = build_backbone(config.backbone)
-        self.neck = UpsampleNeck(self.backbone.out_channels)
-        neck_channels = self.neck.channels  # strides 16, 8, 4
+        self.neck = build_neck(config.neck, self.backbone.out_channels)
+        neck_channels = self.neck.channels  # coarse to fine, the last at stride 4
         width = config.head_width
         self.head_names: Tuple[str, ...] = config.enabled_heads()
         heatmap_channels = {"main_center": config.num_classes, "vertex_heatmap": NUM_KEYPOINTS}
@@ -85,7 +108,7 @@ class RTM3DNet(nn.Module):
                 else:
                     heads[name] = Head(neck_channels[-1], heatmap_channels[name], width, heatmap=True)
             else:
-                channels = REGRESSION_CHANNELS[name]
+                channels = KM3D_EXTRA_CHANNELS.get(name) or REGRESSION_CHANNELS[name]
                 if name == "vertex_offset" and config.vertex_offset_per_keypoint:
                     channels = 2 * NUM_KEYPOINTS
                 heads[name] = Head(neck_channels[-1], channels, width)
