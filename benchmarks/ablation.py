@@ -32,7 +32,7 @@ from rtm3d_core.decode import decode_image  # noqa: E402
 from rtm3d_core.detection import detections_to_kitti  # noqa: E402
 from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
 from rtm3d_core.precision import resolve_precision  # noqa: E402
-from rtm3d_core.preprocess import fit_transform  # noqa: E402
+from rtm3d_core.preprocess import native_transform  # noqa: E402
 
 
 def variants(config):
@@ -95,9 +95,10 @@ def main(argv=None) -> int:
         for i in tqdm(range(n), desc="ablation", unit="frame"):
             x, _, meta = dataset[i]
             outputs = precision.run(model, x[None])
-            transform = fit_transform(meta.image_size, tuple(config.model.input_size))
+            transform = native_transform(meta.image_size, tuple(config.model.input_size), config.model.input_convention)
             for k, (_, dcfg, scfg) in enumerate(rows):
-                dets = decode_image(outputs, meta.P, transform, config.model.class_names, dim_stats, dcfg, scfg)
+                dets = decode_image(outputs, meta.P, transform, config.model.class_names, dim_stats, dcfg, scfg,
+                                    config.model.head_layout)
                 preds[k].append(detections_to_kitti(dets))
             gts.append(dataset.labels(i))
     table = {}

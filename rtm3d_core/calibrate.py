@@ -47,13 +47,13 @@ import torch
 from tqdm import tqdm
 
 from .config import CONFIDENCE_BINS, RTM3DConfig, SolverConfig
-from .decode import decode_objects, solve_decoded
-from .encoding import DimensionStats, output_to_input_coords
+from .decode import decode_objects, map_to_input, solve_decoded
+from .encoding import DimensionStats
 from .evaluation.devkit_rules import min_overlap
 from .evaluation.rotated_iou import bev_iou_pairs
 from .geometry import project_keypoints, wrap_angle
 from .precision import Precision, resolve_precision
-from .preprocess import fit_transform
+from .preprocess import native_transform
 
 log = logging.getLogger("rtm3d.calibrate")
 MAD_TO_SIGMA = 1.4826
@@ -84,12 +84,15 @@ class Calibration:
     ground_hits: Optional[np.ndarray] = None  # [C, 2] share of loose BEV hits with / without it
 
     def apply(self, solver: SolverConfig) -> SolverConfig:
-        """The solver config with these sigmas."""
+        """The solver config with these sigmas. A ground plane too few labels could measure keeps the
+        config's (an imported model's KITTI prior survives a calibration on a small split)."""
+        measured = self.ground_sigma > 0
         return replace(solver, keypoint_sigma=tuple(self.keypoint.tolist()),
                        keypoint_sigma_by_confidence=tuple(self.keypoint_by_confidence.tolist()),
                        dimension_sigma=tuple(self.dimensions.reshape(-1).tolist()),
                        yaw_sigma=tuple(self.yaw.tolist()), log_depth_sigma=tuple(self.log_depth.tolist()),
-                       ground_height=float(self.ground_height), ground_sigma=float(self.ground_sigma),
+                       ground_height=float(self.ground_height) if measured else solver.ground_height,
+                       ground_sigma=float(self.ground_sigma) if measured else solver.ground_sigma,
                        ground_image_sigma=float(self.ground_image_sigma),
                        ground_object_sigma=float(self.ground_object_sigma),
                        ground_free_sigma=() if self.ground_free is None else tuple(self.ground_free.tolist()),
@@ -161,14 +164,14 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
     for index in tqdm(range(n), desc="calibrate", disable=not progress, leave=False):
         x, _, meta = dataset[index]
         outputs = precision.run(model, x[None].to(device))
-        transform = fit_transform(meta.image_size, tuple(config.model.input_size))
-        objs = decode_objects(outputs, meta.P, transform, dim_stats, config.decode)
+        transform = native_transform(meta.image_size, tuple(config.model.input_size), config.model.input_convention)
+        objs = decode_objects(outputs, meta.P, transform, dim_stats, config.decode, names, config.model.head_layout)
         labels = labels_to_objects(dataset.labels(index), names)
         ground_y.append(labels.location[:, 1])
         ground_class.append(labels.class_index)
         if objs is None or len(labels) == 0:
             continue
-        centers = transform.input_to_original(output_to_input_coords(objs.center_cell))
+        centers = transform.input_to_original(map_to_input(objs.center_cell, config.model.head_layout))
         gt_centers = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2, (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
         size = np.maximum(labels.box2d[:, 2] - labels.box2d[:, 0], labels.box2d[:, 3] - labels.box2d[:, 1])
         radius = np.maximum(0.3 * size, 8.0 / transform.scale)

@@ -263,6 +263,16 @@ def read_checkpoint(path: PathLike) -> Dict[str, Any]:
     return data
 
 
+def describe_origin(extra: Dict[str, Any]) -> str:
+    """One phrase for logs: where a checkpoint's weights come from and which data trained them, from
+    its ``extra`` ('' when it records neither)."""
+    source, domain = extra.get("imported_from"), extra.get("data_domain")
+    if isinstance(source, dict) and source.get("format") == "km3d":
+        epoch = f", epoch {source['epoch']}" if source.get("epoch") is not None else ""
+        return f"the authors' KM3D release ({source.get('arch')}{epoch}), trained on {domain or 'kitti'} data"
+    return f"trained on {domain} data" if domain else ""
+
+
 def load_checkpoint(
     path: PathLike, device: Union[str, torch.device] = "cpu", strict_config: bool = True
 ) -> Tuple[RTM3DNet, RTM3DConfig, DimensionStats, Dict[str, Any]]:

@@ -24,7 +24,7 @@ from .augment import random_augment
 from .config import RTM3DConfig
 from .encoding import DimensionStats, normalize_image
 from .kitti import KittiFileNotFoundError, KittiObjects, read_calib, read_label, read_split
-from .preprocess import fit_to_input, fit_transform
+from .preprocess import apply_transform, fit_to_input, fit_transform, native_transform, pad_colour
 from .targets import ObjectLabels, box_area_range, build_targets, collate_targets
 
 PathLike = Union[str, Path]
@@ -88,6 +88,12 @@ class KittiDataset(Dataset):
         self.class_names = tuple(config.model.class_names)
         self.input_size = tuple(config.model.input_size)
         self.train = train
+        # The authors' networks (input_convention km3d) are evaluated (calibrate, benchmarks) as they
+        # were trained: their centred fit and channel order. Training them is not supported here.
+        self.convention = config.model.input_convention
+        if train and self.convention != "rtm3d":
+            raise ValueError(f"training a model of input convention {self.convention!r} (the authors' KM3D "
+                             f"release) is not supported: only evaluation and calibration")
         self.seed = seed
         self.epoch = 0
         self.dim_stats = dim_stats or DimensionStats.defaults(self.class_names)
@@ -177,13 +183,18 @@ class KittiDataset(Dataset):
                 right_image, A1 = self._load("image_3", index)
                 right = (right_image, A1 @ calib.P3)
             image, objects, P = random_augment(image, objects, P, self.config.train, rng, right)
-        fitted, transform = fit_to_input(image, self.input_size)
+        if self.convention == "rtm3d":
+            fitted, transform = fit_to_input(image, self.input_size)
+        else:
+            transform = native_transform((image.shape[1], image.shape[0]), self.input_size, self.convention)
+            fitted = apply_transform(image, transform, pad_colour(self.convention))
         A = transform.matrix()
         objects = ObjectLabels(objects.class_index, objects.dimensions, objects.location, objects.rotation_y,
                                _transform_boxes(objects.box2d, A, self.input_size))
         targets = build_targets(objects, A @ P, self.input_size, self.dim_stats, self.config.target,
                                 len(self.class_names))
-        x = torch.from_numpy(normalize_image(fitted[..., ::-1]))
+        # ours: RGB; the authors': cv2's BGR normalised with the same (RGB-ordered) constants
+        x = torch.from_numpy(normalize_image(fitted[..., ::-1] if self.convention == "rtm3d" else fitted))
         return x, targets, meta
 
     def statistics(self) -> Tuple[DimensionStats, Tuple[float, float]]:

@@ -39,7 +39,7 @@ import torch
 
 from .backends import NetworkRunner, OnnxRunner, TorchRunner, resolve_backend
 from .camera_normalization import CameraNormalization, camera_mismatch
-from .checkpoint import CheckpointError, load_checkpoint, resolve_device
+from .checkpoint import CheckpointError, describe_origin, load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
 from .decode import decode_objects, solve_decoded, to_detections
 from .far_field import FarFieldConfig, far_field_solver, far_field_transform, merge_far_field, needs_far_field, view_box
@@ -65,13 +65,15 @@ class Detector:
                  camera_normalization: Union[str, CameraNormalization] = "focal",
                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
                  training_camera: Optional[TrainingCamera] = None,
-                 far_field: Optional[FarFieldConfig] = None) -> None:
+                 far_field: Optional[FarFieldConfig] = None, origin: str = "") -> None:
         """``model``: a torch network (run by a TorchRunner on ``device`` in ``precision``) or a ready
         runner (rtm3d_core.backends: TorchRunner, OnnxRunner), which then brings its own device. A
         runner with a fixed input shape (an ONNX export without ``--dynamic``) keeps that shape under
         focal normalisation: the resampled image is cropped or padded to it. ``far_field``: the
         second, zoomed look at the far field (rtm3d_core.far_field; default on, ``FarFieldConfig(zoom=0)``
         = off); an attribute that may be replaced between calls."""
+        # where the weights come from and which data trained them (checkpoint.describe_origin; '' unknown)
+        self.origin = origin
         self.far_field = far_field if far_field is not None else FarFieldConfig()
         self.camera_normalization = CameraNormalization.parse(camera_normalization)
         if len(max_input_size) != 2 or any(int(v) < 32 for v in max_input_size):
@@ -136,7 +138,7 @@ class Detector:
         except TrainingCameraError as exc:
             raise CheckpointError(f"checkpoint {path}: {exc}") from None
         return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size, camera,
-                   far_field)
+                   far_field, describe_origin(extra))
 
     @classmethod
     def from_file(cls, path, backend: str = "auto", device: str = "cpu", precision: str = "auto",
@@ -181,7 +183,8 @@ class Detector:
         except TrainingCameraError as exc:
             raise ExportError(f"{where}: {exc}") from None
         return cls(runner, config, info.dim_stats, camera_normalization=camera_normalization,
-                   max_input_size=max_input_size, training_camera=camera, far_field=far_field)
+                   max_input_size=max_input_size, training_camera=camera, far_field=far_field,
+                   origin=describe_origin(info.checkpoint.get("extra") or {}))
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:

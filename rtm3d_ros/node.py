@@ -175,7 +175,8 @@ class DetectionNodeMixin:
         try:
             detector = Detector.from_file(checkpoint, backend=backend, device=device, precision=precision,
                                           camera_normalization=camera_normalization, max_input_size=max_input_size)
-            self.get_logger().info(f"network {detector.backend_description}; camera normalisation "
+            origin = f"; weights: {detector.origin}" if detector.origin else ""
+            self.get_logger().info(f"network {detector.backend_description}{origin}; camera normalisation "
                                    f"{detector.camera_normalization.value}, {detector.training_camera.describe()}")
             # Before subscribing: the first camera frame should not wait for the warm-up.
             self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")

@@ -270,3 +270,88 @@ def test_import_cli_and_detect(official, tmp_path, kitti_sample):
                             capture_output=True, text=True)
     assert detect.returncode == 0, detect.stderr
     assert len(list((tmp_path / "pred").rglob("*.txt"))) >= 3
+
+
+@pytest.fixture(scope="module")
+def synth_kitti(tmp_path_factory):
+    from rtm3d_core.synth.dataset import generate_dataset
+
+    root = tmp_path_factory.mktemp("synth_km3d")
+    generate_dataset(root, frames=3, seed=5, val_fraction=0.0, image_size=(1242, 375))
+    return root
+
+
+def test_evaluation_data_is_prepared_as_the_detector_does(official, synth_kitti):
+    """Calibration and the benchmarks read frames through KittiDataset: for their network it must
+    make the input the Detector makes (their warp and channel order), and it refuses to train one."""
+    import cv2
+
+    from rtm3d_core.data import KittiDataset
+
+    _, config, dim_stats, _ = load_checkpoint(official)
+    x, _, meta = KittiDataset(synth_kitti, None, config, dim_stats, train=False)[0]
+    detector = Detector.from_file(official, precision="fp32", camera_normalization="off")
+    image = cv2.imread(str(synth_kitti / "training" / "image_2" / f"{meta.frame_id}.png"))
+    expected, _ = detector.preprocess(image, None)
+    assert float((x - expected[0].contiguous()).abs().max()) < 1e-5
+    with pytest.raises(ValueError, match="not supported"):
+        KittiDataset(synth_kitti, None, config, dim_stats, train=True)
+
+
+def test_calibrate_their_file(official, synth_kitti, tmp_path):
+    from rtm3d_core.calibrate import calibrate_checkpoint
+
+    out = tmp_path / "calibrated.pt"
+    calibrate_checkpoint(official, synth_kitti, split=None, out=out, frames=2, progress=False)
+    data = read_checkpoint(out)
+    assert "2 frames of" in data["config"]["solver"]["calibration"]
+    assert data["extra"]["data_domain"] == "kitti" and data["config"]["model"]["head_layout"] == "km3d"
+    assert load_checkpoint(out)[1].solver.ground_height > 0
+
+
+def test_export_and_onnxruntime_from_their_file(official, tmp_path, reference):
+    pytest.importorskip("onnxruntime")
+    onnx_path = tmp_path / "km3d.onnx"
+    run = subprocess.run([str(BIN / "rtm3d-export"), str(official), str(onnx_path)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    detector = Detector.from_file(onnx_path, camera_normalization="off")
+    assert detector.backend == "onnxruntime" and "KM3D release (res_18" in detector.origin
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 255, (384, 1280, 3), dtype=np.uint8)
+    x, _ = detector.preprocess(image, None)
+    outputs = detector.runner(x)
+    theirs = _their_outputs(reference, x.contiguous())
+    for name, mine in OUT_KEYS.items():
+        assert float((torch.as_tensor(outputs[mine]) - theirs[name]).abs().max()) <= 1e-4, name
+
+
+def test_bf16_within_its_usual_tolerance(official, reference):
+    detector = Detector.from_file(official, precision="bf16", camera_normalization="off")
+    x = torch.randn(1, 3, 96, 320, generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        outputs = detector.runner(detector.precision.prepare_input(x))
+    theirs = _their_outputs(reference, x)
+    for name, mine in OUT_KEYS.items():
+        scale = float(theirs[name].abs().max())
+        assert float((outputs[mine].float() - theirs[name]).abs().max()) <= 0.05 * scale + 0.05, name
+
+
+def test_replay_runs_their_file(official, synth_kitti, tmp_path):
+    pytest.importorskip("rosbags")
+    bag = tmp_path / "drive_bag"
+    made = subprocess.run([str(BIN / "rtm3d-make-bag"), str(synth_kitti), "--out", str(bag)], capture_output=True,
+                          text=True)
+    assert made.returncode == 0, made.stderr
+    pred = tmp_path / "pred"
+    run = subprocess.run([str(BIN / "rtm3d-replay"), str(bag), "--out", str(tmp_path / "det_bag"), "--checkpoint",
+                          str(official), "--precision", "fp32", "--kitti-out", str(pred), "--no-progress"],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert len(list(pred.glob("*.txt"))) == 3
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "det_bag"]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    detection_topics = [t for t, m in types.items() if m == "vision_msgs/msg/Detection3DArray"]
+    assert detection_topics and counts[detection_topics[0]] == 3
