@@ -2,8 +2,9 @@
 # "/**" applies them to the node whatever its namespace or name remap.
 /**:
   ros__parameters:
-    # RTM3D checkpoint (.pt) or ONNX export (.onnx, rtm3d-export). "" = the demo model installed as
-    # share/rtm3d_ros/models/rtm3d_demo.pt.
+    # RTM3D checkpoint (.pt), ONNX export (.onnx, rtm3d-export) or a file of the authors' KITTI-trained
+    # KM3D release (.pth, as downloaded; README "Real weights"). "" = the demo model installed as
+    # share/rtm3d_ros/models/rtm3d_demo.pt (trained on synthetic scenes only).
     checkpoint: ""
     # Network runtime: auto (by the checkpoint's extension), torch or onnxruntime (read-only).
     backend: "auto"

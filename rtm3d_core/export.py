@@ -253,7 +253,7 @@ class _OneLineParser(argparse.ArgumentParser):
 def _parser() -> argparse.ArgumentParser:
     p = _OneLineParser(prog="rtm3d-export", description="Export an RTM3D checkpoint's network to ONNX, with "
                        "its config, classes, dimension statistics and calibration in the file's metadata.")
-    p.add_argument("checkpoint", metavar="CKPT", help="RTM3D checkpoint (.pt)")
+    p.add_argument("checkpoint", metavar="CKPT", help="RTM3D checkpoint (.pt) or a file of the authors' KM3D release (.pth)")
     p.add_argument("out", metavar="OUT.onnx", help="ONNX file to write")
     p.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="network input size, multiples of 32 (default: the checkpoint's)")

@@ -64,9 +64,10 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
     T = ParameterType
     return [
         ParamSpec("checkpoint", default_checkpoint, T.PARAMETER_STRING,
-                  "RTM3D model file: a .pt checkpoint (rtm3d_core.checkpoint format) or an .onnx export "
-                  "(rtm3d-export). Empty = the installed demo model models/rtm3d_demo.pt; without one it "
-                  "must be given.", dynamic=False),
+                  "RTM3D model file: a .pt checkpoint (rtm3d_core.checkpoint format), an .onnx export "
+                  "(rtm3d-export) or a .pth of the authors' KITTI-trained KM3D release as downloaded "
+                  "(rtm3d_core.km3d). Empty = the installed demo model models/rtm3d_demo.pt (synthetic "
+                  "scenes only); without one it must be given.", dynamic=False),
         ParamSpec("backend", "auto", T.PARAMETER_STRING,
                   "Network runtime: auto = by the checkpoint's extension (.onnx -> onnxruntime, else torch); "
                   "onnxruntime runs fp32 on the best execution provider installed (TensorRT, CUDA, else CPU) "

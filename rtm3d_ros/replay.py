@@ -444,7 +444,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--camera-info-topic", metavar="TOPIC",
                         help="CameraInfo topic (default: the bag's only one, or NS/camera_info)")
     parser.add_argument("--checkpoint", type=Path, metavar="FILE",
-                        help="RTM3D checkpoint (.pt) or ONNX export (.onnx, rtm3d-export) (default: the demo "
+                        help="RTM3D checkpoint (.pt), ONNX export (.onnx, rtm3d-export) or a file of the authors' KM3D "
+                             "release (.pth) (default: the demo "
                              "model models/rtm3d_demo.pt)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N (default: cpu)")
     parser.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],

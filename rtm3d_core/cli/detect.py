@@ -30,7 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtm3d-detect", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, required=True,
-                   help="model file: a .pt checkpoint (rtm3d-train output) or an .onnx export (rtm3d-export)")
+                   help="model file: a .pt checkpoint (rtm3d-train output), an .onnx export (rtm3d-export) or a "
+                        "file of the authors' KM3D release (.pth, README 'Real weights')")
     p.add_argument("--data", type=Path, required=True, help="KITTI root with training/{image_2,calib}")
     p.add_argument("--split", default=None, help="split name (ImageSets/NAME.txt) or file; default every labelled frame")
     p.add_argument("--out", type=Path, required=True, help="folder for the prediction files")
