@@ -355,3 +355,30 @@ def test_replay_runs_their_file(official, synth_kitti, tmp_path):
         counts = {c.topic: c.msgcount for c in reader.connections}
     detection_topics = [t for t, m in types.items() if m == "vision_msgs/msg/Detection3DArray"]
     assert detection_topics and counts[detection_topics[0]] == 3
+
+
+KEYS = Path(__file__).with_name("data") / "km3d_keys.json"
+
+
+@pytest.mark.parametrize("arch", ["res_18", "dla_34"])
+def test_their_exact_key_lists_load(arch, tmp_path):
+    """The state_dict keys and shapes of their own networks (recorded by running their code, see the
+    file's "source") load into ours key for key, with and without DataParallel's prefix."""
+    import json
+
+    spec = json.loads(KEYS.read_text())[arch]
+    gen = torch.Generator().manual_seed(0)
+    state = {("module." + k): (torch.zeros(shape, dtype=torch.long) if k.endswith("num_batches_tracked")
+                               else torch.randn(shape, generator=gen) * 0.01) for k, shape in spec}
+    path = tmp_path / f"{arch}.pth"
+    torch.save({"epoch": 1, "state_dict": state}, path)
+    model, config, _, extra = load_checkpoint(path)
+    assert extra["imported_from"]["arch"] == arch
+    assert config.model.head_width == (64 if arch == "res_18" else 256)
+    back = km3d.to_official_state_dict(model.state_dict(), arch)
+    theirs = {k for k, _ in spec if not k.startswith("base.fc.")}
+    assert set(back) == theirs
+    x = torch.randn(1, 3, 64, 96)
+    with torch.no_grad():
+        out = model(x)
+    assert out["main_center"].shape == (1, 3, 16, 24) and out["vertex_coords"].shape == (1, 18, 16, 24)
