@@ -245,6 +245,8 @@ def convert_checkpoint(data: Mapping[str, Any], where: str, arch: Optional[str] 
 
     state = official_state_dict(data)
     if state is None:
+        if isinstance(data, Mapping) and data.get("format") == FORMAT:
+            raise KM3DFormatError(f"{where}: already an RTM3D checkpoint: use it as it is")
         raise KM3DFormatError(f"{where}: not a checkpoint of the authors' KM3D release (no hm.* / hps.* keys)")
     found = detect_arch(state, where)
     if arch is not None and arch != found:

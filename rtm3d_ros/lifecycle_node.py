@@ -29,6 +29,8 @@ import gc
 import sys
 from typing import Any, List, Optional
 
+from lifecycle_msgs.msg import Transition
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from .frame_processor import DetectorLike
@@ -36,6 +38,11 @@ from .node import NODE_NAME, DetectionNodeMixin, StartupError, run_node
 from .params import LIFECYCLE_PARAMS
 
 __all__ = ["Rtm3dLifecycleNode", "main"]
+
+RCLError = _rclpy.RCLError
+# lifecycle_msgs/Transition ids -> the names `ros2 lifecycle set` takes, for the refusal's line.
+_TRANSITION_NAMES = {getattr(Transition, k): k[len("TRANSITION_"):].lower() for k in dir(Transition)
+                     if k.startswith("TRANSITION_") and isinstance(getattr(Transition, k), int)}
 
 
 class Rtm3dLifecycleNode(DetectionNodeMixin, LifecycleNode):
@@ -58,6 +65,33 @@ class Rtm3dLifecycleNode(DetectionNodeMixin, LifecycleNode):
             raise
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        # rclpy 7.1.6's ChangeState handler raises RCLError for a transition the current state does not
+        # have (activate while unconfigured, a mistyped `ros2 lifecycle set`), out of the executor's
+        # spin: the process died. Answer such a request `success: false` instead, state unchanged,
+        # with one line saying why.
+        service = getattr(self, "_service_change_state", None)
+        if service is not None:
+            self._rclpy_change_state = service.callback
+            service.callback = self._on_change_state
+
+    def _on_change_state(self, request, response):
+        """ChangeState: rclpy's handler for a transition the current state has, else ``success: false``."""
+        available = {int(t[0]): str(t[1]) for t in self._state_machine.available_transitions}
+        wanted, label = int(request.transition.id), str(request.transition.label)
+        if (label not in available.values()) if label else (wanted not in available):
+            state = self._state_machine.current_state[1]
+            asked = label or _TRANSITION_NAMES.get(wanted, f"id {wanted}")
+            offered = ", ".join(f"{name} ({tid})" for tid, name in sorted(available.items()))
+            self.get_logger().error(f"transition {asked!r} is not possible from state {state!r} (available: "
+                                    f"{offered}); state unchanged")
+            response.success = False
+            return response
+        try:
+            return self._rclpy_change_state(request, response)
+        except RCLError as exc:  # anything else rclpy's handler refuses: the same answer, not a crash
+            self.get_logger().error(f"transition {label or wanted!r} refused: {str(exc).splitlines()[0]}")
+            response.success = False
+            return response
 
     # ----------------------------------------------------------------- transitions
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -43,6 +43,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_policy_name_from_kind, qos_profile_sensor_data
@@ -504,6 +505,11 @@ def run_node(make: Callable[[], Node], args: Optional[List[str]] = None,
         status = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass  # Ctrl-C / ros2 launch shutdown: a normal exit
+    except _rclpy.RCLError:
+        # rclpy's SIGINT handler shut the context down between two of the executor's waits (seen
+        # under load): a normal exit too; with the context still up it is a real error
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -213,6 +213,21 @@ def _priors_only_matches_official(detector, image, P):
     dyaw = (ref["rotation_y"][take] - objs.yaw + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(dyaw).max() < 1e-5
     np.testing.assert_allclose(ref["quality"][take], objs.quality, atol=1e-6)
+    # The same through the Detector as rtm3d-detect --priors-only --snap off runs it: every detection's
+    # class, centre score and keypoints are one of their decode's rows.
+    from dataclasses import replace
+
+    from rtm3d_core.cli.detect import apply_ablation
+    from rtm3d_core.far_field import FarFieldConfig
+
+    apply_ablation(detector.config, priors_only=True, snap=False)
+    detector.far_field = FarFieldConfig(zoom=0)
+    dets = detector.detect(image, P, replace(detector.config.decode, top_k=100, max_detections=100))[0]
+    assert dets
+    for d in dets:
+        row = np.nonzero((np.abs(ref["score"] - d.center_score) < 1e-6)
+                         & (np.array(detector.class_names)[ref["class"]] == d.class_name))[0]
+        assert np.abs(ref["keypoints"][row] - d.keypoints).max((1, 2)).min() < 2e-3
     return len(objs)
 
 

@@ -261,3 +261,35 @@ def test_configure_validates_parameters(context, tiny_checkpoint, override, reas
         assert node._state_machine.current_state[1] == "unconfigured"
     finally:
         node.destroy_node()
+
+
+@pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_lifecycle_node not installed (pip install -e .)")
+def test_a_transition_the_state_lacks_is_refused_and_the_node_lives(context, tiny_checkpoint):
+    """activate while unconfigured, deactivate while inactive, cleanup while active: each answered
+    success false with one line saying why, the state unchanged, the process alive (rclpy's own
+    handler raised out of spin and the process exited 1)."""
+    ns = NAMESPACE + "_invalid"
+    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", f"__ns:={ns}", "-p", f"checkpoint:={tiny_checkpoint}"],
+                            env=_ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    m = Manager(context, ns)
+    try:
+        assert m.state() == "unconfigured"
+        assert not m.transition(Transition.TRANSITION_ACTIVATE)
+        assert proc.poll() is None and m.state() == "unconfigured"
+        assert m.transition(Transition.TRANSITION_CONFIGURE) and m.state() == "inactive"
+        assert not m.transition(Transition.TRANSITION_DEACTIVATE)
+        assert m.state() == "inactive"
+        assert m.transition(Transition.TRANSITION_ACTIVATE) and m.state() == "active"
+        assert not m.transition(Transition.TRANSITION_CLEANUP)
+        assert not m.transition(Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)  # the wrong shutdown for active
+        assert proc.poll() is None and m.state() == "active"
+        assert m.transition(Transition.TRANSITION_DEACTIVATE) and m.state() == "inactive"
+    finally:
+        m.close()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out[-3000:]
+    refusals = [line for line in out.splitlines() if "is not possible from state" in line]
+    assert len(refusals) == 4, out[-3000:]
+    assert "'activate' is not possible from state 'unconfigured'" in refusals[0]
+    assert "configure (1)" in refusals[0] and "Traceback" not in out

@@ -17,13 +17,8 @@ import os
 import sys
 from typing import Optional, Sequence
 
-from ..checkpoint import CheckpointError, _write_atomic, load_checkpoint
+from ..checkpoint import CheckpointError, _OneLineParser, _write_atomic, load_checkpoint
 from ..km3d import ARCHS, KM3DFormatError, convert_checkpoint
-
-
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _parser() -> argparse.ArgumentParser:
