@@ -148,6 +148,7 @@ class OnnxRunner:
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.output_names = [o.name for o in self.session.get_outputs()]
+        self.output_shapes = [list(o.shape) for o in self.session.get_outputs()]
         # Fixed (int) or symbolic (str / None) H and W of the graph's input.
         h, w = inp.shape[2], inp.shape[3]
         self.input_size: Optional[Tuple[int, int]] = (int(w), int(h)) if isinstance(w, int) and isinstance(h, int) else None

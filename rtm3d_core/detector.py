@@ -57,6 +57,20 @@ from .training_camera import TrainingCamera, TrainingCameraError, kitti_training
 DEFAULT_MAX_INPUT_SIZE = (1280, 384)
 
 
+class NonFiniteOutputError(RuntimeError):
+    """The network gave NaN or inf: its weights or its input are broken, and "nothing found" would be a lie."""
+
+
+def check_finite_outputs(outputs: Dict[str, torch.Tensor]) -> None:
+    """NonFiniteOutputError naming the first head whose output is not finite (a corrupt model runs and
+    finds nothing; the frame must count as failed, not as an empty road). About 0.1 ms a frame."""
+    for name, value in outputs.items():
+        if not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise NonFiniteOutputError(f"network output {name} has {bad} non-finite value(s) of {value.numel()} "
+                                       f"(corrupt weights or input)")
+
+
 class Detector:
     """A loaded RTM3D model with its decode and solver settings."""
 
@@ -164,16 +178,18 @@ class Detector:
         if str(precision).lower() not in ("auto", "fp32"):
             raise PrecisionError(f"backend onnxruntime runs the exported fp32 graph; precision {precision!r} is for "
                                  f"backend torch (TensorRT builds fp16 engines from the .onnx: see README)")
-        from .export import export_checkpoint, parse_metadata
+        from .export import check_onnx_weights, check_outputs, export_checkpoint, parse_metadata
 
         where = os.fspath(path)
         if where.lower().endswith(".onnx"):
             if not os.path.isfile(where):
                 raise ExportError(f"{where}: no such file")
+            check_onnx_weights(where, where)
             runner = OnnxRunner(where, device, providers)
         else:
             runner = OnnxRunner(export_checkpoint(where), device, providers, where=where)
         info = parse_metadata(runner.metadata, where)
+        check_outputs(runner.output_names, runner.output_shapes, info.config, where)
         config = info.config
         if runner.input_size is not None and runner.input_size != tuple(config.model.input_size):
             # the graph is what runs: a fixed input shape decides the Detector's input size
@@ -283,6 +299,7 @@ class Detector:
         x, transform = self.preprocess(image_bgr, P)
         t1 = time.perf_counter()
         outputs = self.runner(x)
+        check_finite_outputs(outputs)
         t2 = time.perf_counter()
         dets, ground = self.decode_outputs(outputs, P, transform, dcfg, self.config.solver)
         t3 = time.perf_counter()
@@ -296,6 +313,7 @@ class Detector:
                 x, _ = self.preprocess(image_bgr, P, zoomed)
                 t4 = time.perf_counter()
                 outputs = self.runner(x)
+                check_finite_outputs(outputs)
                 t5 = time.perf_counter()
                 second, _ = self.decode_outputs(outputs, P, zoomed, dcfg,
                                                 far_field_solver(self.config.solver, ground), depth_scale=far.zoom)

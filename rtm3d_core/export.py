@@ -179,6 +179,63 @@ def read_metadata(path: PathLike) -> OnnxModelInfo:
     return parse_metadata({p.key: p.value for p in model.metadata_props}, path)
 
 
+def check_onnx_weights(model: Union[PathLike, bytes], where: str) -> None:
+    """ExportError naming the first initialiser (or Constant node) of the graph holding NaN or inf: a
+    corrupted file (bytes overwritten in its weights) loads and runs, every output NaN, the model
+    finding nothing without a word; a checkpoint's weights are checked the same way on load."""
+    import onnx
+    from onnx import numpy_helper
+
+    try:
+        proto = onnx.load_from_string(model) if isinstance(model, bytes) else onnx.load(os.fspath(model))
+    except Exception as exc:  # noqa: BLE001 -- protobuf decode errors come in several types
+        raise ExportError(f"{where}: not a readable ONNX file ({type(exc).__name__})") from None
+    tensors = [(t.name, t) for t in proto.graph.initializer]
+    tensors += [(f"{n.name or n.output[0]} (Constant)", a.t) for n in proto.graph.node if n.op_type == "Constant"
+                for a in n.attribute if a.name == "value"]
+    for name, tensor in tensors:
+        values = numpy_helper.to_array(tensor)
+        if values.dtype.kind == "f" and not np.isfinite(values).all():
+            bad = int((~np.isfinite(values)).sum())
+            raise ExportError(f"{where}: weight {name} has {bad} non-finite value(s) of {values.size}: corrupt "
+                              f"file (re-export it with rtm3d-export)")
+
+
+def check_outputs(output_names: Sequence[str], output_shapes: Sequence[Sequence[Any]], config: RTM3DConfig,
+                  where: str) -> None:
+    """ExportError when the graph's outputs are not the heads its metadata's config describes (the
+    metadata of one export pasted onto another graph: every frame would fail to decode)."""
+    expected = _head_channels(config)
+    shapes = dict(zip(output_names, output_shapes))
+    missing = [h for h in expected if h not in shapes]
+    if missing:
+        raise ExportError(f"{where}: the graph has no output {missing[0]!r} that its metadata's model needs "
+                          f"(outputs: {', '.join(output_names)})")
+    for head, channels in expected.items():
+        shape = shapes[head]
+        if len(shape) != 4 or (isinstance(shape[1], int) and shape[1] != channels):
+            raise ExportError(f"{where}: output {head!r} has shape {list(shape)}, its metadata's model gives "
+                              f"[N, {channels}, H/4, W/4]")
+
+
+def _head_channels(config: RTM3DConfig) -> Dict[str, int]:
+    """Head name -> output channels of the network ``config`` describes (without building it)."""
+    from rtm3d_core.model.rtm3d_net import KM3D_EXTRA_CHANNELS, NUM_KEYPOINTS, REGRESSION_CHANNELS
+
+    m = config.model
+    out = {}
+    for head in m.enabled_heads():
+        if head == "main_center":
+            out[head] = m.num_classes
+        elif head == "vertex_heatmap":
+            out[head] = NUM_KEYPOINTS
+        elif head == "vertex_offset" and m.vertex_offset_per_keypoint:
+            out[head] = 2 * NUM_KEYPOINTS
+        else:
+            out[head] = KM3D_EXTRA_CHANNELS.get(head) or REGRESSION_CHANNELS[head]
+    return out
+
+
 # --------------------------------------------------------------------------- export
 def _check_size(size: Tuple[int, int], where: str) -> Tuple[int, int]:
     w, h = (int(v) for v in size)

@@ -235,3 +235,46 @@ def test_fixed_shape_export_keeps_its_input_size_under_focal_normalisation(tiny,
     assert tuple(x.shape[-2:][::-1]) == det.input_size
     dets, _ = det.detect(image, wide)  # runs: no shape error from ONNX Runtime
     assert isinstance(dets, list)
+
+
+def test_a_corrupted_export_is_refused_at_load(onnx_file, tmp_path):
+    """4 KB overwritten in the middle of the weights (0xFF bytes are NaN as float32): refused, naming
+    the weight; on today's main this loaded and every output was NaN."""
+    from rtm3d_core.export import ExportError
+
+    data = bytearray(onnx_file.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 4096] = b"\xff" * 4096
+    bad = tmp_path / "corrupt.onnx"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(ExportError, match="non-finite value") as err:
+        Detector.from_file(bad)
+    assert str(bad) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_metadata_on_another_graph_is_refused_at_load(tmp_path):
+    """An export's metadata pasted onto a graph of another class count: refused at load, not a reshape
+    error on every frame."""
+    import onnx
+
+    from rtm3d_core.export import ExportError
+
+    one = make_tiny_checkpoint(tmp_path / "one.pt", (W, H))
+    data = read_checkpoint(one)
+    data["config"]["model"]["class_names"] = ["Car"]
+    data["class_names"] = ["Car"]
+    data["dim_stats"] = {k: (v[:1] if k != "class_names" else ["Car"]) for k, v in data["dim_stats"].items()}
+    for key in [k for k in data["state_dict"] if k.startswith("heads.main_center.") and "out" in k]:
+        data["state_dict"][key] = data["state_dict"][key][:1]
+    car = tmp_path / "car.pt"
+    _write_atomic(str(car), data)
+    assert export_main([str(one), str(tmp_path / "one.onnx")]) == 0
+    assert export_main([str(car), str(tmp_path / "car.onnx")]) == 0
+    graph = onnx.load(str(tmp_path / "car.onnx"))
+    meta = {p.key: p.value for p in onnx.load(str(tmp_path / "one.onnx")).metadata_props}
+    del graph.metadata_props[:]
+    for k, v in meta.items():
+        graph.metadata_props.add(key=k, value=v)
+    onnx.save(graph, str(tmp_path / "mixed.onnx"))
+    with pytest.raises(ExportError, match="main_center"):
+        Detector.from_file(tmp_path / "mixed.onnx")

@@ -695,3 +695,22 @@ def test_diagnostics_report_the_ground_estimate_and_the_far_field_pass():
     assert values["frames with the far-field pass"] == "2"
     assert {kv.key: kv.value for kv in diagnostic_status(t0, None, "n", "cpu").values}[
         "ground height below camera (m, median)"] == "n/a"
+
+
+def test_non_finite_network_outputs_are_a_failed_frame_not_an_empty_road(tmp_path, P2):
+    """A model whose outputs are NaN (corrupt weights got past the load checks) finds nothing; that is
+    a detector error, reported at ERROR in /diagnostics, never an empty Detection3DArray."""
+    import torch
+
+    detector = Detector.from_checkpoint(make_tiny_checkpoint(tmp_path / "t.pt", (W, H)))
+    with torch.no_grad():
+        detector.model.heads["dimensions"].out.bias.fill_(float("nan"))
+    p = FrameProcessor(detector)
+    p.on_camera_info(camera_info(P2))
+    t0 = p.stats.snapshot()
+    p.stats.count("received")  # the node's image callback counts arrivals
+    skip = p.process(image_msg())
+    assert isinstance(skip, Skip) and skip.reason is SkipReason.DETECTOR_ERROR
+    assert "NonFiniteOutputError" in skip.detail and "dimensions" in skip.detail
+    status = diagnostic_status(p.stats.snapshot(), t0, "n", "cpu")
+    assert status.level == DiagnosticStatus.ERROR and "non-finite" in status.message
