@@ -42,22 +42,29 @@ from rtm3d_core.kitti import read_calib, read_label, write_label  # noqa: E402
 from rtm3d_core.synth.camera import SyntheticCamera, kitti_like_calib  # noqa: E402
 from rtm3d_core.synth.dataset import generate_dataset  # noqa: E402
 
-#: (name, (width, height, horizontal field of view in degrees) or None for KITTI's rig)
-CAMERAS: List[Tuple[str, Optional[Tuple[int, int, float]]]] = [
+#: (name, (width, height, horizontal field of view in degrees), ("kitti", cy): KITTI's rig with its
+#: principal point on another row (issue 22: the focal length of training, the principal point not),
+#: or None for KITTI's rig)
+CAMERAS: List[Tuple[str, Optional[tuple]]] = [
     ("KITTI 1242x375", None),
     ("1920x1080 60deg", (1920, 1080, 60.0)),
     ("1280x720 90deg", (1280, 720, 90.0)),
     ("640x480 70deg", (640, 480, 70.0)),
+    ("KITTI-cy300 1242x375", ("kitti", 300.0)),
+    ("KITTI-cy50 1242x375", ("kitti", 50.0)),
 ]
 SEED = 6060
 CELLS = [("Car", "loose", "bev"), ("Car", "loose", "3d"), ("Car", "strict", "2d"),
          ("Pedestrian", "loose", "bev"), ("Cyclist", "loose", "bev")]
 
 
-def make_frames(root: Path, spec: Optional[Tuple[int, int, float]], frames: int) -> Path:
+def make_frames(root: Path, spec: Optional[tuple], frames: int) -> Path:
     if (root / "DONE").is_file() and (root / "DONE").read_text().strip() == str(frames):
         return root
-    camera = SyntheticCamera.kitti() if spec is None else SyntheticCamera.from_hfov((spec[0], spec[1]), spec[2])
+    if spec is None or spec[0] == "kitti":
+        camera = SyntheticCamera.kitti(cy=None if spec is None else spec[1])
+    else:
+        camera = SyntheticCamera.from_hfov((spec[0], spec[1]), spec[2])
     generate_dataset(root, frames=frames, seed=SEED, val_fraction=0.0, camera=camera, progress=True)
     (root / "DONE").write_text(str(frames))
     return root

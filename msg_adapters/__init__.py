@@ -15,6 +15,7 @@ from .camera_info import (
     camera_info_size,
     camera_info_warnings,
     camera_info_to_projection,
+    optical_frame_offset,
     projection_to_camera_info,
 )
 from .common import bgr_to_rgba, copy_header, seconds_to_duration
@@ -48,6 +49,7 @@ __all__ = [
     "image_to_bgr",
     "make_debug_image",
     "projection_to_camera_info",
+    "optical_frame_offset",
     "rotation_y_to_quaternion",
     "seconds_to_duration",
 ]

@@ -109,6 +109,20 @@ def camera_info_to_projection(msg: CameraInfo) -> np.ndarray:
     return P
 
 
+def optical_frame_offset(P: np.ndarray) -> np.ndarray:
+    """[3] metres to add to a point P projects (P = K [I | t]) to have it in the image's own optical frame:
+    t = K^-1 p4.
+
+    ROS's CameraInfo P projects points of the *first* camera's frame of a stereo pair: the right camera's
+    P has Tx = -fx * baseline, and a box fitted with it is in the left camera's frame, not the one its
+    image's header names. Shifting by t puts it there (t = (Tx / fx, Ty / fy, 0) for ROS's P). A monocular
+    camera's P has a zero fourth column: t = 0. KITTI's P2 / P3 hold the offset from the rectified
+    camera 0 the labels use (P2: 6 cm, P3: -47 cm): KITTI files keep that frame, messages get the image's.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    return np.linalg.solve(P[:, :3], P[:, 3])
+
+
 def camera_info_size(msg: CameraInfo) -> Tuple[int, int]:
     """(width, height) of the image this CameraInfo describes, after ROI and binning.
 

@@ -1,6 +1,7 @@
 """One detected 3D object: what the Detector returns, what the adapters and KITTI writer consume."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
@@ -51,6 +52,11 @@ class Detection:
     def corners(self) -> np.ndarray:
         """The 9 keypoints of the fitted box in the camera frame, [9, 3] (8 corners + centre)."""
         return box_keypoints(self.location, self.dimensions, self.rotation_y)[0]
+
+    def translated(self, offset: np.ndarray) -> "Detection":
+        """The same box in a frame whose origin is ``-offset`` here (a pure translation: rotation,
+        covariance and the image-space fields are unchanged)."""
+        return dataclasses.replace(self, location=np.asarray(self.location, np.float64) + np.asarray(offset, np.float64))
 
 
 def detections_to_boxes(detections: Sequence[Detection]) -> Boxes3D:

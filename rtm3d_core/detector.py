@@ -218,6 +218,7 @@ class Detector:
             t = normalized_transform(image_size, key[1], key[2:], self.training_camera.fx, self.input_size,
                                      self.max_input_size, fixed_size=self._fixed_input_size,
                                      training_principal_row=float(np.mean(self.training_camera.cy_range)),
+                                     training_principal_rows=tuple(self.training_camera.cy_range),
                                      full_height=self.camera_normalization is CameraNormalization.FOCAL_FULL,
                                      convention=self.input_convention)
             self._transforms[key] = t

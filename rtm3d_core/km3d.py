@@ -53,7 +53,10 @@ Decisions, each with the file of theirs it comes from:
   KITTI output's score is hm x sigmoid(prob) (src/lib/utils/debugger.py, save_kitti_format with
   ``faster``); ours is the same (``Detection.score``; ``center_score`` keeps the heatmap's), and the
   thresholds apply to the heatmap score as for our models.
-* **Training camera**: KITTI's, through their fit: :func:`km3d_training_camera`.
+* **Training camera**: KITTI's, through their fit: :func:`km3d_training_camera`. Their fit scales
+  each image by its own width, so KITTI's days (1224-1242 px wide, fx 707-722 px) all reach about
+  741.5 px at the input (within 0.3 %), the principal point's row between 177 and 187: every KITTI
+  frame gets exactly their transform under focal normalisation.
 
 Their KITTI results come from their geometric module (an SVD fit without priors, decode.py
 gen_position); ours from the paper's solver (rtm3d_core.solver), which their code never shipped.
@@ -149,17 +152,29 @@ def km3d_config(arch: str, class_names: Sequence[str] = KITTI_CLASSES, head_conv
                        solver=SolverConfig(ground_height=_CAMERA_HEIGHT, ground_sigma=DEFAULT_GROUND_SIGMA))
 
 
+# KITTI's left colour camera (P2) on two of its recording days, with the image size it has there: the
+# calibrations of the KITTI frames these machines hold (../shared/kitti_sample, and the authors' demo
+# frames). KITTI object's training images come from five days whose focal lengths lie between these.
+_KITTI_CAMERAS = (
+    ((1242, 375), ((721.5377, 0.0, 609.5593, 44.85728), (0.0, 721.5377, 172.854, 0.2163791), (0.0, 0.0, 1.0, 0.002745884))),
+    ((1224, 370), ((707.0493, 0.0, 604.0814, 45.75831), (0.0, 707.0493, 180.5066, -0.3454157), (0.0, 0.0, 1.0, 0.004981016))),
+)
+
+
 def km3d_training_camera(input_size: Sequence[int] = INPUT_SIZE):
-    """KITTI's camera (P2 of 2011_09_26 on a 1242x375 image) through the authors' centred fit: what
-    their network saw in training (about 743.6 px focal length at 1280x384), 1.65 m above the road."""
+    """KITTI's camera through the authors' centred fit: what their network saw in training (741.5 px
+    focal length at 1280x384, 739.4-743.6 over KITTI's days: each image is scaled by its own width), the
+    principal point's range over those days, 1.65 m above the road."""
     from .preprocess import centered_transform
-    from .synth.camera import KITTI_IMAGE_SIZE, kitti_like_calib
     from .training_camera import TrainingCamera
 
     size = (int(input_size[0]), int(input_size[1]))
-    P = centered_transform(KITTI_IMAGE_SIZE, size).projection_to_input(kitti_like_calib(KITTI_IMAGE_SIZE).P2)
-    return TrainingCamera(size, float(P[0, 0]), float(P[1, 1]), (float(P[0, 2]),) * 2, (float(P[1, 2]),) * 2,
-                          _CAMERA_HEIGHT, 0, "KITTI's camera through the authors' centred fit (their KM3D release)")
+    P = np.array([centered_transform(image, size).projection_to_input(np.array(P2)) for image, P2 in _KITTI_CAMERAS])
+    fx, fy, cx, cy = P[:, 0, 0], P[:, 1, 1], P[:, 0, 2], P[:, 1, 2]
+    return TrainingCamera(size, float(np.median(fx)), float(np.median(fy)), (float(cx.min()), float(cx.max())),
+                          (float(cy.min()), float(cy.max())), _CAMERA_HEIGHT, 0,
+                          "KITTI's camera through the authors' centred fit (their KM3D release; KITTI's 2011_09_26 "
+                          "and 2011_09_28 calibrations)")
 
 
 # --------------------------------------------------------------------------- keys

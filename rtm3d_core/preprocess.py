@@ -110,18 +110,37 @@ def pad_colour(convention: str = "rtm3d") -> Tuple[int, int, int]:
     return PAD_KM3D if convention == "km3d" else PAD_BGR
 
 
+#: The most focal normalisation enlarges an image: a camera needing more (fx below a tenth of the
+#: training focal length, e.g. fx = 40 px for a 743 px model) is not a plausible rectified camera, and
+#: its frames are refused (CameraScaleError) instead of resampled.
+MAX_UPSCALE = 10.0
+#: The principal point's row may differ from the training rows by this many input pixels before an
+#: image of the training focal length is resampled anyway (to move its principal point).
+PRINCIPAL_ROW_TOLERANCE = 2.0
+#: An enlargement whose whole result would exceed this many times the input's pixels is warped straight
+#: into the input instead (memory: only what is kept is made).
+_MAX_RESAMPLED_AREA = 4
+
+
+class CameraScaleError(ValueError):
+    """A camera whose focal length is too far from the training one to be normalised."""
+
+
 def normalized_transform(image_size: Tuple[int, int], focal: float, principal_point: Tuple[float, float],
                          training_focal: float, training_input_size: Tuple[int, int],
                          max_input_size: Tuple[int, int], stride: int = 32,
                          tolerance: float = 0.005, fixed_size: Optional[Tuple[int, int]] = None,
                          training_principal_row: Optional[float] = None, full_height: bool = False,
-                         convention: str = "rtm3d") -> InputTransform:
+                         convention: str = "rtm3d",
+                         training_principal_rows: Optional[Tuple[float, float]] = None) -> InputTransform:
     """The focal-length-normalising transform (module docstring) for a camera of ``focal`` (pixels of
     the caller's image, P[0, 0]) and ``principal_point`` (cx, cy) whose images are ``image_size``.
 
     ``training_focal`` is the network-input focal length the model was trained with. When the image's
     own fit transform (``native_transform`` of ``convention``) already gives that focal length within
-    ``tolerance`` (relative; the training camera itself), that fit transform is returned unchanged, so the training camera's images are
+    ``tolerance`` (relative; the training camera itself) and puts the principal point on a training row
+    (``training_principal_rows``, the range the training frames had, default the one row; within
+    PRINCIPAL_ROW_TOLERANCE), that fit transform is returned unchanged, so the training camera's images are
     processed exactly as with normalisation off. ``fixed_size``: a network that only takes one input
     size (a fixed-shape ONNX export) gets exactly that size, the resampled image cropped or padded.
 
@@ -148,8 +167,17 @@ def normalized_transform(image_size: Tuple[int, int], focal: float, principal_po
         raise ValueError(f"focal lengths must be positive, got camera {focal}, training {training_focal}")
     fit = native_transform(image_size, training_input_size, convention)
     scale = training_focal / focal
+    if scale > MAX_UPSCALE:
+        raise CameraScaleError(f"focal length {focal:.1f} px would need the image enlarged {scale:.1f}x to the "
+                               f"model's {training_focal:.1f} px (at most {MAX_UPSCALE:g}x): implausible camera P")
     if abs(fit.scale * focal / training_focal - 1.0) <= tolerance:
-        return fit
+        if training_principal_row is None:
+            return fit
+        low, high = training_principal_rows or (training_principal_row, training_principal_row)
+        row = fit.scale * (principal_point[1] + 0.5) - 0.5 - fit.offset[1]
+        if low - PRINCIPAL_ROW_TOLERANCE <= row <= high + PRINCIPAL_ROW_TOLERANCE:
+            return fit
+        # the training focal length but the principal point elsewhere: moved to the training row below
     rw, rh = max(1, round(w * scale)), max(1, round(h * scale))
     cx, cy = ((c + 0.5) * scale - 0.5 for c in principal_point)
     # Vertical: the principal point on the training row (rows above it cropped, or padding added on
@@ -182,12 +210,23 @@ def apply_transform(image_bgr: np.ndarray, t: InputTransform, pad: Tuple[int, in
     if (w, h) != tuple(t.original_size):
         raise ValueError(f"image is {w}x{h} but the transform is for {t.original_size[0]}x{t.original_size[1]}")
     if not t.whole_pixel:
-        return cv2.warpAffine(image_bgr, t.matrix()[:2], tuple(int(v) for v in t.input_size), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=tuple(int(v) for v in pad))
+        return _warp(image_bgr, t, pad)
+    if t.scale > 1.0:
+        rw, rh = t.resampled_size()
+        if rw * rh > _MAX_RESAMPLED_AREA * t.input_size[0] * t.input_size[1]:
+            # Enlarging the whole image to crop a small part of it (a long focal length, a huge image)
+            # would allocate gigabytes (4000x3000 at 18x: 3.5 GB); the warp makes only the input.
+            return _warp(image_bgr, t, pad)
     if t == fit_transform((w, h), t.input_size):
         return _fit_image(image_bgr, t, pad)  # bit for bit what training saw
     ox, oy = int(t.offset[0]), int(t.offset[1])
     return _paste(_resample(image_bgr, t), t.input_size, (max(-ox, 0), max(-oy, 0)), pad)
+
+
+def _warp(image_bgr: np.ndarray, t: InputTransform, pad: Tuple[int, int, int]) -> np.ndarray:
+    """The input of ``t`` made by one bilinear warp: only the input's pixels are allocated."""
+    return cv2.warpAffine(image_bgr, t.matrix()[:2], tuple(int(v) for v in t.input_size), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=tuple(int(v) for v in pad))
 
 
 def _resample(image_bgr: np.ndarray, t: InputTransform) -> np.ndarray:

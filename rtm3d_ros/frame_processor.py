@@ -35,6 +35,7 @@ from msg_adapters import (
     detections_to_marker_array,
     image_to_bgr,
     make_debug_image,
+    optical_frame_offset,
 )
 from rtm3d_core.config import DecodeConfig
 from rtm3d_core.detection import Detection
@@ -269,12 +270,16 @@ class FrameProcessor:
             return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
         t2 = time.perf_counter()
         header = image_msg.header
+        # The boxes are in the frame P projects from (a stereo right camera's P: the left camera's);
+        # the messages are in the image's own optical frame, the one its header names.
+        offset = optical_frame_offset(P)
+        in_frame = [d.translated(offset) for d in dets] if np.any(offset) else dets
         try:
-            d3 = detections_to_detection3d_array(dets, header)
+            d3 = detections_to_detection3d_array(in_frame, header)
             t_3d = time.perf_counter()
-            d2 = detections_to_detection2d_array(dets, header) if detections_2d else None
+            d2 = detections_to_detection2d_array(in_frame, header) if detections_2d else None
             t_2d = time.perf_counter()
-            marker_array = detections_to_marker_array(dets, header, lifetime_s=s.marker_lifetime) if markers else None
+            marker_array = detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime) if markers else None
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
             return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()

@@ -111,7 +111,13 @@ class Rtm3dLifecycleNode(DetectionNodeMixin, LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._subscribe(self._compressed)
+        try:
+            self._subscribe(self._compressed)
+        except StartupError as exc:  # e.g. a malformed qos_overrides parameter: stay inactive, model kept
+            self._unsubscribe()
+            self.last_error = str(exc)
+            self.get_logger().error(f"activate failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
         result = super().on_activate(state)  # enables the lifecycle publishers
         self._log_ready(self._compressed)
         return result

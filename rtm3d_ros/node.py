@@ -30,6 +30,8 @@ and reported in /diagnostics while it is in use.
 """
 from __future__ import annotations
 
+import contextlib
+import re
 import sys
 import threading
 import time
@@ -249,10 +251,12 @@ class DetectionNodeMixin:
         topic, msg_type = self._image_topic(compressed)
         self.input_monitor = InputMonitor(self.resolve_topic_name(topic))
         self._camera_info_throttle = LogThrottle(THROTTLE_S)
-        self.sub_image = self._subscribe_image(msg_type, topic, MutuallyExclusiveCallbackGroup(), overrides)
-        self.sub_camera_info = self.create_subscription(
-            CameraInfo, "camera_info", self._on_camera_info, qos_profile_sensor_data,
-            callback_group=MutuallyExclusiveCallbackGroup(), qos_overriding_options=overrides)
+        with _qos_override_errors(self.resolve_topic_name(topic)):
+            self.sub_image = self._subscribe_image(msg_type, topic, MutuallyExclusiveCallbackGroup(), overrides)
+        with _qos_override_errors(self.resolve_topic_name("camera_info")):
+            self.sub_camera_info = self.create_subscription(
+                CameraInfo, "camera_info", self._on_camera_info, qos_profile_sensor_data,
+                callback_group=MutuallyExclusiveCallbackGroup(), qos_overriding_options=overrides)
 
     def _unsubscribe(self) -> None:
         """Undo :meth:`_subscribe` and drop an image waiting in the mailbox."""
@@ -476,6 +480,26 @@ def _hardware_id(detector: DetectorLike) -> str:
         except Exception:  # noqa: BLE001 -- the name is cosmetic
             pass
     return text
+
+
+@contextlib.contextmanager
+def _qos_override_errors(topic: str):
+    """A malformed ``qos_overrides.<topic>.subscription.<policy>`` parameter (rclpy raises a bare
+    RuntimeError naming only the policy, from inside create_subscription) as one StartupError line
+    naming the parameter, its value and the values it takes."""
+    try:
+        yield
+    except (RuntimeError, ValueError, TypeError, ParameterException) as exc:
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        found = re.match(r"Unexpected QoS override for policy `(\w+)`: `(.*)`", text)
+        if found is None:
+            raise StartupError(f"cannot subscribe to {topic}: {type(exc).__name__}: {text} (check its "
+                               f"qos_overrides.{topic}.subscription.* parameters)") from None
+        policy, value = found.groups()
+        enum = getattr(rclpy.qos, f"{policy.capitalize()}Policy", None)
+        allowed = ", ".join(m.name.lower() for m in enum if m.name != "UNKNOWN") if enum is not None else "?"
+        raise StartupError(f"invalid parameter qos_overrides.{topic}.subscription.{policy}: {value!r} "
+                           f"(allowed: {allowed})") from None
 
 
 def run_node(make: Callable[[], Node], args: Optional[List[str]] = None,

@@ -208,3 +208,51 @@ def test_the_principal_point_lands_on_the_training_row(size, f, cy):
     assert abs(xs.mean() - expected[0]) < 0.75 and abs(ys.mean() - expected[1]) < 0.75
     if cy * t.scale < row:  # padded on top: the first rows are the padding colour
         np.testing.assert_array_equal(out[0, 0], np.array(fit_to_input(np.zeros((4, 4, 3), np.uint8), (32, 32))[0][-1, -1]))
+
+
+@pytest.mark.parametrize("cy", [300.0, 50.0])
+def test_the_training_focal_with_another_principal_row_is_still_normalised(cy):
+    """KITTI's focal length, the principal point on another row: moved to the training row (today's
+    main returned the plain fit, and the demo model's depths were off by 10 %)."""
+    P = kitti_like_calib().P2.copy()
+    P[1, 2] = cy
+    row = float(np.mean(KITTI.cy_range))
+    t = normalized_transform((1242, 375), P[0, 0], (P[0, 2], cy), KITTI.fx, INPUT, (1280, 384),
+                             training_principal_row=row, training_principal_rows=KITTI.cy_range)
+    P_in = t.projection_to_input(P)
+    assert P_in[1, 2] == pytest.approx(row, abs=0.5) and P_in[0, 0] == pytest.approx(KITTI.fx, rel=1e-6)
+    assert t.input_size == INPUT
+    # the training camera itself still gets exactly the fit
+    P0 = kitti_like_calib().P2
+    assert normalized_transform((1242, 375), P0[0, 0], (P0[0, 2], P0[1, 2]), KITTI.fx, INPUT, (1280, 384),
+                                training_principal_row=row, training_principal_rows=KITTI.cy_range) \
+        == fit_transform((1242, 375), INPUT)
+
+
+def test_an_implausible_focal_length_is_refused_and_a_long_one_bounded_in_memory():
+    """fx = 40 px on a 4000x3000 image would need it enlarged 9x (18x for 743 px): refused with the
+    reason; a long-but-possible enlargement is warped straight into the input (today's main resized
+    the whole image first: 3.5 GB at fx = 40, 49 GB asked at fx = 10)."""
+    from rtm3d_core.preprocess import CameraScaleError
+
+    with pytest.raises(CameraScaleError, match="implausible camera"):
+        normalized_transform((4000, 3000), 10.0, (2000, 1500), 743.6, (1280, 384), (1280, 384),
+                             training_principal_row=177.0)
+    t = normalized_transform((4000, 3000), 100.0, (2000, 1500), 743.6, (1280, 384), (1280, 384),
+                             training_principal_row=177.0)
+    assert t.resampled_size()[0] * t.resampled_size()[1] > 100 * 1280 * 384  # 29740 x 22305 whole
+    image = np.random.default_rng(0).integers(0, 256, (3000, 4000, 3), dtype=np.uint8)
+    import tracemalloc
+
+    tracemalloc.start()
+    out = apply_transform(image, t)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert out.shape == (384, 1280, 3) and peak < 50e6
+    # the warp puts pixels where the matrix says, as the resize did
+    u, v = 2000, 1520
+    expected = t.matrix() @ np.array([u, v, 1.0])
+    marked = np.zeros_like(image)
+    marked[v - 2: v + 3, u - 2: u + 3] = 255
+    ys, xs = np.nonzero(apply_transform(marked, t)[..., 0] > 128)
+    assert abs(xs.mean() - expected[0]) < 1.0 and abs(ys.mean() - expected[1]) < 1.0

@@ -714,3 +714,44 @@ def test_non_finite_network_outputs_are_a_failed_frame_not_an_empty_road(tmp_pat
     assert "NonFiniteOutputError" in skip.detail and "dimensions" in skip.detail
     status = diagnostic_status(p.stats.snapshot(), t0, "n", "cpu")
     assert status.level == DiagnosticStatus.ERROR and "non-finite" in status.message
+
+
+def test_right_camera_boxes_are_in_the_right_cameras_frame(tmp_path):
+    """The synthetic stereo pair's right image (image_3) with its P3 (Tx = -fx * 0.54 m, ROS's and KITTI's
+    convention: P projects the left camera's frame): the published boxes are in the right camera's own
+    optical frame, the one the header names, i.e. the labels (KITTI's camera-0 frame) moved by K^-1 p4.
+    Today's main published them 0.47 m off, in the left camera's frame."""
+    from msg_adapters import optical_frame_offset
+    from rtm3d_core.far_field import FarFieldConfig
+    from rtm3d_core.kitti import read_calib, read_label
+    from rtm3d_core.synth.dataset import generate_dataset
+
+    demo = Path(__file__).resolve().parents[1] / "models" / "rtm3d_demo.pt"
+    if not demo.is_file():
+        pytest.skip("demo model not found")
+    generate_dataset(tmp_path, frames=6, seed=909, val_fraction=0.0, image_size=(1242, 375))
+    detector = Detector.from_checkpoint(demo, precision="fp32", far_field=FarFieldConfig(zoom=0))
+    p = FrameProcessor(detector)
+    errors, naive = [], []
+    for frame in sorted(f.stem for f in (tmp_path / "training" / "image_3").glob("*.png")):
+        P3 = read_calib(tmp_path / "training" / "calib" / f"{frame}.txt").P3
+        image = cv2.imread(str(tmp_path / "training" / "image_3" / f"{frame}.png"))
+        header = Header(frame_id="right_camera_optical_frame")
+        p.on_camera_info(projection_to_camera_info(P3, image.shape[1], image.shape[0], header))
+        result = p.process(bgr_to_image_msg(image, header))
+        assert isinstance(result, FrameResult)
+        labels = read_label(tmp_path / "training" / "label_2" / f"{frame}.txt")
+        keep = labels.type != "DontCare"
+        truth = labels.location[keep] - np.stack([np.zeros(keep.sum()), labels.dimensions[keep, 0] / 2,
+                                                  np.zeros(keep.sum())], 1)  # geometric centres, camera 0
+        offset = optical_frame_offset(P3)
+        assert offset[0] == pytest.approx(-0.47, abs=0.03)
+        for det in result.detections_3d.detections:
+            c = det.bbox.center.position
+            centre = np.array([c.x, c.y, c.z])
+            near = np.argmin(np.linalg.norm((truth + offset - centre)[:, [0, 2]], axis=1))
+            if np.linalg.norm((truth[near] + offset - centre)[[0, 2]]) < 2.0:
+                errors.append(centre[0] - truth[near, 0] - offset[0])
+                naive.append(centre[0] - truth[near, 0])
+    assert len(errors) >= 8
+    assert abs(np.median(errors)) < 0.15 and abs(np.median(naive) - offset[0]) < 0.15

@@ -293,3 +293,27 @@ def test_a_transition_the_state_lacks_is_refused_and_the_node_lives(context, tin
     assert len(refusals) == 4, out[-3000:]
     assert "'activate' is not possible from state 'unconfigured'" in refusals[0]
     assert "configure (1)" in refusals[0] and "Traceback" not in out
+
+
+@pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_lifecycle_node not installed (pip install -e .)")
+def test_a_malformed_qos_override_fails_activate_in_one_line_and_keeps_the_model(context, tiny_checkpoint):
+    """Today's main failed activate by an exception, freed the model and logged only "error while in
+    inactive: freeing everything"."""
+    ns = NAMESPACE + "_qos"
+    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", f"__ns:={ns}", "-p", f"checkpoint:={tiny_checkpoint}",
+                             "-p", f"qos_overrides.{ns}/image.subscription.reliability:=bogus"],
+                            env=_ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    m = Manager(context, ns)
+    try:
+        assert m.transition(Transition.TRANSITION_CONFIGURE)
+        assert not m.transition(Transition.TRANSITION_ACTIVATE)
+        assert m.state() == "inactive" and proc.poll() is None
+    finally:
+        m.close()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out[-3000:]
+    failed = [line for line in out.splitlines() if "activate failed" in line]
+    assert len(failed) == 1 and f"invalid parameter qos_overrides.{ns}/image.subscription.reliability: 'bogus'" \
+        in failed[0] and "best_effort" in failed[0], out[-3000:]
+    assert "freeing everything" not in out and "Traceback" not in out

@@ -300,6 +300,16 @@ def test_missing_checkpoint_is_one_line_and_non_zero_exit():
 
 
 @pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_node not installed (pip install -e .)")
+def test_a_malformed_qos_override_is_one_line(tiny_checkpoint):
+    """Today's main printed two tracebacks (rclpy's bare RuntimeError from create_subscription)."""
+    proc = _run_node("-p", f"checkpoint:={tiny_checkpoint}", "-p", "qos_overrides./image.subscription.reliability:=bogus")
+    assert proc.returncode == 1 and "Traceback" not in proc.stdout + proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("[INFO]")]
+    assert lines == ["[rtm3d] invalid parameter qos_overrides./image.subscription.reliability: 'bogus' (allowed: "
+                     "system_default, reliable, best_effort, best_available)"], proc.stderr
+
+
+@pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_node not installed (pip install -e .)")
 def test_sigint_is_a_clean_exit(tiny_checkpoint):
     # Started the way the launch file does: the package's YAML, then a command-line override.
     yaml_file = Path(__file__).resolve().parents[1] / "config" / "rtm3d.yaml"
