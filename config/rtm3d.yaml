@@ -39,6 +39,8 @@
     marker_lifetime: 0.0      # seconds, 0 = until the next frame's markers replace them
     publish_debug_image: true # drawn only while debug_image has subscribers
     debug_keypoints: false    # also draw each detection's 9 keypoints on debug_image
+    # Frames too dark, flat, over-exposed or covered to detect in: an empty array (false: detect anyway).
+    suppress_bad_images: true
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
     # rtm3d_lifecycle_node only: configure + activate by itself (default: wait for ChangeState calls).

@@ -35,6 +35,9 @@ class StatsSnapshot:
     camera_info_warning: str = ""  # the CameraInfo in use is implausible: why ("" if it is not)
     ground_height_m: Optional[float] = None  # median over recent frames of the per-image ground estimate
     far_field_frames: int = 0  # processed frames that took the far-field pass
+    bad_images: int = 0  # frames the image-quality monitor flagged (rtm3d_core.image_quality)
+    suppressed: int = 0  # of those, published empty (suppress_bad_images)
+    image_problem: str = ""  # the last flagged frame's one line
 
 
 class FrameStats:
@@ -53,6 +56,8 @@ class FrameStats:
         self.camera_info_rejected = self.camera_info_implausible = 0
         self.camera_info_warning = ""
         self.last_error = ""
+        self.bad_images = self.suppressed = 0
+        self.image_problem = ""
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -69,6 +74,13 @@ class FrameStats:
             if warning:
                 self.camera_info_implausible += 1
             self.camera_info_warning = warning
+
+    def bad_image(self, message: str, suppressed: bool) -> None:
+        """A frame the image-quality monitor flagged (``message``: its one line)."""
+        with self._lock:
+            self.bad_images += 1
+            self.suppressed += bool(suppressed)
+            self.image_problem = message
 
     def frame_done(self, latency_ms: float, processing_ms: float, stamp_age_ms: Optional[float] = None) -> None:
         with self._lock:
@@ -96,6 +108,7 @@ class FrameStats:
                 self.camera_info_rejected, med(self._latency), med(self._stamp_age),
                 med(self._processing), self.last_error, self.camera_info_implausible,
                 self.camera_info_warning, med(self._ground), self.far_field_frames,
+                self.bad_images, self.suppressed, self.image_problem,
             )
 
 
@@ -109,7 +122,8 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
     """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
 
     Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
-    interval; WARN when waiting for CameraInfo, when some frames were rejected or failed, when no
+    interval; WARN when waiting for CameraInfo, when some frames were rejected or failed, when the
+    image-quality monitor flagged frames (too dark, flat, over-exposed, covered), when no
     image arrived at all, when ``input_health`` (the node's InputMonitor) reports a problem with the
     image subscription (its message then replaces the bare "no images received", because it names
     the likely cause and the fix), or when the CameraInfo in use is implausible; OK otherwise.
@@ -134,6 +148,10 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
         level, message = DiagnosticStatus.WARN, "waiting for CameraInfo"
     elif failed > 0:
         level, message = DiagnosticStatus.WARN, f"{failed} frame(s) rejected or failed"
+    elif delta("bad_images") > 0:
+        suppressed = delta("suppressed")
+        what = f"{delta('bad_images')} frame(s) flagged, last: {now.image_problem}"
+        level, message = DiagnosticStatus.WARN, what + (f"; {suppressed} published empty" if suppressed else "")
     elif input_health is not None and input_health.problems:
         level, message = DiagnosticStatus.WARN, input_health.problems[0].message
     elif received == 0 and processed == 0:
@@ -161,6 +179,9 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
         # (rtm3d_core.ground): a drift from the rig's height is a loaded car, a slope, or a bad calibration.
         ("ground height below camera (m, median)", _fmt(now.ground_height_m, 3)),
         ("frames with the far-field pass", str(now.far_field_frames)),
+        ("frames flagged by the image-quality monitor", str(now.bad_images)),
+        ("flagged frames published empty", str(now.suppressed)),
+        ("last image-quality problem", now.image_problem),
     ]
     if input_health is not None:
         values += list(input_health.values)

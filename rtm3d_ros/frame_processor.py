@@ -39,6 +39,8 @@ from msg_adapters import (
 )
 from rtm3d_core.config import DecodeConfig
 from rtm3d_core.detection import Detection
+from rtm3d_core.image_quality import ImageQuality
+from rtm3d_core.image_quality import assess as assess_image
 
 from .diagnostics import FrameStats
 from .params import NodeSettings, validate
@@ -134,6 +136,9 @@ class FrameResult:
     # includes the 3D solver), messages (vision_msgs + markers; split into messages_3d, messages_2d
     # and markers), debug (drawing + Image), total.
     timings: Dict[str, float] = field(default_factory=dict)
+    # The image-quality monitor's verdict (rtm3d_core.image_quality); with suppress_bad_images a
+    # flagged frame's arrays are empty and the network did not run.
+    quality: Optional[ImageQuality] = None
 
 
 class FrameProcessor:
@@ -262,9 +267,15 @@ class FrameProcessor:
             return self._skip(SkipReason.BAD_IMAGE, f"cannot convert image: {exc}")
         if (bgr.shape[1], bgr.shape[0]) != size:  # compressed images: only known after decoding
             return self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(bgr.shape[1], bgr.shape[0], size))
+        # A frame with nothing to see (black, a covered lens, saturated): the network's answer would be
+        # phantoms; an empty array says "no detections from this frame" and /diagnostics says why.
+        quality = assess_image(bgr)
+        suppress = not quality.ok and s.suppress_bad_images
+        if not quality.ok:
+            self.stats.bad_image(quality.message, suppress)
         t1 = time.perf_counter()
         try:
-            dets, det_timing = self.detector.detect(bgr, P, decode=self.decode_settings(s))
+            dets, det_timing = ([], {}) if suppress else self.detector.detect(bgr, P, decode=self.decode_settings(s))
         except Exception as exc:  # noqa: BLE001 -- a failing frame (e.g. CUDA OOM) must not kill the node
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
@@ -302,7 +313,7 @@ class FrameProcessor:
             "debug": (t4 - t3) * 1e3,
             "total": (t4 - t0) * 1e3,
         }
-        return FrameResult(d3, d2, marker_array, debug, list(dets), timings)
+        return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality)
 
     @staticmethod
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:

@@ -126,6 +126,11 @@ def _specs(default_checkpoint: str) -> List[ParamSpec]:
         ParamSpec("debug_keypoints", False, T.PARAMETER_BOOL,
                   "Also draw each detection's 9 keypoints on debug_image (filled: used by the 3D solver; "
                   "hollow: ignored; the larger one is the projected 3D centre).", dynamic=True),
+        ParamSpec("suppress_bad_images", True, T.PARAMETER_BOOL,
+                  "A frame the image-quality monitor flags (too dark, low contrast, over-exposed, covered: "
+                  "rtm3d_core.image_quality) gets an empty Detection3DArray instead of the network's guesses "
+                  "(black frames gave phantom cars); false = detect anyway. Flagged frames are reported in "
+                  "/diagnostics (WARN) either way.", dynamic=True),
     ]
 
 
@@ -178,6 +183,7 @@ class NodeSettings:
     marker_lifetime: float = _default("marker_lifetime")
     publish_debug_image: bool = _default("publish_debug_image")
     debug_keypoints: bool = _default("debug_keypoints")
+    suppress_bad_images: bool = _default("suppress_bad_images")
 
     def updated(self, values: Dict[str, Any]) -> "NodeSettings":
         """A copy with ``values`` (names that are not settings are ignored)."""

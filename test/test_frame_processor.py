@@ -755,3 +755,34 @@ def test_right_camera_boxes_are_in_the_right_cameras_frame(tmp_path):
                 naive.append(centre[0] - truth[near, 0])
     assert len(errors) >= 8
     assert abs(np.median(errors)) < 0.15 and abs(np.median(naive) - offset[0]) < 0.15
+
+
+@pytest.mark.parametrize("name, image", [
+    ("black", np.zeros((H, W, 3), np.uint8)),
+    ("5 % brightness", (np.random.default_rng(1).integers(0, 255, (H, W, 3)) * 0.05).astype(np.uint8)),
+    ("uniform grey", np.full((H, W, 3), 128, np.uint8)),
+    ("lower half covered", np.concatenate([np.random.default_rng(2).integers(0, 255, (H // 2, W, 3), dtype=np.uint8),
+                                           np.zeros((H - H // 2, W, 3), np.uint8)])),
+])
+def test_frames_with_nothing_to_see_get_an_empty_array_and_a_warning(stub, P2, name, image):
+    """The network never sees them (black frames gave the demo model cars 3 m ahead); the array is empty
+    with the image's header, /diagnostics says why at WARN; with suppress_bad_images false it detects."""
+    p = FrameProcessor(stub)
+    p.on_camera_info(camera_info(P2))
+    t0 = p.stats.snapshot()
+    p.stats.count("received")
+    result = p.process(bgr_to_image_msg(image, header()))
+    assert isinstance(result, FrameResult) and not result.quality.ok
+    assert len(result.detections_3d.detections) == 0 and result.detections_3d.header.stamp == header().stamp
+    assert stub.calls == []  # the network did not run
+    status = diagnostic_status(p.stats.snapshot(), t0, "n", "cpu")
+    assert status.level == DiagnosticStatus.WARN and "flagged" in status.message and "published empty" in status.message
+    p.update_settings(suppress_bad_images=False)
+    result = p.process(bgr_to_image_msg(image, header()))
+    assert len(stub.calls) == 1 and len(result.detections_3d.detections) > 0
+    assert p.stats.bad_images == 2 and p.stats.suppressed == 1
+
+
+def test_a_normal_frame_is_not_flagged(proc):
+    result = proc.process(image_msg())
+    assert result.quality.ok and len(result.detections_3d.detections) > 0
