@@ -184,8 +184,8 @@ class Detector:
         if where.lower().endswith(".onnx"):
             if not os.path.isfile(where):
                 raise ExportError(f"{where}: no such file")
+            runner = OnnxRunner(where, device, providers)  # an unreadable file: ONNX Runtime's one line
             check_onnx_weights(where, where)
-            runner = OnnxRunner(where, device, providers)
         else:
             runner = OnnxRunner(export_checkpoint(where), device, providers, where=where)
         info = parse_metadata(runner.metadata, where)
