@@ -101,6 +101,7 @@ class Detector:
         self.runner: NetworkRunner = model
         self.device = model.device
         self.config = config
+        self._checkpoint_ground = {k: getattr(config.solver, k) for k in ("ground_term", "ground_height", "ground_sigma")}
         self.dim_stats = dim_stats
         self.class_names = tuple(config.model.class_names)
         self.input_size = tuple(config.model.input_size)
@@ -253,6 +254,8 @@ class Detector:
             return "ground-plane prior off"
         if height > 0:
             s = replace(s, ground_term=True, ground_height=float(height), ground_sigma=max(s.ground_sigma, 0.05))
+        else:  # the checkpoint's plane again, whatever an earlier call set
+            s = replace(s, **self._checkpoint_ground)
         self.config.solver = s = replace(s, ground_per_image=bool(per_image))
         if not s.uses_ground:
             return "no ground-plane prior (uncalibrated checkpoint or paper energy)"

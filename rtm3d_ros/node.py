@@ -360,6 +360,15 @@ class DetectionNodeMixin:
                     self.get_logger().warning(warning.message)
             elif self._camera_info_throttle.ready("implausible:" + warning.kind, now):
                 self.get_logger().warning(warning.message)
+        distortion = [float(v) for v in msg.d]
+        if any(v != 0.0 for v in distortion) and "distortion" not in self._logged_once:
+            # Normal for image_rect (its CameraInfo keeps the raw camera's D), wrong for a raw image:
+            # say once which one the node assumes; not a /diagnostics warning.
+            self._logged_once.add("distortion")
+            self.get_logger().warning(
+                f"CameraInfo has non-zero distortion ({msg.distortion_model} {[round(v, 4) for v in distortion[:5]]}): "
+                f"the node uses P and expects rectified images (image_rect); raw images give boxes off by the "
+                f"lens distortion")
 
     def _run_worker(self) -> None:
         while True:

@@ -491,7 +491,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"rtm3d-replay: interrupted by {interrupt_name(exc)}", file=sys.stderr)
         return exit_status(exc)
     print(summary.format())
-    return 128 + int(signal.Signals[summary.interrupted_by or "SIGINT"]) if summary.interrupted else 0
+    if summary.interrupted:
+        return 128 + int(signal.Signals[summary.interrupted_by or "SIGINT"])
+    if summary.frames and not summary.processed:
+        reasons = ", ".join(f"{n} {r}" for r, n in summary.skip_counts().items()) or "see above"
+        print(f"rtm3d-replay: error: none of the {summary.frames} images could be processed ({reasons})",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":

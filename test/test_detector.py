@@ -91,3 +91,24 @@ def test_preprocess_matches_the_training_normalisation(tiny_checkpoint):
     fitted, _ = fit_to_input(image, det.input_size)
     expected = normalize_image(fitted[..., ::-1])
     np.testing.assert_allclose(x[0].numpy(), expected, atol=1e-5)
+
+
+def test_camera_height_zero_restores_the_checkpoints_plane(tmp_path):
+    """set_camera_height(0) means "the checkpoint's", also after another height was set."""
+    from dataclasses import replace as dc_replace
+
+    from conftest import make_tiny_checkpoint
+
+    from rtm3d_core.checkpoint import load_checkpoint, update_solver_config
+
+    path = make_tiny_checkpoint(tmp_path / "t.pt")
+    solver = dc_replace(load_checkpoint(path)[1].solver, ground_height=1.65, ground_sigma=0.04)
+    update_solver_config(path, solver, path)
+    detector = Detector.from_checkpoint(path)
+    detector.set_camera_height(2.1)
+    assert detector.config.solver.ground_height == 2.1 and detector.config.solver.ground_sigma == 0.05
+    detector.set_camera_height(-1)
+    assert not detector.config.solver.ground_term
+    detector.set_camera_height(0)
+    s = detector.config.solver
+    assert (s.ground_term, s.ground_height, s.ground_sigma) == (True, 1.65, 0.04)

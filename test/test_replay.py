@@ -385,3 +385,14 @@ def test_backend_option_loads_onnx_and_refuses_a_mismatch(checkpoint, tmp_path):
     with pytest.raises(replay.ReplayError, match="backend torch needs a .pt"):
         replay._load_detector(onnx_file, "cpu", backend="torch")
     assert replay.build_parser().parse_args(["in", "--out", "o", "--backend", "onnxruntime"]).backend == "onnxruntime"
+
+
+def test_a_bag_where_nothing_could_be_processed_exits_non_zero(checkpoint, tmp_path, capsys):
+    """CameraInfo only after every image: today's main processed 0 of 3 frames and exited 0."""
+    t = 7_000_000_000
+    bag = _write(tmp_path / "late_info", [(t + i, "/cam/image_raw", _image(t + i)) for i in range(3)]
+                 + [(t + 9, "/cam/camera_info", _info(t + 9))])
+    status = replay.main([str(bag), "--out", str(tmp_path / "out"), "--checkpoint", str(checkpoint), "--no-progress"])
+    err = capsys.readouterr().err
+    assert status == 1
+    assert "none of the 3 images could be processed (3 no_camera_info)" in err
