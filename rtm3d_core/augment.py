@@ -12,6 +12,9 @@ projecting the returned labels with the returned P lands on the returned image.
   the 2D boxes come from the projected 3D boxes since KITTI labels only the left image.
 * :func:`affine` - isotropic scale + shift (not in the paper): u' = s u + tx, v' = s v + ty, so
   P' = A P stays a pinhole projection and the 3D labels are unchanged.
+* :func:`photometric` - exposure, contrast, noise, blur, JPEG and fog (not in the paper; issue 22:
+  half exposure cost the demo model 80 % of its Car AP_BEV), and frames with nothing to see (dark,
+  black, partly covered) with the labels of what cannot be seen dropped: geometry and P unchanged.
 """
 from __future__ import annotations
 
@@ -82,6 +85,70 @@ def affine(
     return warped, out, A @ np.asarray(P, dtype=np.float64)
 
 
+def _keep(labels: ObjectLabels, keep: np.ndarray) -> ObjectLabels:
+    return ObjectLabels(labels.class_index[keep], labels.dimensions[keep], labels.location[keep],
+                        labels.rotation_y[keep], None if labels.box2d is None else labels.box2d[keep])
+
+
+def _visible_centres(labels: ObjectLabels, P: np.ndarray) -> np.ndarray:
+    """[N, 2] pixel positions that stand for each object: its 2D box centre, or the projected 3D centre."""
+    if labels.box2d is not None:
+        b = labels.box2d
+        return np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], 1)
+    centre = labels.location - np.stack([np.zeros(len(labels)), labels.dimensions[:, 0] / 2, np.zeros(len(labels))], 1)
+    return geometry.project_points(P, centre)[0]
+
+
+def photometric(image: np.ndarray, labels: ObjectLabels, P: np.ndarray, config: TrainConfig,
+                rng: np.random.Generator) -> Sample:
+    """TrainConfig's photometric corruption (one, with photometric_probability) and blank frame (with
+    blank_probability); P and the 3D labels of what stays visible are unchanged."""
+    img = image
+    if config.photometric_probability > 0 and rng.random() < config.photometric_probability:
+        kind = int(rng.integers(6))
+        f = img.astype(np.float32)
+        if kind == 0:  # exposure
+            f = f * float(rng.uniform(0.3, 1.7))
+        elif kind == 1:  # contrast about the mean colour
+            mean = f.reshape(-1, 3).mean(0)
+            f = (f - mean) * float(rng.uniform(0.4, 1.2)) + mean
+        elif kind == 2:  # sensor noise
+            f = f + rng.normal(0.0, float(rng.uniform(2, 20)), f.shape).astype(np.float32)
+        elif kind == 3:  # motion blur or defocus
+            k = int(rng.integers(2, 6)) * 2 + 1
+            kernel = np.zeros((k, k), np.float32)
+            if rng.random() < 0.5:
+                kernel[k // 2] = 1.0
+            else:
+                cv2.circle(kernel, (k // 2, k // 2), k // 2, 1.0, -1)
+            f = cv2.filter2D(f, -1, kernel / kernel.sum())
+        elif kind == 4:  # JPEG
+            ok, data = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(15, 60))])
+            f = cv2.imdecode(data, cv2.IMREAD_COLOR).astype(np.float32)
+        else:  # fog, thicker towards the top (the far field)
+            a = float(rng.uniform(0.2, 0.6)) * np.linspace(1.0, 0.4, f.shape[0], dtype=np.float32)[:, None, None]
+            f = f * (1 - a) + float(rng.uniform(170, 230)) * a
+        img = np.clip(f, 0, 255).astype(np.uint8)
+    if config.blank_probability > 0 and rng.random() < config.blank_probability:
+        kind = int(rng.integers(3))
+        if kind < 2:  # darkened to at most 8 % (a tunnel, night, a failing driver) or black: nothing visible
+            img = (img.astype(np.float32) * (float(rng.uniform(0.0, 0.08)) if kind == 0 else 0.0)).astype(np.uint8)
+            labels = _keep(labels, np.zeros(len(labels), bool))
+        else:  # a part covered (a hand, a cap, dirt): the objects under it are not visible
+            h, w = img.shape[:2]
+            img = img.copy()
+            if rng.random() < 0.5:
+                y0 = int(rng.uniform(0.3, 0.7) * h)
+                img[y0:] = 0
+                covered = lambda c: c[:, 1] >= y0  # noqa: E731
+            else:
+                x0 = int(rng.uniform(0.3, 0.7) * w)
+                img[:, :x0] = 0
+                covered = lambda c: c[:, 0] < x0  # noqa: E731
+            labels = _keep(labels, ~covered(_visible_centres(labels, P)))
+    return img, labels, P
+
+
 def random_augment(
     image: np.ndarray,
     labels: ObjectLabels,
@@ -91,7 +158,7 @@ def random_augment(
     right: Optional[Tuple[np.ndarray, np.ndarray]] = None,
 ) -> Sample:
     """The training-time augmentation of TrainConfig: right view (if ``right`` = (image_3, P3)
-    is given), then random affine, then flip."""
+    is given), then random affine, then flip, then the photometric ones."""
     if right is not None and config.right_image and rng.random() < config.right_image_probability:
         image, labels, P = right_view(right[0], labels, right[1])
     if config.random_affine:
@@ -103,4 +170,6 @@ def random_augment(
         image, labels, P = affine(image, labels, P, s, (tx, ty))
     if config.flip and rng.random() < config.flip_probability:
         image, labels, P = hflip(image, labels, P)
+    if config.photometric_probability > 0 or config.blank_probability > 0:
+        image, labels, P = photometric(image, labels, P, config, rng)
     return image, labels, P

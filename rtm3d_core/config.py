@@ -312,6 +312,13 @@ class TrainConfig:
     random_affine: bool = False
     scale_range: float = 0.2
     shift_range: float = 0.1
+    # Photometric corruptions (not in the paper; issue 22): with this probability a training image gets
+    # one of exposure (x 0.3-1.7), contrast (x 0.4-1.2), sensor noise, motion blur or defocus, JPEG, fog
+    # (rtm3d_core.augment.photometric); and with blank_probability it shows nothing to detect (darkened
+    # to <= 8 %, black, or partly covered), its labels dropped where nothing is visible, so the network
+    # learns that such frames hold no objects. 0 = off (the shipped demo model was trained without).
+    photometric_probability: float = 0.0
+    blank_probability: float = 0.0
     num_workers: int = 2
     seed: int = 0
 

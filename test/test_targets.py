@@ -190,3 +190,52 @@ def test_random_augment_runs_and_flips_sometimes():
         xs.add(float(np.sign(lab.location[0, 0])))
         build_targets(lab, p, (W, H), STATS, CFG, 3)
     assert xs == {-1.0, 1.0}
+
+
+def _street_sample(seed=3):
+    from rtm3d_core.data import labels_to_objects
+    from rtm3d_core.synth.dataset import frame_rng, render_frame
+    from rtm3d_core.targets import ObjectLabels
+
+    frame = render_frame(frame_rng(seed, 0))
+    objs = labels_to_objects(frame.objects, ("Car", "Pedestrian", "Cyclist"))
+    return frame.image_left, objs, frame.calib.P2
+
+
+def test_photometric_corruptions_keep_geometry_and_labels():
+    from rtm3d_core.augment import photometric
+
+    image, labels, P = _street_sample()
+    cfg = TrainConfig(photometric_probability=1.0)
+    changed = 0
+    for seed in range(12):
+        out, out_labels, out_P = photometric(image, labels, P, cfg, np.random.default_rng(seed))
+        assert out.shape == image.shape and out.dtype == np.uint8
+        assert np.array_equal(out_P, P) and len(out_labels) == len(labels)
+        changed += int(np.abs(out.astype(int) - image.astype(int)).mean() > 1.0)
+    assert changed >= 9  # nearly every draw changes the image visibly
+    same, _, _ = photometric(image, labels, P, TrainConfig(), np.random.default_rng(0))
+    assert same is image  # off by default: the shipped training is unchanged
+
+
+def test_blank_frames_drop_the_labels_of_what_cannot_be_seen():
+    from rtm3d_core.augment import photometric
+    from rtm3d_core.image_quality import assess
+
+    image, labels, P = _street_sample()
+    assert len(labels) >= 2
+    cfg = TrainConfig(blank_probability=1.0)
+    kinds = set()
+    for seed in range(30):
+        out, out_labels, _ = photometric(image, labels, P, cfg, np.random.default_rng(seed))
+        if out.mean() < 0.1 * image.mean():  # darkened or black: nothing left to detect
+            assert len(out_labels) == 0
+            assert not assess(out).ok  # what the node's monitor flags, training shows as empty
+            kinds.add("dark")
+        else:  # partly covered: the survivors' centres are in the visible part
+            assert len(out_labels) <= len(labels)
+            b = out_labels.box2d
+            centres = np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], 1).astype(int)
+            assert all(out[min(v, out.shape[0] - 1), min(u, out.shape[1] - 1)].any() for u, v in centres)
+            kinds.add("covered")
+    assert kinds == {"dark", "covered"}

@@ -57,6 +57,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--no-flip", action="store_true", help="disable horizontal flip augmentation")
     t.add_argument("--no-right-image", action="store_true", help="disable the right-image (P3) augmentation")
     t.add_argument("--random-affine", action="store_true", help="random scale/shift augmentation (not in the paper)")
+    t.add_argument("--photometric", type=float, default=0.0, metavar="P",
+                   help="probability of a photometric corruption per image: exposure, contrast, noise, blur, JPEG, "
+                        "fog (not in the paper; default 0)")
+    t.add_argument("--blank", type=float, default=0.0, metavar="P",
+                   help="probability of an image with nothing to see (dark, black, partly covered) with the hidden "
+                        "objects' labels dropped (not in the paper; default 0)")
     t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     t.add_argument("--workers", type=int, default=None, help="DataLoader workers (default 2)")
     r = p.add_argument_group("run")
@@ -103,6 +109,8 @@ def config_from_args(args: argparse.Namespace) -> RTM3DConfig:
     t.flip = not args.no_flip
     t.right_image = not args.no_right_image
     t.random_affine = args.random_affine
+    t.photometric_probability = float(args.photometric)
+    t.blank_probability = float(args.blank)
     # Re-run validation of the whole config (e.g. input size multiple of 32).
     return RTM3DConfig.from_dict(cfg.to_dict())
 
