@@ -410,6 +410,7 @@ def _info(args: argparse.Namespace) -> str:
         f"{args.path}: {FORMAT} v{data['version']}, backbone {m.get('backbone')}, head_width {m.get('head_width')}, "
         f"input {m.get('input_size')}, classes {data['class_names']}, {len(data['state_dict'])} tensors{epoch}\n"
         f"{training_camera(data, input_size).describe()}"
+        + (f"\nweights: {describe_origin(extra)}" if describe_origin(extra) else "")
     )
 
 

@@ -31,6 +31,7 @@ and reported in /diagnostics while it is in use.
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 import sys
 import threading
@@ -65,7 +66,7 @@ from .frame_processor import (
 )
 from .diagnostics import FrameStats, diagnostic_status
 from .input_monitor import InputMonitor
-from .params import NodeSettings, ParamSpec, default_checkpoint, descriptor, params, validate
+from .params import DEMO_MODEL, NodeSettings, ParamSpec, default_checkpoint, descriptor, params, validate
 
 __all__ = ["DetectionNodeMixin", "Rtm3dNode", "StartupError", "main"]
 
@@ -181,6 +182,13 @@ class DetectionNodeMixin:
             origin = f"; weights: {detector.origin}" if detector.origin else ""
             self.get_logger().info(f"network {detector.backend_description}{origin}; camera normalisation "
                                    f"{detector.camera_normalization.value}, {detector.training_camera.describe()}")
+            if os.path.basename(checkpoint) == DEMO_MODEL and not detector.origin:
+                # The bundled model has seen only this project's synthetic scenes: on the three real KITTI
+                # frames it found none of the 4 objects and drew about 13 false boxes a frame.
+                self.get_logger().warning(
+                    f"{checkpoint} is the demo model, trained on synthetic scenes only: it does not detect real "
+                    f"objects reliably; for real cameras load the authors' KITTI-trained release "
+                    f"(-p checkpoint:=model_res18.pth, README 'Real weights')")
             # Before subscribing: the first camera frame should not wait for the warm-up.
             self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
             return detector
