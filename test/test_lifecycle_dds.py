@@ -263,6 +263,15 @@ def test_configure_validates_parameters(context, tiny_checkpoint, override, reas
         node.destroy_node()
 
 
+def _stop(proc: subprocess.Popen, m: Manager) -> str:
+    """Close the manager, Ctrl-C the node process; its output (it must exit cleanly)."""
+    m.close()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out[-3000:]
+    return out
+
+
 @pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_lifecycle_node not installed (pip install -e .)")
 def test_a_transition_the_state_lacks_is_refused_and_the_node_lives(context, tiny_checkpoint):
     """activate while unconfigured, deactivate while inactive, cleanup while active: each answered
@@ -285,10 +294,7 @@ def test_a_transition_the_state_lacks_is_refused_and_the_node_lives(context, tin
         assert proc.poll() is None and m.state() == "active"
         assert m.transition(Transition.TRANSITION_DEACTIVATE) and m.state() == "inactive"
     finally:
-        m.close()
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-    assert proc.returncode == 0, out[-3000:]
+        out = _stop(proc, m)
     refusals = [line for line in out.splitlines() if "is not possible from state" in line]
     assert len(refusals) == 4, out[-3000:]
     assert "'activate' is not possible from state 'unconfigured'" in refusals[0]
@@ -309,10 +315,7 @@ def test_a_malformed_qos_override_fails_activate_in_one_line_and_keeps_the_model
         assert not m.transition(Transition.TRANSITION_ACTIVATE)
         assert m.state() == "inactive" and proc.poll() is None
     finally:
-        m.close()
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-    assert proc.returncode == 0, out[-3000:]
+        out = _stop(proc, m)
     failed = [line for line in out.splitlines() if "activate failed" in line]
     assert len(failed) == 1 and f"invalid parameter qos_overrides.{ns}/image.subscription.reliability: 'bogus'" \
         in failed[0] and "best_effort" in failed[0], out[-3000:]
