@@ -21,7 +21,9 @@ from __future__ import annotations
 import contextlib
 import functools
 import importlib
+import logging
 import shutil
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
@@ -197,18 +199,40 @@ def bag_custom_data(path: Union[str, Path]) -> Dict[str, str]:
 def open_bag(path: Union[str, Path]) -> Iterator[Reader]:
     """``with open_bag(path) as reader``: an open rosbags Reader; problems raise a one-line :class:`BagError`."""
     path = Path(path)
-    bag_storage(path)  # friendlier messages than the reader's for the common mistakes
+    storage = bag_storage(path)  # friendlier messages than the reader's for the common mistakes
     reader = Reader(path)
     try:
         reader.open()
-    except (ReaderError, OSError, ValueError, KeyError) as err:
-        raise BagError(path, f"cannot open bag: {err}".replace("\n", " ")) from None
-    except Exception as err:  # storage back-ends raise their own types (sqlite3.DatabaseError, ...)
-        raise BagError(path, f"cannot open bag: {type(err).__name__}: {err}".replace("\n", " ")) from None
+    except Exception as err:  # noqa: BLE001 -- storage back-ends raise their own types (sqlite3.DatabaseError, ...)
+        reason = f"{err}" if isinstance(err, (ReaderError, OSError, ValueError, KeyError)) else f"{type(err).__name__}: {err}"
+        reader = _recovered(path, storage, reason)
+        if reader is None:
+            raise BagError(path, f"cannot open bag: {reason}".replace("\n", " ")) from None
     try:
         yield reader
     finally:
         reader.close()
+
+
+def _recovered(path: Path, storage: str, reason: str):
+    """A truncated MCAP bag (a recorder that died before writing the summary) read record by record:
+    every whole message before the cut (rtm3d_ros.mcap_recovery), with one warning; None when that
+    is not the problem or nothing can be recovered."""
+    if storage != "mcap":
+        return None
+    from .mcap_recovery import RecoveredReader
+
+    try:
+        reader = RecoveredReader(path, sorted(path.glob("*.mcap")))
+    except (OSError, ValueError, struct.error):
+        return None
+    count = sum(c.msgcount for c in reader.connections)
+    if not count:
+        return None
+    logging.getLogger(__name__).warning(
+        "%s: %s; read as a truncated MCAP (%s): recovered %d whole messages before the cut", path,
+        reason.replace("\n", " "), ", ".join(reader.truncated) or "no file cut", count)
+    return reader
 
 
 def _topics(reader: Reader) -> Dict[str, BagTopic]:
@@ -228,7 +252,7 @@ def _topics(reader: Reader) -> Dict[str, BagTopic]:
 
 def list_topics(path_or_reader: Union[str, Path, Reader]) -> Dict[str, BagTopic]:
     """Topics of a bag by name, in the bag's order."""
-    if isinstance(path_or_reader, Reader):
+    if not isinstance(path_or_reader, (str, Path)):  # a Reader (or mcap_recovery's RecoveredReader)
         return _topics(path_or_reader)
     with open_bag(path_or_reader) as reader:
         return _topics(reader)

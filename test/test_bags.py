@@ -296,3 +296,44 @@ def test_overwrite_accepts_the_leftovers_of_a_killed_writer(tmp_path):
     with pytest.raises(bags.BagError, match="not a rosbag2 bag folder; not removing"):
         bags.BagWriter(mixed, overwrite=True)
     assert (mixed / "notes.txt").exists()
+
+
+def test_a_truncated_mcap_gives_every_whole_message_before_the_cut(tmp_path):
+    """A recorder killed mid-write leaves no summary: rosbags refuses the file ("File end magic is
+    invalid"); every whole message before the cut is read instead, with one warning."""
+    import logging
+
+    from sensor_msgs.msg import Image
+
+    path = tmp_path / "crashed"
+    with bags.BagWriter(path, "mcap") as writer:
+        writer.add_topic("/cam/image_raw", "sensor_msgs/msg/Image")
+        for i in range(40):
+            msg = Image(height=8, width=8, encoding="bgr8", step=24)
+            msg.data = bytes([i]) * 192
+            msg.header.stamp = bags.ns_to_stamp(1000 + i)
+            writer.write("/cam/image_raw", 1000 + i, msg)
+    mcap = next(path.glob("*.mcap"))
+    data = mcap.read_bytes()
+    first = data.find(bytes([5]) * 192)  # message 5's pixels
+    mcap.write_bytes(data[: first + 100])  # cut inside message 5
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logging.getLogger("rtm3d_ros.bags").addHandler(handler)
+    try:
+        with bags.open_bag(path) as reader:
+            topics = bags.list_topics(reader)
+            got = list(bags.read_messages(reader))
+    finally:
+        logging.getLogger("rtm3d_ros.bags").removeHandler(handler)
+    assert topics["/cam/image_raw"].count == 5 and topics["/cam/image_raw"].msgtype == "sensor_msgs/msg/Image"
+    assert [m.log_time for m in got] == [1000, 1001, 1002, 1003, 1004]
+    images = [bags.deserialize(m.data, m.msgtype) for m in got]
+    assert [bytes(im.data)[0] for im in images] == [0, 1, 2, 3, 4] and images[4].width == 8
+    assert len(records) == 1 and "recovered 5 whole messages" in records[0].getMessage()
+    # a bag that is not cut still goes through rosbags, and one cut before any message is refused
+    mcap.write_bytes(data[:40])
+    with pytest.raises(bags.BagError, match="cannot open bag"):
+        with bags.open_bag(path):
+            pass
