@@ -33,8 +33,9 @@ pytestmark = pytest.mark.dds
 
 BIN = Path(sys.executable).parent
 FRAMES = 12
-# The bag is 10 Hz: 2 Hz here, which the demo model with its far-field pass keeps up with on 2 busy
-# CPU cores without AMX (0.22 s a frame in fp32 alone, 0.36 s under the test suite's load).
+# The bag is 10 Hz: 2 Hz here. What is tested is transport (every full-size frame arriving), so the
+# node runs one network pass: the demo model with its far-field pass took 0.22 s a frame in fp32 on 2
+# CPU cores without AMX alone, 0.36-0.8 s under the test suite's load, and dropped frames at 2 Hz.
 RATE = 0.2
 DOMAIN_ID = 220 + os.getpid() % 12  # apart from test_node_dds (1..200) and test_play_dds (150..219)
 
@@ -80,7 +81,7 @@ def test_full_size_bag_played_into_the_node_gives_a_detection_per_frame(tmp_path
     assert node_env.get(PROFILE_ENV_VARS[0], "").endswith("fastdds_large_images.xml")
     node_proc = subprocess.Popen(
         [str(BIN / "rtm3d_node"), "--ros-args", "-p", "use_sim_time:=true", "-r", "image:=/camera/image_raw",
-         "-r", "camera_info:=/camera/camera_info"],
+         "-r", "camera_info:=/camera/camera_info", "-p", "far_field_zoom:=0.0"],
         env=node_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     node_out = _Lines(node_proc)
     context = rclpy.Context()
