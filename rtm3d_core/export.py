@@ -205,7 +205,9 @@ def check_outputs(output_names: Sequence[str], output_shapes: Sequence[Sequence[
                   where: str) -> None:
     """ExportError when the graph's outputs are not the heads its metadata's config describes (the
     metadata of one export pasted onto another graph: every frame would fail to decode)."""
-    expected = _head_channels(config)
+    from rtm3d_core.model.rtm3d_net import head_channels
+
+    expected = head_channels(config.model)
     shapes = dict(zip(output_names, output_shapes))
     missing = [h for h in expected if h not in shapes]
     if missing:
@@ -216,24 +218,6 @@ def check_outputs(output_names: Sequence[str], output_shapes: Sequence[Sequence[
         if len(shape) != 4 or (isinstance(shape[1], int) and shape[1] != channels):
             raise ExportError(f"{where}: output {head!r} has shape {list(shape)}, its metadata's model gives "
                               f"[N, {channels}, H/4, W/4]")
-
-
-def _head_channels(config: RTM3DConfig) -> Dict[str, int]:
-    """Head name -> output channels of the network ``config`` describes (without building it)."""
-    from rtm3d_core.model.rtm3d_net import KM3D_EXTRA_CHANNELS, NUM_KEYPOINTS, REGRESSION_CHANNELS
-
-    m = config.model
-    out = {}
-    for head in m.enabled_heads():
-        if head == "main_center":
-            out[head] = m.num_classes
-        elif head == "vertex_heatmap":
-            out[head] = NUM_KEYPOINTS
-        elif head == "vertex_offset" and m.vertex_offset_per_keypoint:
-            out[head] = 2 * NUM_KEYPOINTS
-        else:
-            out[head] = KM3D_EXTRA_CHANNELS.get(head) or REGRESSION_CHANNELS[head]
-    return out
 
 
 # --------------------------------------------------------------------------- export

@@ -73,6 +73,21 @@ def build_backbone(name: str) -> nn.Module:
     raise ValueError(f"unknown backbone {name!r} (expected resnet18 or dla34)")
 
 
+def head_channels(config: ModelConfig) -> Dict[str, int]:
+    """Head name -> output channels of the network ``config`` describes, in ``enabled_heads`` order."""
+    out: Dict[str, int] = {}
+    for name in config.enabled_heads():
+        if name == "main_center":
+            out[name] = config.num_classes
+        elif name == "vertex_heatmap":
+            out[name] = NUM_KEYPOINTS
+        elif name == "vertex_offset" and config.vertex_offset_per_keypoint:
+            out[name] = 2 * NUM_KEYPOINTS
+        else:
+            out[name] = KM3D_EXTRA_CHANNELS.get(name) or REGRESSION_CHANNELS[name]
+    return out
+
+
 def build_neck(name: str, backbone_channels) -> nn.Module:
     """The up-sampling path ``name`` (config.NECKS); every neck returns its maps coarse to fine."""
     if name == "upsample":
@@ -99,18 +114,14 @@ class RTM3DNet(nn.Module):
         neck_channels = self.neck.channels  # coarse to fine, the last at stride 4
         width = config.head_width
         self.head_names: Tuple[str, ...] = config.enabled_heads()
-        heatmap_channels = {"main_center": config.num_classes, "vertex_heatmap": NUM_KEYPOINTS}
         heads: Dict[str, nn.Module] = {}
-        for name in self.head_names:
-            if name in heatmap_channels:
+        for name, channels in head_channels(config).items():
+            if name in HEATMAP_HEADS:
                 if config.use_kfpn:
-                    heads[name] = KFPNHead(neck_channels, heatmap_channels[name], width)
+                    heads[name] = KFPNHead(neck_channels, channels, width)
                 else:
-                    heads[name] = Head(neck_channels[-1], heatmap_channels[name], width, heatmap=True)
+                    heads[name] = Head(neck_channels[-1], channels, width, heatmap=True)
             else:
-                channels = KM3D_EXTRA_CHANNELS.get(name) or REGRESSION_CHANNELS[name]
-                if name == "vertex_offset" and config.vertex_offset_per_keypoint:
-                    channels = 2 * NUM_KEYPOINTS
                 heads[name] = Head(neck_channels[-1], channels, width)
         self.heads = nn.ModuleDict(heads)
 
