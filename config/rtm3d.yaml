@@ -1,4 +1,5 @@
-# Parameters of the rtm3d node (rtm3d_ros/params.py has the table with ranges and descriptions).
+# Parameters of the rtm3d node (rtm3d_core/settings.py has the table with ranges and descriptions).
+# rtm3d-replay, rtm3d-detect and rtm3d-demo take this file too (--params-file): the same boxes.
 # "/**" applies them to the node whatever its namespace or name remap.
 /**:
   ros__parameters:
@@ -30,8 +31,9 @@
     camera_normalization: "focal"
     max_input_size: [1280, 384]
     # Run-time changeable (ros2 param set /rtm3d score_threshold 0.5):
-    score_threshold: 0.4      # [0, 1] minimum centre-heatmap score
-    keypoint_threshold: 0.1   # [0, 1] minimum keypoint confidence for the 3D solver
+    # Thresholds: -1 = the checkpoint's own (the paper's 0.4 / 0.1 for the shipped models).
+    score_threshold: -1.0     # [0, 1] minimum centre-heatmap score
+    keypoint_threshold: -1.0  # [0, 1] minimum keypoint confidence for the 3D solver
     max_detections: 100       # [1, 1000] per frame, best first
     # Only these classes (names of the checkpoint's classes). ROS 2 YAML cannot write an empty
     # string array (it arrives unset), so "all classes" is spelt by leaving this out:

@@ -263,6 +263,16 @@ def read_checkpoint(path: PathLike) -> Dict[str, Any]:
     return data
 
 
+#: What a checkpoint may say trained it: every frame from rtm3d-synth, KITTI, anything else, not recorded.
+DATA_DOMAINS = ("synthetic", "kitti", "custom", "unknown")
+
+
+def data_domain(extra: Dict[str, Any]) -> str:
+    """The checkpoint's ``extra['data_domain']``; 'unknown' for files written before it was recorded."""
+    value = extra.get("data_domain")
+    return value if value in DATA_DOMAINS else "unknown"
+
+
 def describe_origin(extra: Dict[str, Any]) -> str:
     """One phrase for logs: where a checkpoint's weights come from and which data trained them, from
     its ``extra`` ('' when it records neither)."""

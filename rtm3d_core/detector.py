@@ -10,8 +10,8 @@ default: the checkpoint's), so a caller changing them from another thread never 
 runs; ``auto`` is bf16 + channels_last on a CPU with native bf16 (AMX / AVX512-BF16). The network
 step is a runner (rtm3d_core.backends): torch, or ONNX Runtime for an ``.onnx`` export
 (``Detector.from_file("model.onnx")``); everything after it is the same code. Decoding and
-the solver always work in fp32/fp64. Thresholds can be changed on a live detector (``score_threshold``,
-``keypoint_threshold``), which the ROS node uses for run-time parameter updates.
+the solver always work in fp32/fp64. The ROS node's run-time threshold updates are such per-call
+``decode`` values (rtm3d_core.pipeline.frame_decode); the detector itself keeps the checkpoint's.
 
 ``camera_normalization`` ('focal', default, 'focal_full' or 'off'; rtm3d_core.camera_normalization):
 with 'focal' each image is resampled so its focal length in network pixels is the training camera's,
@@ -39,7 +39,7 @@ import torch
 
 from .backends import NetworkRunner, OnnxRunner, TorchRunner, resolve_backend
 from .camera_normalization import CameraNormalization, camera_mismatch
-from .checkpoint import CheckpointError, describe_origin, load_checkpoint, resolve_device
+from .checkpoint import CheckpointError, data_domain, describe_origin, load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
 from .decode import decode_objects, solve_decoded, to_detections
 from .far_field import FarFieldConfig, far_field_solver, far_field_transform, merge_far_field, needs_far_field, view_box
@@ -50,11 +50,8 @@ from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .export import ExportError
 from .precision import Precision, PrecisionError
 from .preprocess import InputTransform, apply_transform, native_transform, normalized_transform, pad_colour
+from .settings import DEFAULT_MAX_INPUT_SIZE, PipelineSettings
 from .training_camera import TrainingCamera, TrainingCameraError, kitti_training_camera, training_camera
-
-#: The largest network input focal normalisation may make (the paper's 1280x384): a camera with a
-#: wider view is centre-cropped, one with a longer focal length gets a smaller input.
-DEFAULT_MAX_INPUT_SIZE = (1280, 384)
 
 
 class NonFiniteOutputError(RuntimeError):
@@ -79,7 +76,8 @@ class Detector:
                  camera_normalization: Union[str, CameraNormalization] = "focal",
                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
                  training_camera: Optional[TrainingCamera] = None,
-                 far_field: Optional[FarFieldConfig] = None, origin: str = "") -> None:
+                 far_field: Optional[FarFieldConfig] = None, origin: str = "",
+                 data_domain: str = "unknown") -> None:
         """``model``: a torch network (run by a TorchRunner on ``device`` in ``precision``) or a ready
         runner (rtm3d_core.backends: TorchRunner, OnnxRunner), which then brings its own device. A
         runner with a fixed input shape (an ONNX export without ``--dynamic``) keeps that shape under
@@ -88,6 +86,8 @@ class Detector:
         = off); an attribute that may be replaced between calls."""
         # where the weights come from and which data trained them (checkpoint.describe_origin; '' unknown)
         self.origin = origin
+        # which data trained it: synthetic | kitti | custom | unknown (checkpoint.data_domain)
+        self.data_domain = data_domain
         self.far_field = far_field if far_field is not None else FarFieldConfig()
         self.camera_normalization = CameraNormalization.parse(camera_normalization)
         if len(max_input_size) != 2 or any(int(v) < 32 for v in max_input_size):
@@ -136,6 +136,20 @@ class Detector:
         return self.runner.precision
 
     @property
+    def precision_description(self) -> str:
+        return self.precision.describe()
+
+    @property
+    def device_description(self) -> str:
+        """'cpu', or 'cuda:0 (NVIDIA H100 80GB HBM3)': the node's /diagnostics hardware id."""
+        if self.device.type != "cuda":
+            return str(self.device)
+        try:
+            return f"{self.device} ({torch.cuda.get_device_name(self.device)})"
+        except (RuntimeError, AssertionError):  # the name is cosmetic
+            return str(self.device)
+
+    @property
     def model(self) -> Optional[torch.nn.Module]:
         """The torch network (None with ONNX Runtime)."""
         return getattr(self.runner, "model", None)
@@ -153,7 +167,7 @@ class Detector:
         except TrainingCameraError as exc:
             raise CheckpointError(f"checkpoint {path}: {exc}") from None
         return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size, camera,
-                   far_field, describe_origin(extra))
+                   far_field, describe_origin(extra), data_domain(extra))
 
     @classmethod
     def from_file(cls, path, backend: str = "auto", device: str = "cpu", precision: str = "auto",
@@ -201,7 +215,8 @@ class Detector:
             raise ExportError(f"{where}: {exc}") from None
         return cls(runner, config, info.dim_stats, camera_normalization=camera_normalization,
                    max_input_size=max_input_size, training_camera=camera, far_field=far_field,
-                   origin=describe_origin(info.checkpoint.get("extra") or {}))
+                   origin=describe_origin(info.checkpoint.get("extra") or {}),
+                   data_domain=data_domain(info.checkpoint.get("extra") or {}))
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:
@@ -240,6 +255,12 @@ class Detector:
     @property
     def keypoint_threshold(self) -> float:
         return self.config.decode.vertex_threshold
+
+    def configure(self, settings: "PipelineSettings") -> List[str]:
+        """The far-field pass and the ground plane of ``settings``; one log line each."""
+        self.far_field = settings.far_field
+        return [self.far_field.describe(),
+                self.set_camera_height(float(settings.camera_height), bool(settings.ground_per_image))]
 
     def set_camera_height(self, height: float, per_image: bool = True) -> str:
         """The camera's height above the road (metres) for the solver's ground-plane prior: > 0 uses it

@@ -17,11 +17,15 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
+from rtm3d_core.settings import PipelineSettings, add_setting_options, settings_from_args
+
 DEFAULT_SEED = 424242  # not among the demo model's training seeds
+DEMO_SETTINGS = ("checkpoint", "device", "precision", "backend", "far_field_zoom")
 
 
-def run_demo(out: Path, frames: int, seed: int, checkpoint: Optional[str], storage: str,
-             device: str = "cpu", progress: bool = True, precision: str = "auto") -> dict:
+def run_demo(out: Path, frames: int, seed: int, settings: Optional["PipelineSettings"] = None,
+             storage: str = "mcap", progress: bool = True) -> dict:
+    """The four steps into ``out``; ``settings``: the node's parameters (default: the node's defaults)."""
     from rtm3d_core.evaluation import evaluate, format_table
     from rtm3d_core.synth.dataset import generate_dataset
 
@@ -38,7 +42,7 @@ def run_demo(out: Path, frames: int, seed: int, checkpoint: Optional[str], stora
     print(f"[2/4] writing the drive as a {storage} bag: {out / 'drive_bag'}", flush=True)
     made = make_bag(out / "synth", out / "drive_bag", storage=storage, progress=progress)
     print(f"[3/4] replaying it through the detector -> {out / 'detections_bag'}", flush=True)
-    summary = replay(out / "drive_bag", out / "detections_bag", checkpoint=checkpoint, device=device, precision=precision,
+    summary = replay(out / "drive_bag", out / "detections_bag", settings=settings,
                      kitti_out=out / "predictions", render=out / "render", progress=progress,
                      labels=out / "synth" / "training" / "label_2")
     print("[4/4] scoring the detections against the rendered ground truth (KITTI metric)", flush=True)
@@ -81,12 +85,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
     p.add_argument("--frames", type=int, default=40, help="synthetic frames (default 40, 4 s at 10 Hz)")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"scene seed (default {DEFAULT_SEED})")
-    p.add_argument("--checkpoint", default=None, help="model (default: the demo model models/rtm3d_demo.pt)")
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="mcap", help="bag storage (default mcap)")
-    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
-                   help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_setting_options(p.add_argument_group("the node's parameters (rtm3d_core.settings)"), DEMO_SETTINGS)
     args = p.parse_args(argv)
     if args.frames < 1:
         p.error("--frames must be at least 1")
@@ -96,8 +97,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from .replay import ReplayError
 
     try:
-        run_demo(args.out, args.frames, args.seed, args.checkpoint, args.storage, args.device, not args.quiet,
-                 args.precision)
+        settings = settings_from_args(args, DEMO_SETTINGS)
+        run_demo(args.out, args.frames, args.seed, settings, args.storage, not args.quiet)
     except (ReplayError, BagError, KittiFormatError, OSError, ValueError) as exc:
         print(f"rtm3d-demo: {exc}", file=sys.stderr)
         return 1

@@ -8,7 +8,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Deque, Optional
+from typing import Deque, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
@@ -118,7 +118,7 @@ def _fmt(value: Optional[float], digits: int = 1) -> str:
 
 def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name: str,
                       hardware_id: str, precision: str = "", input_health: Optional[InputHealth] = None,
-                      backend: str = "", inactive: bool = False) -> DiagnosticStatus:
+                      backend: str = "", inactive: bool = False, model_warning: str = "") -> DiagnosticStatus:
     """One DiagnosticStatus for the interval ``before`` -> ``now`` (the node's ~1 Hz timer).
 
     Level: ERROR when frames arrived but every one failed (detector errors / rejections) in the
@@ -129,39 +129,52 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
     the likely cause and the fix), or when the CameraInfo in use is implausible; OK otherwise.
     Dropped frames alone are not a warning: under input faster than the detector, dropping all but
     the newest frame is the design. ``inactive`` (a configured managed node that is not subscribed:
-    a state its manager chose) is OK with a message saying so.
+    a state its manager chose) is OK with a message saying so. ``model_warning`` (a model trained on
+    synthetic scenes only) is a value of every status.
     """
     dt = (now.time - before.time) if before else 0.0
 
     def delta(attr: str) -> int:
         return getattr(now, attr) - (getattr(before, attr) if before else 0)
 
+    level, message = _level_and_message(now, delta, dt, input_health, inactive)
+    values = _values(now, dt, delta("processed"), input_health)
+    values += [(k, v) for k, v in (("network precision", precision), ("network backend", backend),
+                                   ("model warning", model_warning)) if v]
+    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                            values=[KeyValue(key=k, value=v) for k, v in values])
+
+
+def _level_and_message(now: StatsSnapshot, delta, dt: float, input_health: Optional[InputHealth],
+                       inactive: bool) -> Tuple[int, str]:
+    """The status's level and message, by the rules of :func:`diagnostic_status`, first match wins."""
     received, processed = delta("received"), delta("processed")
     failed = delta("rejected") + delta("detector_errors")
-    waiting = delta("skipped_no_camera_info")
-    rate = processed / dt if dt > 0 else 0.0
     if inactive:
-        level, message = DiagnosticStatus.OK, "inactive: model loaded, not subscribed to images (activate to detect)"
-    elif received > 0 and processed == 0 and failed > 0:
-        level, message = DiagnosticStatus.ERROR, "every frame failed: " + (now.last_error or "see log")
-    elif waiting > 0 and processed == 0:
-        level, message = DiagnosticStatus.WARN, "waiting for CameraInfo"
-    elif failed > 0:
-        level, message = DiagnosticStatus.WARN, f"{failed} frame(s) rejected or failed"
-    elif delta("bad_images") > 0:
+        return DiagnosticStatus.OK, "inactive: model loaded, not subscribed to images (activate to detect)"
+    if received > 0 and processed == 0 and failed > 0:
+        return DiagnosticStatus.ERROR, "every frame failed: " + (now.last_error or "see log")
+    if delta("skipped_no_camera_info") > 0 and processed == 0:
+        return DiagnosticStatus.WARN, "waiting for CameraInfo"
+    if failed > 0:
+        return DiagnosticStatus.WARN, f"{failed} frame(s) rejected or failed"
+    if delta("bad_images") > 0:
         suppressed = delta("suppressed")
         what = f"{delta('bad_images')} frame(s) flagged, last: {now.image_problem}"
-        level, message = DiagnosticStatus.WARN, what + (f"; {suppressed} published empty" if suppressed else "")
-    elif input_health is not None and input_health.problems:
-        level, message = DiagnosticStatus.WARN, input_health.problems[0].message
-    elif received == 0 and processed == 0:
-        level, message = DiagnosticStatus.WARN, "no images received"
-    elif now.camera_info_warning:
-        level, message = DiagnosticStatus.WARN, now.camera_info_warning
-    else:
-        level, message = DiagnosticStatus.OK, f"processing at {rate:.1f} Hz"
+        return DiagnosticStatus.WARN, what + (f"; {suppressed} published empty" if suppressed else "")
+    if input_health is not None and input_health.problems:
+        return DiagnosticStatus.WARN, input_health.problems[0].message
+    if received == 0 and processed == 0:
+        return DiagnosticStatus.WARN, "no images received"
+    if now.camera_info_warning:
+        return DiagnosticStatus.WARN, now.camera_info_warning
+    return DiagnosticStatus.OK, f"processing at {processed / dt if dt > 0 else 0.0:.1f} Hz"
+
+
+def _values(now: StatsSnapshot, dt: float, processed: int,
+            input_health: Optional[InputHealth]) -> List[Tuple[str, str]]:
     values = [
-        ("processing rate (Hz)", f"{rate:.2f}"),
+        ("processing rate (Hz)", f"{processed / dt if dt > 0 else 0.0:.2f}"),
         ("latency (ms, median)", _fmt(now.latency_ms)),
         ("processing time (ms, median)", _fmt(now.processing_ms)),
         ("age of image stamp at publish (ms, median)", _fmt(now.stamp_age_ms)),
@@ -186,9 +199,4 @@ def diagnostic_status(now: StatsSnapshot, before: Optional[StatsSnapshot], name:
     if input_health is not None:
         values += list(input_health.values)
         values += [(f"input problem: {p.issue.value}", p.message) for p in input_health.problems]
-    if precision:
-        values.append(("network precision", precision))
-    if backend:  # e.g. "onnxruntime fp32 (CPUExecutionProvider, 2 threads)": which runtime and provider
-        values.append(("network backend", backend))
-    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                            values=[KeyValue(key=k, value=v) for k, v in values])
+    return values

@@ -38,6 +38,7 @@ from msg_adapters import (
     optical_frame_offset,
 )
 from rtm3d_core.config import DecodeConfig
+from rtm3d_core.pipeline import DetectorInterface, frame_decode
 from rtm3d_core.detection import Detection
 from rtm3d_core.image_quality import ImageQuality
 from rtm3d_core.image_quality import assess as assess_image
@@ -56,14 +57,8 @@ __all__ = [
     "SkipReason",
 ]
 
-class DetectorLike(Protocol):
-    """What the processor needs of rtm3d_core.detector.Detector (tests pass stubs)."""
-
-    class_names: Sequence[str]
-
-    def detect(self, image_bgr: np.ndarray, P: np.ndarray,
-               decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
-        """Detections obeying ``decode`` (thresholds, max_detections, classes), and timings in ms."""
+#: What the processor needs of a detector: rtm3d_core.pipeline's declared interface (tests implement it).
+DetectorLike = DetectorInterface
 
 
 class SkipReason(str, enum.Enum):
@@ -155,12 +150,12 @@ class FrameProcessor:
                  stats: Optional[FrameStats] = None) -> None:
         self.detector = detector
         self.stats = stats or FrameStats()
-        self.class_names: Tuple[str, ...] = tuple(getattr(detector, "class_names", ()) or ())
+        self.class_names: Tuple[str, ...] = tuple(detector.class_names)
         self._lock = threading.Lock()
         self._P: Optional[np.ndarray] = None
         self._size: Optional[Tuple[int, int]] = None
         # The checkpoint's decode settings, never modified: each frame's are derived from them.
-        self._base_decode: DecodeConfig = getattr(getattr(detector, "config", None), "decode", None) or DecodeConfig()
+        self._base_decode: DecodeConfig = detector.config.decode
         self._settings = NodeSettings()
         self.update_settings(**vars(settings or NodeSettings()))
 
@@ -180,10 +175,7 @@ class FrameProcessor:
 
     def decode_settings(self, s: NodeSettings) -> DecodeConfig:
         """The decoder settings of a frame processed under ``s``: a value, passed per call."""
-        base = self._base_decode
-        return replace(base, center_threshold=float(s.score_threshold), vertex_threshold=float(s.keypoint_threshold),
-                       top_k=max(base.top_k, int(s.max_detections)), max_detections=int(s.max_detections),
-                       classes=tuple(s.classes))
+        return frame_decode(self._base_decode, s.score_threshold, s.keypoint_threshold, s.max_detections, s.classes)
 
     # ----------------------------------------------------------------- camera
     @property
@@ -208,7 +200,7 @@ class FrameProcessor:
         """Cache P and the delivered size of a usable CameraInfo, even an implausible one (it may be
         right for an unusual camera; ``stats.camera_info_warning`` keeps it in /diagnostics while it
         is in use); an unusable one is counted and ignored, the last good one staying in use."""
-        frame = getattr(msg.header, "frame_id", "")
+        frame = msg.header.frame_id
         try:
             P = camera_info_to_projection(msg)
             size = camera_info_size(msg)
@@ -219,12 +211,11 @@ class FrameProcessor:
             return CameraInfoCheck(rejected=CameraInfoIssue(getattr(exc, "kind", type(exc).__name__), reason))
         warnings = tuple(CameraInfoIssue(w.kind, f"implausible CameraInfo (frame '{frame}'), using it anyway: "
                                                  f"{w.message}") for w in found)
-        mismatch = getattr(self.detector, "camera_mismatch", None)
-        if callable(mismatch):
-            # Not the camera the model was trained for (focal length, principal point, aspect): the
-            # boxes will be off by a predictable amount, which the user can usually fix.
-            warnings += tuple(CameraInfoIssue("training_camera", f"camera (frame '{frame}') differs from the "
-                                              f"model's training camera: {m}", repeat=False) for m in mismatch(P, size))
+        # Not the camera the model was trained for (focal length, principal point, aspect): the
+        # boxes will be off by a predictable amount, which the user can usually fix.
+        warnings += tuple(CameraInfoIssue("training_camera", f"camera (frame '{frame}') differs from the "
+                                          f"model's training camera: {m}", repeat=False)
+                          for m in self.detector.camera_mismatch(P, size))
         with self._lock:
             self._P, self._size = P, size
         self.stats.set_camera_info_warning("; ".join(w.message for w in warnings))
@@ -299,7 +290,7 @@ class FrameProcessor:
             debug = bgr_to_image_msg(make_debug_image(bgr, P, dets, keypoints=s.debug_keypoints), header)
         t4 = time.perf_counter()
         self.stats.count("processed")
-        ground = getattr(self.detector, "last_ground", None)
+        ground = self.detector.last_ground
         self.stats.frame_estimates(ground.height if ground is not None and ground.objects else None,
                                    bool((det_timing or {}).get("far_field", 0.0)))
         timings = {

@@ -31,6 +31,7 @@ and reported in /diagnostics while it is in use.
 from __future__ import annotations
 
 import contextlib
+from dataclasses import replace
 import os
 import re
 import sys
@@ -56,6 +57,9 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 from vision_msgs.msg import Detection2DArray, Detection3DArray
 
+from rtm3d_core.pipeline import build_detector, synthetic_only_warning
+from rtm3d_core.settings import PipelineSettings
+
 from .frame_processor import (
     DetectorLike,
     FrameProcessor,
@@ -66,11 +70,10 @@ from .frame_processor import (
 )
 from .diagnostics import FrameStats, diagnostic_status
 from .input_monitor import InputMonitor
-from .params import DEMO_MODEL, NodeSettings, ParamSpec, default_checkpoint, descriptor, params, validate
+from .params import NODE_NAME, NodeSettings, ParamSpec, default_checkpoint, descriptor, params, validate
 
 __all__ = ["DetectionNodeMixin", "Rtm3dNode", "StartupError", "main"]
 
-NODE_NAME = "rtm3d"
 THROTTLE_S = 5.0  # one line per problem per 5 s: a 30 Hz camera with a bad setting must not flood the log
 DIAGNOSTICS_PERIOD_S = 1.0
 OUTPUT_QOS = QoSProfile(depth=10)  # reliable, like image_pipeline's outputs; overridable per topic
@@ -105,6 +108,7 @@ class DetectionNodeMixin:
         self._diag_timer: Any = None
         self._loaded = False
         self._checkpoint = ""
+        self._model_warning = ""  # a synthetic-only model's start-up warning, kept in /diagnostics
         self._logged_once: set = set()  # messages of CameraInfo issues that are logged only once
         self.stats = FrameStats()
 
@@ -163,35 +167,19 @@ class DetectionNodeMixin:
             self.get_logger().info(f"parameters updated: {changes}")
 
     # ----------------------------------------------------------------- the detector
-    def _load_detector(self, checkpoint: str, device: str, precision: str = "auto", backend: str = "auto",
-                       camera_normalization: str = "focal",
-                       max_input_size: Tuple[int, int] = (1280, 384)) -> DetectorLike:
+    def _load_detector(self, settings: PipelineSettings) -> DetectorLike:
+        """rtm3d_core.pipeline.build_detector, its lines logged; StartupError (one line) on a bad file or value."""
+        from rtm3d_core.backends import BackendError
         from rtm3d_core.checkpoint import CheckpointError
-        from rtm3d_core.detector import Detector
         from rtm3d_core.export import ExportError
         from rtm3d_core.precision import PrecisionError
 
-        from rtm3d_core.backends import BackendError
-
+        checkpoint = settings.checkpoint
         if not checkpoint:
             raise StartupError("cannot load checkpoint '': no checkpoint given and no models/rtm3d_demo.pt "
                                "installed; pass --ros-args -p checkpoint:=/path/to/model.pt")
         try:
-            detector = Detector.from_file(checkpoint, backend=backend, device=device, precision=precision,
-                                          camera_normalization=camera_normalization, max_input_size=max_input_size)
-            origin = f"; weights: {detector.origin}" if detector.origin else ""
-            self.get_logger().info(f"network {detector.backend_description}{origin}; camera normalisation "
-                                   f"{detector.camera_normalization.value}, {detector.training_camera.describe()}")
-            if os.path.basename(checkpoint) == DEMO_MODEL and not detector.origin:
-                # The bundled model has seen only this project's synthetic scenes: on the three real KITTI
-                # frames it found none of the 4 objects and drew about 13 false boxes a frame.
-                self.get_logger().warning(
-                    f"{checkpoint} is the demo model, trained on synthetic scenes only: it does not detect real "
-                    f"objects reliably; for real cameras load the authors' KITTI-trained release "
-                    f"(-p checkpoint:=model_res18.pth, README 'Real weights')")
-            # Before subscribing: the first camera frame should not wait for the warm-up.
-            self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
-            return detector
+            detector = build_detector(settings, log=self.get_logger().info)
         except (CheckpointError, ExportError) as exc:
             reason = str(exc)
             for prefix in (f"checkpoint {checkpoint}: ", f"{checkpoint}: "):
@@ -201,31 +189,35 @@ class DetectionNodeMixin:
             raise StartupError(f"invalid parameter precision: {exc}") from None
         except BackendError as exc:
             raise StartupError(f"invalid parameter backend: {exc}") from None
+        self._model_warning = synthetic_only_warning(checkpoint, detector.data_domain) or ""
+        if self._model_warning:
+            self.get_logger().warning(self._model_warning)
+        # Before subscribing: the first camera frame should not wait for the warm-up.
+        self.get_logger().info(f"model warmed up in {detector.warm_up():.0f} ms")
+        return detector
 
     def _make_processor(self, detector: Optional[DetectorLike], values: Dict[str, Any]) -> None:
         """Load the checkpoint (unless ``detector`` is given) and build the FrameProcessor: StartupError."""
-        # "" (e.g. from config/rtm3d.yaml) means the demo model, so the YAML need not know its path.
-        self._checkpoint = str(values["checkpoint"]) or default_checkpoint()
-        self._loaded = detector is None
-        if detector is None:
-            detector = self._load_detector(self._checkpoint, str(values["device"]), str(values["precision"]),
-                                           str(values["backend"]), str(values["camera_normalization"]),
-                                           tuple(int(v) for v in values["max_input_size"]))
-        if hasattr(detector, "far_field"):
-            from rtm3d_core.far_field import FarFieldConfig
-
-            detector.far_field = FarFieldConfig(zoom=float(values["far_field_zoom"]),
-                                                min_depth=float(values["far_field_depth"]))
-            self.get_logger().info(detector.far_field.describe())
-        if hasattr(detector, "set_camera_height"):
-            self.get_logger().info(detector.set_camera_height(float(values["camera_height"]),
-                                                              bool(values["ground_per_image"])))
-        settings = NodeSettings().updated({k: v for k, v in values.items() if k in NodeSettings.__dataclass_fields__})
         try:
-            self.processor = FrameProcessor(detector, settings, self.stats)
+            settings = PipelineSettings.from_values(values)
         except ValueError as exc:
             raise StartupError(f"invalid parameter: {exc}") from None
-        self._hardware_id = _hardware_id(detector)
+        # "" (e.g. from config/rtm3d.yaml) means the demo model, so the YAML need not know its path.
+        settings = replace(settings, checkpoint=settings.checkpoint or default_checkpoint())
+        self._checkpoint = settings.checkpoint
+        self._loaded = detector is None
+        if detector is None:
+            detector = self._load_detector(settings)
+        else:  # injected (tests, benchmarks): the same settings still apply
+            for line in detector.configure(settings):
+                self.get_logger().info(line)
+        node_settings = NodeSettings().updated({k: v for k, v in values.items()
+                                                if k in NodeSettings.__dataclass_fields__})
+        try:
+            self.processor = FrameProcessor(detector, node_settings, self.stats)
+        except ValueError as exc:
+            raise StartupError(f"invalid parameter: {exc}") from None
+        self._hardware_id = detector.device_description
         self._diag_name = f"{self.get_fully_qualified_name()}: detector"
 
     # ----------------------------------------------------------------- topics
@@ -321,17 +313,17 @@ class DetectionNodeMixin:
 
     def _log_ready(self, compressed: bool) -> None:
         detector = self.processor.detector
-        cfg = getattr(detector, "config", None)
+        cfg = detector.config
         source = self._checkpoint if self._loaded else f"(injected {type(detector).__name__})"
-        model = (f"{source} ({cfg.model.backbone}, input {cfg.model.input_size[0]}x{cfg.model.input_size[1]})"
-                 if cfg is not None else source)
+        model = f"{source} ({cfg.model.backbone}, input {cfg.model.input_size[0]}x{cfg.model.input_size[1]})"
         s = self.processor.settings
         outputs = ", ".join(p.topic_name for p in self._outputs() + [self.pub_diagnostics])
         topic, msg_type = self._image_topic(compressed)
         self.get_logger().info(
             f"rtm3d ready: model {model} on {self._hardware_id}, classes {list(self.processor.class_names)}; "
             f"subscribed {self.resolve_topic_name(topic)} ({msg_type.__name__}) and "
-            f"{self.resolve_topic_name('camera_info')}; publishing {outputs}; score_threshold {s.score_threshold}, "
+            f"{self.resolve_topic_name('camera_info')}; publishing {outputs}; score_threshold "
+            f"{self.processor.decode_settings(s).center_threshold:g}, "
             f"max_detections {s.max_detections}, classes filter {list(s.classes) or 'all'}")
 
     # ----------------------------------------------------------------- callbacks
@@ -446,11 +438,10 @@ class DetectionNodeMixin:
             for report in health.to_log:  # the monitor throttles: the onset, then every 30 s while it lasts
                 self.get_logger().warning(report.message)
         detector = self.processor.detector
-        describe = getattr(getattr(detector, "precision", None), "describe", None)
         status = diagnostic_status(now, self._last_snapshot, self._diag_name, self._hardware_id,
-                                   describe() if callable(describe) else "", input_health=health,
-                                   backend=str(getattr(detector, "backend_description", "")),
-                                   inactive=sub_image is None)
+                                   detector.precision_description, input_health=health,
+                                   backend=detector.backend_description, inactive=sub_image is None,
+                                   model_warning=self._model_warning)
         self._last_snapshot = now
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()  # node clock: follows use_sim_time
@@ -482,21 +473,6 @@ class Rtm3dNode(DetectionNodeMixin, Node):
     def destroy_node(self) -> None:
         self._stop_processing()
         super().destroy_node()
-
-
-def _hardware_id(detector: DetectorLike) -> str:
-    device = getattr(detector, "device", None)
-    if device is None:
-        return "unknown device"
-    text = str(device)
-    if getattr(device, "type", "") == "cuda":
-        try:
-            import torch
-
-            text += f" ({torch.cuda.get_device_name(device)})"
-        except Exception:  # noqa: BLE001 -- the name is cosmetic
-            pass
-    return text
 
 
 @contextlib.contextmanager

@@ -33,11 +33,13 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from rtm3d_core.camera_normalization import MODES_HELP, CameraNormalization
-from rtm3d_core.config import RUNTIME_BACKENDS
+from rtm3d_core.pipeline import build_detector, synthetic_only_warning
+from rtm3d_core.settings import (SETTINGS, ParamsFileError, PipelineSettings, add_setting_options,
+                                 settings_from_args)
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
 
+from .params import NODE_NAME
 from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage,
                    deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
 
@@ -193,26 +195,35 @@ def _kitti_ids(bag: Path, image: BagTopic) -> Optional[List[str]]:
 
 
 # ------------------------------------------------------------------------------ replay
-def _load_detector(checkpoint: Optional[Union[str, Path]], device: str, precision: str = "auto",
-                   camera_normalization: str = "focal", backend: str = "auto"):
+#: The node's parameters that change what a replay writes (the others -- compressed, debug_image -- are
+#: about the node's topics; a parameters file may still carry them).
+REPLAY_SETTINGS = tuple(s.name for s in SETTINGS if s.name not in ("compressed", "publish_debug_image",
+                                                                    "debug_keypoints"))
+
+
+def _load_detector(settings: PipelineSettings):
+    """rtm3d_core.pipeline.build_detector, as the node builds it; ReplayError (one line) on a bad model."""
+    from rtm3d_core.backends import BackendError
     from rtm3d_core.checkpoint import CheckpointError
-    from rtm3d_core.detector import Detector
     from rtm3d_core.export import ExportError
+    from rtm3d_core.precision import PrecisionError
 
     from .params import DEMO_MODEL, default_checkpoint
 
-    if checkpoint is None:
-        checkpoint = default_checkpoint()
-        if not checkpoint:
-            raise ReplayError(f"no checkpoint given and the demo model models/{DEMO_MODEL} is missing "
-                              f"(pass --checkpoint FILE)")
+    checkpoint = settings.checkpoint or default_checkpoint()
+    if not checkpoint:
+        raise ReplayError(f"no checkpoint given and the demo model models/{DEMO_MODEL} is missing "
+                          f"(pass --checkpoint FILE)")
     try:
-        return Detector.from_file(checkpoint, backend=backend, device=device, precision=precision,
-                                  camera_normalization=camera_normalization)
+        detector = build_detector(settings, checkpoint)
     except (CheckpointError, ExportError) as err:
         raise ReplayError(str(err)) from None
-    except ValueError as err:  # e.g. a malformed device string
+    except (PrecisionError, BackendError, ValueError) as err:  # e.g. a malformed device string
         raise ReplayError(f"{checkpoint}: {err}") from None
+    warning = synthetic_only_warning(checkpoint, detector.data_domain)
+    if warning:
+        print(f"rtm3d-replay: warning: {warning}", file=sys.stderr)
+    return detector
 
 
 def _add_output_topics(writer: BagWriter, outputs: Dict[str, str], copied: Dict[str, BagTopic],
@@ -320,9 +331,8 @@ class _FrameSink:
 
 
 def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_topic: Optional[str] = None,
-           camera_info_topic: Optional[str] = None, checkpoint: Optional[Union[str, Path]] = None,
-           device: str = "cpu", precision: str = "auto", camera_normalization: str = "focal", backend: str = "auto",
-           detector: Any = None, score_threshold: Optional[float] = None,
+           camera_info_topic: Optional[str] = None, settings: Optional[PipelineSettings] = None,
+           detector: Any = None,
            kitti_out: Optional[Union[str, Path]] = None, render: Optional[Union[str, Path]] = None,
            copy_input: bool = False, storage: Optional[str] = None, namespace: Optional[str] = None,
            overwrite: bool = False, progress: bool = False,
@@ -332,8 +342,10 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     ``labels``: a KITTI label_2 folder of the bag's frames (files named like the KITTI outputs); the
     ``render`` pictures then show the ground truth too.
 
-    ``detector`` (anything with the Detector's interface) overrides ``checkpoint``/``device``, so
-    tests and scripts can reuse one loaded model. Raises BagError / ReplayError (one line) for bad
+    ``settings``: the node's parameters (rtm3d_core.settings.PipelineSettings, e.g. from its parameters
+    file): the detector is built and each frame decoded from them exactly as the node does.
+    ``detector`` (anything with rtm3d_core.pipeline.DetectorInterface) replaces loading
+    ``settings.checkpoint``, so tests and scripts can reuse one loaded model; ``settings`` still apply. Raises BagError / ReplayError (one line) for bad
     inputs; a KeyboardInterrupt stops the run cleanly (``interrupted`` in the summary) -- SIGTERM and
     SIGHUP too when the caller turns them into one (:func:`rtm3d_core.signals.terminate_as_interrupt`,
     as :func:`main` does).
@@ -341,7 +353,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     from tqdm import tqdm
 
     from .frame_processor import FrameProcessor
-    from .params import NodeSettings, validate
+    from .params import NodeSettings
 
     input_bag, output_bag = Path(input_bag), Path(output_bag)
     in_storage = bag_storage(input_bag)
@@ -352,12 +364,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
         raise ReplayError(f"{output_bag}: the output bag cannot be the input bag")
     if output_bag.exists() and not overwrite:  # before loading a model: fail fast
         raise BagError(output_bag, "output bag exists already (pass --overwrite to replace it)")
-    settings = NodeSettings()
-    if score_threshold is not None:
-        reason = validate("score_threshold", float(score_threshold), ())
-        if reason:
-            raise ReplayError(f"--score-threshold: {reason}")
-        settings = settings.updated({"score_threshold": float(score_threshold)})
+    settings = settings if settings is not None else PipelineSettings()
 
     with open_bag(input_bag) as reader:
         topics = list_topics(reader)
@@ -368,8 +375,10 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
             raise ReplayError(f"{input_bag}: output topics {', '.join(clash)} already exist in the input; "
                               f"--copy-input would mix them (choose --output-namespace)")
         if detector is None:
-            detector = _load_detector(checkpoint, device, precision, camera_normalization, backend)
-        processor = FrameProcessor(detector, settings)
+            detector = _load_detector(settings)
+        else:
+            detector.configure(settings)
+        processor = FrameProcessor(detector, NodeSettings().updated(settings.values()))
         kitti_dir = Path(kitti_out) if kitti_out is not None else None
         render_dir = Path(render) if render is not None else None
         for folder in (kitti_dir, render_dir):
@@ -443,19 +452,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--image-topic", metavar="TOPIC", help="image topic (default: the bag's only one)")
     parser.add_argument("--camera-info-topic", metavar="TOPIC",
                         help="CameraInfo topic (default: the bag's only one, or NS/camera_info)")
-    parser.add_argument("--checkpoint", type=Path, metavar="FILE",
-                        help="RTM3D checkpoint (.pt), ONNX export (.onnx, rtm3d-export) or a file of the authors' KM3D "
-                             "release (.pth) (default: the demo "
-                             "model models/rtm3d_demo.pt)")
-    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N (default: cpu)")
-    parser.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
-                        help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
-    parser.add_argument("--camera-normalization", choices=list(CameraNormalization.names()), default="focal",
-                        help=MODES_HELP)
-    parser.add_argument("--backend", default="auto", choices=list(RUNTIME_BACKENDS),
-                        help="network runtime (default auto: onnxruntime for an .onnx file, else torch)")
-    parser.add_argument("--score-threshold", type=float, metavar="X",
-                        help="minimum detection score, 0..1 (default: the node's, 0.4)")
+    settings = parser.add_argument_group(
+        "the node's parameters", "as the node takes them (rtm3d_core.settings): --params-file, then these options")
+    add_setting_options(settings, REPLAY_SETTINGS)
     parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
     parser.add_argument("--render", type=Path, metavar="DIR", help="also write pictures of the detections here")
     parser.add_argument("--labels", type=Path, metavar="DIR",
@@ -473,15 +472,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         with terminate_as_interrupt():
+            settings = settings_from_args(args, REPLAY_SETTINGS, (NODE_NAME,))
             summary = replay(args.input, args.out, image_topic=args.image_topic,
-                             camera_info_topic=args.camera_info_topic, checkpoint=args.checkpoint,
-                             device=args.device, precision=args.precision, backend=args.backend,
-                             camera_normalization=args.camera_normalization,
-                             score_threshold=args.score_threshold, kitti_out=args.kitti_out, render=args.render,
+                             camera_info_topic=args.camera_info_topic, settings=settings,
+                             kitti_out=args.kitti_out, render=args.render,
                              labels=args.labels,
                              copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
                              overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())
-    except (BagError, ReplayError) as err:
+    except (BagError, ReplayError, ParamsFileError) as err:
         print(f"rtm3d-replay: error: {err}", file=sys.stderr)
         return 1
     except OSError as err:

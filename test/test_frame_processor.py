@@ -39,6 +39,7 @@ from rtm3d_ros.diagnostics import FrameStats, diagnostic_status
 from rtm3d_ros.input_monitor import InputIssue, InputMonitor
 from rtm3d_ros.params import PARAMS, NodeSettings, default_checkpoint, validate
 from conftest import make_tiny_checkpoint
+import doubles
 
 REPO = Path(__file__).resolve().parents[1]
 W, H = 320, 96
@@ -64,28 +65,14 @@ def det(name: str, score: float, x: float = 1.0) -> Detection:
                      rotation_y=0.3, alpha=0.2)
 
 
-class StubDetector:
-    """What FrameProcessor needs of a Detector; records every call."""
-
-    class_names = ("Car", "Pedestrian", "Cyclist")
-
-    def __init__(self, detections: Optional[List[Detection]] = None, fail: bool = False) -> None:
-        self.detections = detections if detections is not None else [
-            det("Car", 0.9), det("Pedestrian", 0.8, 2.0), det("Car", 0.7, 3.0), det("Cyclist", 0.6, 4.0),
+def default_detections() -> List[Detection]:
+    return [det("Car", 0.9), det("Pedestrian", 0.8, 2.0), det("Car", 0.7, 3.0), det("Cyclist", 0.6, 4.0),
             det("Car", 0.5, 5.0)]
-        self.fail = fail
-        self.calls: List[Tuple[Tuple[int, ...], np.ndarray]] = []
-        self.decodes: List[DecodeConfig] = []
 
-    def detect(self, image, P, decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
-        """Obeys ``decode`` as the real decoder does: score threshold, class filter, then the limit."""
-        self.calls.append((image.shape, np.array(P)))
-        if self.fail:
-            raise RuntimeError("CUDA out of memory (simulated)\nsecond line")
-        d = decode or DecodeConfig()
-        self.decodes.append(d)
-        out = [x for x in self.detections if x.score >= d.center_threshold and (not d.classes or x.class_name in d.classes)]
-        return out[: d.max_detections], {"preprocess": 1.0, "network": 2.0, "decode": 3.0}
+
+class StubDetector(doubles.StubDetector):
+    def __init__(self, detections: Optional[List[Detection]] = None, fail: bool = False) -> None:
+        super().__init__(default_detections() if detections is None else detections, fail)
 
 
 @pytest.fixture
@@ -533,7 +520,7 @@ def test_readme_parameter_table_agrees_with_the_parameter_table():
     run time, as rtm3d_ros.params.PARAMS (the one source NodeSettings and config/rtm3d.yaml follow)."""
     text = (REPO / "README.md").read_text()
     rows = {}
-    for line in text.split("Parameters (`config/rtm3d.yaml` lists them all):")[1].split("Behaviour:")[0].splitlines():
+    for line in text.split("Parameters (`config/rtm3d.yaml` lists them all")[1].split("Behaviour:")[0].splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) == 4 and cells[0].startswith("`"):
             rows[cells[0].strip("`")] = cells

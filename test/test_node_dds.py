@@ -34,6 +34,7 @@ from rtm3d_core.detector import Detector
 from rtm3d_core.far_field import FarFieldConfig
 from rtm3d_ros.node import Rtm3dNode
 from conftest import make_tiny_checkpoint, private_ros_context, ros_env
+from doubles import WrappedDetector
 
 pytestmark = pytest.mark.dds
 
@@ -57,16 +58,14 @@ def context():
     yield from private_ros_context(DOMAIN_ID)
 
 
-class SlowDetector:
+class SlowDetector(WrappedDetector):
     """A real detector that also sleeps: slower than a 30 Hz camera, like a big model on a CPU."""
 
     def __init__(self, inner: Detector, delay_s: float) -> None:
-        self.inner, self.delay_s = inner, delay_s
+        super().__init__(inner)
+        self.delay_s = delay_s
         self.durations: List[float] = []
 
-    class_names = property(lambda self: self.inner.class_names)
-    config = property(lambda self: self.inner.config)
-    device = property(lambda self: self.inner.device)
     def detect(self, image, P, decode=None):
         t0 = time.perf_counter()
         time.sleep(self.delay_s)

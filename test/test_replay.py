@@ -26,6 +26,8 @@ from vision_msgs.msg import Detection2DArray, Detection3DArray  # noqa: E402
 
 from msg_adapters import image_to_bgr, projection_to_camera_info  # noqa: E402
 from rtm3d_core.kitti import read_label  # noqa: E402
+from rtm3d_core.settings import PipelineSettings  # noqa: E402
+from doubles import WrappedDetector  # noqa: E402
 from rtm3d_core.synth import generate_dataset  # noqa: E402
 from rtm3d_ros import bags, replay  # noqa: E402
 from rtm3d_ros.make_bag import DEFAULT_START_NS, make_bag  # noqa: E402
@@ -99,7 +101,7 @@ def _write(path: Path, messages, storage: str = "sqlite3") -> Path:
 # ------------------------------------------------------------------------------ happy path
 def test_replay_outputs_match_the_detector(camera_bag, dataset, detector, tmp_path):
     out, kitti = tmp_path / "out", tmp_path / "pred"
-    summary = replay.replay(camera_bag, out, detector=detector, score_threshold=0.0, kitti_out=kitti)
+    summary = replay.replay(camera_bag, out, detector=detector, settings=PipelineSettings(score_threshold=0.0), kitti_out=kitti)
     storage = bags.bag_storage(camera_bag)
     assert bags.bag_storage(out) == storage == summary.storage  # default: the input's storage
     assert (summary.frames, summary.processed, summary.skipped) == (3, 3, [])
@@ -144,7 +146,7 @@ def _camera_P(dataset: Path, index: int) -> np.ndarray:
 def test_kitti_export_evaluates(camera_bag, dataset, detector, tmp_path):
     evaluation = pytest.importorskip("rtm3d_core.evaluation.kitti_eval")
     kitti = tmp_path / "pred"
-    replay.replay(camera_bag, tmp_path / "out", detector=detector, score_threshold=0.5, kitti_out=kitti)
+    replay.replay(camera_bag, tmp_path / "out", detector=detector, settings=PipelineSettings(score_threshold=0.5), kitti_out=kitti)
     files = sorted(p.name for p in kitti.iterdir())
     assert files == ["000000.txt", "000001.txt", "000002.txt"]
     result = evaluation.evaluate(dataset / "training" / "label_2", kitti)  # untrained: ~0 AP, but it runs
@@ -164,7 +166,7 @@ def test_copy_input_render_and_storage_choice(dataset, detector, tmp_path):
     bag = tmp_path / "bag"
     make_bag(dataset, bag, storage="sqlite3", rate=5.0)
     out, render = tmp_path / "out", tmp_path / "render"
-    summary = replay.replay(bag, out, detector=detector, score_threshold=0.0, copy_input=True, render=render,
+    summary = replay.replay(bag, out, detector=detector, settings=PipelineSettings(score_threshold=0.0), copy_input=True, render=render,
                             storage="mcap")
     assert bags.bag_storage(out) == "mcap"
     assert summary.copied == {"/camera/camera_info": 3, "/camera/image_raw": 3}
@@ -210,7 +212,7 @@ def test_skipped_frames_are_reported_with_reasons(detector, tmp_path):
         (t + 6, "/cam/image_raw", _image(t + 6)),  # fine
     ])
     kitti = tmp_path / "pred"
-    summary = replay.replay(bag, tmp_path / "out", detector=detector, score_threshold=0.0, kitti_out=kitti)
+    summary = replay.replay(bag, tmp_path / "out", detector=detector, settings=PipelineSettings(score_threshold=0.0), kitti_out=kitti)
     assert (summary.frames, summary.processed) == (5, 2)
     assert [(s.index, s.log_time, s.reason) for s in summary.skipped] == [
         (0, t + 1, "no_camera_info"), (2, t + 4, "bad_image"), (3, t + 5, "size_mismatch")]
@@ -307,7 +309,7 @@ def test_compressed_images(detector, tmp_path):
     compressed = CompressedImage(header=raw.header, format="bgr8; png compressed bgr8", data=png.tobytes())
     bag = _write(tmp_path / "bag", [(t, "/cam/camera_info", _info(t)), (t, "/cam/image_raw/compressed", compressed)],
                  storage="mcap")
-    summary = replay.replay(bag, tmp_path / "out", detector=detector, score_threshold=0.0)
+    summary = replay.replay(bag, tmp_path / "out", detector=detector, settings=PipelineSettings(score_threshold=0.0))
     assert summary.image_topic == "/cam/image_raw/compressed" and summary.processed == 1
     assert summary.output_topics["detections_3d"] == "/cam/detections"
     [(_, d3)] = [(m, x) for m, x in _read(tmp_path / "out") if m.topic == "/cam/detections"]
@@ -315,10 +317,10 @@ def test_compressed_images(detector, tmp_path):
 
 
 def test_interrupt_leaves_a_valid_bag(camera_bag, detector, tmp_path):
-    class StopsOnSecondFrame:  # Ctrl-C arriving while the second image is in the detector
+    class StopsOnSecondFrame(WrappedDetector):  # Ctrl-C arriving while the second image is in the detector
         def __init__(self, inner):
-            self.inner, self.calls = inner, 0
-            self.class_names, self.config = inner.class_names, inner.config
+            super().__init__(inner)
+            self.calls = 0
 
         def detect(self, image, P, decode=None):
             self.calls += 1
@@ -380,10 +382,11 @@ def test_backend_option_loads_onnx_and_refuses_a_mismatch(checkpoint, tmp_path):
 
     onnx_file = tmp_path / "model.onnx"
     assert export_main([str(checkpoint), str(onnx_file)]) == 0
-    assert replay._load_detector(onnx_file, "cpu").backend == "onnxruntime"  # auto: by extension
-    assert replay._load_detector(checkpoint, "cpu", backend="onnxruntime").backend == "onnxruntime"
+    load = replay._load_detector
+    assert load(PipelineSettings(checkpoint=str(onnx_file))).backend == "onnxruntime"  # auto: by extension
+    assert load(PipelineSettings(checkpoint=str(checkpoint), backend="onnxruntime")).backend == "onnxruntime"
     with pytest.raises(replay.ReplayError, match="backend torch needs a .pt"):
-        replay._load_detector(onnx_file, "cpu", backend="torch")
+        load(PipelineSettings(checkpoint=str(onnx_file), backend="torch"))
     assert replay.build_parser().parse_args(["in", "--out", "o", "--backend", "onnxruntime"]).backend == "onnxruntime"
 
 

@@ -18,41 +18,26 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
-from ..camera_normalization import MODES_HELP, CameraNormalization
 from ..checkpoint import CheckpointError
-from ..config import RUNTIME_BACKENDS
 from ..data import resolve_split
 from ..detection import detections_to_kitti
 from ..kitti import KittiFormatError, read_calib, write_label
+from ..settings import SETTINGS, ParamsFileError, PipelineSettings, add_setting_options, settings_from_args
 from ..visualize import render_detections, truth_boxes
+
+#: The node's parameters that change the boxes (its topics and drawing are not rtm3d-detect's).
+DETECT_SETTINGS = tuple(s.name for s in SETTINGS if not s.node_only)
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtm3d-detect", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, required=True,
-                   help="model file: a .pt checkpoint (rtm3d-train output), an .onnx export (rtm3d-export) or a "
-                        "file of the authors' KM3D release (.pth, README 'Real weights')")
     p.add_argument("--data", type=Path, required=True, help="KITTI root with training/{image_2,calib}")
     p.add_argument("--split", default=None, help="split name (ImageSets/NAME.txt) or file; default every labelled frame")
     p.add_argument("--out", type=Path, required=True, help="folder for the prediction files")
     p.add_argument("--render", type=Path, default=None, help="also write PNGs with the boxes drawn here")
-    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
-    p.add_argument("--score-threshold", type=float, default=None,
-                   help="main-centre threshold (default: the checkpoint's, 0.4 as in the paper)")
-    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
-                   help="network precision (default auto: bf16 on a CPU with AMX/AVX512-BF16, else fp32)")
-    p.add_argument("--camera-normalization", choices=list(CameraNormalization.names()), default="focal",
-                   help=MODES_HELP)
-    p.add_argument("--max-input-size", type=int, nargs=2, default=[1280, 384], metavar=("W", "H"),
-                   help="largest network input focal normalisation may make (default 1280 384)")
-    p.add_argument("--backend", default="auto", choices=list(RUNTIME_BACKENDS),
-                   help="network runtime (default auto: onnxruntime for an .onnx file, else torch; onnxruntime "
-                        "with a .pt exports it in memory first)")
-    p.add_argument("--far-field-zoom", type=float, default=2.0, metavar="Z",
-                   help="second network pass on the view's centre at Z times the resolution for far "
-                        "objects (rtm3d_core.far_field; default 2, 0 = off: one pass, half the network time)")
-    p.add_argument("--far-field-depth", type=float, default=25.0, metavar="M",
-                   help="objects beyond this camera depth (m) are the far-field pass's (default 25)")
+    add_setting_options(p.add_argument_group(
+        "the node's parameters", "as the ROS node takes them (rtm3d_core.settings): --params-file, then these; "
+        "a checkpoint is needed, from either"), DETECT_SETTINGS)
     s = p.add_argument_group("solver (ablations; defaults are the checkpoint's)")
     s.add_argument("--priors-only", action="store_true",
                    help="no solver: boxes from the network's own dimension, orientation and depth")
@@ -63,12 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--paper-score", action="store_true",
                    help="score each box by its main-centre heatmap value alone (the paper), not times its "
                         "depth confidence")
-    s.add_argument("--camera-height", type=float, default=0.0,
-                   help="camera height above the road (m) for the ground-plane prior: 0 = the checkpoint's, "
-                        "< 0 = no ground prior")
-    s.add_argument("--fixed-ground", action="store_true",
-                   help="the ground prior at the fixed plane for every image, not estimated per image from "
-                        "its objects")
+    s.add_argument("--fixed-ground", action="store_true", help="the same as --no-ground-per-image")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -99,42 +79,67 @@ def _frames(root: Path, split):
     return frames
 
 
+def _settings(args: argparse.Namespace) -> PipelineSettings:
+    if args.fixed_ground:
+        args.ground_per_image = False
+    settings = settings_from_args(args, DETECT_SETTINGS)
+    if not settings.checkpoint:
+        raise ParamsFileError("no checkpoint: pass --checkpoint FILE (or a --params-file that names one)")
+    return settings
+
+
+def _load(args: argparse.Namespace, settings: PipelineSettings):
+    from ..pipeline import build_detector, synthetic_only_warning  # torch only once the command line is valid
+
+    detector = build_detector(settings)
+    warning = synthetic_only_warning(settings.checkpoint, detector.data_domain)
+    if warning:
+        print(f"rtm3d-detect: warning: {warning}", file=sys.stderr)
+    apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,
+                   None if args.snap is None else args.snap == "on")
+    if args.paper_score:
+        detector.config.decode = replace(detector.config.decode, depth_score_scale=0.0)
+    return detector
+
+
+def _detect_frames(args: argparse.Namespace, settings: PipelineSettings, detector, frames) -> int:
+    """Every frame through the detector as the node runs it (its decoding, its image-quality gate);
+    returns the number of detections."""
+    from ..image_quality import assess
+    from ..pipeline import frame_decode
+
+    decode = frame_decode(detector.config.decode, settings.score_threshold, settings.keypoint_threshold,
+                          settings.max_detections, settings.classes)
+    total = 0
+    for frame in tqdm(frames, desc="detect", disable=args.quiet, unit="frame"):
+        image_path = args.data / "training" / "image_2" / f"{frame}.png"
+        image = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise KittiFormatError(image_path, "missing or unreadable image")
+        P = read_calib(args.data / "training" / "calib" / f"{frame}.txt").P2
+        bad = settings.suppress_bad_images and not assess(image).ok
+        dets = [] if bad else detector.detect(image, P, decode)[0]
+        total += len(dets)
+        write_label(args.out / f"{frame}.txt", detections_to_kitti(dets))
+        if args.render:
+            truth = truth_boxes(args.data / "training" / "label_2" / f"{frame}.txt")
+            cv2.imwrite(str(args.render / f"{frame}.png"), render_detections(image, P, dets, truth))
+    return total
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from ..detector import Detector  # torch import only once the command line is valid
     from ..export import ExportError
-    from ..far_field import FarFieldConfig
 
     try:
-        detector = Detector.from_file(args.checkpoint, backend=args.backend, device=args.device,
-                                      precision=args.precision, camera_normalization=args.camera_normalization,
-                                      max_input_size=tuple(args.max_input_size),
-                                      far_field=FarFieldConfig(zoom=args.far_field_zoom,
-                                                               min_depth=args.far_field_depth))
-        if args.score_threshold is not None:
-            detector.config.decode = replace(detector.config.decode, center_threshold=args.score_threshold)
-        apply_ablation(detector.config, args.priors_only, args.energy, False if args.no_depth_term else None,
-                       None if args.snap is None else args.snap == "on")
-        detector.set_camera_height(args.camera_height, per_image=not args.fixed_ground)
-        if args.paper_score:
-            detector.config.decode = replace(detector.config.decode, depth_score_scale=0.0)
+        settings = _settings(args)
+        detector = _load(args, settings)
         frames = _frames(args.data, args.split)
         args.out.mkdir(parents=True, exist_ok=True)
         if args.render:
             args.render.mkdir(parents=True, exist_ok=True)
-        total, t0 = 0, time.perf_counter()
-        for frame in tqdm(frames, desc="detect", disable=args.quiet, unit="frame"):
-            image_path = args.data / "training" / "image_2" / f"{frame}.png"
-            image = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
-            if image is None:
-                raise KittiFormatError(image_path, "missing or unreadable image")
-            P = read_calib(args.data / "training" / "calib" / f"{frame}.txt").P2
-            dets = detector(image, P)
-            total += len(dets)
-            write_label(args.out / f"{frame}.txt", detections_to_kitti(dets))
-            if args.render:
-                truth = truth_boxes(args.data / "training" / "label_2" / f"{frame}.txt")
-                cv2.imwrite(str(args.render / f"{frame}.png"), render_detections(image, P, dets, truth))
+        t0 = time.perf_counter()
+        total = _detect_frames(args, settings, detector, frames)
         seconds = time.perf_counter() - t0
     except (CheckpointError, ExportError, KittiFormatError, OSError, ValueError) as exc:  # ConfigError is a ValueError
         print(f"rtm3d-detect: {exc}", file=sys.stderr)
