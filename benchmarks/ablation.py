@@ -23,16 +23,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import torch  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import torch
+from tqdm import tqdm
 
-from rtm3d_core.checkpoint import load_checkpoint  # noqa: E402
-from rtm3d_core.data import KittiDataset  # noqa: E402
-from rtm3d_core.decode import decode_image  # noqa: E402
-from rtm3d_core.detection import detections_to_kitti  # noqa: E402
-from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
-from rtm3d_core.precision import resolve_precision  # noqa: E402
-from rtm3d_core.preprocess import native_transform  # noqa: E402
+from rtm3d_core.checkpoint import load_checkpoint
+from rtm3d_core.data import KittiDataset
+from rtm3d_core.decode import decode_image
+from rtm3d_core.detection import detections_to_kitti
+from rtm3d_core.evaluation import evaluate_objects
+from rtm3d_core.precision import resolve_precision
+from rtm3d_core.preprocess import native_transform
 
 
 def variants(config):

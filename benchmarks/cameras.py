@@ -31,16 +31,16 @@ from typing import Dict, List, Optional, Tuple
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import cv2  # noqa: E402
-import torch  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import cv2
+import torch
+from tqdm import tqdm
 
-from rtm3d_core.detector import Detector  # noqa: E402
-from rtm3d_core.evaluation import evaluate  # noqa: E402
-from rtm3d_core.detection import detections_to_kitti  # noqa: E402
-from rtm3d_core.kitti import read_calib, read_label, write_label  # noqa: E402
-from rtm3d_core.synth.camera import SyntheticCamera, kitti_like_calib  # noqa: E402
-from rtm3d_core.synth.dataset import generate_dataset  # noqa: E402
+from rtm3d_core.detector import Detector
+from rtm3d_core.evaluation import evaluate
+from rtm3d_core.detection import detections_to_kitti
+from rtm3d_core.kitti import read_calib, read_label, write_label
+from rtm3d_core.synth.camera import SyntheticCamera, kitti_like_calib
+from rtm3d_core.synth.dataset import generate_dataset
 
 #: (name, (width, height, horizontal field of view in degrees), ("kitti", cy): KITTI's rig with its
 #: principal point on another row (issue 22: the focal length of training, the principal point not),
@@ -110,7 +110,8 @@ def main() -> int:
                         help="only these cameras (the first word of the names above, e.g. 1920x1080)")
     args = parser.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
-    detectors = {mode: Detector.from_checkpoint(args.checkpoint, camera_normalization=mode) for mode in ("focal", "focal_full", "off")}
+    detectors = {mode: Detector.from_checkpoint(args.checkpoint, camera_normalization=mode)
+                 for mode in ("focal", "focal_full", "off")}
     rows = []
     for name, spec in CAMERAS:
         if args.cameras and name.split()[0] not in args.cameras and spec is not None:
@@ -133,7 +134,8 @@ def main() -> int:
                          "Car loose bev @KITTI f": scores(at_kitti, "Car", "loose", "bev")})
     base = {r["normalization"]: r for r in rows if r["camera"] == CAMERAS[0][0]}
     print(f"\n{args.checkpoint} on {args.frames} unseen synthetic frames per camera (seed {SEED}), moderate, R40")
-    header = f"{'camera':<17}{'norm.':<11}{'input':>9}" + "".join(f"{c[:3] + ' ' + s[:5] + ' ' + m:>16}" for c, s, m in CELLS)
+    header = f"{'camera':<17}{'norm.':<11}{'input':>9}" + "".join(f"{c[:3] + ' ' + s[:5] + ' ' + m:>16}"
+                                                                  for c, s, m in CELLS)
     print(header + f"{'dCar bev':>10}{'Car bev @KITTI f':>18}{'d':>7}")
     ref = base["focal"]["Car loose bev"]
     for r in rows:
@@ -142,7 +144,8 @@ def main() -> int:
               + f"{r['Car loose bev'] - ref:>+10.1f}{r['Car loose bev @KITTI f']:>18.1f}"
               + f"{r['Car loose bev @KITTI f'] - ref:>+7.1f}")
     focal_rows = [r for r in rows if r["normalization"] == "focal"]
-    for key, label in (("Car loose bev", "each camera's own difficulty"), ("Car loose bev @KITTI f", "difficulty at KITTI's focal length")):
+    for key, label in (("Car loose bev", "each camera's own difficulty"),
+                       ("Car loose bev @KITTI f", "difficulty at KITTI's focal length")):
         worst = min(r[key] - ref for r in focal_rows)
         print(f"target: with normalisation, Car loose AP_BEV within 10 of the KITTI camera's on every camera "
               f"({label}): {'met' if worst >= -10 else 'NOT met'} (worst {worst:+.1f})")

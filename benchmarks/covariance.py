@@ -20,15 +20,15 @@ from typing import List, Optional
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import cv2
+import numpy as np
+from tqdm import tqdm
 
-from rtm3d_core.data import resolve_split  # noqa: E402
-from rtm3d_core.detector import Detector  # noqa: E402
-from rtm3d_core.evaluation.rotated_iou import image_box_iou  # noqa: E402
-from rtm3d_core.kitti import read_calib, read_label  # noqa: E402
-from rtm3d_core.uncertainty import sigma_shares  # noqa: E402
+from rtm3d_core.data import resolve_split
+from rtm3d_core.detector import Detector
+from rtm3d_core.evaluation.rotated_iou import image_box_iou
+from rtm3d_core.kitti import read_calib, read_label
+from rtm3d_core.uncertainty import sigma_shares
 
 MIN_IOU = 0.5
 HALF_NORMAL_MEDIAN = 0.6745  # median of |N(0, 1)|

@@ -36,8 +36,8 @@ _TYPES: Tuple[Tuple[str, float, Tuple[float, float, float]], ...] = (
 
 def _image_boxes(loc: np.ndarray, dims: np.ndarray, ry: np.ndarray) -> np.ndarray:
     """2D boxes of 3D boxes (bottom centre, y down) projected with P2, clipped to the image."""
-    h, w, l = dims[:, 0:1], dims[:, 1:2], dims[:, 2:3]
-    xs = np.concatenate([l, l, -l, -l, l, l, -l, -l], 1) / 2
+    h, w, length = dims[:, 0:1], dims[:, 1:2], dims[:, 2:3]
+    xs = np.concatenate([length, length, -length, -length, length, length, -length, -length], 1) / 2
     ys = np.concatenate([0 * h, 0 * h, 0 * h, 0 * h, -h, -h, -h, -h], 1)
     zs = np.concatenate([w, -w, -w, w, w, -w, -w, w], 1) / 2
     c, s = np.cos(ry)[:, None], np.sin(ry)[:, None]

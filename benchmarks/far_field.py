@@ -19,17 +19,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import cv2  # noqa: E402
-import torch  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import cv2
+import torch
+from tqdm import tqdm
 
-from benchmarks.ablation import print_row, row  # noqa: E402
-from rtm3d_core.detection import detections_to_kitti  # noqa: E402
-from rtm3d_core.detector import Detector  # noqa: E402
-from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
-from rtm3d_core.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,  # noqa: E402
+from benchmarks.ablation import print_row, row
+from rtm3d_core.detection import detections_to_kitti
+from rtm3d_core.detector import Detector
+from rtm3d_core.evaluation import evaluate_objects
+from rtm3d_core.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,
                                   needs_far_field, view_box)
-from rtm3d_core.kitti import read_calib, read_label  # noqa: E402
+from rtm3d_core.kitti import read_calib, read_label
 
 ALL = ("Car", "Pedestrian", "Cyclist")
 
@@ -71,7 +71,8 @@ def main(argv=None) -> int:
     gts = [c[-1] for c in cache]
     solver, dcfg = detector.config.solver, detector.config.decode
     print(f"\n{args.checkpoint} on {len(cache)} frames of {args.data} ({detector.backend_description}); "
-          f"per-image ground: {'calibrated' if solver.ground_from_image else 'NOT calibrated (fixed plane in every row)'}")
+          "per-image ground: "
+          f"{'calibrated' if solver.ground_from_image else 'NOT calibrated (fixed plane in every row)'}")
     table = {}
     for name, far, per_image in variants():
         scfg = replace(solver, ground_per_image=per_image)
@@ -81,7 +82,8 @@ def main(argv=None) -> int:
             box = view_box(zoomed)
             if far.enabled and needs_far_field(dets, box, far):
                 ran += 1
-                second, _ = detector.decode_outputs(out2, P, zoomed, dcfg, far_field_solver(scfg, ground), depth_scale=zoom)
+                second, _ = detector.decode_outputs(out2, P, zoomed, dcfg, far_field_solver(scfg, ground),
+                                                    depth_scale=zoom)
                 dets = merge_far_field(dets, second, box, far)
             preds.append(detections_to_kitti(dets))
         r = row(evaluate_objects(gts, preds))

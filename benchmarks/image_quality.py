@@ -1,6 +1,7 @@
 """The image-quality monitor (rtm3d_core.image_quality) on normal, darkened and covered frames.
 
-    python benchmarks/image_quality.py [--frames 2000] [--seed 5555] [--checkpoint models/rtm3d_demo.pt --dark-frames 50]
+    python benchmarks/image_quality.py [--frames 2000] [--seed 5555] \\
+        [--checkpoint models/rtm3d_demo.pt --dark-frames 50]
 
 Renders ``--frames`` unseen synthetic street frames in memory (rtm3d-synth's generator, KITTI's camera)
 and reports, for the frames as rendered and for the real KITTI sample (../shared/kitti_sample, when
@@ -24,8 +25,8 @@ from tqdm import tqdm
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from rtm3d_core.image_quality import assess  # noqa: E402
-from rtm3d_core.synth.dataset import frame_rng, render_frame  # noqa: E402
+from rtm3d_core.image_quality import assess
+from rtm3d_core.synth.dataset import frame_rng, render_frame
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from rtm3d_core.detector import Detector  # noqa: E402
+from rtm3d_core.detector import Detector
 
 
 def _peak_mib() -> float:
@@ -42,7 +42,8 @@ def main(argv=None) -> int:
         except ValueError as exc:
             what = f"refused: {type(exc).__name__}: {exc}"
         peak = _peak_mib()
-        print(f"fx {fx:5.0f} px: {what}; peak RSS {peak:.0f} MiB, {peak - base:+.0f} MiB over the baseline ({base:.0f} MiB)")
+        print(f"fx {fx:5.0f} px: {what}; peak RSS {peak:.0f} MiB, "
+              f"{peak - base:+.0f} MiB over the baseline ({base:.0f} MiB)")
     return 0
 
 

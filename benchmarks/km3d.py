@@ -32,11 +32,11 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from rtm3d_core import km3d  # noqa: E402
-from rtm3d_core.detector import Detector  # noqa: E402
-from rtm3d_core.far_field import FarFieldConfig  # noqa: E402
-from rtm3d_core.model import build_model  # noqa: E402
-from rtm3d_core.precision import cpu_has_native_bf16 as native_bf16  # noqa: E402
+from rtm3d_core import km3d
+from rtm3d_core.detector import Detector
+from rtm3d_core.far_field import FarFieldConfig
+from rtm3d_core.model import build_model
+from rtm3d_core.precision import cpu_has_native_bf16 as native_bf16
 
 REPO = Path(__file__).resolve().parents[1]
 

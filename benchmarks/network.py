@@ -136,7 +136,8 @@ def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int
     # labels in network-input pixels (the frame is shrunk when the input is smaller than 1242x375)
     labels = ObjectLabels(labels.class_index, labels.dimensions, labels.location, labels.rotation_y,
                           _transform_boxes(labels.box2d, transform.matrix(), tuple(size)))
-    targets = build_targets(labels, transform.projection_to_input(calib.P2), tuple(size), stats, TargetConfig(), len(names))
+    targets = build_targets(labels, transform.projection_to_input(calib.P2), tuple(size), stats, TargetConfig(),
+                            len(names))
     outputs = oracle_outputs(targets)
     pre, dec, n = [], [], 0
     for _ in range(runs):
@@ -205,7 +206,8 @@ def main(argv: Sequence[str] = ()) -> int:
                             calib = synthetic_calibration((w, h), args.calibration_frames)
                             int8 = time_onnxruntime(quantize_static_bytes(model, calib), (w, h), args.runs,
                                                     args.warmup)[stat]
-                    print(f"{f'{w}x{h}':<9} {backbone:<9} {hw:>4} {device:<6} {t[0]:>10.1f} {t[1]:>10.1f} {t[2]:>10.1f} "
+                    print(f"{f'{w}x{h}':<9} {backbone:<9} {hw:>4} {device:<6} "
+                          f"{t[0]:>10.1f} {t[1]:>10.1f} {t[2]:>10.1f} "
                           f"{ort:>9.1f} {int8:>9.1f} {t[0] / t[1]:>9.2f}x {t[0] / t[2]:>8.2f}x {t[0] / ort:>8.2f}x "
                           f"{t[0] / int8:>8.2f}x", flush=True)
                     if backbone == "resnet18" and hw == 64 and device == "cpu" and (w, h) == sizes[-1]:

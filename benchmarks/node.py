@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/node.py --checkpoint models/rtm3d_demo.pt --precisions fp32 bf16 --frames 100 --no-dds
     .venv/bin/python benchmarks/node.py --checkpoint models/rtm3d_demo.pt --scene noise --no-dds   # 20-box stress
-    .venv/bin/python benchmarks/node.py --input-size 1280 384 --head-width 64 --frames 40 --no-dds  # untrained, paper size
+    # untrained, paper size:
+    .venv/bin/python benchmarks/node.py --input-size 1280 384 --head-width 64 --frames 40 --no-dds
 
 ``--precisions`` runs step 1 once per precision (rtm3d_core.precision) and prints them side by side
 with the speed-up; targets on the 2-core development machine: total <= 60 ms at 640x192 and <= 150 ms
@@ -39,19 +40,19 @@ from typing import Dict, List
 os.environ.setdefault("OMP_NUM_THREADS", "2")  # the development machine's two cores
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from builtin_interfaces.msg import Time  # noqa: E402
-from std_msgs.msg import Header  # noqa: E402
+import numpy as np
+import torch
+from builtin_interfaces.msg import Time
+from std_msgs.msg import Header
 
-from msg_adapters import bgr_to_image_msg, projection_to_camera_info  # noqa: E402
-from rtm3d_core.config import RTM3DConfig  # noqa: E402
-from rtm3d_core.detector import Detector  # noqa: E402
-from rtm3d_core.far_field import FarFieldConfig  # noqa: E402
-from rtm3d_core.encoding import DimensionStats  # noqa: E402
-from rtm3d_core.model.build import build_model  # noqa: E402
-from rtm3d_ros.frame_processor import FrameProcessor, Skip  # noqa: E402
-from rtm3d_ros.params import NodeSettings  # noqa: E402
+from msg_adapters import bgr_to_image_msg, projection_to_camera_info
+from rtm3d_core.config import RTM3DConfig
+from rtm3d_core.detector import Detector
+from rtm3d_core.far_field import FarFieldConfig
+from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.model.build import build_model
+from rtm3d_ros.frame_processor import FrameProcessor, Skip
+from rtm3d_ros.params import NodeSettings
 
 P2 = np.array([[7.070493e02, 0.0, 6.040814e02, 4.575831e01], [0.0, 7.070493e02, 1.805066e02, -3.454157e-01],
                [0.0, 0.0, 1.0, 4.981016e-03]])

@@ -24,16 +24,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import cv2
+import numpy as np
+from tqdm import tqdm
 
-from rtm3d_core.data import resolve_split  # noqa: E402
-from rtm3d_core.detection import detections_to_kitti  # noqa: E402
-from rtm3d_core.detector import Detector  # noqa: E402
-from rtm3d_core.evaluation import evaluate_objects  # noqa: E402
-from rtm3d_core.evaluation.rotated_iou import iou_3d  # noqa: E402
-from rtm3d_core.kitti import read_calib, read_label  # noqa: E402
+from rtm3d_core.data import resolve_split
+from rtm3d_core.detection import detections_to_kitti
+from rtm3d_core.detector import Detector
+from rtm3d_core.evaluation import evaluate_objects
+from rtm3d_core.evaluation.rotated_iou import iou_3d
+from rtm3d_core.kitti import read_calib, read_label
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 CELLS = [("strict", "2d"), ("loose", "bev"), ("loose", "3d"), ("strict", "bev"), ("strict", "3d")]

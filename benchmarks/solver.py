@@ -19,12 +19,12 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # tiny matrices: threads only add overhead
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
-from scipy.optimize import least_squares  # noqa: E402
+import numpy as np
+from scipy.optimize import least_squares
 
-from rtm3d_core.geometry import project_keypoints, wrap_angle  # noqa: E402
-from rtm3d_core.config import SolverConfig  # noqa: E402
-from rtm3d_core.solver import PriorSigmas, initial_parameters, residuals_single, solve  # noqa: E402
+from rtm3d_core.geometry import project_keypoints, wrap_angle
+from rtm3d_core.config import SolverConfig
+from rtm3d_core.solver import PriorSigmas, initial_parameters, residuals_single, solve
 
 P2 = np.array([[721.5377, 0.0, 609.5593, 44.85728], [0.0, 721.5377, 172.854, 0.2163791],
                [0.0, 0.0, 1.0, 0.002745884]])

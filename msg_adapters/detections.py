@@ -120,13 +120,13 @@ def detections_to_detection3d_array(detections: Sequence[Detection], header: Hea
     out = Detection3DArray()
     out.header = copy_header(header)
     for i, det in enumerate(detections):
-        h, w, l = (float(v) for v in np.asarray(det.dimensions, dtype=np.float64).reshape(3))
+        h, w, length = (float(v) for v in np.asarray(det.dimensions, dtype=np.float64).reshape(3))
         pose = detection_pose(det)
         msg = Detection3D()
         msg.header = copy_header(header)
         msg.id = str(i)
         msg.results.append(_hypothesis(det, _copy_pose(pose)))
-        msg.bbox = BoundingBox3D(center=pose, size=Vector3(x=l, y=h, z=w))
+        msg.bbox = BoundingBox3D(center=pose, size=Vector3(x=length, y=h, z=w))
         out.detections.append(msg)
     return out
 

@@ -164,7 +164,8 @@ def image_to_bgr(msg: Union[Image, CompressedImage], copy: bool = True) -> np.nd
     width). Rows are read through ``step`` (padding works; a ``data`` tail beyond ``step * height``
     is ignored, some drivers over-allocate). ``sensor_msgs/CompressedImage`` is decoded with
     ``cv2.imdecode`` (``format`` like ``"jpeg"``, ``"png"``, ``"bgr8; jpeg compressed bgr8"``, or
-    empty: imdecode sniffs the bytes); ``compressedDepth`` and other codecs are rejected. The result is a fresh C-contiguous array unless ``copy=False``
+    empty: imdecode sniffs the bytes); ``compressedDepth`` and other codecs are rejected. The result
+    is a fresh C-contiguous array unless ``copy=False``
     and the message is already ``bgr8``/``8UC3``: then a (strided, if rows are padded) view into
     ``msg.data`` is returned to save the copy; only use that if nobody edits either side.
 

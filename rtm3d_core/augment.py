@@ -51,7 +51,8 @@ def right_view(image_right: np.ndarray, labels: ObjectLabels, P_right: np.ndarra
     """The sample of the right camera: same 3D labels, 2D boxes from projecting with P_right."""
     h, w = image_right.shape[:2]
     box2d = geometry.projected_box2d(P_right, labels.location, labels.dimensions, labels.rotation_y, (w, h))
-    out = ObjectLabels(labels.class_index.copy(), labels.dimensions.copy(), labels.location.copy(), labels.rotation_y.copy(), box2d)
+    out = ObjectLabels(labels.class_index.copy(), labels.dimensions.copy(), labels.location.copy(),
+                       labels.rotation_y.copy(), box2d)
     return image_right, out, np.asarray(P_right, dtype=np.float64).copy()
 
 
@@ -75,13 +76,15 @@ def affine(
     ow, oh = output_size if output_size is not None else (w, h)
     A = affine_matrix(scale, shift)
     # cv2 uses the same pixel-centre convention as P (pixel i at coordinate i).
-    warped = cv2.warpAffine(image, A[:2], (ow, oh), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    warped = cv2.warpAffine(image, A[:2], (ow, oh), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=0)
     box2d = None
     if labels.box2d is not None:
         box2d = labels.box2d * scale + np.array([shift[0], shift[1], shift[0], shift[1]])
         box2d[:, [0, 2]] = np.clip(box2d[:, [0, 2]], 0.0, ow - 1.0)
         box2d[:, [1, 3]] = np.clip(box2d[:, [1, 3]], 0.0, oh - 1.0)
-    out = ObjectLabels(labels.class_index.copy(), labels.dimensions.copy(), labels.location.copy(), labels.rotation_y.copy(), box2d)
+    out = ObjectLabels(labels.class_index.copy(), labels.dimensions.copy(), labels.location.copy(),
+                       labels.rotation_y.copy(), box2d)
     return warped, out, A @ np.asarray(P, dtype=np.float64)
 
 
@@ -140,11 +143,15 @@ def photometric(image: np.ndarray, labels: ObjectLabels, P: np.ndarray, config: 
             if rng.random() < 0.5:
                 y0 = int(rng.uniform(0.3, 0.7) * h)
                 img[y0:] = 0
-                covered = lambda c: c[:, 1] >= y0  # noqa: E731
+
+                def covered(c):
+                    return c[:, 1] >= y0
             else:
                 x0 = int(rng.uniform(0.3, 0.7) * w)
                 img[:, :x0] = 0
-                covered = lambda c: c[:, 0] < x0  # noqa: E731
+
+                def covered(c):
+                    return c[:, 0] < x0
             labels = _keep(labels, ~covered(_visible_centres(labels, P)))
     return img, labels, P
 

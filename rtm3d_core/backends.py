@@ -151,7 +151,8 @@ class OnnxRunner:
         self.output_shapes = [list(o.shape) for o in self.session.get_outputs()]
         # Fixed (int) or symbolic (str / None) H and W of the graph's input.
         h, w = inp.shape[2], inp.shape[3]
-        self.input_size: Optional[Tuple[int, int]] = (int(w), int(h)) if isinstance(w, int) and isinstance(h, int) else None
+        self.input_size: Optional[Tuple[int, int]] = (
+            (int(w), int(h)) if isinstance(w, int) and isinstance(h, int) else None)
         self.metadata: Dict[str, str] = dict(self.session.get_modelmeta().custom_metadata_map)
 
     def __call__(self, images: torch.Tensor) -> Dict[str, torch.Tensor]:
@@ -162,7 +163,8 @@ class OnnxRunner:
 
     def describe(self) -> str:
         """e.g. 'onnxruntime fp32 (CPUExecutionProvider, 2 threads)'."""
-        threads = f", {self.threads} thread{'s' if self.threads != 1 else ''}" if self.provider == "CPUExecutionProvider" else ""
+        threads = (f", {self.threads} thread{'s' if self.threads != 1 else ''}"
+                   if self.provider == "CPUExecutionProvider" else "")
         # rtm3d_core.quantize marks its models; the outputs are fp32 either way
         kind = self.metadata.get("rtm3d_quantization", "fp32")
         return f"onnxruntime {kind} ({self.provider}{threads})"

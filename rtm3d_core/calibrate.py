@@ -108,7 +108,8 @@ class Calibration:
         lines.append("vertex keypoint sigma (px) by confidence: " + " ".join(
             f"{i / len(self.keypoint_by_confidence):.1f}+:{v:.2f}" for i, v in enumerate(self.keypoint_by_confidence)))
         lines.append(f"ground plane: y = {self.ground_height:.3f} m, sigma {self.ground_sigma:.3f} m "
-                     f"(between images {self.ground_image_sigma:.3f}, objects within an image {self.ground_object_sigma:.3f})")
+                     f"(between images {self.ground_image_sigma:.3f}, "
+                     f"objects within an image {self.ground_object_sigma:.3f})")
         if self.ground_free is not None:
             lines.append("bottom height of a box solved without the ground term, sigma around its image's ground (m): "
                          + " ".join(f"{name} {v:.3f}" for name, v in zip(self.class_names, self.ground_free)))
@@ -172,7 +173,8 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
         if objs is None or len(labels) == 0:
             continue
         centers = transform.input_to_original(map_to_input(objs.center_cell, config.model.head_layout))
-        gt_centers = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2, (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
+        gt_centers = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2,
+                               (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
         size = np.maximum(labels.box2d[:, 2] - labels.box2d[:, 0], labels.box2d[:, 3] - labels.box2d[:, 1])
         radius = np.maximum(0.3 * size, 8.0 / transform.scale)
         gt_kp = project_keypoints(meta.P, labels.location, labels.dimensions, labels.rotation_y)

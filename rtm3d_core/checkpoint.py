@@ -84,7 +84,8 @@ def save_checkpoint(
     """Write the checkpoint atomically (a crash mid-write leaves any old file intact)."""
     path = os.fspath(path)
     if tuple(dim_stats.class_names) != tuple(config.model.class_names):
-        raise ValueError(f"dim_stats classes {dim_stats.class_names} differ from the config's {config.model.class_names}")
+        raise ValueError(f"dim_stats classes {dim_stats.class_names} differ from the config's "
+                         f"{config.model.class_names}")
     payload = {
         "format": FORMAT,
         "version": CHECKPOINT_VERSION,
@@ -235,7 +236,7 @@ def read_checkpoint(path: PathLike) -> Dict[str, Any]:
         raise CheckpointError(f"checkpoint {path}: not a readable torch file (neither a zip archive nor a pickle)")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # truncated zip, foreign pickle: many exception types
+    except Exception as exc:  # noqa: BLE001 -- truncated zip, foreign pickle: many exception types
         reason = _first_line(exc)
         if "central directory" in reason or "zip archive" in reason:
             reason = "truncated or corrupt zip archive"
@@ -253,10 +254,12 @@ def read_checkpoint(path: PathLike) -> Dict[str, Any]:
         else:
             what = type(data).__name__ if not isinstance(data, dict) else f"dict with keys {sorted(map(str, data))[:6]}"
             raise CheckpointError(f"checkpoint {path}: neither an RTM3D checkpoint (format {FORMAT!r}) nor one of the "
-                                  f"authors' KM3D release ({{'epoch', 'state_dict'}} with hm.*/hps.* keys): found a {what}")
+                                  "authors' KM3D release ({'epoch', 'state_dict'} with hm.*/hps.* keys): "
+                                  f"found a {what}")
     version = data.get("version")
     if not isinstance(version, int) or version < 1 or version > CHECKPOINT_VERSION:
-        raise CheckpointError(f"checkpoint {path}: unsupported version {version!r} (this code reads 1..{CHECKPOINT_VERSION})")
+        raise CheckpointError(f"checkpoint {path}: unsupported version {version!r} "
+                              f"(this code reads 1..{CHECKPOINT_VERSION})")
     for key, kind in (("config", dict), ("state_dict", dict), ("dim_stats", dict), ("class_names", list)):
         if not isinstance(data.get(key), kind):
             raise CheckpointError(f"checkpoint {path}: missing or malformed {key!r}")
@@ -347,11 +350,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     init.add_argument("out", metavar="OUT", help="checkpoint file to write")
     init.add_argument("--backbone", choices=BACKBONES, required=True, help="network backbone")
-    init.add_argument("--head-width", type=int, default=None, help="channels of each head's 3x3 conv (default: config default, 64)")
-    init.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None, help="network input size, multiples of 32 (default 1280 384)")
+    init.add_argument("--head-width", type=int, default=None,
+                      help="channels of each head's 3x3 conv (default: config default, 64)")
+    init.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
+                      help="network input size, multiples of 32 (default 1280 384)")
     init.add_argument("--classes", nargs="+", default=None, help="class names (default Car Pedestrian Cyclist)")
     init.add_argument("--no-kfpn", action="store_true", help="build without the keypoint feature pyramid")
-    init.add_argument("--backbone-weights", default=None, help="ImageNet weights: torchvision resnet18 or dla34-ba72cf86.pth")
+    init.add_argument("--backbone-weights", default=None,
+                      help="ImageNet weights: torchvision resnet18 or dla34-ba72cf86.pth")
     init.add_argument("--seed", type=int, default=0, help="random seed of the initialisation (default 0)")
     info = sub.add_parser("info", help="print a checkpoint's summary", description="Print a checkpoint's summary.")
     info.add_argument("path", metavar="CKPT")
@@ -387,7 +393,10 @@ def _set_camera(args: argparse.Namespace) -> str:
 
 def _strip(args: argparse.Namespace) -> str:
     removed = strip_checkpoint(args.src, args.dst)
-    size = lambda f: os.path.getsize(f) / 1e6  # noqa: E731
+
+    def size(f) -> float:
+        return os.path.getsize(f) / 1e6
+
     what = ", ".join(removed) if removed else "nothing (no training state)"
     return f"wrote {args.dst}: {size(args.dst):.1f} MB (from {size(args.src):.1f} MB), removed {what}"
 
@@ -405,7 +414,8 @@ def _init(args: argparse.Namespace) -> str:
     model = build_model(config, backbone_weights=args.backbone_weights)
     save_checkpoint(args.out, model, config, DimensionStats.defaults(config.model.class_names))
     n = sum(p.numel() for p in model.parameters())
-    return f"wrote {args.out}: untrained {config.model.backbone}, head_width {config.model.head_width}, input {config.model.input_size[0]}x{config.model.input_size[1]}, {n / 1e6:.2f}M parameters"
+    return (f"wrote {args.out}: untrained {config.model.backbone}, head_width {config.model.head_width}, "
+            f"input {config.model.input_size[0]}x{config.model.input_size[1]}, {n / 1e6:.2f}M parameters")
 
 
 def _info(args: argparse.Namespace) -> str:

@@ -258,7 +258,8 @@ class SolverConfig:
         if self.energy not in ("calibrated", "paper"):
             raise ConfigError(f"solver.energy must be 'calibrated' or 'paper', got {self.energy!r}")
         if self.keypoint_sigma_by_confidence and len(self.keypoint_sigma_by_confidence) != CONFIDENCE_BINS:
-            raise ConfigError(f"solver.keypoint_sigma_by_confidence needs {CONFIDENCE_BINS} values (one per 0.1 of confidence)")
+            raise ConfigError(f"solver.keypoint_sigma_by_confidence needs {CONFIDENCE_BINS} values "
+                              "(one per 0.1 of confidence)")
         if len(self.default_dimension_sigma) != 3:
             raise ConfigError("solver.default_dimension_sigma must hold (h, w, l)")
         if any(not v > 0 for v in self.covariance_scale):
@@ -266,7 +267,8 @@ class SolverConfig:
         try:
             self.ground_skip_classes = tuple(sorted({int(v) for v in self.ground_skip_classes}))
         except (TypeError, ValueError):
-            raise ConfigError(f"solver.ground_skip_classes must be class indices, got {self.ground_skip_classes!r}") from None
+            raise ConfigError("solver.ground_skip_classes must be class indices, "
+                              f"got {self.ground_skip_classes!r}") from None
         if any(v < 0 for v in self.ground_skip_classes):
             raise ConfigError(f"solver.ground_skip_classes must be class indices >= 0, got {self.ground_skip_classes}")
         if any(not v > 0 for v in self.ground_free_sigma):

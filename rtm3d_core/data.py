@@ -132,7 +132,8 @@ class KittiDataset(Dataset):
         """
         from tqdm import tqdm
 
-        folders = ["image_2"] + (["image_3"] if self.train and self._has_right and self.config.train.right_image else [])
+        folders = ["image_2"] + (["image_3"] if self.train and self._has_right and self.config.train.right_image
+                                 else [])
         W, H = self.input_size
         total = 0
         for folder in folders:

@@ -80,7 +80,8 @@ def _window_max(heat: np.ndarray, kernel: int) -> np.ndarray:
     return out
 
 
-def _peaks_above(logits: np.ndarray, kernel: int, threshold: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _peaks_above(logits: np.ndarray, kernel: int,
+                 threshold: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(channel, y, x, score) of every kernel x kernel local maximum of the heatmaps [C, H, W] whose
     score (clamped sigmoid) is at least ``threshold``, best first.
 
@@ -315,7 +316,8 @@ def decode_objects(
         peak_xy, peak_score = _vertex_peaks(out, cfg)
         keypoints, snapped, best_score = _snap_keypoints(regressed, peak_xy, peak_score, cfg)
     else:
-        keypoints, snapped, best_score = regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool), np.zeros((n, NUM_KEYPOINTS))
+        keypoints, snapped, best_score = (regressed, np.zeros((n, NUM_KEYPOINTS), dtype=bool),
+                                          np.zeros((n, NUM_KEYPOINTS)))
     confidence = _keypoint_confidences(regressed, snapped, best_score, out["vertex_heatmap"], score, cfg)
     # Output-map coordinates -> network-input pixels -> original image pixels.
     kp_orig = transform.input_to_original(map_to_input(keypoints, layout))

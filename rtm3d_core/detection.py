@@ -56,7 +56,8 @@ class Detection:
     def translated(self, offset: np.ndarray) -> "Detection":
         """The same box in a frame whose origin is ``-offset`` here (a pure translation: rotation,
         covariance and the image-space fields are unchanged)."""
-        return dataclasses.replace(self, location=np.asarray(self.location, np.float64) + np.asarray(offset, np.float64))
+        return dataclasses.replace(self,
+                                   location=np.asarray(self.location, np.float64) + np.asarray(offset, np.float64))
 
 
 def detections_to_boxes(detections: Sequence[Detection]) -> Boxes3D:

@@ -101,7 +101,8 @@ class Detector:
         self.runner: NetworkRunner = model
         self.device = model.device
         self.config = config
-        self._checkpoint_ground = {k: getattr(config.solver, k) for k in ("ground_term", "ground_height", "ground_sigma")}
+        self._checkpoint_ground = {k: getattr(config.solver, k)
+                                   for k in ("ground_term", "ground_height", "ground_sigma")}
         self.dim_stats = dim_stats
         self.class_names = tuple(config.model.class_names)
         self.input_size = tuple(config.model.input_size)

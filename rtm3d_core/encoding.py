@@ -106,7 +106,8 @@ def decode_alpha(orientation: ArrayOrTensor) -> ArrayOrTensor:
     the result is wrapped to [-pi, pi).
     """
     if orientation.shape[-1] != ORIENTATION_CHANNELS:
-        raise ValueError(f"decode_alpha expects {ORIENTATION_CHANNELS} channels last, got shape {tuple(orientation.shape)}")
+        raise ValueError(f"decode_alpha expects {ORIENTATION_CHANNELS} channels last, "
+                         f"got shape {tuple(orientation.shape)}")
     o = orientation
     if isinstance(o, torch.Tensor):
         a0 = torch.atan2(o[..., 2], o[..., 3]) + BIN_CENTERS[0]
@@ -163,7 +164,8 @@ class DimensionStats:
         self.std = np.maximum(np.asarray(self.std, dtype=np.float64).reshape(-1, 3), MIN_STD)
         if not (len(self.mean) == len(self.std) == len(self.class_names)):
             raise ValueError(
-                f"DimensionStats: {len(self.class_names)} classes but mean has {len(self.mean)} rows, std {len(self.std)}"
+                f"DimensionStats: {len(self.class_names)} classes but mean has {len(self.mean)} rows, "
+                f"std {len(self.std)}"
             )
         if np.any(self.mean <= 0) or not np.all(np.isfinite(self.mean)) or not np.all(np.isfinite(self.std)):
             raise ValueError("DimensionStats: means must be positive and finite")

@@ -148,7 +148,8 @@ def parse_metadata(props: Mapping[str, str], where: str) -> OnnxModelInfo:
                           f"make one with rtm3d-export CKPT OUT.onnx)")
     version = props.get("rtm3d_version", "")
     if not version.isdigit() or not 1 <= int(version) <= ONNX_METADATA_VERSION:
-        raise ExportError(f"{where}: unsupported rtm3d_version {version!r} (this code reads 1..{ONNX_METADATA_VERSION})")
+        raise ExportError(f"{where}: unsupported rtm3d_version {version!r} "
+                          f"(this code reads 1..{ONNX_METADATA_VERSION})")
     try:
         config = RTM3DConfig.from_dict(json.loads(props["rtm3d_config"]), strict=False)
         dim_stats = DimensionStats.from_dict(json.loads(props["rtm3d_dim_stats"]))
@@ -294,7 +295,8 @@ class _OneLineParser(argparse.ArgumentParser):
 def _parser() -> argparse.ArgumentParser:
     p = _OneLineParser(prog="rtm3d-export", description="Export an RTM3D checkpoint's network to ONNX, with "
                        "its config, classes, dimension statistics and calibration in the file's metadata.")
-    p.add_argument("checkpoint", metavar="CKPT", help="RTM3D checkpoint (.pt) or a file of the authors' KM3D release (.pth)")
+    p.add_argument("checkpoint", metavar="CKPT",
+                   help="RTM3D checkpoint (.pt) or a file of the authors' KM3D release (.pth)")
     p.add_argument("out", metavar="OUT.onnx", help="ONNX file to write")
     p.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="network input size, multiples of 32 (default: the checkpoint's)")

@@ -156,8 +156,10 @@ def km3d_config(arch: str, class_names: Sequence[str] = KITTI_CLASSES, head_conv
 # calibrations of the KITTI frames these machines hold (../shared/kitti_sample, and the authors' demo
 # frames). KITTI object's training images come from five days whose focal lengths lie between these.
 _KITTI_CAMERAS = (
-    ((1242, 375), ((721.5377, 0.0, 609.5593, 44.85728), (0.0, 721.5377, 172.854, 0.2163791), (0.0, 0.0, 1.0, 0.002745884))),
-    ((1224, 370), ((707.0493, 0.0, 604.0814, 45.75831), (0.0, 707.0493, 180.5066, -0.3454157), (0.0, 0.0, 1.0, 0.004981016))),
+    ((1242, 375), ((721.5377, 0.0, 609.5593, 44.85728), (0.0, 721.5377, 172.854, 0.2163791),
+                   (0.0, 0.0, 1.0, 0.002745884))),
+    ((1224, 370), ((707.0493, 0.0, 604.0814, 45.75831), (0.0, 707.0493, 180.5066, -0.3454157),
+                   (0.0, 0.0, 1.0, 0.004981016))),
 )
 
 
@@ -272,7 +274,8 @@ def convert_checkpoint(data: Mapping[str, Any], where: str, arch: Optional[str] 
     num_classes, head_conv = int(state["hm.2.weight"].shape[0]), int(state["hm.0.weight"].shape[0])
     if class_names is None:
         if num_classes != len(KITTI_CLASSES):
-            raise KM3DFormatError(f"{where}: hm has {num_classes} classes; the KITTI release has 3 ({', '.join(KITTI_CLASSES)}): "
+            raise KM3DFormatError(f"{where}: hm has {num_classes} classes; "
+                                  f"the KITTI release has 3 ({', '.join(KITTI_CLASSES)}): "
                                   f"name them with rtm3d-import --classes")
         class_names = KITTI_CLASSES
     if len(class_names) != num_classes:

@@ -96,21 +96,26 @@ class RTM3DLoss(nn.Module):
         super().__init__()
         self.config = config if config is not None else LossConfig()
 
-    def forward(self, outputs: Dict[str, torch.Tensor], targets: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
+    def forward(self, outputs: Dict[str, torch.Tensor],
+                targets: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
         cfg = self.config
         parts: Dict[str, torch.Tensor] = {}
         mask = targets["mask"].float()
         if "main_center" in outputs:
-            parts["main_center"] = focal_loss(outputs["main_center"], targets["main_center"], cfg.focal_alpha, cfg.focal_beta)
+            parts["main_center"] = focal_loss(outputs["main_center"], targets["main_center"], cfg.focal_alpha,
+                                              cfg.focal_beta)
         if "vertex_heatmap" in outputs:
-            parts["vertex_heatmap"] = focal_loss(outputs["vertex_heatmap"], targets["vertex_heatmap"], cfg.focal_alpha, cfg.focal_beta)
+            parts["vertex_heatmap"] = focal_loss(outputs["vertex_heatmap"], targets["vertex_heatmap"], cfg.focal_alpha,
+                                                 cfg.focal_beta)
         idx = targets["indices"]
         if "vertex_coords" in outputs:
             parts["vertex_coords"] = masked_l1(
-                gather_at(outputs["vertex_coords"], idx), targets["vertex_coords"], targets["vertex_coords_mask"] * mask[..., None]
+                gather_at(outputs["vertex_coords"], idx), targets["vertex_coords"],
+                targets["vertex_coords_mask"] * mask[..., None]
             )
         if "center_offset" in outputs:
-            parts["center_offset"] = masked_l1(gather_at(outputs["center_offset"], idx), targets["center_offset"], mask[..., None])
+            parts["center_offset"] = masked_l1(gather_at(outputs["center_offset"], idx), targets["center_offset"],
+                                               mask[..., None])
         if "vertex_offset" in outputs:
             vidx = targets["vertex_indices"]
             b, m, k = vidx.shape
@@ -121,10 +126,12 @@ class RTM3DLoss(nn.Module):
             vmask = (targets["vertex_mask"] * mask[..., None])[..., None]
             parts["vertex_offset"] = masked_l1(pred, targets["vertex_offset"], vmask)
         if "dimensions" in outputs:
-            parts["dimensions"] = masked_l2(gather_at(outputs["dimensions"], idx), targets["dimensions"], mask[..., None])
+            parts["dimensions"] = masked_l2(gather_at(outputs["dimensions"], idx), targets["dimensions"],
+                                            mask[..., None])
         if "orientation" in outputs:
             parts["orientation"] = multibin_loss(
-                gather_at(outputs["orientation"], idx), targets["orientation_bin"], targets["orientation_residual"], mask
+                gather_at(outputs["orientation"], idx), targets["orientation_bin"], targets["orientation_residual"],
+                mask
             )
         if "depth" in outputs:
             parts["depth"] = masked_l2(gather_at(outputs["depth"], idx)[..., 0], targets["depth"], mask)

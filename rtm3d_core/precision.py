@@ -96,7 +96,8 @@ class Precision:
         """``images`` in this precision's memory layout (no copy when already in it)."""
         return images.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
 
-    def run(self, model: Callable[[torch.Tensor], Dict[str, torch.Tensor]], images: torch.Tensor) -> Dict[str, torch.Tensor]:
+    def run(self, model: Callable[[torch.Tensor], Dict[str, torch.Tensor]],
+            images: torch.Tensor) -> Dict[str, torch.Tensor]:
         """model(images) in this precision; every output back in fp32, channels first, contiguous."""
         with self.autocast():
             outputs = model(self.prepare_input(images))

@@ -98,7 +98,8 @@ def centered_transform(image_size: Tuple[int, int], input_size: Tuple[int, int])
                           offset=(s * (w + 1) / 2 - 0.5 - W / 2, s * (h + 1) / 2 - 0.5 - H / 2))
 
 
-def native_transform(image_size: Tuple[int, int], input_size: Tuple[int, int], convention: str = "rtm3d") -> InputTransform:
+def native_transform(image_size: Tuple[int, int], input_size: Tuple[int, int],
+                     convention: str = "rtm3d") -> InputTransform:
     """The fit a model of ``convention`` (ModelConfig.input_convention) was trained with."""
     if convention == "km3d":
         return centered_transform(image_size, input_size)

@@ -365,7 +365,7 @@ def _use_kernel(kernel: Optional[bool]) -> bool:
     if kernel is False or (kernel is None and os.environ.get("RTM3D_SOLVER", "").lower() == "numpy"):
         return False
     try:
-        import numba  # noqa: F401
+        import numba  # noqa: F401 -- imported only to see whether numba is installed
     except ImportError:
         if kernel:
             raise
@@ -453,7 +453,8 @@ def solve(
     keypoints [N, 9, 2] in pixels, confidences [N, 9], P the full 3x4 projection, dims_prior [N, 3]
     (h, w, l), yaw_prior [N] (rotation_y), depth_prior [N] or None (camera z of the 3D centre),
     image_size (w, h) or None, sigmas the calibrated energy's standard deviations (None: the
-    uncalibrated ``PriorSigmas.defaults``; ignored by the paper's energy). Never raises on degenerate objects and never returns a non-finite
+    uncalibrated ``PriorSigmas.defaults``; ignored by the paper's energy). Never raises on degenerate
+    objects and never returns a non-finite
     box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
     camera keeps its prior-based initial box with ``converged = False``. ``covariance`` False: no
     covariance (``SolveResult.covariance`` None), for callers that only want the boxes.

@@ -29,11 +29,11 @@ _UNIT = np.ascontiguousarray(KEYPOINT_UNIT)
 def _residuals(p, kp, sw, P, U, min_depth, r, J, with_jacobian):
     """Keypoint residuals r[18] and Jacobian J[18, 7] of one object at parameters p[7]; returns True
     when a weighted keypoint is behind the camera (as solver._residuals_and_jacobian)."""
-    ry, tx, ty, tz, h, w, l = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    ry, tx, ty, tz, h, w, length = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
     c, s = math.cos(ry), math.sin(ry)
     invalid = False
     for k in range(9):
-        ox = U[k, 0] * l
+        ox = U[k, 0] * length
         oz = U[k, 2] * w
         X0 = c * ox + s * oz + tx
         X1 = U[k, 1] * h + ty

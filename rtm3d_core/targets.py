@@ -103,7 +103,8 @@ class ObjectLabels:
 def gaussian_sigma(area: np.ndarray, config: TargetConfig) -> np.ndarray:
     """Gaussian standard deviation (input pixels) for 2D box areas (input pixels^2)."""
     span = max(config.area_max - config.area_min, 1e-6)
-    s = config.sigma_min + (np.asarray(area, dtype=np.float64) - config.area_min) * (config.sigma_max - config.sigma_min) / span
+    s = (config.sigma_min
+         + (np.asarray(area, dtype=np.float64) - config.area_min) * (config.sigma_max - config.sigma_min) / span)
     return np.clip(s, config.sigma_min, config.sigma_max)
 
 
@@ -275,7 +276,8 @@ def flip_targets(targets: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
     vo[..., 0] *= -1
     vmask = targets["vertex_mask"] > 0
     vidx = np.where(vmask, mirror_index(targets["vertex_indices"]), 0)
-    for key, value in (("vertex_coords", vc), ("vertex_coords_mask", vcm), ("vertex_offset", vo), ("vertex_indices", vidx), ("vertex_mask", targets["vertex_mask"])):
+    for key, value in (("vertex_coords", vc), ("vertex_coords_mask", vcm), ("vertex_offset", vo),
+                       ("vertex_indices", vidx), ("vertex_mask", targets["vertex_mask"])):
         permuted = np.empty_like(value)
         permuted[:, perm] = value
         out[key] = permuted.reshape(targets[key].shape)

@@ -273,7 +273,8 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
     scaler = torch.amp.GradScaler(device.type, enabled=precision.name == "fp16")
     net = model
     if distributed:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        net = torch.nn.parallel.DistributedDataParallel(model,
+                                                        device_ids=[device.index] if device.type == "cuda" else None)
     sampler = DistributedSampler(train_set, shuffle=True, seed=tc.seed) if distributed else None
     generator = torch.Generator().manual_seed(tc.seed)
     loader = DataLoader(

@@ -38,7 +38,8 @@ from rosbags.typesys.store import Typestore
 from rtm3d_core.signals import deferred
 
 __all__ = [
-    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "KITTI_IDS_KEY", "STORAGES", "bag_custom_data", "bag_storage",
+    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "KITTI_IDS_KEY", "STORAGES", "bag_custom_data",
+    "bag_storage",
     "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag",
     "serialize", "stamp_to_ns", "topics_of_type", "typestore", "vision_msgs_definition_dir",
 ]
@@ -72,7 +73,7 @@ def vision_msgs_definition_dir() -> Optional[Path]:
             from ament_index_python.packages import get_package_share_directory
 
             candidates.append(Path(get_package_share_directory("vision_msgs")) / "msg")
-        except Exception:  # no ament index (no AMENT_PREFIX_PATH) or no vision_msgs in it
+        except Exception:  # noqa: BLE001 -- no ament index (no AMENT_PREFIX_PATH) or no vision_msgs in it
             pass
     return next((c for c in candidates if any(c.glob("*.msg"))), None)
 
@@ -204,7 +205,8 @@ def open_bag(path: Union[str, Path]) -> Iterator[Reader]:
     try:
         reader.open()
     except Exception as err:  # noqa: BLE001 -- storage back-ends raise their own types (sqlite3.DatabaseError, ...)
-        reason = f"{err}" if isinstance(err, (ReaderError, OSError, ValueError, KeyError)) else f"{type(err).__name__}: {err}"
+        reason = (f"{err}" if isinstance(err, (ReaderError, OSError, ValueError, KeyError))
+                  else f"{type(err).__name__}: {err}")
         reader = _recovered(path, storage, reason)
         if reader is None:
             raise BagError(path, f"cannot open bag: {reason}".replace("\n", " ")) from None

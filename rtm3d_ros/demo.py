@@ -73,7 +73,8 @@ def run_demo(out: Path, frames: int, seed: int, settings: Optional["PipelineSett
     print(f"\nrtm3d demo: {report['frames']} frames, {report['processed']} processed, {report['skipped']} skipped, "
           f"{report['detections']} detections at {report['replay_frames_per_second']:.1f} frames/s")
     print(f"Car moderate (R40): loose AP_BEV {c['loose_bev']:.1f}, loose AP3D {c['loose_3d']:.1f}, "
-          f"strict AP2D {c['strict_2d']:.1f}, AOS {c['strict_aos'] if c['strict_aos'] is None else round(c['strict_aos'], 1)}")
+          f"strict AP2D {c['strict_2d']:.1f}, "
+          f"AOS {c['strict_aos'] if c['strict_aos'] is None else round(c['strict_aos'], 1)}")
     print(f"outputs: bag {out / 'detections_bag'}, PNGs {out / 'render'}, KITTI files {out / 'predictions'}, "
           f"summary {out / 'summary.json'} ({report['seconds']:.0f} s)")
     return report

@@ -14,8 +14,8 @@ from __future__ import annotations
 import enum
 import threading
 import time
-from dataclasses import dataclass, field, replace
-from typing import Any, Dict, List, Optional, Protocol, Sequence, Tuple, Union
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -281,7 +281,8 @@ class FrameProcessor:
             t_3d = time.perf_counter()
             d2 = detections_to_detection2d_array(in_frame, header) if detections_2d else None
             t_2d = time.perf_counter()
-            marker_array = detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime) if markers else None
+            marker_array = (detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime)
+                            if markers else None)
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
             return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()

@@ -140,7 +140,8 @@ class RecoveredReader:
                 conn = by_topic.get(key)
                 if conn is None:
                     conn = Connection(len(by_topic) + 1, topic, name,
-                                      MessageDefinition(MessageDefinitionFormat.MSG if text else MessageDefinitionFormat.NONE, text),
+                                      MessageDefinition(MessageDefinitionFormat.MSG if text
+                                                        else MessageDefinitionFormat.NONE, text),
                                       "", 0, ConnectionExtRosbag2("cdr", []), self)
                     by_topic[key] = conn
                 self._messages.append((conn, log_time, raw))

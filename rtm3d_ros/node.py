@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import replace
-import os
 import re
 import sys
 import threading

@@ -16,7 +16,7 @@ def package_file(folder: str, name: str) -> str:
         from ament_index_python.packages import get_package_share_directory
 
         candidates.append(Path(get_package_share_directory(PACKAGE)) / folder / name)
-    except Exception:  # not installed / AMENT_PREFIX_PATH unset: the source tree is all there is
+    except Exception:  # noqa: BLE001 -- not installed / AMENT_PREFIX_PATH unset: the source tree is all there is
         pass
     candidates.append(Path(__file__).resolve().parents[1] / folder / name)
     for path in candidates:

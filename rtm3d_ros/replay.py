@@ -40,8 +40,8 @@ from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
 
 from .params import NODE_NAME
-from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage,
-                   deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
+from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data,
+                   bag_storage, deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
 
 __all__ = [
     "CAMERA_INFO_TYPE", "IMAGE_TYPES", "OUTPUT_TOPICS", "ReplayError", "ReplaySummary", "SkippedFrame", "build_parser",
@@ -345,7 +345,8 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     ``settings``: the node's parameters (rtm3d_core.settings.PipelineSettings, e.g. from its parameters
     file): the detector is built and each frame decoded from them exactly as the node does.
     ``detector`` (anything with rtm3d_core.pipeline.DetectorInterface) replaces loading
-    ``settings.checkpoint``, so tests and scripts can reuse one loaded model; ``settings`` still apply. Raises BagError / ReplayError (one line) for bad
+    ``settings.checkpoint``, so tests and scripts can reuse one loaded model; ``settings`` still apply.
+    Raises BagError / ReplayError (one line) for bad
     inputs; a KeyboardInterrupt stops the run cleanly (``interrupted`` in the summary) -- SIGTERM and
     SIGHUP too when the caller turns them into one (:func:`rtm3d_core.signals.terminate_as_interrupt`,
     as :func:`main` does).

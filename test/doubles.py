@@ -42,7 +42,8 @@ class StubDetector:
             raise RuntimeError("CUDA out of memory (simulated)\nsecond line")
         d = decode or self.config.decode
         self.decodes.append(d)
-        out = [x for x in self.detections if x.score >= d.center_threshold and (not d.classes or x.class_name in d.classes)]
+        out = [x for x in self.detections
+               if x.score >= d.center_threshold and (not d.classes or x.class_name in d.classes)]
         return out[: d.max_detections], {"preprocess": 1.0, "network": 2.0, "decode": 3.0}
 
 

@@ -11,12 +11,12 @@ import yaml
 pytest.importorskip("rosbags")
 pytest.importorskip("rclpy")
 
-from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
-from vision_msgs.msg import Detection3DArray  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image
+from vision_msgs.msg import Detection3DArray
 
-from rtm3d_core.kitti import read_calib  # noqa: E402
-from rtm3d_core.synth import generate_dataset  # noqa: E402
-from rtm3d_ros import bags, make_bag  # noqa: E402
+from rtm3d_core.kitti import read_calib
+from rtm3d_core.synth import generate_dataset
+from rtm3d_ros import bags, make_bag
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,8 @@ class NoisyOracle(torch.nn.Module):
             out = oracle_outputs(t)
             out["vertex_coords"] = out["vertex_coords"] + torch.from_numpy(
                 rng.normal(0, keypoint_cells, out["vertex_coords"].shape).astype(np.float32))
-            out["depth"] = out["depth"] + torch.from_numpy(rng.normal(0, log_depth, out["depth"].shape).astype(np.float32))
+            out["depth"] = out["depth"] + torch.from_numpy(
+                rng.normal(0, log_depth, out["depth"].shape).astype(np.float32))
             self.queue.append(out)
 
     def forward(self, x):

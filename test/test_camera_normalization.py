@@ -77,9 +77,9 @@ def test_apply_transform_puts_each_pixel_where_the_matrix_says():
     assert abs(xs.mean() - expected[0]) < 0.75 and abs(ys.mean() - expected[1]) < 0.75
 
 
-@pytest.mark.parametrize("image_size, input_size, at", [((640, 192), (640, 192), (0, 0)), ((600, 150), (640, 192), (0, 0)),
-                                                      ((429, 242), (448, 224), (3, 10)), ((700, 300), (640, 192), (5, 0)),
-                                                      ((100, 50), (64, 32), (70, 40))])
+@pytest.mark.parametrize("image_size, input_size, at", [
+    ((640, 192), (640, 192), (0, 0)), ((600, 150), (640, 192), (0, 0)), ((429, 242), (448, 224), (3, 10)),
+    ((700, 300), (640, 192), (5, 0)), ((100, 50), (64, 32), (70, 40))])
 def test_pasting_onto_the_padding_colour(image_size, input_size, at):
     """The image at ``at`` on a canvas of the padding colour, cropped to it (one OpenCV border call)."""
     from rtm3d_core.preprocess import PAD_BGR, _paste
@@ -207,7 +207,8 @@ def test_the_principal_point_lands_on_the_training_row(size, f, cy):
     expected = t.matrix() @ np.array([u, v, 1.0])
     assert abs(xs.mean() - expected[0]) < 0.75 and abs(ys.mean() - expected[1]) < 0.75
     if cy * t.scale < row:  # padded on top: the first rows are the padding colour
-        np.testing.assert_array_equal(out[0, 0], np.array(fit_to_input(np.zeros((4, 4, 3), np.uint8), (32, 32))[0][-1, -1]))
+        np.testing.assert_array_equal(out[0, 0],
+                                      np.array(fit_to_input(np.zeros((4, 4, 3), np.uint8), (32, 32))[0][-1, -1]))
 
 
 @pytest.mark.parametrize("cy", [300.0, 50.0])

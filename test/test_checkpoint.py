@@ -44,13 +44,15 @@ def test_roundtrip_bit_identical(tmp_path, backbone):
     net(x)["main_center"].mean().backward()  # train mode: BN running stats move off their init
     opt.step()
     net.eval()
-    stats = DimensionStats.from_labels(cfg.model.class_names, [0, 0, 1, 1], [[1.5, 1.6, 3.9], [1.6, 1.7, 4.1], [1.7, 0.6, 0.8], [1.8, 0.7, 0.9]])
+    stats = DimensionStats.from_labels(cfg.model.class_names, [0, 0, 1, 1],
+                                       [[1.5, 1.6, 3.9], [1.6, 1.7, 4.1], [1.7, 0.6, 0.8], [1.8, 0.7, 0.9]])
     path = tmp_path / "trained.ckpt"
     save_checkpoint(path, net, cfg, stats, extra={"epoch": 3, "optimizer": opt.state_dict()})
     model, cfg2, stats2, extra = load_checkpoint(path)
     assert not model.training
     assert cfg2 == cfg and cfg2.decode.center_threshold == 0.25
-    assert stats2.class_names == stats.class_names and (stats2.mean == stats.mean).all() and (stats2.std == stats.std).all()
+    assert stats2.class_names == stats.class_names
+    assert (stats2.mean == stats.mean).all() and (stats2.std == stats.std).all()
     assert extra["epoch"] == 3
     opt2 = torch.optim.Adam(model.parameters(), lr=1e-3)
     opt2.load_state_dict(extra["optimizer"])  # resumable
@@ -155,7 +157,11 @@ def test_cli_init_writes_loadable_checkpoint(tmp_path, capsys):
 
 def test_cli_help_and_bad_args():
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    run = lambda *a: subprocess.run([sys.executable, "-m", "rtm3d_core.checkpoint", *a], cwd=REPO, env=env, capture_output=True, text=True)  # noqa: E731
+
+    def run(*a):
+        return subprocess.run([sys.executable, "-m", "rtm3d_core.checkpoint", *a], cwd=REPO, env=env,
+                              capture_output=True, text=True)
+
     r = run("init", "--help")
     assert r.returncode == 0 and "--backbone" in r.stdout and "--head-width" in r.stdout
     r = run("init", "--backbone", "vgg16", "out.ckpt")

@@ -22,7 +22,8 @@ def _copy_sources(dst: Path) -> None:
         listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO,
                                 capture_output=True, check=True, timeout=60).stdout.split(b"\0")
     except (OSError, subprocess.SubprocessError):
-        shutil.copytree(REPO, dst, ignore=lambda d, names: [n for n in names if n in _SKIP_DIRS or n.endswith(".egg-info")])
+        shutil.copytree(REPO, dst,
+                        ignore=lambda d, names: [n for n in names if n in _SKIP_DIRS or n.endswith(".egg-info")])
         return
     for name in filter(None, (n.decode() for n in listed)):
         source = REPO / name
@@ -68,4 +69,5 @@ def test_colcon_build_installs_ros2_run_layout(tmp_path):
             installed = {p.name for p in (install / "share" / "rtm3d_ros" / folder).glob("*")}
             assert {p.name for p in (REPO / folder).glob("*")} <= installed
     site = list((install / "lib").glob("python3*/site-packages"))
-    assert site and all((site[0] / pkg / "__init__.py").is_file() for pkg in ("rtm3d_core", "msg_adapters", "rtm3d_ros"))
+    assert site and all((site[0] / pkg / "__init__.py").is_file()
+                        for pkg in ("rtm3d_core", "msg_adapters", "rtm3d_ros"))

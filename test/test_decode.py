@@ -218,4 +218,5 @@ def test_peaks_above_match_max_pool_nms_then_topk_then_threshold(threshold, kern
         for key, value in ref.items():
             assert got[key] == pytest.approx(value, rel=1e-5)
     else:  # top-K cuts among equal scores may differ; the best 50 must agree
-        assert sorted(ref.values(), reverse=True)[:50] == pytest.approx(sorted(got.values(), reverse=True)[:50], rel=1e-5)
+        assert sorted(ref.values(), reverse=True)[:50] == pytest.approx(sorted(got.values(), reverse=True)[:50],
+                                                                         rel=1e-5)

@@ -9,7 +9,7 @@ import math
 import py_compile
 import threading
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional
 
 import cv2
 import numpy as np
@@ -25,7 +25,6 @@ from visualization_msgs.msg import Marker
 from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
-from rtm3d_core.config import DecodeConfig
 from rtm3d_core.detection import Detection
 from rtm3d_core.detector import Detector
 from rtm3d_ros.frame_processor import (
@@ -232,7 +231,8 @@ def test_one_detection3d_array_per_frame_with_the_image_header(proc, stub):
     # nothing found -> still exactly one (empty) array, and markers that clear the old boxes
     stub.detections = []
     empty = proc.process(image_msg(hdr=hdr))
-    assert isinstance(empty, FrameResult) and empty.detections_3d.detections == [] and empty.detections_2d.detections == []
+    assert isinstance(empty, FrameResult)
+    assert empty.detections_3d.detections == [] and empty.detections_2d.detections == []
     assert empty.detections_3d.header.frame_id == "cam_front_optical"
     assert [m.action for m in empty.markers.markers] == [Marker.DELETEALL]
     assert proc.stats.processed == 2
@@ -511,7 +511,8 @@ def test_param_validation_table():
     assert validate("device", "cuda:1") is None and validate("device", "gpu")
     assert validate("max_detections", True) and validate("max_detections", 5) is None
     assert validate("classes", ["Car"], ("Car",)) is None and validate("classes", ["Bus"], ("Car",))
-    assert validate("camera_normalization", "focal_full") is None and "focal_full" in validate("camera_normalization", "zoom")
+    assert validate("camera_normalization", "focal_full") is None
+    assert "focal_full" in validate("camera_normalization", "zoom")
     assert validate("use_sim_time", True) is None  # not ours
 
 

@@ -95,7 +95,8 @@ def _scene(rng, camera_height, n=8):
 
 def test_a_camera_higher_than_calibrated_is_found_and_fixes_the_depths():
     config = SolverConfig(ground_height=1.65, ground_sigma=0.045, ground_image_sigma=0.04, ground_object_sigma=0.02,
-                          ground_free_sigma=(0.05,) * 3, keypoint_sigma=(0.7,) * 3, dimension_sigma=(0.08, 0.05, 0.15) * 3, yaw_sigma=(0.05,) * 3,
+                          ground_free_sigma=(0.05,) * 3, keypoint_sigma=(0.7,) * 3,
+                          dimension_sigma=(0.08, 0.05, 0.15) * 3, yaw_sigma=(0.05,) * 3,
                           log_depth_sigma=(0.04,) * 3, covariance_scale=(1.5,) * 3)
     transform = InputTransform(1.0, SIZE, SIZE)
     rng = np.random.default_rng(11)

@@ -202,7 +202,8 @@ def _priors_only_matches_official(detector, image, P):
     # equal scores (identical cells) may come in either order: pair rows of equal class and score
     pair = []
     for i in range(len(objs)):
-        cand = np.nonzero((ref["class"][keep] == objs.class_index[i]) & (np.abs(ref["score"][keep] - objs.score[i]) < 1e-6))[0]
+        cand = np.nonzero((ref["class"][keep] == objs.class_index[i])
+                          & (np.abs(ref["score"][keep] - objs.score[i]) < 1e-6))[0]
         assert len(cand), i
         pair.append(cand[np.argmin(np.abs(kp[cand] - objs.keypoints[i]).max((1, 2)))])
     take = np.flatnonzero(keep)[pair]

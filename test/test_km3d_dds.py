@@ -5,7 +5,6 @@ this host only.
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import threading
@@ -18,16 +17,16 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
-from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
-from std_msgs.msg import Header  # noqa: E402
-from vision_msgs.msg import Detection3DArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+from vision_msgs.msg import Detection3DArray
 
-from conftest import private_ros_context, ros_env  # noqa: E402
-from km3d_reference import OfficialRes18, official_file, randomised  # noqa: E402
-from msg_adapters import bgr_to_image_msg, projection_to_camera_info  # noqa: E402
+from conftest import private_ros_context, ros_env
+from km3d_reference import OfficialRes18, official_file, randomised
+from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 
 pytestmark = pytest.mark.dds
 

@@ -278,7 +278,8 @@ def test_a_transition_the_state_lacks_is_refused_and_the_node_lives(context, tin
     success false with one line saying why, the state unchanged, the process alive (rclpy's own
     handler raised out of spin and the process exited 1)."""
     ns = NAMESPACE + "_invalid"
-    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", f"__ns:={ns}", "-p", f"checkpoint:={tiny_checkpoint}"],
+    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", f"__ns:={ns}",
+                             "-p", f"checkpoint:={tiny_checkpoint}"],
                             env=_ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     m = Manager(context, ns)
     try:
@@ -306,7 +307,8 @@ def test_a_malformed_qos_override_fails_activate_in_one_line_and_keeps_the_model
     """Today's main failed activate by an exception, freed the model and logged only "error while in
     inactive: freeing everything"."""
     ns = NAMESPACE + "_qos"
-    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", f"__ns:={ns}", "-p", f"checkpoint:={tiny_checkpoint}",
+    proc = subprocess.Popen([str(NODE_SCRIPT), "--ros-args", "-r", f"__ns:={ns}",
+                             "-p", f"checkpoint:={tiny_checkpoint}",
                              "-p", f"qos_overrides.{ns}/image.subscription.reliability:=bogus"],
                             env=_ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     m = Manager(context, ns)

@@ -22,12 +22,12 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("rosbags")
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import QoSProfile  # noqa: E402
-from vision_msgs.msg import Detection3DArray  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile
+from vision_msgs.msg import Detection3DArray
 
-from rtm3d_ros.dds_profile import PROFILE_ENV_VARS, large_data_profile_env  # noqa: E402
+from rtm3d_ros.dds_profile import PROFILE_ENV_VARS, large_data_profile_env
 
 pytestmark = pytest.mark.dds
 

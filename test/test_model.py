@@ -61,14 +61,16 @@ def test_kfpn_weights_sum_to_one_per_pixel():
     # their min and max and equals the softmax-weighted mean.
     maps = [torch.randn(1, 2, 6, 10), torch.randn(1, 2, 12, 20), torch.randn(1, 2, 24, 40)]
     score, w = kfpn_fuse(maps)
-    resized = torch.stack([torch.nn.functional.interpolate(m, size=(24, 40), mode="bilinear", align_corners=False) for m in maps])
+    resized = torch.stack([torch.nn.functional.interpolate(m, size=(24, 40), mode="bilinear", align_corners=False)
+                           for m in maps])
     torch.testing.assert_close(score, (resized * torch.softmax(resized, 0)).sum(0))
     assert (score <= resized.max(0).values + 1e-6).all() and (score >= resized.min(0).values - 1e-6).all()
 
 
 def test_heatmap_bias_initialised_for_focal_loss():
     model = build_model(ModelConfig(head_width=8))
-    biases = [m.out.bias for m in model.heads["main_center"].scales] + [model.heads["vertex_heatmap"].scales[0].out.bias]
+    biases = ([m.out.bias for m in model.heads["main_center"].scales]
+              + [model.heads["vertex_heatmap"].scales[0].out.bias])
     for b in biases:
         torch.testing.assert_close(b, torch.full_like(b, HEATMAP_BIAS))
     assert abs(HEATMAP_BIAS + 2.19) < 0.01
@@ -205,5 +207,6 @@ def test_config_roundtrip_and_unknown_keys(caplog):
     # Paper weights, except the depth weight (1.0; the paper's 0.1, see LossConfig.depth).
     assert (defaults.loss.orientation, defaults.loss.depth, defaults.loss.center_offset) == (0.5, 1.0, 0.5)
     assert (defaults.target.sigma_min, defaults.target.sigma_max) == (3.0, 19.0)
-    assert (defaults.decode.center_threshold, defaults.decode.vertex_threshold, defaults.decode.top_k) == (0.4, 0.1, 100)
+    assert (defaults.decode.center_threshold, defaults.decode.vertex_threshold,
+            defaults.decode.top_k) == (0.4, 0.1, 100)
     assert defaults.train.learning_rate == 2e-4 and defaults.model.input_size == (1280, 384)

@@ -269,8 +269,8 @@ def test_detection3d_pose_and_size_rebuild_the_corners():
         assert pose == msg.bbox.center
         q = pose.orientation
         assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0)
-        h, w, l = det.dimensions
-        np.testing.assert_allclose([msg.bbox.size.x, msg.bbox.size.y, msg.bbox.size.z], [l, h, w])
+        h, w, length = det.dimensions
+        np.testing.assert_allclose([msg.bbox.size.x, msg.bbox.size.y, msg.bbox.size.z], [length, h, w])
         assert_same_point_set(corners_from_pose_and_size(pose, msg.bbox.size), det.corners()[:8])
 
 

@@ -301,7 +301,8 @@ def test_missing_checkpoint_is_one_line_and_non_zero_exit():
 @pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_node not installed (pip install -e .)")
 def test_a_malformed_qos_override_is_one_line(tiny_checkpoint):
     """Today's main printed two tracebacks (rclpy's bare RuntimeError from create_subscription)."""
-    proc = _run_node("-p", f"checkpoint:={tiny_checkpoint}", "-p", "qos_overrides./image.subscription.reliability:=bogus")
+    proc = _run_node("-p", f"checkpoint:={tiny_checkpoint}",
+                     "-p", "qos_overrides./image.subscription.reliability:=bogus")
     assert proc.returncode == 1 and "Traceback" not in proc.stdout + proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("[INFO]")]
     assert lines == ["[rtm3d] invalid parameter qos_overrides./image.subscription.reliability: 'bogus' (allowed: "

@@ -18,19 +18,19 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("rosbags")
 
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
-from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
-from vision_msgs.msg import Detection3DArray  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image
+from vision_msgs.msg import Detection3DArray
 
-from rtm3d_core.settings import read_params_file  # noqa: E402
-from rtm3d_core.synth import generate_dataset  # noqa: E402
-from rtm3d_ros import bags, replay  # noqa: E402
-from rtm3d_ros.make_bag import make_bag  # noqa: E402
-from rtm3d_ros.node import Rtm3dNode  # noqa: E402
-from rtm3d_ros.params import default_checkpoint  # noqa: E402
-from conftest import private_ros_context  # noqa: E402
+from rtm3d_core.settings import read_params_file
+from rtm3d_core.synth import generate_dataset
+from rtm3d_ros import bags, replay
+from rtm3d_ros.make_bag import make_bag
+from rtm3d_ros.node import Rtm3dNode
+from rtm3d_ros.params import default_checkpoint
+from conftest import private_ros_context
 
 pytestmark = pytest.mark.dds
 

@@ -12,10 +12,10 @@ import pytest
 pytest.importorskip("rosbags")
 rclpy = pytest.importorskip("rclpy")
 
-from rosbags.interfaces import QosDurability, QosReliability  # noqa: E402
-from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
+from rosbags.interfaces import QosDurability, QosReliability
+from sensor_msgs.msg import CameraInfo, Image
 
-from rtm3d_ros import bags, play  # noqa: E402
+from rtm3d_ros import bags, play
 
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = 5

@@ -20,17 +20,17 @@ import pytest
 pytest.importorskip("rosbags")
 pytest.importorskip("rclpy")
 
-from sensor_msgs.msg import Image  # noqa: E402
-from visualization_msgs.msg import MarkerArray  # noqa: E402
-from vision_msgs.msg import Detection2DArray, Detection3DArray  # noqa: E402
+from sensor_msgs.msg import Image
+from visualization_msgs.msg import MarkerArray
+from vision_msgs.msg import Detection2DArray, Detection3DArray
 
-from msg_adapters import image_to_bgr, projection_to_camera_info  # noqa: E402
-from rtm3d_core.kitti import read_label  # noqa: E402
-from rtm3d_core.settings import PipelineSettings  # noqa: E402
-from doubles import WrappedDetector  # noqa: E402
-from rtm3d_core.synth import generate_dataset  # noqa: E402
-from rtm3d_ros import bags, replay  # noqa: E402
-from rtm3d_ros.make_bag import DEFAULT_START_NS, make_bag  # noqa: E402
+from msg_adapters import image_to_bgr, projection_to_camera_info
+from rtm3d_core.kitti import read_label
+from rtm3d_core.settings import PipelineSettings
+from doubles import WrappedDetector
+from rtm3d_core.synth import generate_dataset
+from rtm3d_ros import bags, replay
+from rtm3d_ros.make_bag import DEFAULT_START_NS, make_bag
 
 SIZE = (320, 96)
 P = np.array([[250.0, 0.0, 160.0, 0.0], [0.0, 250.0, 48.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
@@ -101,7 +101,8 @@ def _write(path: Path, messages, storage: str = "sqlite3") -> Path:
 # ------------------------------------------------------------------------------ happy path
 def test_replay_outputs_match_the_detector(camera_bag, dataset, detector, tmp_path):
     out, kitti = tmp_path / "out", tmp_path / "pred"
-    summary = replay.replay(camera_bag, out, detector=detector, settings=PipelineSettings(score_threshold=0.0), kitti_out=kitti)
+    summary = replay.replay(camera_bag, out, detector=detector, settings=PipelineSettings(score_threshold=0.0),
+                            kitti_out=kitti)
     storage = bags.bag_storage(camera_bag)
     assert bags.bag_storage(out) == storage == summary.storage  # default: the input's storage
     assert (summary.frames, summary.processed, summary.skipped) == (3, 3, [])
@@ -146,7 +147,8 @@ def _camera_P(dataset: Path, index: int) -> np.ndarray:
 def test_kitti_export_evaluates(camera_bag, dataset, detector, tmp_path):
     evaluation = pytest.importorskip("rtm3d_core.evaluation.kitti_eval")
     kitti = tmp_path / "pred"
-    replay.replay(camera_bag, tmp_path / "out", detector=detector, settings=PipelineSettings(score_threshold=0.5), kitti_out=kitti)
+    replay.replay(camera_bag, tmp_path / "out", detector=detector, settings=PipelineSettings(score_threshold=0.5),
+                  kitti_out=kitti)
     files = sorted(p.name for p in kitti.iterdir())
     assert files == ["000000.txt", "000001.txt", "000002.txt"]
     result = evaluation.evaluate(dataset / "training" / "label_2", kitti)  # untrained: ~0 AP, but it runs
@@ -166,8 +168,8 @@ def test_copy_input_render_and_storage_choice(dataset, detector, tmp_path):
     bag = tmp_path / "bag"
     make_bag(dataset, bag, storage="sqlite3", rate=5.0)
     out, render = tmp_path / "out", tmp_path / "render"
-    summary = replay.replay(bag, out, detector=detector, settings=PipelineSettings(score_threshold=0.0), copy_input=True, render=render,
-                            storage="mcap")
+    summary = replay.replay(bag, out, detector=detector, settings=PipelineSettings(score_threshold=0.0),
+                            copy_input=True, render=render, storage="mcap")
     assert bags.bag_storage(out) == "mcap"
     assert summary.copied == {"/camera/camera_info": 3, "/camera/image_raw": 3}
     topics = bags.list_topics(out)
@@ -212,7 +214,8 @@ def test_skipped_frames_are_reported_with_reasons(detector, tmp_path):
         (t + 6, "/cam/image_raw", _image(t + 6)),  # fine
     ])
     kitti = tmp_path / "pred"
-    summary = replay.replay(bag, tmp_path / "out", detector=detector, settings=PipelineSettings(score_threshold=0.0), kitti_out=kitti)
+    summary = replay.replay(bag, tmp_path / "out", detector=detector, settings=PipelineSettings(score_threshold=0.0),
+                            kitti_out=kitti)
     assert (summary.frames, summary.processed) == (5, 2)
     assert [(s.index, s.log_time, s.reason) for s in summary.skipped] == [
         (0, t + 1, "no_camera_info"), (2, t + 4, "bad_image"), (3, t + 5, "size_mismatch")]

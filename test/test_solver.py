@@ -31,7 +31,8 @@ def _center_depth(loc, dims):
     return loc[:, 2]  # rotation about y keeps the 3D centre at the bottom centre's z
 
 
-@pytest.mark.parametrize("cfg", [SolverConfig(energy="paper"), SolverConfig(depth_term=False)], ids=["paper", "calibrated"])
+@pytest.mark.parametrize("cfg", [SolverConfig(energy="paper"), SolverConfig(depth_term=False)],
+                         ids=["paper", "calibrated"])
 def test_noiseless_exact_priors_recovers_location(P2, cfg):
     # The depth prior is only the start here (no depth term): the keypoints must pull the box home.
     rng = np.random.default_rng(0)
@@ -107,7 +108,8 @@ def test_energy_definition_matches_residuals(P2):
         usable = (w[i] > 0).sum()
         by_hand = (w[i] * usable * ((proj - kp[i]) ** 2).sum(1)).sum() / 9.0 \
             + (((params[i, 4:7] - dims[i]) / [0.1, 0.2, 0.3]) ** 2).sum() \
-            + (wrap_angle(params[i, 0] - ry[i]) / 0.25) ** 2 + ((np.log(params[i, 3]) - np.log(z_prior[i])) / 0.1) ** 2 \
+            + (wrap_angle(params[i, 0] - ry[i]) / 0.25) ** 2 \
+            + ((np.log(params[i, 3]) - np.log(z_prior[i])) / 0.1) ** 2 \
             + ((params[i, 2] - 1.6) / 0.05) ** 2
         assert np.isclose(r @ r, by_hand) and np.isclose(e[i], by_hand)
 
@@ -144,7 +146,8 @@ def test_prior_sigmas_per_class_and_pixel_scale():
     sig = prior_sigmas(replace(cfg, keypoint_sigma_by_confidence=table), np.array([1, 0, 2]), 2.0, conf)
     assert sig.by_confidence and sig.keypoint[0, 0] == 2.0 * table[1] and sig.keypoint[0, 1] == 2.0 * table[9]
     assert sig.keypoint[0, 8] == 6.0
-    assert sig.dimensions[0].tolist() == [0.05, 0.05, 0.1] and sig.dimensions[2].tolist() == list(cfg.default_dimension_sigma)
+    assert sig.dimensions[0].tolist() == [0.05, 0.05, 0.1]
+    assert sig.dimensions[2].tolist() == list(cfg.default_dimension_sigma)
     assert sig.yaw.tolist() == [0.3, 0.1, cfg.default_yaw_sigma]
     assert sig.log_depth.tolist() == [0.08, 0.05, cfg.default_log_depth_sigma]
 
@@ -236,8 +239,9 @@ def test_ground_term_pins_depth_to_the_bottom_keypoints(P2):
     assert np.array_equal(a.location, b.location)
 
 
-@pytest.mark.parametrize("cfg", [SolverConfig(), SolverConfig(energy="paper"), SolverConfig(ground_term=True, ground_sigma=0.05),
-                                 SolverConfig(max_iterations=3)], ids=["calibrated", "paper", "ground", "capped"])
+@pytest.mark.parametrize("cfg", [SolverConfig(), SolverConfig(energy="paper"),
+                                 SolverConfig(ground_term=True, ground_sigma=0.05), SolverConfig(max_iterations=3)],
+                         ids=["calibrated", "paper", "ground", "capped"])
 def test_compiled_iterations_are_the_numpy_iterations(P2, cfg):
     """rtm3d_core.solver_kernel runs the numpy loop's steps compiled: same boxes, iteration counts and
     convergence flags, on noisy, degenerate and behind-the-camera objects alike."""

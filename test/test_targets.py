@@ -33,7 +33,8 @@ def _labels():
         dimensions=[[1.5, 1.6, 3.9], [1.5, 1.6, 3.9], [1.75, 0.6, 0.8], [1.5, 1.6, 3.9]],
         location=[[1.0, 1.5, 15.0], [-5.5, 1.6, 6.0], [3.0, 1.6, 20.0], [0.0, 1.5, -5.0]],
         rotation_y=[0.3, -1.2, 2.5, 0.0],
-        box2d=[[180.0, 50.0, 230.0, 90.0], [0.0, 40.0, 60.0, 127.0], [205.0, 55.0, 213.0, 80.0], [0.0, 0.0, 10.0, 10.0]],
+        box2d=[[180.0, 50.0, 230.0, 90.0], [0.0, 40.0, 60.0, 127.0], [205.0, 55.0, 213.0, 80.0],
+               [0.0, 0.0, 10.0, 10.0]],
     )
 
 
@@ -99,7 +100,8 @@ def test_vertex_targets_and_masks_outside_map():
 def test_regression_targets_decode_back():
     labels = _labels()
     t = build_targets(labels, P, (W, H), STATS, CFG, 3)
-    np.testing.assert_allclose(decode_dimensions(t["dimensions"][:3], t["class_index"][:3], STATS), labels.dimensions[:3], atol=1e-5)
+    np.testing.assert_allclose(decode_dimensions(t["dimensions"][:3], t["class_index"][:3], STATS),
+                               labels.dimensions[:3], atol=1e-5)
     np.testing.assert_allclose(decode_depth(t["depth"][:3]), labels.location[:3, 2], rtol=1e-6)
     alpha = geometry.rotation_y_to_alpha(labels.rotation_y[:3], labels.location[:3])
     ori = orientation_vector(t["alpha"][:3])
@@ -161,8 +163,10 @@ def test_right_view_and_affine_keep_p_consistent():
     P3[0, 3] -= 200.0 * 0.54  # 0.54 m baseline
     img = np.zeros((H, W, 3), np.uint8)
     _, rl, rP = right_view(img, labels, P3)
-    np.testing.assert_allclose(rl.box2d, geometry.projected_box2d(P3, labels.location, labels.dimensions, labels.rotation_y, (W, H)))
-    assert rl.box2d[0, 0] < geometry.projected_box2d(P, labels.location, labels.dimensions, labels.rotation_y, (W, H))[0, 0]
+    np.testing.assert_allclose(rl.box2d, geometry.projected_box2d(P3, labels.location, labels.dimensions,
+                                                                  labels.rotation_y, (W, H)))
+    assert rl.box2d[0, 0] < geometry.projected_box2d(P, labels.location, labels.dimensions, labels.rotation_y,
+                                                     (W, H))[0, 0]
 
     s, shift = 0.8, (20.0, -5.0)
     image = np.zeros((H, W, 3), np.uint8)
@@ -195,7 +199,6 @@ def test_random_augment_runs_and_flips_sometimes():
 def _street_sample(seed=3):
     from rtm3d_core.data import labels_to_objects
     from rtm3d_core.synth.dataset import frame_rng, render_frame
-    from rtm3d_core.targets import ObjectLabels
 
     frame = render_frame(frame_rng(seed, 0))
     objs = labels_to_objects(frame.objects, ("Car", "Pedestrian", "Cyclist"))

@@ -32,7 +32,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtm3d-detect", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, required=True, help="KITTI root with training/{image_2,calib}")
-    p.add_argument("--split", default=None, help="split name (ImageSets/NAME.txt) or file; default every labelled frame")
+    p.add_argument("--split", default=None,
+                   help="split name (ImageSets/NAME.txt) or file; default every labelled frame")
     p.add_argument("--out", type=Path, required=True, help="folder for the prediction files")
     p.add_argument("--render", type=Path, default=None, help="also write PNGs with the boxes drawn here")
     add_setting_options(p.add_argument_group(

@@ -40,7 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("runs/rtm3d"), help="output folder (default runs/rtm3d)")
     m = p.add_argument_group("model")
     m.add_argument("--backbone", choices=["resnet18", "dla34"], default="resnet18")
-    m.add_argument("--head-width", type=int, default=None, help="head conv width (default 64; CenterNet used 256 for DLA)")
+    m.add_argument("--head-width", type=int, default=None,
+                   help="head conv width (default 64; CenterNet used 256 for DLA)")
     m.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="network input, multiples of 32 (default 1280 384, the paper's)")
     m.add_argument("--shared-vertex-offset", action="store_true",
@@ -53,7 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, default=None, help="default 300 (paper)")
     t.add_argument("--batch-size", type=int, default=None, help="default 16 (paper, ResNet-18)")
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 2e-4, paper)")
-    t.add_argument("--lr-steps", type=int, nargs="*", default=None, help="x0.1 after each of these epochs (default 150 180)")
+    t.add_argument("--lr-steps", type=int, nargs="*", default=None,
+                   help="x0.1 after each of these epochs (default 150 180)")
     t.add_argument("--no-flip", action="store_true", help="disable horizontal flip augmentation")
     t.add_argument("--no-right-image", action="store_true", help="disable the right-image (P3) augmentation")
     t.add_argument("--random-affine", action="store_true", help="random scale/shift augmentation (not in the paper)")
@@ -122,7 +124,7 @@ def _epochs_in(path: Path) -> Optional[int]:
     try:
         extra = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("extra") or {}
         return int(extra["epoch"]) + 1  # saved 0-based
-    except Exception:  # only for the message: a damaged file is reported when it is loaded
+    except Exception:  # noqa: BLE001 -- only for the message: a damaged file is reported when it is loaded
         return None
 
 

@@ -56,18 +56,23 @@ def load_backbone_weights(backbone: nn.Module, path: PathLike) -> Tuple[List[str
     path = os.fspath(path)
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # unpickling errors have many types; report one line
-        raise ValueError(f"cannot read backbone weights {path}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+    except Exception as exc:  # noqa: BLE001 -- unpickling errors have many types; report one line
+        raise ValueError(f"cannot read backbone weights {path}: "
+                         f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
     source = _extract_state_dict(obj, path)
     source = {k: v for k, v in source.items() if not k.startswith(_CLASSIFIER_PREFIXES)}
     own = backbone.state_dict()
-    skip = lambda k: k.endswith("num_batches_tracked")  # noqa: E731
+
+    def skip(k: str) -> bool:
+        return k.endswith("num_batches_tracked")
+
     matched = {k: v for k, v in source.items() if k in own and own[k].shape == v.shape}
     mismatched = sorted(k for k in source if k in own and own[k].shape != source[k].shape)
     missing = sorted(k for k in own if k not in matched and not skip(k))
     unexpected = sorted(k for k in source if k not in own and not skip(k)) + mismatched
     if not [k for k in matched if not skip(k)]:
-        raise ValueError(f"{path}: no tensor matches the {type(backbone).__name__} backbone (wrong backbone's weights?)")
+        raise ValueError(f"{path}: no tensor matches the {type(backbone).__name__} backbone "
+                         "(wrong backbone's weights?)")
     backbone.load_state_dict(matched, strict=False)
 
     def _short(keys: List[str]) -> str:

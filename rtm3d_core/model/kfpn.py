@@ -28,7 +28,8 @@ def kfpn_fuse(score_maps: Sequence[torch.Tensor]) -> Tuple[torch.Tensor, torch.T
     """
     size = score_maps[-1].shape[-2:]
     resized = torch.stack(
-        [m if m.shape[-2:] == size else F.interpolate(m, size=size, mode="bilinear", align_corners=False) for m in score_maps]
+        [m if m.shape[-2:] == size else F.interpolate(m, size=size, mode="bilinear", align_corners=False)
+         for m in score_maps]
     )
     weights = torch.softmax(resized, dim=0)
     return (resized * weights).sum(0), weights

@@ -10,8 +10,10 @@ from .render import FACES, PreparedScene, RenderedView, prepare_scene, render_vi
 from .scene import CLASSES, DIMENSION_STATS, Scene, SceneObject, make_object, sample_scene
 
 __all__ = [
-    "CLASSES", "DIMENSION_STATS", "FACES", "KITTI_CAMERA_HEIGHT", "KITTI_IMAGE_SIZE", "CameraError", "SyntheticCamera", "MIN_VISIBLE_PIXELS", "OCCLUSION_THRESHOLDS",
+    "CLASSES", "DIMENSION_STATS", "FACES", "KITTI_CAMERA_HEIGHT", "KITTI_IMAGE_SIZE", "CameraError", "SyntheticCamera",
+    "MIN_VISIBLE_PIXELS", "OCCLUSION_THRESHOLDS",
     "DatasetSummary", "Frame", "PreparedScene", "RenderedView", "Scene", "SceneObject", "camera_center", "frame_rng",
-    "generate_dataset", "kitti_like_calib", "label_objects", "make_object", "occlusion_level", "prepare_scene", "render_frame",
+    "generate_dataset", "kitti_like_calib", "label_objects", "make_object", "occlusion_level", "prepare_scene",
+    "render_frame",
     "render_view", "sample_scene", "split_ids", "truncation",
 ]

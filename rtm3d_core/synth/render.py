@@ -397,7 +397,8 @@ def _sky_and_ground(scene: Scene, P: np.ndarray, image_size: Tuple[int, int]) ->
     return cv2.resize(column, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
-def _fill_quads(image: np.ndarray, P: np.ndarray, quads: Quads, select: Optional[np.ndarray] = None) -> List[np.ndarray]:
+def _fill_quads(image: np.ndarray, P: np.ndarray, quads: Quads,
+                select: Optional[np.ndarray] = None) -> List[np.ndarray]:
     """Fill (anti-aliased) the selected quads in order; return their pixel polygons."""
     points = quads.points if select is None else quads.points[select]
     colors = quads.colors if select is None else [quads.colors[k] for k in np.flatnonzero(select)]

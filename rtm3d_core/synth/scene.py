@@ -156,8 +156,9 @@ def sample_dimensions(rng: np.random.Generator, type_: str) -> np.ndarray:
 def bev_corners(location: Sequence[float], dimensions: Sequence[float], rotation_y: float,
                 margin: float = 0.0) -> np.ndarray:
     """Footprint corners (x, z) [4, 2] of a box, grown by ``margin`` on every side."""
-    h, w, l = dimensions
-    corners = box_keypoints(np.asarray(location), np.array([h, w + 2 * margin, l + 2 * margin]), rotation_y)
+    h, w, length = dimensions
+    corners = box_keypoints(np.asarray(location), np.array([h, w + 2 * margin, length + 2 * margin]),
+                            rotation_y)
     return corners[0, :4][:, [0, 2]]
 
 
