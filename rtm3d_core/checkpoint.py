@@ -24,6 +24,7 @@ Command line::
     python -m rtm3d_core.checkpoint init --backbone resnet18 [--head-width 64] [--input-size 1280 384] OUT
     python -m rtm3d_core.checkpoint info CKPT
     python -m rtm3d_core.checkpoint set-camera CKPT --data ROOT [--split train] [--out OUT]
+    python -m rtm3d_core.checkpoint set-domain CKPT {synthetic,kitti,custom} [--out OUT]
 """
 from __future__ import annotations
 
@@ -137,6 +138,16 @@ def set_training_camera(src: PathLike, camera: "TrainingCamera", dst: PathLike) 
 
     data = read_checkpoint(src)
     data["extra"] = {**(data.get("extra") or {}), EXTRA_KEY: camera.to_dict()}
+    _write_atomic(os.fspath(dst), data)
+
+
+def set_data_domain(src: PathLike, domain: str, dst: PathLike) -> None:
+    """Copy ``src`` to ``dst`` (may be the same file) recording ``domain`` (DATA_DOMAINS) as the data
+    that trained it, for checkpoints written before rtm3d-train recorded it."""
+    if domain not in DATA_DOMAINS:
+        raise ValueError(f"data domain must be one of {', '.join(DATA_DOMAINS)}, got {domain!r}")
+    data = read_checkpoint(src)
+    data["extra"] = {**(data.get("extra") or {}), "data_domain": domain}
     _write_atomic(os.fspath(dst), data)
 
 
@@ -377,7 +388,20 @@ def _parser() -> argparse.ArgumentParser:
     camera.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
     camera.add_argument("--split", default="train", help="split name or file (default train)")
     camera.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
+    domain = sub.add_parser(
+        "set-domain", help="record which data trained a checkpoint (synthetic, kitti, custom)",
+        description="Record the data domain of a checkpoint written before rtm3d-train recorded it; the node "
+                    "warns at start about a model trained on synthetic scenes only.")
+    domain.add_argument("path", metavar="CKPT")
+    domain.add_argument("domain", choices=[d for d in DATA_DOMAINS if d != "unknown"])
+    domain.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
     return p
+
+
+def _set_domain(args: argparse.Namespace) -> str:
+    out = args.out or args.path
+    set_data_domain(args.path, args.domain, out)
+    return f"wrote {out}: trained on {args.domain} data"
 
 
 def _set_camera(args: argparse.Namespace) -> str:
@@ -437,7 +461,8 @@ def _info(args: argparse.Namespace) -> str:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        line = {"init": _init, "info": _info, "strip": _strip, "set-camera": _set_camera}[args.command](args)
+        line = {"init": _init, "info": _info, "strip": _strip, "set-camera": _set_camera,
+                "set-domain": _set_domain}[args.command](args)
     except (CheckpointError, ConfigError, ValueError, OSError) as exc:
         print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 1

@@ -115,6 +115,11 @@ class KittiDataset(Dataset):
     def labels(self, index: int) -> KittiObjects:
         return read_label(self._path("label_2", self.frames[index], "txt"))
 
+    def image_size(self, index: int) -> Tuple[int, int]:
+        """(width, height) of frame ``index``'s left image as stored (read from the file)."""
+        image = self._image("image_2", self.frames[index])
+        return image.shape[1], image.shape[0]
+
     def _image(self, folder: str, frame: str) -> np.ndarray:
         path = self._path(folder, frame, "png")
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)

@@ -16,13 +16,15 @@ bf16); each epoch logs the share of the step time spent waiting for data (``data
 """
 from __future__ import annotations
 
+import copy
 import csv
+import hashlib
 import logging
 import math
 import os
 import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -33,6 +35,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
 from .checkpoint import check_finite, load_checkpoint, read_checkpoint, resolve_device, save_checkpoint
+from .data_domain import data_domain_of
 from .config import RTM3DConfig
 from .data import KittiDataset, collate
 from .decode import decode_image
@@ -75,6 +78,9 @@ class TrainOptions:
     val_frames: Optional[int] = None  # validate on the first N frames only
     # TrainConfig fields set explicitly by the caller; with ``resume`` they replace the saved ones.
     schedule_overrides: Tuple[str, ...] = ("epochs",)
+    # What the training data is, recorded in every checkpoint (checkpoint.DATA_DOMAINS); None = from
+    # the data: 'synthetic' when rtm3d-synth marked the folder, else 'custom'.
+    data_domain: Optional[str] = None
 
 
 def seed_everything(seed: int) -> None:
@@ -199,50 +205,84 @@ def _calibrate_outputs(model, val_set, config, dim_stats, device, precision, out
                              device=str(device), precision=precision.requested, progress=False)
 
 
-def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
-    """Train; returns the last logged row. Writes everything under ``options.out``."""
-    distributed = _distributed()
-    if distributed:
-        backend = "nccl" if options.device.startswith("cuda") else "gloo"
-        dist.init_process_group(backend=backend)
-        if options.device.startswith("cuda"):
-            local = int(os.environ.get("LOCAL_RANK", "0"))
-            options.device = f"cuda:{local}"
-    rank = _rank()
-    device = resolve_device(options.device)
-    tc = config.train
-    seed_everything(tc.seed + rank)
-    out = Path(options.out)
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
+@dataclass
+class _Run:
+    """What one training run holds from its set-up to its end (module-private: train() reads top-down)."""
 
-    start_epoch, history, best, optimizer_state = 0, [], -1.0, None
+    config: RTM3DConfig
+    options: TrainOptions
+    device: torch.device
+    rank: int
+    distributed: bool
+    model: torch.nn.Module
+    net: torch.nn.Module  # the model, or its DistributedDataParallel wrapper
+    dim_stats: object
+    train_set: KittiDataset
+    val_set: Optional[KittiDataset]
+    precision: Precision
+    camera_record: Dict[str, object]
+    optimizer: torch.optim.Optimizer = None
+    scheduler: object = None
+    scaler: object = None
+    sampler: Optional[DistributedSampler] = None
+    loader: Optional[DataLoader] = None
+    start_epoch: int = 0
+    history: List[Dict[str, float]] = field(default_factory=list)
+    best: float = -1.0
+    step: int = 0  # optimiser steps, over resumes too
+    steps_at_start: int = 0
+
+    @property
+    def out(self) -> Path:
+        return Path(self.options.out)
+
+    def stopped(self) -> bool:
+        return self.options.max_steps is not None and self.step - self.steps_at_start >= self.options.max_steps
+
+
+def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
+    """Train; returns the last logged row. Writes everything under ``options.out``; ``config`` and
+    ``options`` are left as they were given."""
+    run = _set_up(copy.deepcopy(config), options)
+    last: Dict[str, float] = {}
+    for epoch in range(run.start_epoch, run.config.train.epochs):
+        last = _train_epoch(run, epoch)
+        if run.rank == 0:
+            _end_epoch(run, epoch, last)
+        if run.stopped():
+            break
+    if run.rank == 0 and run.val_set is not None and options.calibrate and run.history:
+        _calibrate_outputs(run.model, run.val_set, run.config, run.dim_stats, run.device, run.precision, run.out,
+                           options)
+    if run.distributed:
+        _check_replicas(run.model)
+        dist.barrier()
+        dist.destroy_process_group()
+    return last
+
+
+def _device(options: TrainOptions, distributed: bool) -> torch.device:
+    """The device of this process: under torchrun on CUDA, the GPU of its LOCAL_RANK."""
+    if distributed:
+        dist.init_process_group(backend="nccl" if options.device.startswith("cuda") else "gloo")
+        if options.device.startswith("cuda"):
+            return resolve_device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}")
+    return resolve_device(options.device)
+
+
+def _set_up(config: RTM3DConfig, options: TrainOptions) -> _Run:
+    """Model, data, precision and optimiser, from a checkpoint (``resume``) or afresh."""
+    distributed = _distributed()
+    device = _device(options, distributed)
+    rank = _rank()
+    seed_everything(config.train.seed + rank)
+    if rank == 0:
+        Path(options.out).mkdir(parents=True, exist_ok=True)
+    resumed: Dict[str, object] = {}
     if options.resume is not None:
-        caller = config.train
-        model, config, dim_stats, extra = load_checkpoint(options.resume, device=device)
-        # The schedule fields given on the command line (epochs, lr, lr steps) override the
-        # checkpoint's, so a finished run can be extended; everything else continues as saved.
-        for name in options.schedule_overrides:
-            setattr(config.train, name, getattr(caller, name))
-        tc = config.train
-        start_epoch = int(extra.get("epoch", -1)) + 1
-        history = list(extra.get("history", []))
-        best = float(extra.get("best", -1.0))
-        optimizer_state = extra.get("optimizer")
-        log.info("resumed %s at epoch %d", options.resume, start_epoch)
-        train_set = KittiDataset(options.data, options.train_split, config, dim_stats, train=True, seed=tc.seed)
+        model, config, dim_stats, train_set, resumed = _resume(config, options, device)
     else:
-        train_set = KittiDataset(options.data, options.train_split, config, train=True, seed=tc.seed)
-        dim_stats, (a_min, a_max) = train_set.statistics()
-        # The paper's sigma rule is defined by the data's 2D box areas, in network-input pixels.
-        first = train_set._image("image_2", train_set.frames[0])
-        s = fit_transform((first.shape[1], first.shape[0]), tuple(config.model.input_size)).scale
-        config.target.area_min, config.target.area_max = a_min * s * s, max(a_max * s * s, a_min * s * s + 1.0)
-        train_set.dim_stats = dim_stats
-        model = build_model(config.model, backbone_weights=options.backbone_weights)
-        if options.init_from is not None:
-            load_matching_weights(model, options.init_from)
-        model = model.to(device)
+        model, dim_stats, train_set = _fresh(config, options, device)
     if options.cache_images:
         train_set.cache_images(progress=options.progress and rank == 0)
     precision = resolve_precision(options.precision, device)
@@ -251,107 +291,160 @@ def train(config: RTM3DConfig, options: TrainOptions) -> Dict[str, float]:
     val_set = None
     if options.val_split:
         val_set = KittiDataset(options.data, options.val_split, config, dim_stats, train=False)
-    # The camera the network learns depth and the ground plane for, stored with every checkpoint.
+    # The camera the network learns depth and the ground plane for, and the kind of data it saw,
+    # stored with every checkpoint.
     camera = measure_training_camera(options.data, options.train_split, config.model.input_size)
     if rank == 0:
         log.info("%s", camera.describe())
-    camera_record = {TRAINING_CAMERA_KEY: camera.to_dict()}
-
-    criterion = RTM3DLoss(config.loss)
-    optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
-    if optimizer_state is not None:
-        optimizer.load_state_dict(optimizer_state)
-    # The learning rate is a function of the epoch alone (x gamma at each of lr_steps), so a resumed
-    # run - even with a changed schedule - picks up exactly where that schedule says it is.
-    for group in optimizer.param_groups:
-        group["initial_lr"] = tc.learning_rate
-        # (milestones before start_epoch; the scheduler applies one at start_epoch itself on creation)
-        group["lr"] = tc.learning_rate * tc.lr_gamma ** sum(start_epoch > m for m in tc.lr_steps)
-    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(tc.lr_steps), gamma=tc.lr_gamma,
-                                                     last_epoch=start_epoch - 1)
-    # bf16 has fp32's exponent range: only fp16 needs loss scaling.
-    scaler = torch.amp.GradScaler(device.type, enabled=precision.name == "fp16")
+    record = {TRAINING_CAMERA_KEY: camera.to_dict(), "data_domain": options.data_domain or data_domain_of(options.data)}
     net = model
     if distributed:
         net = torch.nn.parallel.DistributedDataParallel(model,
                                                         device_ids=[device.index] if device.type == "cuda" else None)
-    sampler = DistributedSampler(train_set, shuffle=True, seed=tc.seed) if distributed else None
-    generator = torch.Generator().manual_seed(tc.seed)
-    loader = DataLoader(
-        train_set, batch_size=tc.batch_size, shuffle=sampler is None, sampler=sampler, collate_fn=collate,
-        num_workers=tc.num_workers, drop_last=len(train_set) >= tc.batch_size * 2, generator=generator,
+    run = _Run(config, options, device, rank, distributed, model, net, dim_stats, train_set, val_set, precision, record)
+    run.history = list(resumed.get("history", []))
+    run.start_epoch = int(resumed.get("epoch", -1)) + 1
+    run.best = float(resumed.get("best", -1.0))
+    run.step = run.steps_at_start = int(run.history[-1].get("step", 0)) if run.history else 0
+    _make_optimiser(run, resumed.get("optimizer"))
+    _make_loader(run)
+    return run
+
+
+def _resume(caller: RTM3DConfig, options: TrainOptions, device: torch.device):
+    """(model, config, dim_stats, train_set, extra) of the checkpoint to continue."""
+    model, config, dim_stats, extra = load_checkpoint(options.resume, device=device)
+    # The schedule fields given on the command line (epochs, lr, lr steps) override the
+    # checkpoint's, so a finished run can be extended; everything else continues as saved.
+    for name in options.schedule_overrides:
+        setattr(config.train, name, getattr(caller.train, name))
+    log.info("resumed %s at epoch %d", options.resume, int(extra.get("epoch", -1)) + 1)
+    train_set = KittiDataset(options.data, options.train_split, config, dim_stats, train=True, seed=config.train.seed)
+    return model, config, dim_stats, train_set, extra
+
+
+def _fresh(config: RTM3DConfig, options: TrainOptions, device: torch.device):
+    """(model, dim_stats, train_set) of a new run: statistics measured on the training split."""
+    train_set = KittiDataset(options.data, options.train_split, config, train=True, seed=config.train.seed)
+    dim_stats, (a_min, a_max) = train_set.statistics()
+    # The paper's sigma rule is defined by the data's 2D box areas, in network-input pixels.
+    s = fit_transform(train_set.image_size(0), tuple(config.model.input_size)).scale
+    config.target.area_min, config.target.area_max = a_min * s * s, max(a_max * s * s, a_min * s * s + 1.0)
+    train_set.dim_stats = dim_stats
+    model = build_model(config.model, backbone_weights=options.backbone_weights)
+    if options.init_from is not None:
+        load_matching_weights(model, options.init_from)
+    return model.to(device), dim_stats, train_set
+
+
+def _make_optimiser(run: _Run, state: Optional[dict]) -> None:
+    tc = run.config.train
+    run.optimizer = torch.optim.Adam(run.model.parameters(), lr=tc.learning_rate)
+    if state is not None:
+        run.optimizer.load_state_dict(state)
+    # The learning rate is a function of the epoch alone (x gamma at each of lr_steps), so a resumed
+    # run - even with a changed schedule - picks up exactly where that schedule says it is.
+    for group in run.optimizer.param_groups:
+        group["initial_lr"] = tc.learning_rate
+        # (milestones before start_epoch; the scheduler applies one at start_epoch itself on creation)
+        group["lr"] = tc.learning_rate * tc.lr_gamma ** sum(run.start_epoch > m for m in tc.lr_steps)
+    run.scheduler = torch.optim.lr_scheduler.MultiStepLR(run.optimizer, milestones=list(tc.lr_steps),
+                                                         gamma=tc.lr_gamma, last_epoch=run.start_epoch - 1)
+    # bf16 has fp32's exponent range: only fp16 needs loss scaling.
+    run.scaler = torch.amp.GradScaler(run.device.type, enabled=run.precision.name == "fp16")
+
+
+def _make_loader(run: _Run) -> None:
+    tc = run.config.train
+    run.sampler = DistributedSampler(run.train_set, shuffle=True, seed=tc.seed) if run.distributed else None
+    run.loader = DataLoader(
+        run.train_set, batch_size=tc.batch_size, shuffle=run.sampler is None, sampler=run.sampler,
+        collate_fn=collate, num_workers=tc.num_workers, drop_last=len(run.train_set) >= tc.batch_size * 2,
+        generator=torch.Generator().manual_seed(tc.seed),
         # Not persistent: workers hold a copy of the dataset, and set_epoch must reach them.
-        persistent_workers=False, pin_memory=device.type == "cuda",
+        persistent_workers=False, pin_memory=run.device.type == "cuda",
     )
-    step = int(history[-1].get("step", 0)) if history else 0  # optimiser steps, over resumes too
-    steps_at_start = step
-    last: Dict[str, float] = {}
-    for epoch in range(start_epoch, tc.epochs):
-        train_set.set_epoch(epoch)
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        net.train()
-        sums: Dict[str, float] = {}
-        count = 0
-        data_wait = 0.0
-        t0 = time.perf_counter()
-        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", disable=not options.progress or rank != 0,
-                   dynamic_ncols=True)
+
+
+def _train_epoch(run: _Run, epoch: int) -> Dict[str, float]:
+    """One pass over the training data (or up to ``max_steps``): the epoch's log row."""
+    tc = run.config.train
+    run.train_set.set_epoch(epoch)
+    if run.sampler is not None:
+        run.sampler.set_epoch(epoch)
+    run.net.train()
+    criterion = RTM3DLoss(run.config.loss)
+    sums: Dict[str, float] = {}
+    count, data_wait = 0, 0.0
+    t0 = t_ready = time.perf_counter()
+    bar = tqdm(run.loader, desc=f"epoch {epoch + 1}/{tc.epochs}", disable=not run.options.progress or run.rank != 0,
+               dynamic_ncols=True)
+    for images, targets, _ in bar:
+        data_wait += time.perf_counter() - t_ready  # time this step waited for its batch
+        images = images.to(run.device, non_blocking=True)
+        targets = {k: v.to(run.device, non_blocking=True) for k, v in targets.items()}
+        outputs = run.precision.run(run.net, images)  # fp32 outputs: the losses are computed in fp32
+        loss, parts = criterion(outputs, targets)
+        run.optimizer.zero_grad(set_to_none=True)
+        run.scaler.scale(loss).backward()
+        run.scaler.step(run.optimizer)
+        run.scaler.update()
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + float(v)
+        count += 1
+        run.step += 1
+        bar.set_postfix(loss=f"{loss.item():.3f}", lr=f"{run.optimizer.param_groups[0]['lr']:.1e}")
         t_ready = time.perf_counter()
-        for images, targets, _ in bar:
-            data_wait += time.perf_counter() - t_ready  # time this step waited for its batch
-            images = images.to(device, non_blocking=True)
-            targets = {k: v.to(device, non_blocking=True) for k, v in targets.items()}
-            outputs = precision.run(net, images)  # fp32 outputs: the losses are computed in fp32
-            loss, parts = criterion(outputs, targets)
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(optimizer)
-            scaler.update()
-            for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + float(v)
-            count += 1
-            step += 1
-            bar.set_postfix(loss=f"{loss.item():.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
-            t_ready = time.perf_counter()
-            if options.max_steps is not None and step - steps_at_start >= options.max_steps:
-                break
-        seconds = time.perf_counter() - t0
-        # The lr this epoch trained with (read before the step, which sets the next epoch's).
-        row = {"epoch": epoch + 1, "step": step, "lr": optimizer.param_groups[0]["lr"],
-               "seconds": seconds, "data_wait": data_wait / max(seconds, 1e-9),
-               "images_per_s": count * tc.batch_size / max(seconds, 1e-9)}
-        scheduler.step()
-        row.update({f"loss/{k}": v / max(count, 1) for k, v in sums.items()})
-        stop = options.max_steps is not None and step - steps_at_start >= options.max_steps
-        if rank == 0:
-            is_last_epoch = epoch + 1 == tc.epochs or stop
-            if val_set is not None and ((epoch + 1) % options.val_every == 0 or is_last_epoch):
-                result = validate(model, val_set, config, dim_stats, device, limit=options.val_frames,
-                                  progress=options.progress, precision=precision)
-                row.update(_val_row(result))
-                metric = _metric(result)
-                if metric > best:
-                    best = metric
-                    save_checkpoint(out / "best.pt", model, config, dim_stats,
-                                    {"epoch": epoch, "best": best, "metric": list(BEST_METRIC), **camera_record})
-            history.append(row)
-            extra = {"epoch": epoch, "history": history, "best": best,
-                     "optimizer": optimizer.state_dict(), **camera_record}
-            save_checkpoint(out / "last.pt", model, config, dim_stats, extra)
-            _write_csv(history, out / "log.csv")
-            _plot(history, out / "curves.png")
-            log.info("epoch %d: %s", epoch + 1, ", ".join(f"{k}={v:.4g}" for k, v in row.items() if k != "epoch"))
-        last = row
-        if stop:
+        if run.stopped():
             break
-    if rank == 0 and val_set is not None and options.calibrate and history:
-        _calibrate_outputs(model, val_set, config, dim_stats, device, precision, out, options)
-    dump = os.environ.get("RTM3D_DUMP_WEIGHTS")
-    if dump:  # for the DDP test: every rank's final learnable weights, to check they agree
-        # (BatchNorm running statistics stay per rank, as in plain DDP; rank 0's are saved.)
-        torch.save({k: v.detach().cpu() for k, v in model.named_parameters()}, dump.format(rank=rank))
-    if distributed:
-        dist.barrier()
-        dist.destroy_process_group()
-    return last
+    seconds = time.perf_counter() - t0
+    # The lr this epoch trained with (read before the step, which sets the next epoch's).
+    row = {"epoch": epoch + 1, "step": run.step, "lr": run.optimizer.param_groups[0]["lr"],
+           "seconds": seconds, "data_wait": data_wait / max(seconds, 1e-9),
+           "images_per_s": count * tc.batch_size / max(seconds, 1e-9)}
+    run.scheduler.step()
+    row.update({f"loss/{k}": v / max(count, 1) for k, v in sums.items()})
+    return row
+
+
+def _end_epoch(run: _Run, epoch: int, row: Dict[str, float]) -> None:
+    """Rank 0: validation when due (best.pt on a new best), last.pt, the CSV log and the curves."""
+    last_epoch = epoch + 1 == run.config.train.epochs or run.stopped()
+    if run.val_set is not None and ((epoch + 1) % run.options.val_every == 0 or last_epoch):
+        result = validate(run.model, run.val_set, run.config, run.dim_stats, run.device,
+                          limit=run.options.val_frames, progress=run.options.progress, precision=run.precision)
+        row.update(_val_row(result))
+        metric = _metric(result)
+        if metric > run.best:
+            run.best = metric
+            save_checkpoint(run.out / "best.pt", run.model, run.config, run.dim_stats,
+                            {"epoch": epoch, "best": run.best, "metric": list(BEST_METRIC), **run.camera_record})
+    run.history.append(row)
+    extra = {"epoch": epoch, "history": run.history, "best": run.best,
+             "optimizer": run.optimizer.state_dict(), **run.camera_record}
+    save_checkpoint(run.out / "last.pt", run.model, run.config, run.dim_stats, extra)
+    _write_csv(run.history, run.out / "log.csv")
+    _plot(run.history, run.out / "curves.png")
+    log.info("epoch %d: %s", epoch + 1, ", ".join(f"{k}={v:.4g}" for k, v in row.items() if k != "epoch"))
+
+
+def weights_digest(model: torch.nn.Module) -> str:
+    """sha256 of the learnable weights, in name order: equal digests, bit-identical weights."""
+    h = hashlib.sha256()
+    for name, value in sorted(model.named_parameters()):
+        h.update(name.encode())
+        h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _check_replicas(model: torch.nn.Module) -> None:
+    """DistributedDataParallel keeps every rank's weights identical; a rank that diverged (a
+    non-deterministic kernel, a skipped step) would make rank 0's checkpoint one of several models.
+    RuntimeError if they differ; else one log line with the digest (BatchNorm's running statistics
+    stay per rank, as in plain DDP, and are not compared)."""
+    digests: List[Optional[str]] = [None] * dist.get_world_size()
+    dist.all_gather_object(digests, weights_digest(model))
+    if len(set(digests)) != 1:
+        raise RuntimeError(f"DDP ranks ended with different weights: {digests}")
+    if _rank() == 0:
+        log.info("the %d ranks' weights agree (sha256 %s)", len(digests), digests[0])

@@ -1,5 +1,6 @@
 """Training end to end on a tiny synthetic set: the loss drops, checkpoints load, resume and DDP work."""
 import csv
+import re
 import os
 import socket
 import subprocess
@@ -8,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from rtm3d_core.checkpoint import load_checkpoint
 from rtm3d_core.cli.train import main as train_main
+from rtm3d_core.train import weights_digest
 from rtm3d_core.detector import Detector
 from rtm3d_core.synth.dataset import generate_dataset
 from rtm3d_core.training_camera import training_camera
@@ -78,17 +79,13 @@ def test_ddp_two_cpu_processes_agree_on_weights(tiny_synth, tmp_path):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
            env["MASTER_PORT"], "-m", "rtm3d_core.cli.train",
            *_args(tiny_synth, out, "--epochs", "1", "--val-split", "none", "--max-steps", "2")]
-    # each rank also dumps its weights so the test can compare them
-    env["RTM3D_DUMP_WEIGHTS"] = str(tmp_path / "rank{rank}.pt")
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    w0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
-    w1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
-    assert w0.keys() == w1.keys()
-    for k in w0:
-        assert torch.equal(w0[k], w1[k]), k
-    saved = dict(load_checkpoint(out / "last.pt")[0].named_parameters())  # written by rank 0
-    assert all(torch.equal(saved[k].detach().cpu(), w0[k]) for k in w0)
+    # Training compares the ranks' weights at the end (all_gather of a sha256) and logs the digest;
+    # rank 0's checkpoint must be those very weights.
+    found = re.search(r"the 2 ranks' weights agree \(sha256 ([0-9a-f]{64})\)", proc.stderr)
+    assert found, proc.stderr[-3000:]
+    assert weights_digest(load_checkpoint(out / "last.pt")[0]) == found.group(1)
 
 
 def test_sigterm_mid_training_exits_in_one_line_and_last_pt_resumes(tiny_synth, tmp_path):
@@ -122,3 +119,36 @@ def test_sigterm_mid_training_exits_in_one_line_and_last_pt_resumes(tiny_synth, 
     assert train_main(_args(tiny_synth, out, "--epochs", str(epochs + 1), "--val-split", "none",
                             "--resume", str(out / "last.pt"))) == 0
     assert load_checkpoint(out / "last.pt")[3]["epoch"] == epochs
+
+
+def test_checkpoints_record_the_data_domain_and_train_leaves_its_arguments_alone(tiny_synth, tmp_path):
+    """rtm3d-synth marks its folders; every checkpoint says which data trained it (the node warns about
+    a synthetic-only model); train() does not write into the caller's config or options."""
+    import copy
+    import shutil
+
+    from rtm3d_core.config import RTM3DConfig
+    from rtm3d_core.data_domain import MARKER
+    from rtm3d_core.train import TrainOptions, train
+
+    assert (tiny_synth / MARKER).is_file()
+    out = tmp_path / "synthetic"
+    assert train_main(_args(tiny_synth, out, "--epochs", "1", "--val-split", "none", "--max-steps", "1")) == 0
+    assert load_checkpoint(out / "last.pt")[3]["data_domain"] == "synthetic"
+    assert Detector.from_checkpoint(out / "last.pt").data_domain == "synthetic"
+
+    unmarked = tmp_path / "unmarked"
+    shutil.copytree(tiny_synth, unmarked)
+    (unmarked / MARKER).unlink()
+    config = RTM3DConfig()
+    config.model.input_size, config.model.head_width = (320, 96), 16
+    config.train.batch_size, config.train.num_workers, config.train.epochs = 4, 0, 1
+    options = TrainOptions(data=unmarked, out=tmp_path / "custom", val_split=None, max_steps=1, progress=False)
+    before_config, before_options = copy.deepcopy(config), copy.deepcopy(options)
+    train(config, options)
+    assert config == before_config and options == before_options
+    assert load_checkpoint(tmp_path / "custom" / "last.pt")[3]["data_domain"] == "custom"
+    kitti = tmp_path / "kitti"
+    assert train_main(_args(unmarked, kitti, "--epochs", "1", "--val-split", "none", "--max-steps", "1",
+                            "--data-domain", "kitti")) == 0
+    assert load_checkpoint(kitti / "last.pt")[3]["data_domain"] == "kitti"

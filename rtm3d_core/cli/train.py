@@ -82,6 +82,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", type=Path, default=None,
                    help="continue from OUT/last.pt (config, optimiser, epoch); --epochs, --lr and --lr-steps "
                         "given with it replace the saved schedule")
+    r.add_argument("--data-domain", choices=["synthetic", "kitti", "custom"], default=None,
+                   help="what the training data is, recorded in every checkpoint (default: synthetic when "
+                        "rtm3d-synth rendered --data, else custom); the node warns at start about a "
+                        "synthetic-only model")
     r.add_argument("--val-every", type=int, default=1, help="validate every N epochs (default 1)")
     r.add_argument("--val-frames", type=int, default=None, help="validate on the first N val frames only")
     r.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps of this run (smoke runs)")
@@ -161,7 +165,7 @@ def main(argv=None) -> int:
                 device=args.device, resume=args.resume, backbone_weights=args.backbone_weights,
                 val_every=args.val_every, precision="fp32" if args.no_amp else args.precision,
                 init_from=args.init_from, cache_images=not args.no_cache, max_steps=args.max_steps,
-                progress=not args.quiet, val_frames=args.val_frames,
+                progress=not args.quiet, val_frames=args.val_frames, data_domain=args.data_domain,
                 schedule_overrides=tuple(name for name, value in (
                     ("epochs", args.epochs), ("learning_rate", args.lr), ("lr_steps", args.lr_steps))
                     if value is not None),

@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..geometry import projected_box2d, rotation_y_to_alpha
+from ..data_domain import write_synthetic_marker
 from ..kitti import KittiCalib, KittiObjects, write_calib, write_label, write_split
 from .camera import KITTI_IMAGE_SIZE, SyntheticCamera
 from .render import RenderedView, prepare_scene, render_view
@@ -179,5 +180,7 @@ def generate_dataset(out_dir: Union[str, Path], frames: int, seed: int, val_frac
     write_split(out / "ImageSets" / "val.txt", val_ids)
     trainval = sorted(train_ids + val_ids)
     write_split(out / "ImageSets" / "trainval.txt", trainval)
+    # So that a model trained on this folder records that it saw synthetic scenes only.
+    write_synthetic_marker(out, {"seed": seed, "frames": frames, "val_fraction": val_fraction})
     return DatasetSummary(out, frames, train_ids, val_ids, dict(sorted(counts.items())),
                           time.perf_counter() - start)
