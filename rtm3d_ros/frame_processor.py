@@ -249,15 +249,9 @@ class FrameProcessor:
             P, size, s = self._P, self._size, self._settings
         if P is None or size is None:
             return self._skip(SkipReason.NO_CAMERA_INFO, "waiting for a CameraInfo message")
-        # A raw image's size is in its fields: check before paying for the conversion.
-        if isinstance(image_msg, Image) and (int(image_msg.width), int(image_msg.height)) != size:
-            return self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(image_msg.width, image_msg.height, size))
-        try:
-            bgr = image_to_bgr(image_msg)
-        except (ImageConversionError, ValueError, TypeError) as exc:
-            return self._skip(SkipReason.BAD_IMAGE, f"cannot convert image: {exc}")
-        if (bgr.shape[1], bgr.shape[0]) != size:  # compressed images: only known after decoding
-            return self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(bgr.shape[1], bgr.shape[0], size))
+        bgr = self._convert(image_msg, size)
+        if isinstance(bgr, Skip):
+            return bgr
         # A frame with nothing to see (black, a covered lens, saturated): the network's answer would be
         # phantoms; an empty array says "no detections from this frame" and /diagnostics says why.
         quality = assess_image(bgr)
@@ -271,24 +265,14 @@ class FrameProcessor:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
         t2 = time.perf_counter()
-        header = image_msg.header
-        # The boxes are in the frame P projects from (a stereo right camera's P: the left camera's);
-        # the messages are in the image's own optical frame, the one its header names.
-        offset = optical_frame_offset(P)
-        in_frame = [d.translated(offset) for d in dets] if np.any(offset) else dets
-        try:
-            d3 = detections_to_detection3d_array(in_frame, header)
-            t_3d = time.perf_counter()
-            d2 = detections_to_detection2d_array(in_frame, header) if detections_2d else None
-            t_2d = time.perf_counter()
-            marker_array = (detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime)
-                            if markers else None)
-        except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
-            return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
+        messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers)
+        if isinstance(messages, Skip):
+            return messages
+        d3, d2, marker_array, message_times = messages
         t3 = time.perf_counter()
         debug = None
         if debug_image:
-            debug = bgr_to_image_msg(make_debug_image(bgr, P, dets, keypoints=s.debug_keypoints), header)
+            debug = bgr_to_image_msg(make_debug_image(bgr, P, dets, keypoints=s.debug_keypoints), image_msg.header)
         t4 = time.perf_counter()
         self.stats.count("processed")
         ground = self.detector.last_ground
@@ -299,13 +283,46 @@ class FrameProcessor:
             **{k: float(v) for k, v in (det_timing or {}).items()},
             "detector": (t2 - t1) * 1e3,
             "messages": (t3 - t2) * 1e3,
-            "messages_3d": (t_3d - t2) * 1e3,
-            "messages_2d": (t_2d - t_3d) * 1e3,
-            "markers": (t3 - t_2d) * 1e3,
+            **message_times,
             "debug": (t4 - t3) * 1e3,
             "total": (t4 - t0) * 1e3,
         }
         return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality)
+
+    def _convert(self, image_msg: Union[Image, CompressedImage], size: Tuple[int, int]) -> Union[np.ndarray, Skip]:
+        """The image as BGR, or the Skip saying why it cannot be used."""
+        # A raw image's size is in its fields: check before paying for the conversion.
+        if isinstance(image_msg, Image) and (int(image_msg.width), int(image_msg.height)) != size:
+            return self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(image_msg.width, image_msg.height, size))
+        try:
+            bgr = image_to_bgr(image_msg)
+        except (ImageConversionError, ValueError, TypeError) as exc:
+            return self._skip(SkipReason.BAD_IMAGE, f"cannot convert image: {exc}")
+        if (bgr.shape[1], bgr.shape[0]) != size:  # compressed images: only known after decoding
+            return self._skip(SkipReason.SIZE_MISMATCH, self._mismatch(bgr.shape[1], bgr.shape[0], size))
+        return bgr
+
+    def _messages(self, header, P: np.ndarray, dets: List[Detection], s: NodeSettings, detections_2d: bool,
+                  markers: bool):
+        """(Detection3DArray, Detection2DArray or None, MarkerArray or None, their times in ms), or a Skip."""
+        t0 = time.perf_counter()
+        # The boxes are in the frame P projects from (a stereo right camera's P: the left camera's);
+        # the messages are in the image's own optical frame, the one its header names.
+        offset = optical_frame_offset(P)
+        in_frame = [d.translated(offset) for d in dets] if np.any(offset) else dets
+        try:
+            d3 = detections_to_detection3d_array(in_frame, header)
+            t_3d = time.perf_counter()
+            d2 = detections_to_detection2d_array(in_frame, header) if detections_2d else None
+            t_2d = time.perf_counter()
+            marker_array = None
+            if markers:
+                marker_array = detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime)
+        except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
+            return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
+        t3 = time.perf_counter()
+        return d3, d2, marker_array, {"messages_3d": (t_3d - t0) * 1e3, "messages_2d": (t_2d - t_3d) * 1e3,
+                                      "markers": (t3 - t_2d) * 1e3}
 
     @staticmethod
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:

@@ -106,7 +106,6 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
     context, so it can run inside a process that has one already (tests).
     """
     import rclpy
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
     if not rate > 0:
@@ -114,15 +113,7 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
     bag = Path(bag)
     summary = PlaySummary(bag)
     with open_bag(bag) as reader:
-        available = list_topics(reader)
-        if topics:
-            unknown = [t for t in topics if t not in available]
-            if unknown:
-                listing = ", ".join(t.describe() for t in available.values()) or "none"
-                raise BagError(bag, f"no topic {', '.join(unknown)} in the bag; topics: {listing}")
-            chosen = [available[t] for t in topics]
-        else:
-            chosen = list(available.values())
+        chosen = _chosen_topics(bag, list_topics(reader), topics)
         if large_data_profile:
             summary.dds_profile = use_large_data_profile()
         context = rclpy.Context()
@@ -131,21 +122,8 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
         node = None
         try:
             node = rclpy.create_node(node_name, context=context)
-            publishers = {}
-            for t in chosen:
-                try:
-                    cls = message_class(t.msgtype)
-                except LookupError as err:
-                    summary.not_played[t.name] = str(err)
-                    continue
-                publishers[t.name] = node.create_publisher(cls, t.name, publisher_qos(t))
-                summary.published[t.name] = 0
-            clock_pub = None
-            if clock:
-                from rosgraph_msgs.msg import Clock
-
-                clock_pub = node.create_publisher(Clock, "/clock", QoSProfile(
-                    depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+            publishers = _publishers(node, chosen, summary)
+            clock_pub = _clock_publisher(node) if clock else None
             _run(reader, publishers, clock_pub, summary, rate, loop, clock_hz, delay)
             if wait_for_acked > 0:
                 summary.unacked = _wait_for_acked(publishers, wait_for_acked)
@@ -156,6 +134,38 @@ def play(bag: Union[str, Path], rate: float = 1.0, loop: bool = False, topics: O
                 node.destroy_node()
             context.try_shutdown()
     return summary
+
+
+def _chosen_topics(bag: Path, available: Dict[str, BagTopic], topics: Optional[Sequence[str]]) -> List[BagTopic]:
+    """``topics`` of the bag (all when None); BagError naming the ones it does not have."""
+    if not topics:
+        return list(available.values())
+    unknown = [t for t in topics if t not in available]
+    if unknown:
+        listing = ", ".join(t.describe() for t in available.values()) or "none"
+        raise BagError(bag, f"no topic {', '.join(unknown)} in the bag; topics: {listing}")
+    return [available[t] for t in topics]
+
+
+def _publishers(node, chosen: Sequence[BagTopic], summary: PlaySummary) -> Dict[str, object]:
+    """topic -> publisher with the recorded QoS; a type without a message class is listed as not played."""
+    publishers = {}
+    for t in chosen:
+        try:
+            cls = message_class(t.msgtype)
+        except LookupError as err:
+            summary.not_played[t.name] = str(err)
+            continue
+        publishers[t.name] = node.create_publisher(cls, t.name, publisher_qos(t))
+        summary.published[t.name] = 0
+    return publishers
+
+
+def _clock_publisher(node):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    return node.create_publisher(Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
 
 
 def use_large_data_profile() -> str:

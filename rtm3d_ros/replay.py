@@ -351,27 +351,17 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     SIGHUP too when the caller turns them into one (:func:`rtm3d_core.signals.terminate_as_interrupt`,
     as :func:`main` does).
     """
-    from tqdm import tqdm
-
     from .frame_processor import FrameProcessor
     from .params import NodeSettings
 
     input_bag, output_bag = Path(input_bag), Path(output_bag)
-    in_storage = bag_storage(input_bag)
-    storage = storage or in_storage
-    if storage not in STORAGES:
-        raise ReplayError(f"unknown storage {storage!r} (choose {' or '.join(STORAGES)})")
-    if output_bag.resolve() == input_bag.resolve():
-        raise ReplayError(f"{output_bag}: the output bag cannot be the input bag")
-    if output_bag.exists() and not overwrite:  # before loading a model: fail fast
-        raise BagError(output_bag, "output bag exists already (pass --overwrite to replace it)")
+    storage = _check_output(input_bag, output_bag, storage, overwrite)
     settings = settings if settings is not None else PipelineSettings()
-
+    kitti_dir, render_dir, labels_dir = _output_folders(kitti_out, render, labels)
     with open_bag(input_bag) as reader:
         topics = list_topics(reader)
         image, info = choose_topics(input_bag, topics, image_topic, camera_info_topic)
-        ns = output_namespace(image.name) if namespace is None else namespace
-        outputs = output_topics(ns)
+        outputs = output_topics(output_namespace(image.name) if namespace is None else namespace)
         if copy_input and (clash := sorted(set(outputs.values()) & set(topics))):
             raise ReplayError(f"{input_bag}: output topics {', '.join(clash)} already exist in the input; "
                               f"--copy-input would mix them (choose --output-namespace)")
@@ -380,35 +370,58 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
         else:
             detector.configure(settings)
         processor = FrameProcessor(detector, NodeSettings().updated(settings.values()))
-        kitti_dir = Path(kitti_out) if kitti_out is not None else None
-        render_dir = Path(render) if render is not None else None
-        for folder in (kitti_dir, render_dir):
-            if folder is not None:
-                folder.mkdir(parents=True, exist_ok=True)
-        labels_dir = Path(labels) if labels is not None else None
-        if labels_dir is not None and not labels_dir.is_dir():
-            raise ReplayError(f"{labels_dir}: --labels is not a folder")
         kitti_ids = _kitti_ids(input_bag, image) if kitti_dir is not None or labels_dir is not None else None
-
         summary = ReplaySummary(input_bag, output_bag, storage, image.name, info.name, outputs,
                                 kitti_names="" if kitti_dir is None else
                                 ("KITTI frame ids from the bag (rtm3d-make-bag)" if kitti_ids else "image index"))
-        writer = BagWriter(output_bag, storage, overwrite=overwrite)
-        with writer:
+        with BagWriter(output_bag, storage, overwrite=overwrite) as writer:
             _add_output_topics(writer, outputs, topics if copy_input else {}, summary)
-            bar = tqdm(total=image.count, desc="rtm3d-replay", unit="frame", file=sys.stderr, disable=not progress)
-            sink = _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir, kitti_ids,
-                              labels_dir)
-            t0 = time.perf_counter()
-            try:
-                sink.run(reader, info, copy_input)
-            except KeyboardInterrupt as exc:
-                summary.interrupted = True
-                summary.interrupted_by = interrupt_name(exc)
-            finally:
-                summary.seconds = time.perf_counter() - t0
-                bar.close()
+            _run_frames(reader, info, copy_input, progress, summary, image.count,
+                        lambda bar: _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir,
+                                               kitti_ids, labels_dir))
     return summary
+
+
+def _check_output(input_bag: Path, output_bag: Path, storage: Optional[str], overwrite: bool) -> str:
+    """The output storage; ReplayError / BagError before any model is loaded (fail fast)."""
+    storage = storage or bag_storage(input_bag)
+    if storage not in STORAGES:
+        raise ReplayError(f"unknown storage {storage!r} (choose {' or '.join(STORAGES)})")
+    if output_bag.resolve() == input_bag.resolve():
+        raise ReplayError(f"{output_bag}: the output bag cannot be the input bag")
+    if output_bag.exists() and not overwrite:
+        raise BagError(output_bag, "output bag exists already (pass --overwrite to replace it)")
+    return storage
+
+
+def _output_folders(kitti_out, render, labels) -> Tuple[Optional[Path], Optional[Path], Optional[Path]]:
+    """(KITTI files, PNGs, ground-truth labels) folders, the first two created."""
+    kitti_dir = Path(kitti_out) if kitti_out is not None else None
+    render_dir = Path(render) if render is not None else None
+    for folder in (kitti_dir, render_dir):
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+    labels_dir = Path(labels) if labels is not None else None
+    if labels_dir is not None and not labels_dir.is_dir():
+        raise ReplayError(f"{labels_dir}: --labels is not a folder")
+    return kitti_dir, render_dir, labels_dir
+
+
+def _run_frames(reader, info: BagTopic, copy_input: bool, progress: bool, summary: ReplaySummary, frames: int,
+                make_sink) -> None:
+    """Every frame through the sink ``make_sink(bar)``; an interrupt ends the run with a valid bag."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=frames, desc="rtm3d-replay", unit="frame", file=sys.stderr, disable=not progress)
+    t0 = time.perf_counter()
+    try:
+        make_sink(bar).run(reader, info, copy_input)
+    except KeyboardInterrupt as exc:
+        summary.interrupted = True
+        summary.interrupted_by = interrupt_name(exc)
+    finally:
+        summary.seconds = time.perf_counter() - t0
+        bar.close()
 
 
 # ------------------------------------------------------------------------------ command line
