@@ -38,9 +38,9 @@ import argparse
 import datetime
 import logging
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -145,59 +145,114 @@ def match_objects(centers: np.ndarray, classes: np.ndarray, scores: np.ndarray, 
     return pairs
 
 
+@dataclass
+class _Collected:
+    """What ``measure`` gathers frame by frame before it turns the errors into sigmas."""
+
+    errors: Dict[str, List[List[np.ndarray]]]  # "kp", "dim", "yaw", "logz" -> per class, one array per object
+    vertex_err: List[np.ndarray] = field(default_factory=list)  # [k, 2] per matched object: its usable vertices
+    vertex_conf: List[np.ndarray] = field(default_factory=list)
+    ground_y: List[np.ndarray] = field(default_factory=list)  # per frame: the labels' bottom heights
+    ground_class: List[np.ndarray] = field(default_factory=list)
+    solved: List[tuple] = field(default_factory=list)  # per frame (objects, P, transform, labels, pairs)
+
+    @classmethod
+    def empty(cls, classes: int) -> "_Collected":
+        return cls({k: [[] for _ in range(classes)] for k in ("kp", "dim", "yaw", "logz")})
+
+
 @torch.inference_mode()
 def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: DimensionStats,
             device: torch.device, precision: Optional[Precision] = None, limit: Optional[int] = None,
             min_objects: int = 20, progress: bool = False, source: str = "") -> Calibration:
     """Calibration of ``model`` on ``dataset`` (a KittiDataset with train=False)."""
-    from .data import labels_to_objects
-
     model.eval()
     precision = precision or resolve_precision("fp32", device)
     names = tuple(config.model.class_names)
-    errs: Dict[str, List[List[np.ndarray]]] = {k: [[] for _ in names] for k in ("kp", "dim", "yaw", "logz")}
-    vertex_err: List[np.ndarray] = []  # [k, 2] per matched object: errors of its usable vertices
-    vertex_conf: List[np.ndarray] = []
-    ground_y: List[np.ndarray] = []
-    ground_class: List[np.ndarray] = []
-    solved: List[tuple] = []  # per frame (objects, P, transform, labels, pairs): solved again at the end
+    collected = _Collected.empty(len(names))
     n = len(dataset) if limit is None else min(limit, len(dataset))
     for index in tqdm(range(n), desc="calibrate", disable=not progress, leave=False):
-        x, _, meta = dataset[index]
-        outputs = precision.run(model, x[None].to(device))
-        transform = native_transform(meta.image_size, tuple(config.model.input_size), config.model.input_convention)
-        objs = decode_objects(outputs, meta.P, transform, dim_stats, config.decode, names, config.model.head_layout)
-        labels = labels_to_objects(dataset.labels(index), names)
-        ground_y.append(labels.location[:, 1])
-        ground_class.append(labels.class_index)
-        if objs is None or len(labels) == 0:
-            continue
-        centers = transform.input_to_original(map_to_input(objs.center_cell, config.model.head_layout))
-        gt_centers = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2,
-                               (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
-        size = np.maximum(labels.box2d[:, 2] - labels.box2d[:, 0], labels.box2d[:, 3] - labels.box2d[:, 1])
-        radius = np.maximum(0.3 * size, 8.0 / transform.scale)
-        gt_kp = project_keypoints(meta.P, labels.location, labels.dimensions, labels.rotation_y)
-        w, h = meta.image_size
-        pairs = match_objects(centers, objs.class_index, objs.score, gt_centers, labels.class_index, radius)
-        solved.append((objs, meta.P, transform, labels, pairs))
-        for i, j in pairs:
-            c = int(labels.class_index[j])
-            usable = (objs.confidence[i] > 0) & (gt_kp[j, :, 0] >= 0) & (gt_kp[j, :, 0] <= w - 1) \
-                & (gt_kp[j, :, 1] >= 0) & (gt_kp[j, :, 1] <= h - 1)
-            err = (objs.keypoints[i] - gt_kp[j]) * transform.scale
-            if usable[8]:
-                errs["kp"][c].append(err[8])
-            vertex_err.append(err[:8][usable[:8]])
-            vertex_conf.append(objs.confidence[i, :8][usable[:8]])
-            errs["dim"][c].append((objs.dimensions[i] - labels.dimensions[j])[None])
-            errs["yaw"][c].append(np.array([wrap_angle(objs.yaw[i] - labels.rotation_y[j])]))
-            if objs.depth is not None:
-                errs["logz"][c].append(np.array([np.log(objs.depth[i]) - np.log(labels.location[j, 2])]))
+        _collect_frame(model, dataset, index, config, dim_stats, device, precision, collected)
+    cal = _measured_sigmas(collected, names, min_objects, source)
+    if config.solver.energy == "calibrated":
+        _calibrate_energy_terms(cal, collected, config.solver, min_objects)
+    return cal
+
+
+def _collect_frame(model: torch.nn.Module, dataset, index: int, config: RTM3DConfig, dim_stats: DimensionStats,
+                   device: torch.device, precision: Precision, collected: _Collected) -> None:
+    """Run the network on frame ``index``, match its decoded objects to the labels and collect the errors
+    (and the frame, to be solved again once the sigmas are known)."""
+    from .data import labels_to_objects
+
+    names = tuple(config.model.class_names)
+    x, _, meta = dataset[index]
+    outputs = precision.run(model, x[None].to(device))
+    transform = native_transform(meta.image_size, tuple(config.model.input_size), config.model.input_convention)
+    objs = decode_objects(outputs, meta.P, transform, dim_stats, config.decode, names, config.model.head_layout)
+    labels = labels_to_objects(dataset.labels(index), names)
+    # The ground plane comes from the labels alone: every frame counts, whatever the network found.
+    collected.ground_y.append(labels.location[:, 1])
+    collected.ground_class.append(labels.class_index)
+    if objs is None or len(labels) == 0:
+        return
+    pairs = _match_frame(objs, labels, transform, config.model.head_layout)
+    collected.solved.append((objs, meta.P, transform, labels, pairs))
+    _collect_errors(objs, labels, pairs, meta.P, meta.image_size, transform, collected)
+
+
+def _match_frame(objs, labels, transform, head_layout) -> List[tuple]:
+    """match_objects on one frame, in the caller's pixels: a decoded main centre may lie up to 30 % of
+    its label's larger box side from the box centre (at least 8 network-input pixels)."""
+    centers = transform.input_to_original(map_to_input(objs.center_cell, head_layout))
+    gt_centers = np.stack([(labels.box2d[:, 0] + labels.box2d[:, 2]) / 2,
+                           (labels.box2d[:, 1] + labels.box2d[:, 3]) / 2], 1)
+    size = np.maximum(labels.box2d[:, 2] - labels.box2d[:, 0], labels.box2d[:, 3] - labels.box2d[:, 1])
+    radius = np.maximum(0.3 * size, 8.0 / transform.scale)
+    return match_objects(centers, objs.class_index, objs.score, gt_centers, labels.class_index, radius)
+
+
+def _collect_errors(objs, labels, pairs: Sequence[tuple], P: np.ndarray, image_size: Tuple[int, int], transform,
+                    collected: _Collected) -> None:
+    """The errors of what the solver is given, per matched pair (decoded i, label j). Keypoints count only
+    where the label's projection lies in the image and the network gave them a confidence."""
+    gt_kp = project_keypoints(P, labels.location, labels.dimensions, labels.rotation_y)
+    w, h = image_size
+    errors = collected.errors
+    for i, j in pairs:
+        c = int(labels.class_index[j])
+        usable = (objs.confidence[i] > 0) & (gt_kp[j, :, 0] >= 0) & (gt_kp[j, :, 0] <= w - 1) \
+            & (gt_kp[j, :, 1] >= 0) & (gt_kp[j, :, 1] <= h - 1)
+        err = (objs.keypoints[i] - gt_kp[j]) * transform.scale  # network-input pixels
+        if usable[8]:
+            errors["kp"][c].append(err[8])
+        collected.vertex_err.append(err[:8][usable[:8]])
+        collected.vertex_conf.append(objs.confidence[i, :8][usable[:8]])
+        errors["dim"][c].append((objs.dimensions[i] - labels.dimensions[j])[None])
+        errors["yaw"][c].append(np.array([wrap_angle(objs.yaw[i] - labels.rotation_y[j])]))
+        if objs.depth is not None:
+            errors["logz"][c].append(np.array([np.log(objs.depth[i]) - np.log(labels.location[j, 2])]))
+
+
+def _measured_sigmas(collected: _Collected, names: Sequence[str], min_objects: int, source: str) -> Calibration:
+    """The Calibration of the collected errors: per-class and per-confidence sigmas, the ground plane."""
+    kp, dims, yaw, logz, counts = _class_sigmas(collected.errors, names, min_objects)
+    table = _sigma_by_confidence(np.concatenate(collected.vertex_err) if collected.vertex_err else np.zeros((0, 2)),
+                                 np.concatenate(collected.vertex_conf) if collected.vertex_conf else np.zeros(0),
+                                 min_objects)
+    y = np.concatenate(collected.ground_y) if collected.ground_y else np.zeros(0)
+    ground = (float(np.median(y)), _robust_sigma(y - np.median(y), 0.02)) if len(y) >= min_objects else (0.0, 0.0)
+    return Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
+                       ground[0], ground[1], source=source)
+
+
+def _class_sigmas(errors: Dict[str, List[List[np.ndarray]]], names: Sequence[str], min_objects: int) -> tuple:
+    """(keypoint 8, dimensions, yaw, log depth, matched count) lists, one entry per class; a class with
+    fewer than ``min_objects`` matches keeps SolverConfig's default sigmas."""
     defaults = SolverConfig()
     kp, dims, yaw, logz, counts = [], [], [], [], []
     for c in range(len(names)):
-        count = len(errs["yaw"][c])
+        count = len(errors["yaw"][c])
         counts.append(count)
         if count < min_objects:
             log.warning("calibrate: %s has %d matched objects (< %d): default sigmas", names[c], count, min_objects)
@@ -206,33 +261,32 @@ def measure(model: torch.nn.Module, dataset, config: RTM3DConfig, dim_stats: Dim
             yaw.append(defaults.default_yaw_sigma)
             logz.append(defaults.default_log_depth_sigma)
             continue
-        kp.append(_robust_sigma(np.concatenate(errs["kp"][c]), SIGMA_FLOOR["keypoint"]))
-        d = np.concatenate(errs["dim"][c])
+        kp.append(_robust_sigma(np.concatenate(errors["kp"][c]), SIGMA_FLOOR["keypoint"]))
+        d = np.concatenate(errors["dim"][c])
         dims.append([_robust_sigma(d[:, k], SIGMA_FLOOR["dimension"]) for k in range(3)])
-        yaw.append(_robust_sigma(np.concatenate(errs["yaw"][c]), SIGMA_FLOOR["yaw"]))
-        z = np.concatenate(errs["logz"][c]) if errs["logz"][c] else np.zeros(0)
+        yaw.append(_robust_sigma(np.concatenate(errors["yaw"][c]), SIGMA_FLOOR["yaw"]))
+        z = np.concatenate(errors["logz"][c]) if errors["logz"][c] else np.zeros(0)
         logz.append(_robust_sigma(z, SIGMA_FLOOR["log_depth"]) if len(z) else defaults.default_log_depth_sigma)
-    table = _sigma_by_confidence(np.concatenate(vertex_err) if vertex_err else np.zeros((0, 2)),
-                                 np.concatenate(vertex_conf) if vertex_conf else np.zeros(0), min_objects)
-    y = np.concatenate(ground_y) if ground_y else np.zeros(0)
-    ground = (float(np.median(y)), _robust_sigma(y - np.median(y), 0.02)) if len(y) >= min_objects else (0.0, 0.0)
-    cal = Calibration(names, np.array(kp), table, np.array(dims), np.array(yaw), np.array(logz), np.array(counts),
-                      ground[0], ground[1], source=source)
-    if config.solver.energy == "calibrated":
-        # Which classes keep the ground term first (tested on the fixed plane: whether the class
-        # stands on the road at all); the per-image estimate then rests on those classes, and the
-        # covariance scale is measured last, on the energy the Detector will solve.
-        if config.solver.ground_term and cal.ground_sigma > 0:
-            cal.ground_hits = _ground_hits(solved, replace(cal.apply(config.solver), ground_per_image=False), names)
-            cal.ground_skip = tuple(int(c) for c in range(len(names)) if counts[c] >= min_objects
-                                    and cal.ground_hits[c, 1] >= cal.ground_hits[c, 0] + GROUND_SKIP_GAIN)
-            grounded = [y[~np.isin(k, cal.ground_skip)] for y, k in zip(ground_y, ground_class)]
-            cal.ground_image_sigma, cal.ground_object_sigma = ground_spreads(grounded, min_objects)
-            if cal.ground_image_sigma > 0:
-                cal.ground_free = _ground_free_sigma(solved, cal.apply(config.solver), len(names), min_objects)
-        cal.covariance_scale = _covariance_scale(solved, cal.apply(replace(config.solver, covariance_scale=())),
-                                                 len(names), min_objects)
-    return cal
+    return kp, dims, yaw, logz, counts
+
+
+def _calibrate_energy_terms(cal: Calibration, collected: _Collected, solver: SolverConfig, min_objects: int) -> None:
+    """Fill in ``cal``'s terms that need the matched objects solved again with its sigmas: which classes
+    skip the ground term, the per-image ground estimate's spreads, and the covariance scale."""
+    names = cal.class_names
+    # Which classes keep the ground term first (tested on the fixed plane: whether the class
+    # stands on the road at all); the per-image estimate then rests on those classes, and the
+    # covariance scale is measured last, on the energy the Detector will solve.
+    if solver.ground_term and cal.ground_sigma > 0:
+        cal.ground_hits = _ground_hits(collected.solved, replace(cal.apply(solver), ground_per_image=False), names)
+        cal.ground_skip = tuple(int(c) for c in range(len(names)) if cal.counts[c] >= min_objects
+                                and cal.ground_hits[c, 1] >= cal.ground_hits[c, 0] + GROUND_SKIP_GAIN)
+        grounded = [y[~np.isin(k, cal.ground_skip)] for y, k in zip(collected.ground_y, collected.ground_class)]
+        cal.ground_image_sigma, cal.ground_object_sigma = ground_spreads(grounded, min_objects)
+        if cal.ground_image_sigma > 0:
+            cal.ground_free = _ground_free_sigma(collected.solved, cal.apply(solver), len(names), min_objects)
+    cal.covariance_scale = _covariance_scale(collected.solved, cal.apply(replace(solver, covariance_scale=())),
+                                             len(names), min_objects)
 
 
 #: The smallest ground spread calibration reports (metres): label files round to a centimetre.

@@ -162,43 +162,76 @@ def normalized_transform(image_size: Tuple[int, int], focal: float, principal_po
     row (``full_height``, up to ``max_input_size``).
     """
     w, h = image_size
-    if w <= 0 or h <= 0:
-        raise ValueError(f"image size must be positive, got {w}x{h}")
-    if not (np.isfinite(focal) and focal > 0 and np.isfinite(training_focal) and training_focal > 0):
-        raise ValueError(f"focal lengths must be positive, got camera {focal}, training {training_focal}")
+    _check_camera(image_size, focal, training_focal)
     fit = native_transform(image_size, training_input_size, convention)
-    scale = training_focal / focal
-    if scale > MAX_UPSCALE:
-        raise CameraScaleError(f"focal length {focal:.1f} px would need the image enlarged {scale:.1f}x to the "
-                               f"model's {training_focal:.1f} px (at most {MAX_UPSCALE:g}x): implausible camera P")
-    if abs(fit.scale * focal / training_focal - 1.0) <= tolerance:
-        if training_principal_row is None:
-            return fit
-        low, high = training_principal_rows or (training_principal_row, training_principal_row)
-        row = fit.scale * (principal_point[1] + 0.5) - 0.5 - fit.offset[1]
-        if low - PRINCIPAL_ROW_TOLERANCE <= row <= high + PRINCIPAL_ROW_TOLERANCE:
-            return fit
-        # the training focal length but the principal point elsewhere: moved to the training row below
+    scale = _normalizing_scale(focal, training_focal)
+    if _fit_is_normalized(fit, focal, principal_point[1], training_focal, tolerance, training_principal_row,
+                          training_principal_rows):
+        return fit
     rw, rh = max(1, round(w * scale)), max(1, round(h * scale))
     cx, cy = ((c + 0.5) * scale - 0.5 for c in principal_point)
     # Vertical: the principal point on the training row (rows above it cropped, or padding added on
     # top), the input then as tall as the rest of the image needs.
     oy = 0 if training_principal_row is None else int(round(cy - training_principal_row))
-    mw, mh = (int(v) // stride * stride for v in max_input_size)
-    if fixed_size is not None:
-        W, H = int(fixed_size[0]), int(fixed_size[1])
-    else:
-        W = min(-(-rw // stride) * stride, mw)
-        if training_principal_row is not None and not full_height:
-            H = min(int(training_input_size[1]), mh)
-        else:
-            H = max(stride, min(-(-(rh - oy) // stride) * stride, mh))
+    W, H = _normalized_input_size((rw, rh), oy, stride, max_input_size, fixed_size, training_input_size,
+                                  training_principal_row, full_height)
     # Horizontal (and vertical without a training row): where the resampled image is larger than the
     # input, keep the part centred on the optical axis; elsewhere pad on the right/bottom.
     ox = int(np.clip(round(cx - W / 2), 0, rw - W)) if rw > W else 0
     if training_principal_row is None:
         oy = int(np.clip(round(cy - H / 2), 0, rh - H)) if rh > H else 0
     return InputTransform(scale=scale, original_size=(int(w), int(h)), input_size=(W, H), offset=(ox, oy))
+
+
+def _check_camera(image_size: Tuple[int, int], focal: float, training_focal: float) -> None:
+    """Refuse an empty image and focal lengths that are not positive numbers."""
+    w, h = image_size
+    if w <= 0 or h <= 0:
+        raise ValueError(f"image size must be positive, got {w}x{h}")
+    if not (np.isfinite(focal) and focal > 0 and np.isfinite(training_focal) and training_focal > 0):
+        raise ValueError(f"focal lengths must be positive, got camera {focal}, training {training_focal}")
+
+
+def _normalizing_scale(focal: float, training_focal: float) -> float:
+    """The resampling factor that gives a camera of ``focal`` the training focal length (MAX_UPSCALE at most)."""
+    scale = training_focal / focal
+    if scale > MAX_UPSCALE:
+        raise CameraScaleError(f"focal length {focal:.1f} px would need the image enlarged {scale:.1f}x to the "
+                               f"model's {training_focal:.1f} px (at most {MAX_UPSCALE:g}x): implausible camera P")
+    return scale
+
+
+def _fit_is_normalized(fit: InputTransform, focal: float, principal_y: float, training_focal: float,
+                       tolerance: float, training_principal_row: Optional[float],
+                       training_principal_rows: Optional[Tuple[float, float]]) -> bool:
+    """Whether the fit transform already is the normalised one: the training focal length within
+    ``tolerance``, and (with a training row) the principal point on one of the training rows."""
+    if not abs(fit.scale * focal / training_focal - 1.0) <= tolerance:
+        return False
+    if training_principal_row is None:
+        return True
+    low, high = training_principal_rows or (training_principal_row, training_principal_row)
+    row = fit.scale * (principal_y + 0.5) - 0.5 - fit.offset[1]
+    # Otherwise the training focal length but the principal point elsewhere: it is moved to the training row.
+    return low - PRINCIPAL_ROW_TOLERANCE <= row <= high + PRINCIPAL_ROW_TOLERANCE
+
+
+def _normalized_input_size(resampled: Tuple[int, int], oy: int, stride: int, max_input_size: Tuple[int, int],
+                           fixed_size: Optional[Tuple[int, int]], training_input_size: Tuple[int, int],
+                           training_principal_row: Optional[float], full_height: bool) -> Tuple[int, int]:
+    """(W, H) of the normalised input: ``fixed_size`` if given; else the resampled image (``resampled``
+    (w, h), cropped ``oy`` rows at the top) rounded up to multiples of ``stride``, at most
+    ``max_input_size``, and with a training row (unless ``full_height``) the training input's height."""
+    rw, rh = resampled
+    mw, mh = (int(v) // stride * stride for v in max_input_size)
+    if fixed_size is not None:
+        return int(fixed_size[0]), int(fixed_size[1])
+    W = min(-(-rw // stride) * stride, mw)
+    if training_principal_row is not None and not full_height:
+        H = min(int(training_input_size[1]), mh)
+    else:
+        H = max(stride, min(-(-(rh - oy) // stride) * stride, mh))
+    return W, H
 
 
 def apply_transform(image_bgr: np.ndarray, t: InputTransform, pad: Tuple[int, int, int] = PAD_BGR) -> np.ndarray:

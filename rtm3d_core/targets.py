@@ -46,7 +46,7 @@ Choices where the paper is ambiguous
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -163,6 +163,17 @@ def empty_targets(num_classes: int, output_size: Tuple[int, int], max_objects: i
     }
 
 
+class _Projected(NamedTuple):
+    """Per-object geometry of one image's labels, computed once for all of them."""
+
+    boxes: np.ndarray  # [N, 4] 2D boxes, network-input pixels
+    keypoints: np.ndarray  # [N, 9, 3] camera frame
+    uv: np.ndarray  # [N, 9, 2] their projections, network-input pixels
+    depth: np.ndarray  # [N, 9] their camera-frame depths
+    alpha: np.ndarray  # [N] observation angles
+    sigma: np.ndarray  # [N] Gaussian standard deviation, output cells
+
+
 def build_targets(
     labels: ObjectLabels,
     P: np.ndarray,
@@ -181,11 +192,34 @@ def build_targets(
     w, h = input_size
     if w % stride or h % stride:
         raise ValueError(f"input size {w}x{h} is not a multiple of the stride {stride}")
-    wo, ho = w // stride, h // stride
-    out = empty_targets(num_classes, (wo, ho), config.max_objects)
-    n = len(labels)
-    if n == 0:
+    output_size = (w // stride, h // stride)
+    out = empty_targets(num_classes, output_size, config.max_objects)
+    if len(labels) == 0:
         return out
+    geo = _project_labels(labels, P, input_size, config, stride)
+    slot = 0
+    for i in range(len(labels)):
+        if slot >= config.max_objects:
+            break
+        c = int(labels.class_index[i])
+        depth = geo.keypoints[i, 8, 2]
+        placed = _main_center_cell(geo.boxes[i], c, depth, num_classes, config.min_depth, output_size, stride)
+        if placed is None:
+            continue
+        center, cell = placed
+        sigma = float(geo.sigma[i])
+        _write_main_center(out, slot, c, center, cell, sigma, output_size)
+        _write_keypoints(out, slot, geo.uv[i], geo.depth[i], cell, sigma, output_size, stride)
+        _write_box(out, slot, labels.dimensions[i : i + 1], c, geo.alpha[i], depth, dim_stats)
+        slot += 1
+    return out
+
+
+def _project_labels(labels: ObjectLabels, P: np.ndarray, input_size: Tuple[int, int], config: TargetConfig,
+                    stride: int) -> _Projected:
+    """The labels' 2D boxes (projected 3D boxes clipped to the input where none are given), keypoints,
+    observation angles and Gaussian sigmas."""
+    w, h = input_size
     P = np.asarray(P, dtype=np.float64)
     if labels.box2d is not None:
         boxes = labels.box2d
@@ -196,53 +230,67 @@ def build_targets(
     alpha = geometry.rotation_y_to_alpha(labels.rotation_y, labels.location)
     area = np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(boxes[:, 3] - boxes[:, 1], 0, None)
     sigma_out = gaussian_sigma(area, config) / stride
+    return _Projected(boxes, kp3d, kp_uv, kp_depth, alpha, sigma_out)
 
-    slot = 0
-    for i in range(n):
-        if slot >= config.max_objects:
-            break
-        c = int(labels.class_index[i])
-        b = boxes[i]
-        if not (0 <= c < num_classes) or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
-            continue
-        depth = kp3d[i, 8, 2]
-        if not depth >= config.min_depth:
-            continue
-        center = input_to_output_coords(np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0]), stride)
-        cell = np.floor(center + 0.5).astype(np.int64)
-        if not (0 <= cell[0] < wo and 0 <= cell[1] < ho):
-            continue
-        sigma = float(sigma_out[i])
-        draw_gaussian(out["main_center"][c], int(cell[0]), int(cell[1]), sigma)
-        out["indices"][slot] = cell[1] * wo + cell[0]
-        out["mask"][slot] = 1.0
-        out["class_index"][slot] = c
-        out["center_offset"][slot] = center - cell
 
-        with np.errstate(invalid="ignore"):
-            kp = input_to_output_coords(kp_uv[i], stride)  # [9, 2]
-        kcell = np.floor(np.nan_to_num(kp, nan=-1e6, posinf=-1e6, neginf=-1e6) + 0.5)
-        inside = (
-            (kp_depth[i] > _NEAR) & np.all(np.isfinite(kp), 1)
-            & (kcell[:, 0] >= 0) & (kcell[:, 0] < wo) & (kcell[:, 1] >= 0) & (kcell[:, 1] < ho)
-        )
-        for k in np.flatnonzero(inside):
-            kx, ky = int(kcell[k, 0]), int(kcell[k, 1])
-            draw_gaussian(out["vertex_heatmap"][k], kx, ky, sigma)
-            out["vertex_indices"][slot, k] = ky * wo + kx
-            out["vertex_offset"][slot, k] = kp[k] - kcell[k]
-            out["vertex_coords"][slot, 2 * k : 2 * k + 2] = kp[k] - cell
-        out["vertex_mask"][slot] = inside
-        out["vertex_coords_mask"][slot] = np.repeat(inside, 2)
+def _main_center_cell(box: np.ndarray, c: int, depth: float, num_classes: int, min_depth: float,
+                      output_size: Tuple[int, int], stride: int) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """(main centre, its cell) in output-map coordinates of an object with 2D box ``box``, class ``c``
+    and centre depth ``depth``; None for an object build_targets skips."""
+    if not (0 <= c < num_classes) or not np.all(np.isfinite(box)) or box[2] <= box[0] or box[3] <= box[1]:
+        return None
+    if not depth >= min_depth:  # also refuses a NaN depth
+        return None
+    center = input_to_output_coords(np.array([(box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0]), stride)
+    cell = np.floor(center + 0.5).astype(np.int64)
+    wo, ho = output_size
+    if not (0 <= cell[0] < wo and 0 <= cell[1] < ho):
+        return None
+    return center, cell
 
-        out["dimensions"][slot] = encode_dimensions(labels.dimensions[i : i + 1], np.array([c]), dim_stats)[0]
-        bins, res = encode_alpha(alpha[i : i + 1])
-        out["orientation_bin"][slot] = bins[0]
-        out["orientation_residual"][slot] = res[0]
-        out["alpha"][slot] = alpha[i]
-        out["depth"][slot] = encode_depth(np.array([depth]))[0]
-        slot += 1
-    return out
+
+def _write_main_center(out: Dict[str, np.ndarray], slot: int, c: int, center: np.ndarray, cell: np.ndarray,
+                       sigma: float, output_size: Tuple[int, int]) -> None:
+    """The main-centre heatmap peak and the centre's entries of object ``slot``."""
+    wo = output_size[0]
+    draw_gaussian(out["main_center"][c], int(cell[0]), int(cell[1]), sigma)
+    out["indices"][slot] = cell[1] * wo + cell[0]
+    out["mask"][slot] = 1.0
+    out["class_index"][slot] = c
+    out["center_offset"][slot] = center - cell
+
+
+def _write_keypoints(out: Dict[str, np.ndarray], slot: int, uv: np.ndarray, depth: np.ndarray, cell: np.ndarray,
+                     sigma: float, output_size: Tuple[int, int], stride: int) -> None:
+    """The keypoint heatmaps and entries of object ``slot`` (keypoints ``uv`` [9, 2] in input pixels at
+    camera depths ``depth`` [9]); only keypoints in front of the camera and inside the map count."""
+    wo, ho = output_size
+    with np.errstate(invalid="ignore"):
+        kp = input_to_output_coords(uv, stride)  # [9, 2]
+    kcell = np.floor(np.nan_to_num(kp, nan=-1e6, posinf=-1e6, neginf=-1e6) + 0.5)
+    inside = (
+        (depth > _NEAR) & np.all(np.isfinite(kp), 1)
+        & (kcell[:, 0] >= 0) & (kcell[:, 0] < wo) & (kcell[:, 1] >= 0) & (kcell[:, 1] < ho)
+    )
+    for k in np.flatnonzero(inside):
+        kx, ky = int(kcell[k, 0]), int(kcell[k, 1])
+        draw_gaussian(out["vertex_heatmap"][k], kx, ky, sigma)
+        out["vertex_indices"][slot, k] = ky * wo + kx
+        out["vertex_offset"][slot, k] = kp[k] - kcell[k]
+        out["vertex_coords"][slot, 2 * k : 2 * k + 2] = kp[k] - cell
+    out["vertex_mask"][slot] = inside
+    out["vertex_coords_mask"][slot] = np.repeat(inside, 2)
+
+
+def _write_box(out: Dict[str, np.ndarray], slot: int, dimensions: np.ndarray, c: int, alpha: float, depth: float,
+               dim_stats: DimensionStats) -> None:
+    """The encoded dimensions ([1, 3] (h, w, l)), orientation and depth of object ``slot``."""
+    out["dimensions"][slot] = encode_dimensions(dimensions, np.array([c]), dim_stats)[0]
+    bins, res = encode_alpha(np.array([alpha]))
+    out["orientation_bin"][slot] = bins[0]
+    out["orientation_residual"][slot] = res[0]
+    out["alpha"][slot] = alpha
+    out["depth"][slot] = encode_depth(np.array([depth]))[0]
 
 
 def flip_targets(targets: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:

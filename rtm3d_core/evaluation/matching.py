@@ -187,53 +187,70 @@ def pr_counts(edges: Edges, ig_gt: np.ndarray, ig_det: np.ndarray, det_score: np
     deg_d = np.bincount(d, minlength=n_det_total)
     simple = (deg_g[g] == 1) & (deg_d[d] == 1)
     n_valid = int(np.count_nonzero(ig_gt == 0))
-    compute_sim = gt_alpha is not None and det_alpha is not None
+    alphas = (gt_alpha, det_alpha) if gt_alpha is not None and det_alpha is not None else None
+    comps = _components(g[~simple], d[~simple], ov[~simple], det_score, n_gt_total, n_det_total)
 
     # Simple pairs: the gt takes its only candidate whenever that candidate is above the threshold.
     sg, sd = g[simple], d[simple]
-    s_score = det_score[sd]
     tp_mask = (ig_gt[sg] == 0) & (ig_det[sd] == 0)
-    tp_scores = s_score[tp_mask]
-    covered_scores = np.sort(s_score[ig_gt[sg] == 0])  # valid gt: FN exactly when its detection is cut
+    tp_scores = det_score[sd][tp_mask]
+    first_pass = [np.asarray(comp.first_pass(ig_gt, ig_det), dtype=np.float64) for comp in comps]
+    thresholds = get_thresholds(np.concatenate([tp_scores] + first_pass), n_valid)
+    tp, sim = _simple_true_positives(thresholds, tp_scores, sg[tp_mask], sd[tp_mask], alphas)
+    # A lone detection is an FP above the threshold; a valid gt is missed when it has no candidate
+    # at all, or when its only candidate is cut.
+    fp = _count_at_least(np.sort(det_score[(ig_det == 0) & (deg_d == 0) & ~swallowed]), thresholds).astype(np.int64)
+    covered_scores = np.sort(det_score[sd][ig_gt[sg] == 0])
     fn_always = int(np.count_nonzero((ig_gt == 0) & (deg_g == 0)))
-    lone_fp = (ig_det == 0) & (deg_d == 0) & ~swallowed
-    fp_scores = np.sort(det_score[lone_fp])
+    fn = (fn_always + len(covered_scores) - _count_at_least(covered_scores, thresholds)).astype(np.int64)
 
-    comps = _components(g[~simple], d[~simple], ov[~simple], det_score, n_gt_total, n_det_total)
-    sim_lookup: Optional[Dict[Tuple[int, int], float]] = None
-    if compute_sim and comps:
-        cg, cd = g[~simple], d[~simple]
-        sims = (1.0 + np.cos(gt_alpha[cg] - det_alpha[cd])) / 2.0  # type: ignore[index]
-        sim_lookup = dict(zip(zip(cg.tolist(), cd.tolist()), sims.tolist()))
+    if comps and len(thresholds):
+        sim_lookup = None if alphas is None else _pair_similarity(g[~simple], d[~simple], *alphas)
+        _add_component_counts(comps, thresholds, ig_gt, ig_det, swallowed, sim_lookup, (tp, fp, fn, sim))
+    return PRCounts(thresholds=thresholds, tp=tp, fp=fp, fn=fn, similarity=sim, n_gt=n_valid)
 
-    v = [tp_scores]
-    for comp in comps:
-        v.append(np.asarray(comp.first_pass(ig_gt, ig_det), dtype=np.float64))
-    thresholds = get_thresholds(np.concatenate(v), n_valid)
 
+def _simple_true_positives(thresholds: np.ndarray, tp_scores: np.ndarray, tp_gt: np.ndarray, tp_det: np.ndarray,
+                           alphas: Optional[Tuple[np.ndarray, np.ndarray]]) -> Tuple[np.ndarray, np.ndarray]:
+    """(TP count, orientation similarity) at each threshold of the simple pairs that are TPs when
+    their detection passes (scores ``tp_scores``, gts ``tp_gt``, detections ``tp_det``); the
+    similarity stays 0 without ``alphas`` (gt, detection)."""
     order = np.argsort(tp_scores, kind="stable")
     tp_sorted = tp_scores[order]
     tp = _count_at_least(tp_sorted, thresholds).astype(np.int64)
-    fp = _count_at_least(fp_scores, thresholds).astype(np.int64)
-    fn = (fn_always + len(covered_scores) - _count_at_least(covered_scores, thresholds)).astype(np.int64)
     sim = np.zeros(len(thresholds))
-    if compute_sim and len(tp_sorted):
-        s = (1.0 + np.cos(gt_alpha[sg[tp_mask]] - det_alpha[sd[tp_mask]])) / 2.0  # type: ignore[index]
+    if alphas is not None and len(tp_sorted):
+        gt_alpha, det_alpha = alphas
+        s = (1.0 + np.cos(gt_alpha[tp_gt] - det_alpha[tp_det])) / 2.0
         # suffix sums over ascending scores: total similarity of TPs with score >= t
         suffix = np.concatenate([np.cumsum(s[order][::-1])[::-1], [0.0]])
         sim = suffix[np.searchsorted(tp_sorted, thresholds, side="left")]
+    return tp, sim
 
-    if comps and len(thresholds):
-        steps: List[Tuple[float, int, int, int, float]] = []
-        for comp in comps:
-            fn += comp.events(float(thresholds[-1]), ig_gt, ig_det, swallowed, sim_lookup, steps)
-        if steps:
-            ev = np.array(steps, dtype=np.float64)
-            ev = ev[np.argsort(ev[:, 0], kind="stable")]
-            suffix = np.vstack([np.cumsum(ev[::-1, 1:], axis=0)[::-1], np.zeros((1, 4))])
-            at = suffix[np.searchsorted(ev[:, 0], thresholds, side="left")]
-            tp += np.rint(at[:, 0]).astype(np.int64)
-            fp += np.rint(at[:, 1]).astype(np.int64)
-            fn += np.rint(at[:, 2]).astype(np.int64)
-            sim += at[:, 3]
-    return PRCounts(thresholds=thresholds, tp=tp, fp=fp, fn=fn, similarity=sim, n_gt=n_valid)
+
+def _pair_similarity(g: np.ndarray, d: np.ndarray, gt_alpha: np.ndarray,
+                     det_alpha: np.ndarray) -> Dict[Tuple[int, int], float]:
+    """{(gt, detection): (1 + cos(delta alpha)) / 2} of the edges (g, d), for the components' replay."""
+    sims = (1.0 + np.cos(gt_alpha[g] - det_alpha[d])) / 2.0
+    return dict(zip(zip(g.tolist(), d.tolist()), sims.tolist()))
+
+
+def _add_component_counts(comps: List[_Component], thresholds: np.ndarray, ig_gt: np.ndarray, ig_det: np.ndarray,
+                          swallowed: np.ndarray, sim_lookup: Optional[Dict[Tuple[int, int], float]],
+                          totals: Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> None:
+    """Add the non-trivial components' counts to ``totals`` (tp, fp, fn, similarity at each threshold),
+    in place: each component's no-detection FNs, then the steps of its detections at or above each
+    threshold (one sort and suffix sum over all components' steps)."""
+    tp, fp, fn, sim = totals
+    steps: List[Tuple[float, int, int, int, float]] = []
+    for comp in comps:
+        fn += comp.events(float(thresholds[-1]), ig_gt, ig_det, swallowed, sim_lookup, steps)
+    if steps:
+        ev = np.array(steps, dtype=np.float64)
+        ev = ev[np.argsort(ev[:, 0], kind="stable")]
+        suffix = np.vstack([np.cumsum(ev[::-1, 1:], axis=0)[::-1], np.zeros((1, 4))])
+        at = suffix[np.searchsorted(ev[:, 0], thresholds, side="left")]
+        tp += np.rint(at[:, 0]).astype(np.int64)
+        fp += np.rint(at[:, 1]).astype(np.int64)
+        fn += np.rint(at[:, 2]).astype(np.int64)
+        sim += at[:, 3]

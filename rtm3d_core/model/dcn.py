@@ -77,6 +77,7 @@ def modulated_deform_conv2d(
     sh, sw = _pair(stride)
     ph, pw = _pair(padding)
     dh, dw = _pair(dilation)
+    # Every size is read here once: under tracing each read is an op of the exported graph.
     b, c, h, w = input.shape
     out_channels, weight_in, kh, kw = weight.shape
     ho = _output_size(h, kh, sh, ph, dh)
@@ -85,57 +86,98 @@ def modulated_deform_conv2d(
     # Under tracing the sizes are traced values and the checks would become warned-about
     # constants; the eager run that precedes an export has made them already.
     if not torch.jit.is_tracing():
-        if weight_in != c:
-            raise ValueError(f"weight expects {weight_in} input channels, input has {c} (groups are not supported)")
-        if tuple(offset.shape) != (b, 2 * taps, ho, wo):
-            raise ValueError(f"offset must be {(b, 2 * taps, ho, wo)}, got {tuple(offset.shape)}")
-        if tuple(mask.shape) != (b, taps, ho, wo):
-            raise ValueError(f"mask must be {(b, taps, ho, wo)}, got {tuple(mask.shape)}")
+        _check_shapes(c, weight_in, offset, mask, (b, taps, ho, wo))
 
     # Positions need full precision: in bf16 a coordinate near 300 has a step of 2 pixels. So
     # coordinates and sampling run in fp32 (fp64 stays fp64) and only the matmul sees input's dtype.
     sdtype = input.dtype if input.dtype in (torch.float32, torch.float64) else torch.float32
+    src = _sampling_source(input, sdtype)
+    grid = _sampling_grid(offset, (b, taps, ho, wo), (h, w), (kh, kw), (sh, sw), (ph, pw), (dh, dw), sdtype,
+                          input.device)
+    m = mask.to(sdtype)
+    length = ho * wo
+    if not loop_taps:
+        out = _modulated_matmul(src, grid, m, weight, (b, c, taps, ho, wo, length), out_channels, input.dtype)
+    else:
+        out = _modulated_matmul_per_tap(src, grid, m, weight, (b, c, taps, length), kw, input.dtype)
+    out = out.view(b, out_channels, ho, wo)
+    if bias is not None:
+        # In the matmul's dtype, as conv2d's bias: fp32 bias would lift a bf16 autocast result.
+        out = out + bias.to(out.dtype).view(1, out_channels, 1, 1)
+    return out
+
+
+def _check_shapes(channels: int, weight_in: int, offset: torch.Tensor, mask: torch.Tensor,
+                  grid: Tuple[int, int, int, int]) -> None:
+    """Refuse weight, offset and mask that do not fit the input; ``grid`` is (B, taps, Ho, Wo)."""
+    b, taps, ho, wo = grid
+    if weight_in != channels:
+        raise ValueError(f"weight expects {weight_in} input channels, input has {channels} (groups are not supported)")
+    if tuple(offset.shape) != (b, 2 * taps, ho, wo):
+        raise ValueError(f"offset must be {(b, 2 * taps, ho, wo)}, got {tuple(offset.shape)}")
+    if tuple(mask.shape) != (b, taps, ho, wo):
+        raise ValueError(f"mask must be {(b, taps, ho, wo)}, got {tuple(mask.shape)}")
+
+
+def _sampling_source(input: torch.Tensor, sdtype: torch.dtype) -> torch.Tensor:
+    """``input`` in the sampling dtype, in the memory layout grid_sample reads fastest."""
     src = input.to(sdtype)
     if src.device.type == "cpu":
         # torch's CPU grid_sample measured ~2x faster on channels-last input (C=64, 96x320);
         # its output is contiguous NCHW either way, so nothing below changes.
         src = src.contiguous(memory_format=torch.channels_last)
-    dev = input.device
-    ty, tx = _tap_offsets(kh, kw, dh, dw, sdtype, dev)
-    oy = torch.arange(ho, dtype=sdtype, device=dev) * sh - ph
-    ox = torch.arange(wo, dtype=sdtype, device=dev) * sw - pw
+    return src
+
+
+def _sampling_grid(offset: torch.Tensor, grid: Tuple[int, int, int, int], in_size: Tuple[int, int],
+                   kernel: Tuple[int, int], stride: Tuple[int, int], padding: Tuple[int, int],
+                   dilation: Tuple[int, int], sdtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """grid_sample's grid [B, T, Ho, Wo, 2] (``grid`` = (B, T, Ho, Wo), T = kh*kw taps) of every tap's
+    sampling position (the module docstring's y and x), normalised to [-1, 1] as (x, y)."""
+    b, taps, ho, wo = grid
+    h, w = in_size
+    (kh, kw), (sh, sw), (ph, pw), (dh, dw) = kernel, stride, padding, dilation
+    ty, tx = _tap_offsets(kh, kw, dh, dw, sdtype, device)
+    oy = torch.arange(ho, dtype=sdtype, device=device) * sh - ph
+    ox = torch.arange(wo, dtype=sdtype, device=device) * sw - pw
     off = offset.to(sdtype).view(b, taps, 2, ho, wo)
     py = off[:, :, 0] + (ty.view(taps, 1, 1) + oy.view(1, ho, 1))
     px = off[:, :, 1] + (tx.view(taps, 1, 1) + ox.view(1, 1, wo))
     # align_corners=False: pixel index p is (2p + 1) / size - 1, which grid_sample maps back to p,
     # for every size including 1 (align_corners=True would divide by size - 1). With padding 'zeros' the
     # border rule is DCNv2's: out-of-image corners contribute 0, whichever normalisation is used.
-    grid = torch.stack(((2.0 * px + 1.0) / w - 1.0, (2.0 * py + 1.0) / h - 1.0), dim=-1)  # [B, T, Ho, Wo, 2]
-    m = mask.to(sdtype)
-    length = ho * wo
+    return torch.stack(((2.0 * px + 1.0) / w - 1.0, (2.0 * py + 1.0) / h - 1.0), dim=-1)
 
-    if not loop_taps:
-        sampled = F.grid_sample(src, grid.view(b, taps * ho, wo, 2), mode="bilinear",
-                                padding_mode="zeros", align_corners=False)  # [B, C, T*Ho, Wo]
-        sampled = sampled.reshape(b, c, taps, length)
-        if torch.is_grad_enabled() and (sampled.requires_grad or m.requires_grad):
-            cols = sampled * m.view(b, 1, taps, length)
-        else:  # inference: the largest buffer here, no need for a second one
-            cols = sampled.mul_(m.view(b, 1, taps, length))
-        # [C, T] flattening is weight.view(O, C*kh*kw)'s order: channel-major, then row-major taps
-        out = torch.matmul(weight.reshape(out_channels, c * taps), cols.reshape(b, c * taps, length).to(input.dtype))
-    else:
-        out = None
-        for t in range(taps):
-            sampled = F.grid_sample(src, grid[:, t], mode="bilinear", padding_mode="zeros",
-                                    align_corners=False)  # [B, C, Ho, Wo]
-            col = (sampled * m[:, t:t + 1]).reshape(b, c, length).to(input.dtype)
-            part = torch.matmul(weight[:, :, t // kw, t % kw], col)
-            out = part if out is None else out + part
-    out = out.view(b, out_channels, ho, wo)
-    if bias is not None:
-        # In the matmul's dtype, as conv2d's bias: fp32 bias would lift a bf16 autocast result.
-        out = out + bias.to(out.dtype).view(1, out_channels, 1, 1)
+
+def _modulated_matmul(src: torch.Tensor, grid: torch.Tensor, m: torch.Tensor, weight: torch.Tensor,
+                      sizes: Tuple[int, int, int, int, int, int], out_channels: int,
+                      dtype: torch.dtype) -> torch.Tensor:
+    """[B, O, Ho*Wo]: all taps sampled in one grid_sample, weighted by the mask, reduced in one matmul
+    (``sizes`` is (B, C, taps, Ho, Wo, Ho*Wo))."""
+    b, c, taps, ho, wo, length = sizes
+    sampled = F.grid_sample(src, grid.view(b, taps * ho, wo, 2), mode="bilinear",
+                            padding_mode="zeros", align_corners=False)  # [B, C, T*Ho, Wo]
+    sampled = sampled.reshape(b, c, taps, length)
+    if torch.is_grad_enabled() and (sampled.requires_grad or m.requires_grad):
+        cols = sampled * m.view(b, 1, taps, length)
+    else:  # inference: the largest buffer here, no need for a second one
+        cols = sampled.mul_(m.view(b, 1, taps, length))
+    # [C, T] flattening is weight.view(O, C*kh*kw)'s order: channel-major, then row-major taps
+    return torch.matmul(weight.reshape(out_channels, c * taps), cols.reshape(b, c * taps, length).to(dtype))
+
+
+def _modulated_matmul_per_tap(src: torch.Tensor, grid: torch.Tensor, m: torch.Tensor, weight: torch.Tensor,
+                              sizes: Tuple[int, int, int, int], kw: int, dtype: torch.dtype) -> torch.Tensor:
+    """[B, O, Ho*Wo] as _modulated_matmul, one tap at a time (``sizes`` is (B, C, taps, Ho*Wo)): a
+    buffer of one tap's samples instead of all of them."""
+    b, c, taps, length = sizes
+    out = None
+    for t in range(taps):
+        sampled = F.grid_sample(src, grid[:, t], mode="bilinear", padding_mode="zeros",
+                                align_corners=False)  # [B, C, Ho, Wo]
+        col = (sampled * m[:, t:t + 1]).reshape(b, c, length).to(dtype)
+        part = torch.matmul(weight[:, :, t // kw, t % kw], col)
+        out = part if out is None else out + part
     return out
 
 
