@@ -8,8 +8,12 @@ the same code whichever runner produced the maps.
     TorchRunner(model, device, precision)   torch, in rtm3d_core.precision's fp32 / bf16 / fp16
     OnnxRunner(path_or_bytes)               ONNX Runtime on the best execution provider installed
 
-``BACKENDS`` names the choices of ``backend`` (node parameter, ``--backend``): ``auto`` picks by the
-model file's extension (``.onnx`` -> onnxruntime, else torch).
+``BACKENDS`` names the choices of ``backend`` (node parameter, ``--backend``). ``auto``
+(:func:`choose_backend`): an ``.onnx`` file runs on onnxruntime; a ``.pt`` runs on whichever runtime is
+faster for RTM3D on this machine, by a rule measured here (README "Which backend where"): torch where
+it runs bf16 natively (a CPU with AMX / AVX512-BF16: 3-4x its fp32) and on CUDA; onnxruntime fp32 on
+a CPU without native bf16 (AVX2 only: ONNX Runtime 85 ms against torch fp32's 99 ms at 640x192 on 2
+cores, and torch's bf16 is emulated there, 8x slower), when onnxruntime is installed.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ import numpy as np
 import torch
 
 from .config import RUNTIME_BACKENDS as BACKENDS
-from .precision import Precision, resolve_precision
+from .precision import Precision, cpu_bf16_features, resolve_precision
 
 # Best first. TensorRT and CUDA come with the onnxruntime-gpu wheel (TensorRT also needs its libraries);
 # the pinned CPU wheel has only the CPU provider.
@@ -55,6 +59,26 @@ def resolve_backend(backend: str, path: Union[str, "os.PathLike[str]"]) -> str:
         raise BackendError(f"{os.fspath(path)}: backend torch needs a .pt checkpoint; an .onnx file runs "
                            f"with backend onnxruntime (or auto)")
     return name
+
+
+def choose_backend(backend: str, path: Union[str, "os.PathLike[str]"], device: Union[str, torch.device],
+                   precision: str = "auto") -> Tuple[str, str]:
+    """(``resolve_backend``'s choice, why: '' unless ``auto`` decided) for this model file on this machine."""
+    kind = resolve_backend(backend, path)
+    if str(backend).lower().strip() != "auto" or kind == "onnxruntime":
+        return kind, ""
+    dev = torch.device(device)
+    if dev.type != "cpu":
+        return "torch", f"auto: torch on {dev.type}"
+    if str(precision).lower() not in ("auto", "fp32"):
+        return "torch", f"auto: torch for precision {precision}"
+    if resolve_precision(precision, dev).name == "bf16":
+        return "torch", f"auto: torch bf16, this CPU has native bf16 ({cpu_bf16_features()})"
+    try:
+        import onnxruntime  # noqa: F401 -- only whether it is installed
+    except ImportError:
+        return "torch", "auto: torch fp32 (onnxruntime is not installed)"
+    return "onnxruntime", "auto: onnxruntime fp32, faster than torch fp32 on a CPU without native bf16"
 
 
 class TorchRunner:

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 import torch
 
-from .backends import NetworkRunner, OnnxRunner, TorchRunner, resolve_backend
+from .backends import NetworkRunner, OnnxRunner, TorchRunner, choose_backend
 from .camera_normalization import CameraNormalization, camera_mismatch
 from .checkpoint import CheckpointError, data_domain, describe_origin, load_checkpoint, resolve_device
 from .config import DecodeConfig, RTM3DConfig
@@ -120,6 +120,8 @@ class Detector:
         self._pad = pad_colour(self.input_convention)
         self.last_timing: Dict[str, float] = {}
         self.last_ground: Optional[GroundEstimate] = None
+        # Why backend auto chose this runtime (Detector.from_file; '' when the caller chose)
+        self.backend_choice = ""
 
     @property
     def backend(self) -> str:
@@ -130,7 +132,7 @@ class Detector:
     def backend_description(self) -> str:
         """One phrase for logs and diagnostics: 'torch bf16 channels_last (auto: ...)',
         'onnxruntime fp32 (CPUExecutionProvider, 2 threads)'."""
-        return self.runner.describe()
+        return self.runner.describe() + (f" [{self.backend_choice}]" if self.backend_choice else "")
 
     @property
     def precision(self) -> Precision:
@@ -186,11 +188,13 @@ class Detector:
         Errors, each one line naming the file: CheckpointError, export.ExportError (not an RTM3D
         export), backends.BackendError (unknown backend, ONNX Runtime cannot load it),
         PrecisionError (onnxruntime with bf16/fp16)."""
-        kind = resolve_backend(backend, path)
+        kind, why = choose_backend(backend, path, device, precision)
         if kind == "torch":
-            return cls.from_checkpoint(path, device=device, precision=precision,
-                                       camera_normalization=camera_normalization, max_input_size=max_input_size,
-                                       far_field=far_field)
+            detector = cls.from_checkpoint(path, device=device, precision=precision,
+                                           camera_normalization=camera_normalization, max_input_size=max_input_size,
+                                           far_field=far_field)
+            detector.backend_choice = why
+            return detector
         if str(precision).lower() not in ("auto", "fp32"):
             raise PrecisionError(f"backend onnxruntime runs the exported fp32 graph; precision {precision!r} is for "
                                  f"backend torch (TensorRT builds fp16 engines from the .onnx: see README)")
@@ -203,7 +207,19 @@ class Detector:
             runner = OnnxRunner(where, device, providers)  # an unreadable file: ONNX Runtime's one line
             check_onnx_weights(where, where)
         else:
-            runner = OnnxRunner(export_checkpoint(where), device, providers, where=where)
+            # Any input size, as torch: focal normalisation and the far-field pass choose it per camera.
+            try:
+                graph = export_checkpoint(where, dynamic=True)
+            except ExportError as exc:
+                if not why:
+                    raise
+                # auto promised the faster runtime, not a failure: torch runs what ONNX cannot express
+                detector = cls.from_checkpoint(path, device=device, precision=precision,
+                                               camera_normalization=camera_normalization,
+                                               max_input_size=max_input_size, far_field=far_field)
+                detector.backend_choice = f"auto: torch, the ONNX export failed: {exc}"
+                return detector
+            runner = OnnxRunner(graph, device, providers, where=where)
         info = parse_metadata(runner.metadata, where)
         check_outputs(runner.output_names, runner.output_shapes, info.config, where)
         config = info.config
@@ -214,10 +230,12 @@ class Detector:
             camera = training_camera(info.checkpoint.get("extra") or {}, config.model.input_size)
         except TrainingCameraError as exc:
             raise ExportError(f"{where}: {exc}") from None
-        return cls(runner, config, info.dim_stats, camera_normalization=camera_normalization,
-                   max_input_size=max_input_size, training_camera=camera, far_field=far_field,
-                   origin=describe_origin(info.checkpoint.get("extra") or {}),
-                   data_domain=data_domain(info.checkpoint.get("extra") or {}))
+        detector = cls(runner, config, info.dim_stats, camera_normalization=camera_normalization,
+                       max_input_size=max_input_size, training_camera=camera, far_field=far_field,
+                       origin=describe_origin(info.checkpoint.get("extra") or {}),
+                       data_domain=data_domain(info.checkpoint.get("extra") or {}))
+        detector.backend_choice = why
+        return detector
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:

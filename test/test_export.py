@@ -11,6 +11,7 @@ import torch
 from rtm3d_core.backends import BackendError, OnnxRunner, TorchRunner, choose_providers, resolve_backend
 from rtm3d_core.checkpoint import load_checkpoint, read_checkpoint, _write_atomic
 from rtm3d_core.detector import Detector
+from rtm3d_core.precision import resolve_precision
 from rtm3d_core.export import ExportError, export_checkpoint, main as export_main, read_metadata
 from rtm3d_core.precision import PrecisionError
 from conftest import make_tiny_checkpoint
@@ -123,7 +124,32 @@ def test_detector_on_onnxruntime_finds_the_same_boxes(tiny, onnx_file, P2):
 def test_onnxruntime_backend_takes_a_checkpoint(tiny):
     det = Detector.from_file(tiny, backend="onnxruntime")  # exported in memory
     assert det.backend == "onnxruntime" and det.input_size == (W, H)
-    assert Detector.from_file(tiny).backend == "torch"  # auto: by extension
+    assert Detector.from_file(tiny, backend="torch").backend == "torch"
+
+
+def test_backend_auto_picks_the_faster_runtime_by_the_measured_rule(tiny, onnx_file, monkeypatch):
+    """auto: .onnx -> onnxruntime; a .pt -> torch on CUDA, for bf16/fp16, or where torch runs bf16
+    natively (AMX); onnxruntime fp32 on a CPU without native bf16 (README "Which backend where")."""
+    import sys
+
+    from rtm3d_core import backends
+
+    assert backends.choose_backend("auto", onnx_file, "cpu")[0] == "onnxruntime"
+    assert backends.choose_backend("torch", tiny, "cpu") == ("torch", "")
+    assert backends.choose_backend("auto", tiny, "cuda:0")[0] == "torch"
+    assert backends.choose_backend("auto", tiny, "cpu", "bf16")[0] == "torch"
+    monkeypatch.setattr(backends, "resolve_precision", lambda name, device: resolve_precision(
+        name, device, bf16_supported=lambda: True))
+    kind, why = backends.choose_backend("auto", tiny, "cpu")
+    assert kind == "torch" and "native bf16" in why
+    monkeypatch.setattr(backends, "resolve_precision", lambda name, device: resolve_precision(
+        name, device, bf16_supported=lambda: False))
+    kind, why = backends.choose_backend("auto", tiny, "cpu")
+    assert kind == "onnxruntime" and "without native bf16" in why
+    det = Detector.from_file(tiny)
+    assert det.backend == "onnxruntime" and "auto: onnxruntime" in det.backend_description
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # not installed
+    assert backends.choose_backend("auto", tiny, "cpu")[0] == "torch"
 
 
 def test_onnxruntime_threads_follow_torch(onnx_file):

@@ -234,7 +234,7 @@ def _priors_only_matches_official(detector, image, P):
 
 def test_priors_only_equals_their_faster_decode_at_the_input_size(official):
     """An image of the input's own size: their centred fit is the identity, no border, no ties."""
-    detector = Detector.from_file(official, precision="fp32", camera_normalization="off")
+    detector = Detector.from_file(official, backend="torch", precision="fp32", camera_normalization="off")
     rng = np.random.default_rng(1)
     image = rng.integers(0, 255, (384, 1280, 3), dtype=np.uint8)
     P = np.array([[743.6, 0, 628.0, 0], [0, 743.6, 177.0, 0], [0, 0, 1, 0]])
@@ -247,7 +247,7 @@ def test_priors_only_equals_their_faster_decode_on_kitti(official, kitti_sample)
 
     from rtm3d_core.kitti import read_calib
 
-    detector = Detector.from_file(official, precision="fp32", camera_normalization="off")
+    detector = Detector.from_file(official, backend="torch", precision="fp32", camera_normalization="off")
     image = cv2.imread(str(kitti_sample / "training" / "image_2" / "000001.png"))
     P = read_calib(kitti_sample / "training" / "calib" / "000001.txt").P2
     assert _priors_only_matches_official(detector, image, P) > 0
@@ -257,7 +257,7 @@ def test_their_preprocessing(official):
     """BGR channels with the RGB-ordered constants, the centred warp, a black border."""
     import cv2
 
-    detector = Detector.from_file(official, precision="fp32", camera_normalization="off")
+    detector = Detector.from_file(official, backend="torch", precision="fp32", camera_normalization="off")
     rng = np.random.default_rng(2)
     image = rng.integers(0, 255, (375, 1242, 3), dtype=np.uint8)
     x, t = detector.preprocess(image, None)
@@ -306,7 +306,7 @@ def test_evaluation_data_is_prepared_as_the_detector_does(official, synth_kitti)
 
     _, config, dim_stats, _ = load_checkpoint(official)
     x, _, meta = KittiDataset(synth_kitti, None, config, dim_stats, train=False)[0]
-    detector = Detector.from_file(official, precision="fp32", camera_normalization="off")
+    detector = Detector.from_file(official, backend="torch", precision="fp32", camera_normalization="off")
     image = cv2.imread(str(synth_kitti / "training" / "image_2" / f"{meta.frame_id}.png"))
     expected, _ = detector.preprocess(image, None)
     assert float((x - expected[0].contiguous()).abs().max()) < 1e-5
