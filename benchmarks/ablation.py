@@ -31,7 +31,7 @@ from rtm3d_core.data import KittiDataset
 from rtm3d_core.decode import decode_image
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.evaluation import evaluate_objects
-from rtm3d_core.precision import resolve_precision
+from rtm3d_core.precision import PRECISIONS, resolve_precision
 from rtm3d_core.preprocess import native_transform
 
 
@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, required=True, help="KITTI-layout root with labels (e.g. rtm3d-synth output)")
     p.add_argument("--split", default=None, help="split name or file (default: every labelled frame)")
     p.add_argument("--frames", type=int, default=None, help="first N frames only")
-    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    p.add_argument("--precision", default="auto", choices=list(PRECISIONS))
     p.add_argument("--json", type=Path, default=None, help="also write the table as JSON here")
     args = p.parse_args(argv)
     model, config, dim_stats, _ = load_checkpoint(args.checkpoint)

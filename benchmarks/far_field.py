@@ -26,6 +26,7 @@ from tqdm import tqdm
 from benchmarks.ablation import print_row, row
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.detector import Detector
+from rtm3d_core.precision import PRECISIONS
 from rtm3d_core.evaluation import evaluate_objects
 from rtm3d_core.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,
                                   needs_far_field, view_box)
@@ -52,7 +53,7 @@ def main(argv=None) -> int:
     p.add_argument("checkpoint", type=Path)
     p.add_argument("--data", type=Path, required=True, help="KITTI-layout root with labels (e.g. rtm3d-synth output)")
     p.add_argument("--frames", type=int, default=None, help="first N frames only")
-    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    p.add_argument("--precision", default="auto", choices=list(PRECISIONS))
     p.add_argument("--json", type=Path, default=None, help="also write the table as JSON here")
     args = p.parse_args(argv)
     detector = Detector.from_checkpoint(args.checkpoint, precision=args.precision)

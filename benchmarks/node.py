@@ -48,6 +48,7 @@ from std_msgs.msg import Header
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.config import RTM3DConfig
 from rtm3d_core.detector import Detector
+from rtm3d_core.precision import PRECISIONS
 from rtm3d_core.far_field import FarFieldConfig
 from rtm3d_core.encoding import DimensionStats
 from rtm3d_core.model.build import build_model
@@ -234,7 +235,7 @@ def main() -> int:
     parser.add_argument("--no-dds", action="store_true", help="skip the DDS part")
     parser.add_argument("--checkpoint", default=None, help="a real model (e.g. models/rtm3d_demo.pt) instead of an "
                         "untrained one; its input size and head width then apply")
-    parser.add_argument("--precisions", nargs="+", default=["auto"], choices=["auto", "fp32", "bf16", "fp16"],
+    parser.add_argument("--precisions", nargs="+", default=["auto"], choices=list(PRECISIONS),
                         help="network precisions to time side by side (default auto)")
     parser.add_argument("--far-field-zoom", type=float, default=2.0,
                         help="the Detector's far-field pass (default 2, the node's default; 0 = one network pass)")

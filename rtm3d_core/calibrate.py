@@ -52,7 +52,7 @@ from .encoding import DimensionStats
 from .evaluation.devkit_rules import min_overlap
 from .evaluation.rotated_iou import bev_iou_pairs
 from .geometry import project_keypoints, wrap_angle
-from .precision import Precision, resolve_precision
+from .precision import PRECISIONS, Precision, resolve_precision
 from .preprocess import native_transform
 
 log = logging.getLogger("rtm3d.calibrate")
@@ -445,7 +445,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None, help="write the calibrated checkpoint here (default: in place)")
     p.add_argument("--frames", type=int, default=None, help="use the first N frames only")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    p.add_argument("--precision", default="auto", choices=list(PRECISIONS))
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[rtm3d-calibrate] %(message)s")

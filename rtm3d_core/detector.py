@@ -73,7 +73,7 @@ class Detector:
 
     def __init__(self, model: Union[torch.nn.Module, NetworkRunner], config: RTM3DConfig, dim_stats: DimensionStats,
                  device: Union[str, torch.device] = "cpu", precision: Union[str, Precision] = "auto",
-                 camera_normalization: Union[str, CameraNormalization] = "focal",
+                 camera_normalization: Union[str, CameraNormalization] = CameraNormalization.FOCAL,
                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
                  training_camera: Optional[TrainingCamera] = None,
                  far_field: Optional[FarFieldConfig] = None, origin: str = "",
@@ -159,7 +159,7 @@ class Detector:
 
     @classmethod
     def from_checkpoint(cls, path, device: str = "cpu", precision: str = "auto",
-                        camera_normalization: str = "focal",
+                        camera_normalization: Union[str, CameraNormalization] = CameraNormalization.FOCAL,
                         max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
                         far_field: Optional[FarFieldConfig] = None) -> "Detector":
         """Raises checkpoint.CheckpointError (one line naming the file) on any bad file or device,
@@ -174,7 +174,8 @@ class Detector:
 
     @classmethod
     def from_file(cls, path, backend: str = "auto", device: str = "cpu", precision: str = "auto",
-                  providers: Optional[Sequence[str]] = None, camera_normalization: str = "focal",
+                  providers: Optional[Sequence[str]] = None,
+                  camera_normalization: Union[str, CameraNormalization] = CameraNormalization.FOCAL,
                   max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
                   far_field: Optional[FarFieldConfig] = None) -> "Detector":
         """A ``.pt`` checkpoint or an ``.onnx`` export (rtm3d-export) on ``backend``:

@@ -21,6 +21,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 from .camera_normalization import MODES_HELP, CameraNormalization
 from .config import RUNTIME_BACKENDS
 from .far_field import FarFieldConfig
+from .precision import PRECISIONS
 
 __all__ = [
     "DEFAULT_MAX_INPUT_SIZE",
@@ -39,9 +40,7 @@ __all__ = [
 DEFAULT_MAX_INPUT_SIZE: Tuple[int, int] = (1280, 384)
 #: 'cpu', 'cuda' or 'cuda:N'; rtm3d_core.checkpoint.resolve_device checks that the GPU exists.
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?)$")
-# (rtm3d_core.precision.PRECISIONS, repeated here because that module imports torch; a test keeps
-# the two equal)
-PRECISION_NAMES: Tuple[str, ...] = ("auto", "fp32", "bf16", "fp16")
+PRECISION_NAMES: Tuple[str, ...] = PRECISIONS
 MAX_DETECTIONS_LIMIT = 1000  # more boxes than this per frame is a configuration mistake
 MAX_MARKER_LIFETIME = 3600.0  # seconds; a ROS FloatingPointRange needs a finite upper end
 USE_CHECKPOINT = -1.0  # a threshold of "the checkpoint's own"

@@ -27,6 +27,7 @@ from typing import Optional
 from ..checkpoint import CheckpointError, DeviceError
 from ..config import ConfigError, RTM3DConfig
 from ..kitti import KittiFormatError
+from ..precision import PRECISIONS
 from ..signals import interrupt_signum, terminate_as_interrupt
 from ..train import TrainOptions, train
 
@@ -69,7 +70,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--workers", type=int, default=None, help="DataLoader workers (default 2)")
     r = p.add_argument_group("run")
     r.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
-    r.add_argument("--precision", choices=["auto", "fp32", "bf16", "fp16"], default="auto",
+    r.add_argument("--precision", choices=list(PRECISIONS), default="auto",
                    help="network precision (default auto: bf16 + channels_last on a CPU with AMX/AVX512-BF16, "
                         "the GPU's AMP dtype on CUDA, else fp32); weights and checkpoints stay fp32")
     r.add_argument("--no-amp", action="store_true", help="same as --precision fp32")
