@@ -30,7 +30,7 @@ from rtm3d_core.checkpoint import load_checkpoint
 from rtm3d_core.data import KittiDataset
 from rtm3d_core.decode import decode_image
 from rtm3d_core.detection import detections_to_kitti
-from rtm3d_core.evaluation import evaluate_objects
+from rtm3d_core.evaluation import evaluate_objects, moderate_ap
 from rtm3d_core.precision import PRECISIONS, resolve_precision
 from rtm3d_core.preprocess import native_transform
 
@@ -56,8 +56,7 @@ def variants(config):
 
 def row(result):
     def ap(setting, cls, metric):
-        v = result[setting][cls][metric]["R40"][1]
-        return float(v) if v is not None else 0.0
+        return moderate_ap(result, setting, cls, metric)
 
     return {
         "Car bev": ap("loose", "Car", "bev"), "Car 3d": ap("loose", "Car", "3d"),

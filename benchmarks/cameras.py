@@ -36,7 +36,7 @@ import torch
 from tqdm import tqdm
 
 from rtm3d_core.detector import Detector
-from rtm3d_core.evaluation import evaluate
+from rtm3d_core.evaluation import evaluate, moderate_ap
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.kitti import read_calib, read_label, write_label
 from rtm3d_core.synth.camera import SyntheticCamera, kitti_like_calib
@@ -95,8 +95,7 @@ def rescaled_boxes(src: Path, dst: Path, factor: float) -> Path:
 
 
 def scores(result: Dict, cls: str, setting: str, metric: str) -> float:
-    value = result[setting][cls][metric]["R40"][1]  # moderate
-    return float("nan") if value is None else float(value)
+    return moderate_ap(result, setting, cls, metric, missing=float("nan"))
 
 
 def main() -> int:

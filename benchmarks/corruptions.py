@@ -25,7 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "2")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.detector import Detector
-from rtm3d_core.evaluation import evaluate_objects
+from rtm3d_core.evaluation import evaluate_objects, moderate_ap
 from rtm3d_core.far_field import FarFieldConfig
 from rtm3d_core.image_quality import assess
 from rtm3d_core.kitti import KittiObjects
@@ -88,8 +88,7 @@ def _score(gts: List[KittiObjects], preds: List[KittiObjects]) -> Tuple[float, f
     r = evaluate_objects(gts, preds)
 
     def ap(setting: str, metric: str) -> float:
-        v = r[setting]["Car"][metric]["R40"][1]
-        return float(v) if v is not None else 0.0
+        return moderate_ap(r, setting, "Car", metric)
 
     return ap("loose", "bev"), ap("strict", "2d")
 

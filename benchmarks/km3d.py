@@ -84,9 +84,9 @@ def bench(arch: str, path: Path, runs: int, onnx: bool, frames, tmp: Path) -> Di
     fp32 = Detector.from_file(path, precision="fp32")
     row["load official (s)"] = time.perf_counter() - t0
     imported = tmp / f"{arch}.pt"
-    from rtm3d_core.checkpoint import _write_atomic
+    from rtm3d_core.checkpoint import write_payload
 
-    _write_atomic(str(imported), km3d.convert_checkpoint(torch.load(path, map_location="cpu", weights_only=True),
+    write_payload(str(imported), km3d.convert_checkpoint(torch.load(path, map_location="cpu", weights_only=True),
                                                          str(path)))
     t0 = time.perf_counter()
     Detector.from_file(imported, precision="fp32")

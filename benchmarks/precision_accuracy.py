@@ -31,7 +31,7 @@ from tqdm import tqdm
 from rtm3d_core.data import resolve_split
 from rtm3d_core.detection import detections_to_kitti
 from rtm3d_core.detector import Detector
-from rtm3d_core.evaluation import evaluate_objects
+from rtm3d_core.evaluation import evaluate_objects, moderate_ap
 from rtm3d_core.evaluation.rotated_iou import iou_3d
 from rtm3d_core.kitti import read_calib, read_label
 
@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     worst = 0.0
     for cls in CLASSES:
         for setting, metric in CELLS:
-            v = [results[n][setting][cls][metric]["R40"][1] or 0.0 for n in ("fp32", args.low)]
+            v = [moderate_ap(results[n], setting, cls, metric) for n in ("fp32", args.low)]
             worst = max(worst, abs(v[1] - v[0]))
             print(f"{cls:<11}{setting + ' ' + metric:<12}{v[0]:>8.2f}{v[1]:>8.2f}{v[1] - v[0]:>+8.2f}")
     print(f"largest |delta AP| {worst:.2f} points (target <= 1.0)")

@@ -31,11 +31,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import nn
+
+from .atomic import write_atomic
+from .cli.common import OneLineParser
 
 from rtm3d_core.config import BACKBONES, ConfigError, ModelConfig, RTM3DConfig, SolverConfig
 from rtm3d_core.encoding import DimensionStats
@@ -98,7 +100,7 @@ def save_checkpoint(
                        for k, v in model.state_dict().items()},
         "extra": extra if extra is not None else {},
     }
-    _write_atomic(path, payload)
+    write_payload(path, payload)
 
 
 # Training state in ``extra`` that inference never reads: the bulk of a resumable checkpoint.
@@ -115,7 +117,7 @@ def strip_checkpoint(src: PathLike, dst: PathLike) -> List[str]:
     for k in removed:
         del extra[k]
     data["extra"] = extra
-    _write_atomic(os.fspath(dst), data)
+    write_payload(os.fspath(dst), data)
     return removed
 
 
@@ -128,7 +130,7 @@ def update_solver_config(src: PathLike, solver: "SolverConfig", dst: PathLike) -
     # Only the solver section is rewritten: the rest stays as written (an older file's missing keys
     # keep meaning what they meant when it was saved).
     data["config"] = {**data["config"], "solver": _to_plain(solver)}
-    _write_atomic(os.fspath(dst), data)
+    write_payload(os.fspath(dst), data)
 
 
 def set_training_camera(src: PathLike, camera: "TrainingCamera", dst: PathLike) -> None:
@@ -138,7 +140,7 @@ def set_training_camera(src: PathLike, camera: "TrainingCamera", dst: PathLike) 
 
     data = read_checkpoint(src)
     data["extra"] = {**(data.get("extra") or {}), EXTRA_KEY: camera.to_dict()}
-    _write_atomic(os.fspath(dst), data)
+    write_payload(os.fspath(dst), data)
 
 
 def set_data_domain(src: PathLike, domain: str, dst: PathLike) -> None:
@@ -148,25 +150,12 @@ def set_data_domain(src: PathLike, domain: str, dst: PathLike) -> None:
         raise ValueError(f"data domain must be one of {', '.join(DATA_DOMAINS)}, got {domain!r}")
     data = read_checkpoint(src)
     data["extra"] = {**(data.get("extra") or {}), "data_domain": domain}
-    _write_atomic(os.fspath(dst), data)
+    write_payload(os.fspath(dst), data)
 
 
-def _write_atomic(path: str, payload: Dict[str, Any]) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    # A suffix matters: torch names the archive after the file stem, and ".rtm3d-ckpt-x" has none.
-    fd, tmp = tempfile.mkstemp(prefix=".rtm3d-ckpt-", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        # mkstemp makes the file private (0600); a checkpoint gets the usual umask-based mode.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def write_payload(path: PathLike, payload: Dict[str, Any]) -> None:
+    """``torch.save`` of a checkpoint dict, atomically (rtm3d_core.atomic)."""
+    write_atomic(path, lambda tmp: torch.save(payload, tmp))
 
 
 def _first_line(exc: BaseException) -> str:
@@ -344,16 +333,9 @@ def load_checkpoint(
 
 
 # --------------------------------------------------------------------------- command line
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line (and exit status 2)."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def _parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(prog="python -m rtm3d_core.checkpoint", description="Create or inspect RTM3D checkpoints.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
+    p = OneLineParser(prog="python -m rtm3d_core.checkpoint", description="Create or inspect RTM3D checkpoints.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     init = sub.add_parser(
         "init",
         help="write an untrained checkpoint (tests, smoke runs, or a training start)",

@@ -43,7 +43,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from .atomic import write_atomic
 from .checkpoint import TRAINING_STATE_KEYS, CheckpointError, load_checkpoint, read_checkpoint
+from .cli.common import OneLineParser
 from .config import ConfigError, RTM3DConfig
 from .encoding import DimensionStats
 
@@ -272,28 +274,9 @@ def export_checkpoint(checkpoint: PathLike, input_size: Optional[Tuple[int, int]
     return export_model(model, config, dim_stats, records, input_size, dynamic, opset, where=path)
 
 
-def write_atomic(path: PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file beside it (no half-written model on a crash)."""
-    path = os.fspath(path)
-    tmp = f"{path}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 # --------------------------------------------------------------------------- command line
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def _parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(prog="rtm3d-export", description="Export an RTM3D checkpoint's network to ONNX, with "
+    p = OneLineParser(prog="rtm3d-export", description="Export an RTM3D checkpoint's network to ONNX, with "
                        "its config, classes, dimension statistics and calibration in the file's metadata.")
     p.add_argument("checkpoint", metavar="CKPT",
                    help="RTM3D checkpoint (.pt) or a file of the authors' KM3D release (.pth)")

@@ -104,7 +104,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--seed", type=int, default=4242, help="their seed (default 4242)")
     p.add_argument("--all-ops", action="store_true", help="quantise every op type, not only convolutions")
     args = p.parse_args(argv)
-    from .export import ExportError, read_metadata, write_atomic
+    from .atomic import write_atomic
+    from .export import ExportError, read_metadata
 
     try:
         info = read_metadata(args.model)

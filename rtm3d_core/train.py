@@ -40,7 +40,7 @@ from .config import RTM3DConfig
 from .data import KittiDataset, collate
 from .decode import decode_image
 from .detection import detections_to_kitti
-from .evaluation import evaluate_objects
+from .evaluation import evaluate_objects, moderate_ap
 from .losses import RTM3DLoss
 from .model.build import build_model
 from .precision import Precision, resolve_precision
@@ -99,8 +99,7 @@ def _rank() -> int:
 
 def _metric(result, key=BEST_METRIC) -> float:
     setting, cls, metric, recall, difficulty = key
-    value = result[setting][cls][metric][recall][difficulty]
-    return float(value) if value is not None else 0.0
+    return moderate_ap(result, setting, cls, metric, recall, difficulty)
 
 
 @torch.inference_mode()

@@ -26,7 +26,7 @@ DEMO_SETTINGS = ("checkpoint", "device", "precision", "backend", "far_field_zoom
 def run_demo(out: Path, frames: int, seed: int, settings: Optional["PipelineSettings"] = None,
              storage: str = "mcap", progress: bool = True) -> dict:
     """The four steps into ``out``; ``settings``: the node's parameters (default: the node's defaults)."""
-    from rtm3d_core.evaluation import evaluate, format_table
+    from rtm3d_core.evaluation import evaluate, format_table, moderate_ap
     from rtm3d_core.synth.dataset import generate_dataset
 
     from .make_bag import make_bag
@@ -50,18 +50,15 @@ def run_demo(out: Path, frames: int, seed: int, settings: Optional["PipelineSett
     table = format_table(result)
     (out / "evaluation.txt").write_text(table + "\n")
     (out / "evaluation.json").write_text(json.dumps(result, indent=1))
-    loose, strict = result["loose"]["Car"], result["strict"]["Car"]
     report = {
         "frames": made.frames,
         "processed": summary.processed,
         "skipped": len(summary.skipped),
         "detections": summary.detections,
         "replay_frames_per_second": summary.processed / max(summary.seconds, 1e-9),
-        "car_moderate_R40": {
-            "loose_bev": loose["bev"]["R40"][1], "loose_3d": loose["3d"]["R40"][1],
-            "strict_2d": strict["2d"]["R40"][1], "strict_aos": strict["aos"]["R40"][1],
-            "strict_bev": strict["bev"]["R40"][1], "strict_3d": strict["3d"]["R40"][1],
-        },
+        "car_moderate_R40": {f"{setting}_{metric}": moderate_ap(result, setting, "Car", metric, missing=None)
+                             for setting, metric in (("loose", "bev"), ("loose", "3d"), ("strict", "2d"),
+                                                     ("strict", "aos"), ("strict", "bev"), ("strict", "3d"))},
         "outputs": {"input_bag": str(out / "drive_bag"), "output_bag": str(out / "detections_bag"),
                     "predictions": str(out / "predictions"), "render": str(out / "render"),
                     "evaluation": str(out / "evaluation.txt")},

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from rtm3d_core.backends import BackendError, OnnxRunner, TorchRunner, choose_providers, resolve_backend
-from rtm3d_core.checkpoint import load_checkpoint, read_checkpoint, _write_atomic
+from rtm3d_core.checkpoint import load_checkpoint, read_checkpoint, write_payload
 from rtm3d_core.detector import Detector
 from rtm3d_core.precision import resolve_precision
 from rtm3d_core.export import ExportError, export_checkpoint, main as export_main, read_metadata
@@ -29,7 +29,7 @@ def tiny(tmp_path_factory):
     data = read_checkpoint(path)
     data["training_camera"] = {"P2": torch.eye(3, 4, dtype=torch.float64), "height_m": 1.65, "source": "synth"}
     data["extra"] = {"epoch": 3, "optimizer": {"state": {0: {"exp_avg": torch.ones(5)}}}, "best_ap": float("nan")}
-    _write_atomic(str(path), data)
+    write_payload(str(path), data)
     return path
 
 
@@ -293,7 +293,7 @@ def test_metadata_on_another_graph_is_refused_at_load(tmp_path):
     for key in [k for k in data["state_dict"] if k.startswith("heads.main_center.") and "out" in k]:
         data["state_dict"][key] = data["state_dict"][key][:1]
     car = tmp_path / "car.pt"
-    _write_atomic(str(car), data)
+    write_payload(str(car), data)
     assert export_main([str(one), str(tmp_path / "one.onnx")]) == 0
     assert export_main([str(car), str(tmp_path / "car.onnx")]) == 0
     graph = onnx.load(str(tmp_path / "car.onnx"))

@@ -17,12 +17,13 @@ import os
 import sys
 from typing import Optional, Sequence
 
-from ..checkpoint import CheckpointError, _OneLineParser, _write_atomic, load_checkpoint
+from ..checkpoint import CheckpointError, load_checkpoint, write_payload
+from .common import OneLineParser
 from ..km3d import ARCHS, KM3DFormatError, convert_checkpoint
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(prog="rtm3d-import", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(prog="rtm3d-import", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("official", metavar="OFFICIAL.pth", help="a checkpoint of the authors' KM3D release")
     p.add_argument("out", metavar="OUT.pt", help="our checkpoint to write")
     p.add_argument("--arch", choices=sorted(ARCHS), default=None,
@@ -48,7 +49,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         out_dir = os.path.dirname(os.path.abspath(args.out))
         if not os.path.isdir(out_dir):
             raise KM3DFormatError(f"{args.out}: folder {out_dir} does not exist")
-        _write_atomic(args.out, payload)
+        write_payload(args.out, payload)
         load_checkpoint(args.out)  # what every entry point will do with it: weights finite, shapes right
     except (KM3DFormatError, CheckpointError, OSError) as exc:
         print(f"rtm3d-import: {str(exc).splitlines()[0]}", file=sys.stderr)

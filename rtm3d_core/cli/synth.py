@@ -10,18 +10,12 @@ import argparse
 import shutil
 import sys
 from pathlib import Path
-from typing import List, NoReturn, Optional
+from typing import List, Optional
 
+from .common import OneLineParser
 from ..synth import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, CameraError, SyntheticCamera, generate_dataset
 
 _OWNED_DIRS = ("training/image_2", "training/image_3", "training/calib", "training/label_2")
-
-
-class _OneLineParser(argparse.ArgumentParser):
-    """Errors as one line on stderr (no usage dump), exit status 2 like argparse."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _number(text: str, kind: type, what: str):
@@ -85,7 +79,7 @@ camera: without --focal/--hfov, KITTI's camera scaled to --width/--height (focal
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _OneLineParser(
+    parser = OneLineParser(
         prog="rtm3d-synth",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=_EPILOG,

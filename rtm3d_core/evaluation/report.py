@@ -8,6 +8,14 @@ from . import devkit_rules as rules
 _LABELS = {"2d": "AP2D", "aos": "AOS", "bev": "AP_BEV", "3d": "AP3D"}
 
 
+def moderate_ap(result: Mapping, setting: str, cls: str, metric: str, recall: str = "R40",
+                difficulty: int = 1, missing: Optional[float] = 0.0) -> Optional[float]:
+    """One cell of an evaluator result: ``setting`` (strict | loose), class, metric (2d, aos, bev, 3d),
+    R40 or R11, difficulty (0 easy, 1 moderate, 2 hard); ``missing`` where the class has no ground truth."""
+    value = result[setting][cls][metric][recall][difficulty]
+    return missing if value is None else float(value)
+
+
 def _fmt(values: Sequence[Optional[float]]) -> str:
     return " ".join(f"{'n/a':>8}" if v is None else f"{v:8.2f}" for v in values)
 
