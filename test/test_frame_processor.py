@@ -1,20 +1,16 @@
 """FrameProcessor without DDS: real sensor_msgs/vision_msgs classes, a stub and a tiny real detector.
-
-Also checks the package files that go with the node (config/rtm3d.yaml, launch, rviz) against the
-parameter table, since none of them can be run here (no ros2 launch, no rviz)."""
+(The diagnostics and the input monitor: test_diagnostics.py; the package files: test_package_files.py.)"""
 from __future__ import annotations
 
 import array
 import math
-import py_compile
 import threading
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import List, Optional
 
 import cv2
 import numpy as np
 import pytest
-import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from hypothesis import HealthCheck, given, settings
@@ -34,9 +30,8 @@ from rtm3d_ros.frame_processor import (
     Skip,
     SkipReason,
 )
-from rtm3d_ros.diagnostics import FrameStats, diagnostic_status
-from rtm3d_ros.input_monitor import InputIssue, InputMonitor
-from rtm3d_ros.params import PARAMS, NodeSettings, default_checkpoint, validate
+from rtm3d_ros.diagnostics import diagnostic_status
+from rtm3d_ros.params import NodeSettings
 from conftest import make_tiny_checkpoint
 import doubles
 
@@ -396,293 +391,6 @@ def test_fuzzed_messages_never_escape_and_the_next_good_frame_works(P2, data):
     assert isinstance(result, FrameResult) and len(result.detections_3d.detections) == 5
     snap = p.stats.snapshot()
     assert snap.processed >= 1
-
-
-# ----------------------------------------------------------------------------- diagnostics
-def test_diagnostic_status_levels():
-    stats = FrameStats()
-    t0 = stats.snapshot()
-    s = diagnostic_status(stats.snapshot(), t0, "/ns/rtm3d: detector", "cpu")
-    assert s.level == DiagnosticStatus.WARN and s.message == "no images received"
-    # an inactive managed node receives nothing by its manager's choice: OK, and it says why
-    s = diagnostic_status(stats.snapshot(), t0, "/ns/rtm3d: detector", "cpu", inactive=True)
-    assert s.level == DiagnosticStatus.OK and s.message.startswith("inactive")
-    assert s.name == "/ns/rtm3d: detector" and s.hardware_id == "cpu"
-    stats.count("received", 3)
-    stats.count("skipped_no_camera_info", 3)
-    t1 = stats.snapshot()
-    assert diagnostic_status(t1, t0, "n", "cpu").message == "waiting for CameraInfo"
-    stats.count("received", 10)
-    stats.count("processed", 8)
-    stats.count("dropped", 2)
-    for _ in range(8):
-        stats.frame_done(120.0, 100.0, 150.0)
-    t2 = stats.snapshot()
-    s = diagnostic_status(t2, t1, "n", "cpu")
-    assert s.level == DiagnosticStatus.OK
-    values = {kv.key: kv.value for kv in s.values}
-    assert values["frames processed"] == "8" and values["frames dropped"] == "2"
-    assert values["latency (ms, median)"] == "120.0" and values["frames skipped (no CameraInfo)"] == "3"
-    assert float(values["processing rate (Hz)"]) > 0
-    stats.count("received", 2)
-    stats.error("rejected", "bad encoding")
-    stats.error("rejected", "bad encoding")
-    s = diagnostic_status(stats.snapshot(), t2, "n", "cpu")
-    assert s.level == DiagnosticStatus.ERROR and "bad encoding" in s.message
-    assert {kv.key: kv.value for kv in s.values}["last error"] == "bad encoding"
-
-
-# ----------------------------------------------------------------------------- input monitor
-TOPIC = "/camera/image_raw"
-
-
-def test_input_monitor_starved_only_with_matched_publishers_and_warns_once():
-    m = InputMonitor(TOPIC, starved_after_s=5.0, repeat_s=30.0)
-    assert m.check(0.0, 0).ok and m.check(10.0, 0).ok  # no publisher: plain "no images", not starvation
-    assert m.check(11.0, 1).ok  # matched now: the clock starts here
-    assert m.check(15.9, 1).ok
-    h = m.check(16.0, 1, image_size=(1242, 375))
-    assert [p.issue for p in h.problems] == [InputIssue.STARVED] and h.to_log == h.problems
-    msg = h.problems[0].message
-    assert "no image for 5 s on /camera/image_raw although 1 publisher is matched" in msg
-    assert "1242x375" in msg and "1.4 MB" in msg and "default transports" in msg
-    assert "fastdds_large_images.xml" in msg and "FASTDDS_DEFAULT_PROFILES_FILE" in msg
-    assert f"qos_overrides.{TOPIC}.subscription.reliability:=reliable" in msg and "\n" not in msg
-    values = dict(h.values)
-    assert values["image publishers matched"] == "1" and values["seconds since last image"] == "never"
-    # one warning, not one per diagnostics tick; repeated while it lasts
-    assert all(not m.check(t, 1).to_log for t in (17.0, 30.0, 45.9))
-    assert m.check(46.0, 1).to_log
-    # images arrive: resolved; they stop again: a new onset, logged at once
-    m.on_image(50.0)
-    assert m.check(50.5, 1).ok and m.check(54.9, 1).ok
-    h = m.check(55.0, 1)
-    assert h.to_log and "no image since the last one for 5 s" in h.problems[0].message
-    # the publisher goes away: not starvation (the node's "no images received" covers it)
-    assert m.check(56.0, 0).ok
-
-
-def test_input_monitor_lost_samples_and_incompatible_qos():
-    m = InputMonitor(TOPIC, lost_window_s=10.0)
-    m.check(0.0, 1)
-    m.on_image(0.5)
-    m.on_message_lost(2, 1.0)
-    h = m.check(1.2, 1, image_size=(1242, 375))
-    assert [p.issue for p in h.problems] == [InputIssue.LOST] and h.to_log
-    assert "DDS lost 2 image(s) on /camera/image_raw" in h.problems[0].message
-    assert dict(h.values)["images lost in transport (DDS)"] == "2"
-    m.on_image(1.5)
-    assert m.check(10.9, 0).problems and m.check(11.1, 0).ok  # the report fades after the window
-    m.on_incompatible_qos(1, "RELIABILITY", 12.0)
-    h = m.check(12.5, 0)  # an incompatible publisher is not matched
-    assert [p.issue for p in h.problems] == [InputIssue.INCOMPATIBLE_QOS] and h.to_log
-    msg = h.problems[0].message
-    assert "incompatible" in msg and "RELIABILITY" in msg and "subscription.reliability:=best_effort" in msg
-    m.on_image(13.0)  # images from another, compatible publisher: no longer starving us
-    assert m.check(13.5, 1).ok
-
-
-def test_diagnostic_status_names_the_input_problem():
-    stats = FrameStats()
-    t0 = stats.snapshot()
-    m = InputMonitor(TOPIC, starved_after_s=5.0)
-    m.check(0.0, 1)
-    health = m.check(6.0, 1, image_size=(1242, 375))
-    s = diagnostic_status(stats.snapshot(), t0, "n", "cpu", input_health=health)
-    assert s.level == DiagnosticStatus.WARN and s.message == health.problems[0].message
-    values = {kv.key: kv.value for kv in s.values}
-    assert values["image publishers matched"] == "1" and "fastdds_large_images.xml" in values["input problem: starved"]
-    # the bare message stays for "nobody publishes"; an ERROR is not downgraded by an input problem
-    assert diagnostic_status(stats.snapshot(), t0, "n", "cpu",
-                             input_health=InputMonitor(TOPIC).check(0.0, 0)).message == "no images received"
-    t1 = stats.snapshot()
-    stats.count("received", 2)
-    stats.error("rejected", "bad encoding")
-    assert diagnostic_status(stats.snapshot(), t1, "n", "cpu", input_health=health).level == DiagnosticStatus.ERROR
-
-
-# ----------------------------------------------------------------------------- package files
-def test_default_checkpoint_is_an_existing_file_or_empty():
-    path = default_checkpoint()
-    assert path == "" or (Path(path).is_file() and path.endswith("rtm3d_demo.pt"))
-
-
-def test_param_validation_table():
-    assert validate("device", "cuda:1") is None and validate("device", "gpu")
-    assert validate("max_detections", True) and validate("max_detections", 5) is None
-    assert validate("classes", ["Car"], ("Car",)) is None and validate("classes", ["Bus"], ("Car",))
-    assert validate("camera_normalization", "focal_full") is None
-    assert "focal_full" in validate("camera_normalization", "zoom")
-    assert validate("use_sim_time", True) is None  # not ours
-
-
-def test_readme_parameter_table_agrees_with_the_parameter_table():
-    """The README's parameter table names every parameter, with its default and whether it can change at
-    run time, as rtm3d_ros.params.PARAMS (the one source NodeSettings and config/rtm3d.yaml follow)."""
-    text = (REPO / "README.md").read_text()
-    rows = {}
-    for line in text.split("Parameters (`config/rtm3d.yaml` lists them all")[1].split("Behaviour:")[0].splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) == 4 and cells[0].startswith("`"):
-            rows[cells[0].strip("`")] = cells
-    assert set(rows) == {p.name for p in PARAMS}
-    for spec in PARAMS:
-        _, default, _, runtime = rows[spec.name]
-        assert runtime == ("yes" if spec.dynamic else "no"), spec.name
-        if spec.name == "checkpoint":
-            continue
-        if isinstance(spec.default, bool):
-            expected = str(spec.default).lower()
-        elif isinstance(spec.default, list):
-            expected = f"`[{', '.join(str(v) for v in spec.default)}]`"
-            assert default.startswith(expected), (spec.name, default, expected)
-            continue
-        elif isinstance(spec.default, str):
-            expected = f"`{spec.default}`"
-        else:
-            expected = repr(spec.default)
-        assert default.split()[0] == expected, (spec.name, default, expected)
-    # and the settings' defaults are the table's
-    settings = NodeSettings()
-    for name in settings.__dataclass_fields__:
-        value = getattr(settings, name)
-        assert (list(value) if isinstance(value, tuple) else value) == next(p.default for p in PARAMS if p.name == name)
-
-
-def test_config_yaml_lists_every_parameter_with_its_default():
-    doc = yaml.safe_load((REPO / "config" / "rtm3d.yaml").read_text())
-    values = doc["/**"]["ros__parameters"]
-    for spec in PARAMS:
-        if spec.name == "classes":
-            # ROS 2 YAML cannot express an empty string array (it arrives unset), so the file
-            # documents it in a comment and the node reads "unset" as "all classes".
-            assert "classes" not in values and "# classes:" in (REPO / "config" / "rtm3d.yaml").read_text()
-        elif spec.name == "checkpoint":
-            assert isinstance(values["checkpoint"], str)
-        else:
-            assert values[spec.name] == spec.default and type(values[spec.name]) is type(spec.default), spec.name
-
-
-def test_launch_file_compiles(tmp_path):
-    py_compile.compile(str(REPO / "launch" / "rtm3d.launch.py"), cfile=str(tmp_path / "l.pyc"), doraise=True)
-    text = (REPO / "launch" / "rtm3d.launch.py").read_text()
-    for arg in ("namespace", "image", "camera_info", "params_file", "log_level"):
-        assert f'"{arg}"' in text
-
-
-def _run_launch_file(monkeypatch, environ: Dict[str, str]):
-    """generate_launch_description() of launch/rtm3d.launch.py against stand-ins for launch and
-    launch_ros (not installed here) that record what they are built with."""
-    import importlib.util
-    import sys
-    import types
-
-    class Recorded:
-        def __init__(self, *args, **kwargs):
-            self.args, self.kwargs = args, kwargs
-
-    kinds = {}
-    for name in ("LaunchDescription", "DeclareLaunchArgument", "GroupAction", "SetEnvironmentVariable",
-                 "IfCondition", "LaunchConfiguration", "NotEqualsSubstitution", "IfElseSubstitution", "Node"):
-        kinds[name] = type(name, (Recorded,), {})
-    modules = {
-        "launch": ["LaunchDescription"], "launch.actions": ["DeclareLaunchArgument", "GroupAction",
-                                                            "SetEnvironmentVariable"],
-        "launch.conditions": ["IfCondition"],
-        "launch.substitutions": ["LaunchConfiguration", "NotEqualsSubstitution", "IfElseSubstitution"],
-        "launch_ros": [], "launch_ros.actions": ["Node"],
-    }
-    for module, names in modules.items():
-        mod = types.ModuleType(module)
-        for n in names:
-            setattr(mod, n, kinds[n])
-        monkeypatch.setitem(sys.modules, module, mod)
-    import ament_index_python.packages as ament
-
-    monkeypatch.setattr(ament, "get_package_share_directory", lambda pkg: str(REPO))
-    for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
-        monkeypatch.delenv(key, raising=False)
-    for key, value in environ.items():
-        monkeypatch.setenv(key, value)
-    spec = importlib.util.spec_from_file_location("rtm3d_launch_under_test", REPO / "launch" / "rtm3d.launch.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    description = module.generate_launch_description()
-    entities = description.args[0]
-    declared = {e.args[0]: e.kwargs.get("default_value") for e in entities
-                if type(e).__name__ == "DeclareLaunchArgument"}
-    groups = [e for e in entities if type(e).__name__ == "GroupAction"]
-    return declared, groups
-
-
-def test_launch_file_gives_the_node_the_large_image_profile_scoped(monkeypatch):
-    declared, groups = _run_launch_file(monkeypatch, {})
-    assert declared["fastdds_profile"] == str(REPO / "config" / "fastdds_large_images.xml")
-    assert (REPO / "config" / "fastdds_large_images.xml").is_file()
-    [group] = groups
-    assert group.kwargs.get("scoped") is True  # the variables reach this node, not a parent's others
-    actions = group.args[0]
-    sets = [a for a in actions if type(a).__name__ == "SetEnvironmentVariable"]
-    assert [a.args[0] for a in sets] == ["FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"]
-    assert all(a.args[1].args == ("fastdds_profile",) and "condition" in a.kwargs for a in sets)
-    assert type(actions[-1]).__name__ == "Node" and actions.index(actions[-1]) > max(actions.index(a) for a in sets)
-    # a profile the user exported (either name) is the default instead
-    declared, _ = _run_launch_file(monkeypatch, {"FASTDDS_DEFAULT_PROFILES_FILE": "/etc/my_profile.xml"})
-    assert declared["fastdds_profile"] == "/etc/my_profile.xml"
-
-
-def test_launch_file_selects_the_lifecycle_node(monkeypatch):
-    declared, [group] = _run_launch_file(monkeypatch, {})
-    assert declared["lifecycle"] == "false" and declared["autostart"] == "false"
-    node = group.args[0][-1]
-    executable = node.kwargs["executable"]
-    assert type(executable).__name__ == "IfElseSubstitution"
-    assert executable.args[0].args == ("lifecycle",)
-    assert (executable.kwargs["if_value"], executable.kwargs["else_value"]) == ("rtm3d_lifecycle_node", "rtm3d_node")
-    params = node.kwargs["parameters"]
-    assert params[-1]["autostart"].args == ("autostart",)
-    # both executables are console scripts of the package (what `ros2 run` and launch look up)
-    setup_text = (REPO / "setup.py").read_text()
-    assert '("rtm3d_lifecycle_node", "rtm3d_ros.lifecycle_node:main")' in setup_text
-    assert '("rtm3d_node", "rtm3d_ros.node:main")' in setup_text
-
-    import xml.etree.ElementTree as ET
-
-    root = ET.parse(REPO / "config" / "fastdds_large_images.xml").getroot()
-    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
-    descriptors = {d.findtext("p:transport_id", namespaces=ns): d
-                   for d in root.iterfind(".//p:transport_descriptor", ns)}
-    types_ = {tid: d.findtext("p:type", namespaces=ns) for tid, d in descriptors.items()}
-    assert sorted(types_.values()) == ["SHM", "UDPv4"]
-    shm = next(d for d in descriptors.values() if d.findtext("p:type", namespaces=ns) == "SHM")
-    assert int(shm.findtext("p:segment_size", namespaces=ns)) >= 32 * 1024 * 1024
-    participant = root.find("p:participant", ns)
-    assert participant.get("is_default_profile") == "true"
-    assert participant.findtext("p:rtps/p:useBuiltinTransports", namespaces=ns) == "false"
-    used = [t.text for t in participant.iterfind("p:rtps/p:userTransports/p:transport_id", ns)]
-    assert sorted(used) == sorted(descriptors)
-
-
-def test_rviz_config_is_valid_yaml_with_markers_image_and_grid():
-    doc = yaml.safe_load((REPO / "config" / "rtm3d.rviz").read_text())
-    manager = doc["Visualization Manager"]
-    assert manager["Global Options"]["Fixed Frame"] == "camera_optical_frame"
-    displays = {d["Class"]: d for d in manager["Displays"]}
-    assert displays["rviz_default_plugins/MarkerArray"]["Topic"]["Value"] == "/rtm3d/markers"
-    assert displays["rviz_default_plugins/Image"]["Topic"]["Value"] == "/rtm3d/debug_image"
-    assert "rviz_default_plugins/Grid" in displays
-
-
-def test_diagnostics_report_the_ground_estimate_and_the_far_field_pass():
-    stats = FrameStats()
-    t0 = stats.snapshot()
-    for height, far in ((1.62, True), (1.66, False), (None, True), (1.70, False), (float("nan"), False)):
-        stats.frame_estimates(height, far)
-    values = {kv.key: kv.value for kv in diagnostic_status(stats.snapshot(), t0, "n", "cpu").values}
-    assert values["ground height below camera (m, median)"] == "1.660"  # no estimate / NaN frames left out
-    assert values["frames with the far-field pass"] == "2"
-    assert {kv.key: kv.value for kv in diagnostic_status(t0, None, "n", "cpu").values}[
-        "ground height below camera (m, median)"] == "n/a"
 
 
 def test_non_finite_network_outputs_are_a_failed_frame_not_an_empty_road(tmp_path, P2):
