@@ -178,8 +178,7 @@ class DecodeConfig:
     # sigma_z the solver's (calibrated) standard deviation of the box centre's depth in metres: KITTI's
     # AP ranks boxes by score, and a box the solver places precisely is more often right in 3D (the
     # uncertainty-aware score of GUPNet and MonoFlex). Thresholds still apply to the main-centre score.
-    # Measured on the demo model (600 val frames, moderate loose AP_BEV Car / Ped / Cyc): 72.1 / 30.9 /
-    # 55.7 with the heatmap score, 74.6 / 38.3 / 58.6 with 2 m (1-4 m within 0.6). 0 = the paper's score.
+    # 0 = the paper's score; why 2 m: the README's "our choices" (measured on the demo model).
     depth_score_scale: float = 2.0
     # Only these class names are decoded (their peaks alone compete for top_k and max_detections,
     # and no other class reaches the solver); empty = every class of the model.

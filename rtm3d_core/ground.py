@@ -22,11 +22,9 @@ An image without a usable object gets the prior (the fixed plane, as without thi
 spreads are measured from validation labels by rtm3d_core.calibrate; a checkpoint without them
 keeps the fixed plane. The estimate costs a second solve of each image's objects.
 
-Measured on the demo model: the estimated height is off by 2.9 cm RMS on 300 unseen frames (seed
-4242) against 4.4 cm for the fixed plane (3.0 against 4.2 cm on the 600 val frames). An oracle
-with each image's true height takes pedestrians' moderate loose AP_BEV from 23.8 to 41 on 200
-unseen frames: the estimate closes part of that gap, the rest is the per-object depth noise it
-averages over ~5 objects. The figures with it are in the README.
+How much it gains on the demo model (the height error against the fixed plane's, and the AP an
+oracle height would give) is measured in the README's "our choices", not here: figures of one
+model go stale with every retraining.
 """
 from __future__ import annotations
 
