@@ -210,10 +210,8 @@ class DetectionNodeMixin:
         else:  # injected (tests, benchmarks): the same settings still apply
             for line in detector.configure(settings):
                 self.get_logger().info(line)
-        node_settings = NodeSettings().updated({k: v for k, v in values.items()
-                                                if k in NodeSettings.__dataclass_fields__})
         try:
-            self.processor = FrameProcessor(detector, node_settings, self.stats)
+            self.processor = FrameProcessor(detector, settings, self.stats)
         except ValueError as exc:
             raise StartupError(f"invalid parameter: {exc}") from None
         self._hardware_id = detector.device_description

@@ -10,11 +10,11 @@ parameters file, with the same reason.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, List, Optional, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
-from rtm3d_core.settings import SETTINGS, Setting, default, validate
+from rtm3d_core.settings import SETTINGS, PipelineSettings, Setting, validate
 
 from .package_files import package_file
 
@@ -98,21 +98,6 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     return d
 
 
-@dataclass(frozen=True)
-class NodeSettings:
-    """The run-time settings the FrameProcessor applies per frame (the dynamic parameters), an
-    immutable value: a frame reads one snapshot; an update makes a new one."""
-
-    score_threshold: float = default("score_threshold")
-    keypoint_threshold: float = default("keypoint_threshold")
-    max_detections: int = default("max_detections")
-    classes: Tuple[str, ...] = default("classes")
-    marker_lifetime: float = default("marker_lifetime")
-    publish_debug_image: bool = default("publish_debug_image")
-    debug_keypoints: bool = default("debug_keypoints")
-    suppress_bad_images: bool = default("suppress_bad_images")
-
-    def updated(self, values: Dict[str, Any]) -> "NodeSettings":
-        """A copy with ``values`` (names that are not settings are ignored)."""
-        known = {k: (tuple(v) if k == "classes" else v) for k, v in values.items() if k in self.__dataclass_fields__}
-        return replace(self, **known)
+#: The FrameProcessor's per-frame snapshot: the whole settings value (rtm3d_core.settings); only the
+#: dynamic parameters change while the node runs, each update making a new value.
+NodeSettings = PipelineSettings

@@ -352,7 +352,6 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     as :func:`main` does).
     """
     from .frame_processor import FrameProcessor
-    from .params import NodeSettings
 
     input_bag, output_bag = Path(input_bag), Path(output_bag)
     storage = _check_output(input_bag, output_bag, storage, overwrite)
@@ -369,7 +368,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
             detector = _load_detector(settings)
         else:
             detector.configure(settings)
-        processor = FrameProcessor(detector, NodeSettings().updated(settings.values()))
+        processor = FrameProcessor(detector, settings)
         kitti_ids = _kitti_ids(input_bag, image) if kitti_dir is not None or labels_dir is not None else None
         summary = ReplaySummary(input_bag, output_bag, storage, image.name, info.name, outputs,
                                 kitti_names="" if kitti_dir is None else
