@@ -190,16 +190,28 @@ class Detector:
         export), backends.BackendError (unknown backend, ONNX Runtime cannot load it),
         PrecisionError (onnxruntime with bf16/fp16)."""
         kind, why = choose_backend(backend, path, device, precision)
+        options = dict(camera_normalization=camera_normalization, max_input_size=max_input_size, far_field=far_field)
         if kind == "torch":
-            detector = cls.from_checkpoint(path, device=device, precision=precision,
-                                           camera_normalization=camera_normalization, max_input_size=max_input_size,
-                                           far_field=far_field)
-            detector.backend_choice = why
-            return detector
-        if str(precision).lower() not in ("auto", "fp32"):
+            detector = cls.from_checkpoint(path, device=device, precision=precision, **options)
+        elif str(precision).lower() not in ("auto", "fp32"):
             raise PrecisionError(f"backend onnxruntime runs the exported fp32 graph; precision {precision!r} is for "
                                  f"backend torch (TensorRT builds fp16 engines from the .onnx: see README)")
-        from .export import check_onnx_weights, check_outputs, export_checkpoint, parse_metadata
+        else:
+            runner = cls._onnx_runner(path, device, providers, fall_back=bool(why))
+            if runner is None:  # auto promised the faster runtime, not a failure: torch runs it
+                detector = cls.from_checkpoint(path, device=device, precision=precision, **options)
+                why = "auto: torch, the ONNX export failed"
+            else:
+                detector = cls._from_onnx_runner(runner, os.fspath(path), **options)
+        detector.backend_choice = why
+        return detector
+
+    @staticmethod
+    def _onnx_runner(path, device: str, providers: Optional[Sequence[str]], fall_back: bool) -> Optional[OnnxRunner]:
+        """An OnnxRunner of an .onnx file, or of a .pt exported in memory (any input size, as torch:
+        focal normalisation and the far-field pass choose it per camera); None when that export
+        fails and ``fall_back`` (else its ExportError)."""
+        from .export import check_onnx_weights, export_checkpoint
 
         where = os.fspath(path)
         if where.lower().endswith(".onnx"):
@@ -207,36 +219,33 @@ class Detector:
                 raise ExportError(f"{where}: no such file")
             runner = OnnxRunner(where, device, providers)  # an unreadable file: ONNX Runtime's one line
             check_onnx_weights(where, where)
-        else:
-            # Any input size, as torch: focal normalisation and the far-field pass choose it per camera.
-            try:
-                graph = export_checkpoint(where, dynamic=True)
-            except ExportError as exc:
-                if not why:
-                    raise
-                # auto promised the faster runtime, not a failure: torch runs what ONNX cannot express
-                detector = cls.from_checkpoint(path, device=device, precision=precision,
-                                               camera_normalization=camera_normalization,
-                                               max_input_size=max_input_size, far_field=far_field)
-                detector.backend_choice = f"auto: torch, the ONNX export failed: {exc}"
-                return detector
-            runner = OnnxRunner(graph, device, providers, where=where)
+            return runner
+        try:
+            graph = export_checkpoint(where, dynamic=True)
+        except ExportError:
+            if not fall_back:
+                raise
+            return None
+        return OnnxRunner(graph, device, providers, where=where)
+
+    @classmethod
+    def _from_onnx_runner(cls, runner: OnnxRunner, where: str, **options) -> "Detector":
+        """The Detector of an ONNX graph: config, statistics and camera from its metadata."""
+        from .export import check_outputs, parse_metadata
+
         info = parse_metadata(runner.metadata, where)
         check_outputs(runner.output_names, runner.output_shapes, info.config, where)
         config = info.config
         if runner.input_size is not None and runner.input_size != tuple(config.model.input_size):
             # the graph is what runs: a fixed input shape decides the Detector's input size
             config = replace(config, model=replace(config.model, input_size=runner.input_size))
+        extra = info.checkpoint.get("extra") or {}
         try:
-            camera = training_camera(info.checkpoint.get("extra") or {}, config.model.input_size)
+            camera = training_camera(extra, config.model.input_size)
         except TrainingCameraError as exc:
             raise ExportError(f"{where}: {exc}") from None
-        detector = cls(runner, config, info.dim_stats, camera_normalization=camera_normalization,
-                       max_input_size=max_input_size, training_camera=camera, far_field=far_field,
-                       origin=describe_origin(info.checkpoint.get("extra") or {}),
-                       data_domain=data_domain(info.checkpoint.get("extra") or {}))
-        detector.backend_choice = why
-        return detector
+        return cls(runner, config, info.dim_stats, training_camera=camera, origin=describe_origin(extra),
+                   data_domain=data_domain(extra), **options)
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:

@@ -23,7 +23,7 @@ from typing import Any, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .preprocess import fit_transform
-from .synth.camera import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, kitti_like_calib
+from .kitti.rig import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, kitti_like_calib
 
 #: Key of the record in a checkpoint's ``extra``.
 EXTRA_KEY = "training_camera"
