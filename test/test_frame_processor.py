@@ -482,3 +482,14 @@ def test_frames_with_nothing_to_see_get_an_empty_array_and_a_warning(stub, P2, n
 def test_a_normal_frame_is_not_flagged(proc):
     result = proc.process(image_msg())
     assert result.quality.ok and len(result.detections_3d.detections) > 0
+
+
+def test_the_detector_and_every_double_implement_the_declared_interface(tiny_detector):
+    """The node and FrameProcessor use only rtm3d_core.pipeline.DetectorInterface: the real Detector and
+    the test doubles all provide it (no attribute probing left to hide a missing member)."""
+    from rtm3d_core.pipeline import DetectorInterface
+
+    for candidate in (tiny_detector, StubDetector(), doubles.WrappedDetector(tiny_detector)):
+        assert isinstance(candidate, DetectorInterface), type(candidate).__name__
+        assert isinstance(candidate.backend_description, str) and candidate.device_description
+        assert candidate.configure(NodeSettings()) is not None
