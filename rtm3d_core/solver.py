@@ -26,27 +26,31 @@ in the driving scene the rotation is yaw only, so we optimise the 7 parameters (
 the same minimum, with a smaller Jacobian. The residual of the rotation prior is then the wrapped yaw
 difference, which is the se(3) log of R^-1 R(prior) restricted to yaw.
 
-The solve is Levenberg-Marquardt with analytic Jacobians, batched over all objects of a frame: every
-iteration is a handful of numpy array operations on [N, ...] arrays, no Python loop over objects.
+The solve is Levenberg-Marquardt with analytic Jacobians. The energy (residuals, Jacobian, prior terms)
+and the iterations are written once, for one object at a time, in rtm3d_core.solver_kernel: compiled
+with numba by default, run as plain Python as the reference (``solve(kernel=False)`` or the environment
+variable RTM3D_SOLVER=numpy). This module prepares all objects of a frame at once in numpy (keypoint
+weights, priors, initial boxes) and gives the objects it cannot solve their initial box.
 """
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from . import solver_kernel
 from .config import SolverConfig
 from .geometry import KEYPOINT_UNIT, backproject, wrap_angle
 from .ground import GroundEstimate
-from .uncertainty import (CENTER_POSE_FROM_PARAMS, MAX_VARIANCE_INFLATION, center_pose_covariance,
-                          parameter_covariance, reprojection_rms)
+from .solver_kernel import MIN_DEPTH as _MIN_DEPTH
+from .solver_kernel import MIN_DIMENSION as _MIN_DIMENSION
+from .solver_kernel import NUM_PARAMS
+from .uncertainty import CENTER_POSE_FROM_PARAMS, MAX_VARIANCE_INFLATION
 
-NUM_PARAMS = 7  # ry, Tx, Ty, Tz, h, w, l
 MIN_USABLE_KEYPOINTS = 3
-_MIN_DEPTH = 0.1  # homogeneous depth below which a keypoint counts as behind the camera
-_MIN_DIMENSION = 0.05  # metres; boxes may not collapse
 _FALLBACK_DIMENSIONS = np.array([1.53, 1.62, 3.89])  # the paper's KITTI Car means (h, w, l)
 _FALLBACK_DEPTH = 20.0
 
@@ -222,90 +226,6 @@ def keypoint_weights(
     return np.divide(e, total, out=np.zeros_like(e), where=total > 0)
 
 
-def _residuals_and_jacobian(
-    params: np.ndarray,
-    kp: np.ndarray,
-    sqrt_w: np.ndarray,
-    P: np.ndarray,
-    with_jacobian: bool = True,
-):
-    """Keypoint residuals r [N, 18] = sqrt(w) (pi(X) - kp), their Jacobian J [N, 18, 7] and
-    ``invalid`` [N] (a weighted keypoint behind the camera). The prior terms are handled apart:
-    their Jacobian is constant, so they go straight into the normal equations."""
-    ry, T, D = params[:, 0], params[:, 1:4], params[:, 4:7]
-    c, s = np.cos(ry)[:, None], np.sin(ry)[:, None]
-    u = KEYPOINT_UNIT  # [9, 3]: unit x (l), y (h), z (w)
-    ox = u[:, 0] * D[:, 2:3]  # [N, 9]
-    oz = u[:, 2] * D[:, 1:2]
-    X = np.empty(ox.shape + (3,))
-    X[..., 0] = c * ox + s * oz + T[:, 0:1]
-    X[..., 1] = u[:, 1] * D[:, 0:1] + T[:, 1:2]
-    X[..., 2] = c * oz - s * ox + T[:, 2:3]
-    M = P[:, :3]
-    q = X @ M.T + P[:, 3]  # [N, 9, 3]
-    z = q[..., 2]
-    behind = ~(z > _MIN_DEPTH)
-    zs = np.where(behind, 1.0, z)
-    proj = q[..., :2] / zs[..., None]
-    n = params.shape[0]
-    r = ((proj - kp) * sqrt_w[..., None]).reshape(n, 18)
-    invalid = (behind & (sqrt_w > 0)).any(-1)
-    if not with_jacobian:
-        return r, None, invalid
-    # d(pixel)/dX = (M_row(u or v) - pixel * M_row(depth)) / depth, with sqrt(w) folded in; the
-    # chain rule through X(ry, T, D) then needs only G's x/y/z components.
-    G = (M[:2] - proj[..., None] * M[2]) * (sqrt_w / zs)[..., None, None]  # [N, 9, 2, 3]
-    gx, gy, gz = G[..., 0], G[..., 1], G[..., 2]
-    c2, s2 = c[..., None], s[..., None]
-    J = np.empty((n, 9, 2, NUM_PARAMS))
-    J[..., 0] = gx * (c * oz - s * ox)[..., None] - gz * (c * ox + s * oz)[..., None]
-    J[..., 1:4] = G
-    J[..., 4] = gy * u[:, 1, None]
-    J[..., 5] = (gx * s2 + gz * c2) * u[:, 2, None]
-    J[..., 6] = (gx * c2 - gz * s2) * u[:, 0, None]
-    return r, J.reshape(n, 18, NUM_PARAMS), invalid
-
-
-class _PriorTerms:
-    """sum_d w_d (D - D_prior)^2 + w_r wrap(ry - ry_prior)^2 + w_z (log T_z - log z_prior)^2 and their
-    Gauss-Newton normal equations (constant Jacobian but for the depth term's 1 / T_z)."""
-
-    def __init__(self, dims_prior: np.ndarray, yaw_prior: np.ndarray, weights: EnergyWeights) -> None:
-        self.dims, self.yaw = dims_prior, yaw_prior
-        self.wd, self.wr, self.wz, self.log_z = weights.dimensions, weights.yaw, weights.depth, weights.log_depth_prior
-        self.wg, self.yg = weights.ground, weights.ground_height
-
-    def residual(self, params: np.ndarray, idx) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(dimension residual [n, 3], yaw residual [n], log-depth residual [n], T_z [n]) unweighted."""
-        tz = np.maximum(params[:, 3], _MIN_DEPTH)
-        return (params[:, 4:7] - self.dims[idx], wrap_angle(params[:, 0] - self.yaw[idx]),
-                np.log(tz) - self.log_z[idx], tz)
-
-    def cost(self, params: np.ndarray, idx) -> np.ndarray:
-        dd, dr, dz, _ = self.residual(params, idx)
-        dy = params[:, 2] - self.yg[idx]
-        return (np.einsum("ni,ni,ni->n", self.wd[idx], dd, dd) + self.wr[idx] * dr * dr + self.wz[idx] * dz * dz
-                + self.wg[idx] * dy * dy)
-
-    def gradient(self, params: np.ndarray, idx) -> np.ndarray:
-        dd, dr, dz, tz = self.residual(params, idx)
-        g = np.zeros((params.shape[0], NUM_PARAMS))
-        g[:, 0] = self.wr[idx] * dr
-        g[:, 2] = self.wg[idx] * (params[:, 2] - self.yg[idx])
-        g[:, 3] = self.wz[idx] * dz / tz
-        g[:, 4:7] = self.wd[idx] * dd
-        return g
-
-    def hessian(self, params: np.ndarray, idx) -> np.ndarray:
-        tz = np.maximum(params[:, 3], _MIN_DEPTH)
-        H = np.zeros((params.shape[0], NUM_PARAMS, NUM_PARAMS))
-        H[:, 0, 0] = self.wr[idx]
-        H[:, 2, 2] = self.wg[idx]
-        H[:, 3, 3] = self.wz[idx] / (tz * tz)
-        H[:, 4, 4], H[:, 5, 5], H[:, 6, 6] = self.wd[idx].T
-        return H
-
-
 def _initial_parameters(
     kp: np.ndarray,
     weights: np.ndarray,
@@ -360,8 +280,11 @@ def _sanitise_priors(n: int, dims_prior, yaw_prior, depth_prior):
 
 
 def _use_kernel(kernel: Optional[bool]) -> bool:
-    """The compiled iterations (rtm3d_core.solver_kernel) unless asked not to (``kernel=False``, or
-    the environment variable RTM3D_SOLVER=numpy) or numba is missing."""
+    """Whether the solver's functions run compiled (solver_kernel.compiled()) rather than as their
+    reference, the same functions uncompiled: compiled unless asked not to (``kernel=False``, or with
+    ``kernel=None`` the environment variable RTM3D_SOLVER=numpy, named when the reference was a numpy
+    loop) or numba is missing (then ``kernel=True`` raises ImportError). ``energy`` and
+    ``residuals_single`` use ``kernel=None``."""
     if kernel is False or (kernel is None and os.environ.get("RTM3D_SOLVER", "").lower() == "numpy"):
         return False
     try:
@@ -373,66 +296,77 @@ def _use_kernel(kernel: Optional[bool]) -> bool:
     return True
 
 
-def warm_up_solver() -> None:
-    """Compile or load the compiled iterations now (a no-op with the numpy loop)."""
-    if _use_kernel(None):
-        from . import solver_kernel
+def _kernel_functions(kernel: Optional[bool]) -> SimpleNamespace:
+    """solver_kernel's functions, compiled or (the reference) as plain Python: see _use_kernel."""
+    return solver_kernel.compiled() if _use_kernel(kernel) else solver_kernel.reference
 
+
+def warm_up_solver() -> None:
+    """Compile or load the compiled kernel now (a no-op on the reference path)."""
+    if _use_kernel(None):
         solver_kernel.warm_up()
 
 
-def _iterate_numpy(params, r, J, cost, active, lam, prior, kp_clean, sqrt_w, P, cfg):
-    """The LM iterations for all active objects at once, in numpy (the reference for
-    rtm3d_core.solver_kernel, which runs the same steps compiled); updates params, cost, active and
-    lam in place and returns (iterations [N], converged [N])."""
-    n = params.shape[0]
-    everyone = slice(None)
-    converged = np.zeros(n, dtype=bool)
-    iterations = np.zeros(n, dtype=np.int64)
-    eye = np.eye(NUM_PARAMS)
+def _problem(kp: np.ndarray, sqrt_w: np.ndarray, P: np.ndarray, dims_prior, yaw_prior,
+             weights: EnergyWeights) -> solver_kernel.Problem:
+    """The kernel's view of the energies of N objects: keypoints kp [N, 9, 2] (0 where unusable), the
+    square roots of their weights sqrt_w [N, 9], the projection P, the priors and the terms' weights."""
+    n = sqrt_w.shape[0]
 
-    for _ in range(cfg.max_iterations):
-        n_active = int(active.sum())
-        if n_active == 0:
-            break
-        # Index everyone with a slice while nobody has finished: fancy indexing copies.
-        idx = everyone if n_active == n else np.flatnonzero(active)
-        Ja, ra, pa = J[idx], r[idx], params[idx].copy()
-        Jt = Ja.transpose(0, 2, 1)
-        JtJ = Jt @ Ja + prior.hessian(pa, idx)
-        grad = (Jt @ ra[..., None])[..., 0] + prior.gradient(pa, idx)
-        # Marquardt's scaling: damp each parameter relative to its own curvature (metres vs radians).
-        diag = np.einsum("nii->ni", JtJ)
-        A = JtJ + (lam[idx, None] * np.maximum(diag, 1e-9))[:, :, None] * eye
-        step = -np.linalg.solve(A, grad[..., None])[..., 0]
-        # Gauss-Newton's predicted decrease; when even that is negligible we are at the minimum and
-        # need not pay for one more evaluation to find out.
-        predicted = -np.einsum("ni,ni->n", step, grad)
-        at_minimum = predicted <= cfg.tolerance * (1.0 + cost[idx])
-        trial = pa + step
-        np.maximum(trial[:, 4:7], _MIN_DIMENSION, out=trial[:, 4:7])
-        r_t, J_t, inv_t = _residuals_and_jacobian(trial, kp_clean[idx], sqrt_w[idx], P)
-        cost_t = np.einsum("nr,nr->n", r_t, r_t) + prior.cost(trial, idx)
-        cost_a = cost[idx].copy()  # a view when idx is a slice; params[acc] = ... would change it
-        accept = ~inv_t & (cost_t <= cost_a)  # NaN compares False
-        ids = np.arange(n)[idx]
-        acc = ids[accept]
-        params[acc], r[acc], J[acc], cost[acc] = trial[accept], r_t[accept], J_t[accept], cost_t[accept]
-        iterations[ids] += 1
-        lam[ids] = np.where(accept, np.maximum(lam[ids] * 0.1, 1e-12), lam[ids] * 10.0)
-        small_step = np.abs(step).max(1) <= 1e-10 * (1.0 + np.abs(pa).max(1))
-        small_dec = accept & (cost_a - cost_t <= cfg.tolerance * (1.0 + cost_t))
-        finished = small_dec | small_step | at_minimum
-        converged[ids[finished]] = True
-        done = finished | (lam[ids] > 1e10)
-        active[ids[done]] = False
+    def f64(a, *shape):
+        return np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape(shape))
 
-    # Objects still iterating at the cap: count as converged when the gradient is negligible.
-    still = np.flatnonzero(active)
-    if still.size:
-        grad = np.einsum("nri,nr->ni", J[still], r[still]) + prior.gradient(params[still], still)
-        converged[still] = np.abs(grad).max(1) <= 1e-6 * (1.0 + cost[still])
-    return iterations, converged
+    return solver_kernel.Problem(
+        kp=f64(kp, n, 9, 2), sqrt_w=f64(sqrt_w, n, 9), P=f64(P, 3, 4), unit=f64(KEYPOINT_UNIT, 9, 3),
+        dims=f64(dims_prior, n, 3), yaw=f64(yaw_prior, n), wd=f64(weights.dimensions, n, 3), wr=f64(weights.yaw, n),
+        wz=f64(weights.depth, n), log_z=f64(weights.log_depth_prior, n), wg=f64(weights.ground, n),
+        yg=f64(weights.ground_height, n))
+
+
+@dataclass
+class _Inputs:
+    """What ``solve`` works on, from its arguments."""
+
+    problem: solver_kernel.Problem
+    weights: np.ndarray  # [N, 9] softmax keypoint weights (0 = unusable)
+    dims: np.ndarray  # [N, 3] dimension priors, sanitised
+    yaw: np.ndarray  # [N] yaw priors, sanitised (0 where not finite)
+    depth: Optional[np.ndarray]  # [N] depth priors or None
+    yaw_ok: np.ndarray  # [N] the yaw prior was finite
+
+
+def _inputs(keypoints, confidences, P, dims_prior, yaw_prior, depth_prior, image_size, cfg: SolverConfig,
+            sigmas: Optional[PriorSigmas]) -> _Inputs:
+    """``solve``'s arguments checked, sanitised and turned into the kernel's Problem."""
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (3, 4) or not np.isfinite(P).all():
+        raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
+    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
+    n = kp.shape[0]
+    conf = np.asarray(confidences, dtype=np.float64).reshape(n, 9)
+    dims, yaw, depth, yaw_ok = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
+    weights = keypoint_weights(kp, conf, image_size)
+    kp_clean = np.where(weights[..., None] > 0, kp, 0.0)
+    ew = energy_weights(weights, cfg, depth, sigmas)
+    return _Inputs(_problem(kp_clean, np.sqrt(ew.keypoint), P, dims, yaw, ew), weights, dims, yaw, depth, yaw_ok)
+
+
+def _fall_back(params: np.ndarray, initial: np.ndarray, solvable: np.ndarray, dims_prior: np.ndarray,
+               yaw_prior: np.ndarray) -> np.ndarray:
+    """Wraps the solution's yaws and gives the objects that were not solvable or whose solution is not
+    finite their initial box; returns which objects those are ("bad", [N])."""
+    params[:, 0] = wrap_angle(params[:, 0])
+    bad = ~solvable | ~np.isfinite(params).all(1)
+    params[bad] = initial[bad]
+    # The initial box of a degenerate object may itself be unusable (behind the camera, NaN anchor):
+    # fall back to a box straight ahead at the fallback depth so nothing non-finite leaves here.
+    nonfinite = ~np.isfinite(params).all(1)
+    if nonfinite.any():
+        params[nonfinite, 0] = yaw_prior[nonfinite]
+        params[nonfinite, 1:4] = [0.0, 0.0, _FALLBACK_DEPTH]
+        params[nonfinite, 2] += dims_prior[nonfinite, 0] / 2.0
+        params[nonfinite, 4:7] = dims_prior[nonfinite]
+    return bad
 
 
 def solve(
@@ -454,93 +388,47 @@ def solve(
     (h, w, l), yaw_prior [N] (rotation_y), depth_prior [N] or None (camera z of the 3D centre),
     image_size (w, h) or None, sigmas the calibrated energy's standard deviations (None: the
     uncalibrated ``PriorSigmas.defaults``; ignored by the paper's energy). Never raises on degenerate
-    objects and never returns a non-finite
-    box: an object with fewer than 3 usable keypoints, non-finite input or a start behind the
-    camera keeps its prior-based initial box with ``converged = False``. ``covariance`` False: no
-    covariance (``SolveResult.covariance`` None), for callers that only want the boxes.
+    objects and never returns a non-finite box: an object with fewer than 3 usable keypoints,
+    non-finite input or a start behind the camera keeps its prior-based initial box with
+    ``converged = False``. ``covariance`` False: no covariance (``SolveResult.covariance`` None), for
+    callers that only want the boxes (the ground-free solve of the per-image ground estimate).
+    ``kernel``: the compiled kernel (True), its uncompiled reference (False) or see ``_use_kernel`` (None).
     """
     cfg = config or SolverConfig()
-    P = np.asarray(P, dtype=np.float64)
-    if P.shape != (3, 4) or not np.isfinite(P).all():
-        raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
-    kp = np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2)
-    n = kp.shape[0]
-    conf = np.asarray(confidences, dtype=np.float64).reshape(n, 9)
-    dims_p, yaw_p, depth_p, yaw_ok = _sanitise_priors(n, dims_prior, yaw_prior, depth_prior)
-    weights = keypoint_weights(kp, conf, image_size)
-    kp_clean = np.where(weights[..., None] > 0, kp, 0.0)
-    ew = energy_weights(weights, cfg, depth_p, sigmas)
-    sqrt_w = np.sqrt(ew.keypoint)
-    prior = _PriorTerms(dims_p, yaw_p, ew)
-    everyone = slice(None)
-
-    params = _initial_parameters(kp_clean, weights, P, dims_p, yaw_p, depth_p)
+    x = _inputs(keypoints, confidences, P, dims_prior, yaw_prior, depth_prior, image_size, cfg, sigmas)
+    k, e = _kernel_functions(kernel), x.problem
+    params = _initial_parameters(e.kp, x.weights, e.P, x.dims, x.yaw, x.depth)
     initial = params.copy()
-    compiled = _use_kernel(kernel)
-    if compiled:
-        # The same set-up and wrap-up as the numpy lines below, compiled: in numpy each is a few dozen
-        # operations on a handful of numbers (about 0.3 ms a frame of the node's 6 ms outside the network).
-        from . import solver_kernel
-
-        cost, invalid = solver_kernel.start(params, kp_clean, sqrt_w, P, dims_p, yaw_p, ew.dimensions, ew.yaw,
-                                            ew.depth, ew.log_depth_prior, ew.ground, ew.ground_height,
-                                            _MIN_DEPTH, KEYPOINT_UNIT)
-    else:
-        r, J, invalid = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
-        cost = np.einsum("nr,nr->n", r, r) + prior.cost(params, everyone)
-    solvable = (weights > 0).sum(1) >= MIN_USABLE_KEYPOINTS
-    solvable &= ~invalid & np.isfinite(cost) & np.isfinite(params).all(1) & yaw_ok
-    active = solvable.copy()
-    lam = np.full(n, cfg.initial_damping)
-    if compiled:
-        iterations, converged = solver_kernel.iterate(
-            params, kp_clean, sqrt_w, P, dims_p, yaw_p, ew.dimensions, ew.yaw, ew.depth, ew.log_depth_prior,
-            ew.ground, ew.ground_height, active, lam, cost, cfg.max_iterations, cfg.tolerance, _MIN_DEPTH,
-            _MIN_DIMENSION, KEYPOINT_UNIT)
-    else:
-        iterations, converged = _iterate_numpy(params, r, J, cost, active, lam, prior, kp_clean, sqrt_w, P, cfg)
-    params[:, 0] = wrap_angle(params[:, 0])
-    bad = ~solvable | ~np.isfinite(params).all(1)
-    params[bad] = initial[bad]
+    cost, invalid = k.start(e, params)
+    solvable = (x.weights > 0).sum(1) >= MIN_USABLE_KEYPOINTS
+    solvable &= ~invalid & np.isfinite(cost) & np.isfinite(params).all(1) & x.yaw_ok
+    lam = np.full(len(params), cfg.initial_damping)
+    iterations, converged = k.iterate(e, params, solvable, lam, cost, cfg.max_iterations, cfg.tolerance)
+    bad = _fall_back(params, initial, solvable, x.dims, x.yaw)
     converged[bad] = False
-    # The initial box of a degenerate object may itself be unusable (behind the camera, NaN anchor):
-    # fall back to a box straight ahead at the fallback depth so nothing non-finite leaves here.
-    nonfinite = ~np.isfinite(params).all(1)
-    if nonfinite.any():
-        params[nonfinite, 0] = yaw_p[nonfinite]
-        params[nonfinite, 1:4] = [0.0, 0.0, _FALLBACK_DEPTH]
-        params[nonfinite, 2] += dims_p[nonfinite, 0] / 2.0
-        params[nonfinite, 4:7] = dims_p[nonfinite]
-    final_cost = np.where(np.isfinite(cost) & ~bad, cost, np.inf)
-    # Fit quality at the final parameters, once (not per iteration): see rtm3d_core.uncertainty.
-    # ``covariance`` False: a caller that only wants the boxes (the ground-free solve of the
-    # per-image ground estimate) skips it.
+    # Fit quality at the final parameters, once (not per iteration): see rtm3d_core.uncertainty. No
+    # covariance with the paper's energy: its weights are not inverse variances.
     with_covariance = cfg.energy == "calibrated" and covariance
-    if compiled:
-        rms, covariance = solver_kernel.wrap_up(params, kp_clean, sqrt_w, P, ew.dimensions, ew.yaw, ew.depth,
-                                                ew.ground, _MIN_DEPTH, KEYPOINT_UNIT, MAX_VARIANCE_INFLATION,
-                                                CENTER_POSE_FROM_PARAMS, with_covariance)
-    else:
-        r_final, J_final, _ = _residuals_and_jacobian(params, kp_clean, sqrt_w, P)
-        rms = reprojection_rms(r_final, sqrt_w)
-        covariance = (center_pose_covariance(parameter_covariance(J_final, prior.hessian(params, everyone)))
-                      if with_covariance else None)
+    rms, cov = k.wrap_up(e, params, with_covariance, MAX_VARIANCE_INFLATION, CENTER_POSE_FROM_PARAMS)
     rms[bad] = np.nan
-    if not with_covariance:
-        covariance = None  # the paper's weights are not inverse variances
-    else:
-        covariance[bad] = np.nan
+    cov[bad] = np.nan
     return SolveResult(
         location=params[:, 1:4].copy(),
         dimensions=params[:, 4:7].copy(),
         rotation_y=params[:, 0].copy(),
-        cost=final_cost,
+        cost=np.where(np.isfinite(cost) & ~bad, cost, np.inf),
         iterations=iterations,
         converged=converged,
-        weights=weights,
-        covariance=covariance,
+        weights=x.weights,
+        covariance=cov if with_covariance else None,
         reprojection_rms=rms,
     )
+
+
+def _weighted_problem(keypoints, weights: EnergyWeights, P, dims_prior, yaw_prior) -> solver_kernel.Problem:
+    kw = weights.keypoint
+    kp = np.where(kw[..., None] > 0, np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2), 0.0)
+    return _problem(kp, np.sqrt(kw), P, dims_prior, yaw_prior, weights)
 
 
 def energy(
@@ -551,34 +439,25 @@ def energy(
     dims_prior: np.ndarray,
     yaw_prior: np.ndarray,
 ) -> np.ndarray:
-    """E_i for parameter rows (ry, Tx, Ty, Tz, h, w, l): for tests and for comparing solvers."""
-    params = np.asarray(params, dtype=np.float64).reshape(-1, NUM_PARAMS)
-    kw = weights.keypoint
-    kp = np.where(kw[..., None] > 0, np.asarray(keypoints, dtype=np.float64).reshape(-1, 9, 2), 0.0)
-    r, _, invalid = _residuals_and_jacobian(params, kp, np.sqrt(kw), np.asarray(P, float), False)
-    prior = _PriorTerms(np.asarray(dims_prior, float).reshape(-1, 3), np.asarray(yaw_prior, float).reshape(-1), weights)
-    e = np.einsum("nr,nr->n", r, r) + prior.cost(params, slice(None))
-    return np.where(invalid, np.inf, e)
+    """E_i for parameter rows (ry, Tx, Ty, Tz, h, w, l), inf where a weighted keypoint is behind the
+    camera: for tests and for comparing solvers."""
+    params = np.ascontiguousarray(np.asarray(params, dtype=np.float64).reshape(-1, NUM_PARAMS))
+    problem = _weighted_problem(keypoints, weights, P, dims_prior, yaw_prior)
+    cost, invalid = _kernel_functions(None).start(problem, params)
+    return np.where(invalid, np.inf, cost)
 
 
 def residuals_single(
     theta: np.ndarray, keypoints: np.ndarray, weights: EnergyWeights, P: np.ndarray,
     dims_prior: np.ndarray, yaw_prior: float,
 ) -> np.ndarray:
-    """All 23 residuals of one object (``weights`` = EnergyWeights.row(i)), |r|^2 = E: a reference
-    for scipy.optimize.least_squares."""
-    kw = weights.keypoint.reshape(1, 9)
-    kp = np.where(kw[..., None] > 0, keypoints, 0.0).reshape(1, 9, 2)
-    theta = np.asarray(theta, dtype=np.float64)
-    r, _, _ = _residuals_and_jacobian(theta[None], kp, np.sqrt(kw), np.asarray(P, float), False)
-    log_tz = np.log(max(theta[3], _MIN_DEPTH))
-    return np.concatenate([
-        r[0],
-        np.sqrt(weights.dimensions[0]) * (theta[4:7] - dims_prior),
-        [np.sqrt(weights.yaw[0]) * wrap_angle(theta[0] - yaw_prior)],
-        [np.sqrt(weights.depth[0]) * (log_tz - weights.log_depth_prior[0])],
-        [np.sqrt(weights.ground[0]) * (theta[2] - weights.ground_height[0])],
-    ])
+    """All 24 residuals of one object (``weights`` = EnergyWeights.row(i)): 18 keypoint, 3 dimension,
+    yaw, log-depth and ground residuals, each times the square root of its weight, |r|^2 = E: a
+    reference for scipy.optimize.least_squares."""
+    problem = _weighted_problem(keypoints, weights, P, dims_prior, yaw_prior)
+    r = np.empty(solver_kernel.NUM_RESIDUALS + solver_kernel.NUM_PRIOR_TERMS)
+    _kernel_functions(None).whitened_residuals(np.ascontiguousarray(theta, dtype=np.float64), problem, 0, r)
+    return r
 
 
 def initial_parameters(

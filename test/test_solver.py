@@ -242,9 +242,10 @@ def test_ground_term_pins_depth_to_the_bottom_keypoints(P2):
 @pytest.mark.parametrize("cfg", [SolverConfig(), SolverConfig(energy="paper"),
                                  SolverConfig(ground_term=True, ground_sigma=0.05), SolverConfig(max_iterations=3)],
                          ids=["calibrated", "paper", "ground", "capped"])
-def test_compiled_iterations_are_the_numpy_iterations(P2, cfg):
-    """rtm3d_core.solver_kernel runs the numpy loop's steps compiled: same boxes, iteration counts and
-    convergence flags, on noisy, degenerate and behind-the-camera objects alike."""
+def test_compiled_kernel_is_its_uncompiled_reference(P2, cfg):
+    """rtm3d_core.solver_kernel compiled (the default) and run as plain Python (kernel=False): same boxes,
+    iteration counts and convergence flags, on noisy, degenerate and behind-the-camera objects alike; and
+    the kernel's wrap-up is rtm3d_core.uncertainty's covariance and reprojection RMS."""
     pytest.importorskip("numba")
     rng = np.random.default_rng(11)
     loc, dims, ry, kp = _scene(rng, 40, P2)
@@ -266,19 +267,83 @@ def test_compiled_iterations_are_the_numpy_iterations(P2, cfg):
     # the compiled wrap-up: the same covariance (NaN in the same places), none with the paper's energy
     if cfg.energy == "paper":
         assert a.covariance is None and b.covariance is None
-    else:
-        np.testing.assert_array_equal(np.isnan(b.covariance), np.isnan(a.covariance))
-        assert np.isfinite(a.covariance).all((1, 2)).sum() >= 30
-        np.testing.assert_allclose(b.covariance, a.covariance, rtol=1e-7, atol=1e-12)
+        return
+    np.testing.assert_array_equal(np.isnan(b.covariance), np.isnan(a.covariance))
+    assert np.isfinite(a.covariance).all((1, 2)).sum() >= 30
+    np.testing.assert_allclose(b.covariance, a.covariance, rtol=1e-7, atol=1e-12)
+    cov, rms = _uncertainty_of(b, kp, conf, P2, dims_prior, ry_prior, z_prior, (1242, 375), cfg)
+    solved = b.iterations > 0
+    np.testing.assert_allclose(b.covariance[solved], cov[solved], rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(b.reprojection_rms[solved], rms[solved], rtol=1e-9)
 
 
-def test_rtm3d_solver_numpy_selects_the_numpy_loop(P2, monkeypatch):
+def _uncertainty_of(res, kp, conf, P, dims_prior, ry_prior, z_prior, image_size, cfg):
+    """rtm3d_core.uncertainty's (centre-pose covariance, reprojection RMS) at solve's result, from the
+    kernel's residuals, Jacobian and prior Hessian."""
     from rtm3d_core import solver as solver_module
+    from rtm3d_core.solver_kernel import reference as k
+    from rtm3d_core.uncertainty import center_pose_covariance, parameter_covariance, reprojection_rms
+
+    e = solver_module._inputs(kp, conf, P, dims_prior, ry_prior, z_prior, image_size, cfg, None).problem
+    params = np.concatenate([res.rotation_y[:, None], res.location, res.dimensions], 1)
+    n = len(params)
+    r, J, H = np.zeros((n, 18)), np.zeros((n, 18, 7)), np.zeros((n, 7, 7))
+    for i in range(n):
+        k._residuals(params[i], e, i, r[i], J[i], True)
+        k._prior_gradient_hessian(params[i], e, i, np.zeros(7), H[i])
+    return center_pose_covariance(parameter_covariance(J, H)), reprojection_rms(r, e.sqrt_w)
+
+
+def test_kernel_normal_equations_are_its_energys(P2):
+    """The residuals, their Jacobian and the prior terms are each written once in the kernel: the
+    normal equations it builds (J^T J and J^T r with the priors' Hessian and gradient) are those of its
+    whitened residuals (|r|^2 = E, what residuals_single returns) differentiated numerically."""
+    from rtm3d_core import solver as solver_module
+    from rtm3d_core.solver_kernel import reference as k
+
+    rng = np.random.default_rng(4)
+    n = 6
+    loc, dims, ry, kp = _scene(rng, n, P2)
+    kp += rng.normal(0.0, 3.0, kp.shape)
+    cfg = SolverConfig(ground_sigma=0.05, ground_height=1.6)
+    e = solver_module._inputs(kp, rng.uniform(0.1, 1.0, (n, 9)), P2, dims, ry, loc[:, 2] * 1.1, None, cfg,
+                              None).problem
+    assert (e.wz > 0).all() and (e.wg > 0).all()  # every prior term takes part
+    params = np.concatenate([ry[:, None] + 0.1, loc + 0.2, dims * 1.05], 1)
+    cost, _ = k.start(e, params)
+
+    def whitened(p, i):
+        out = np.empty(24)
+        k.whitened_residuals(p, e, i, out)
+        return out
+
+    for i in range(n):
+        p = params[i]
+        out = whitened(p, i)
+        assert np.isclose(out @ out, cost[i], rtol=1e-12)
+        Jw = np.empty((24, 7))
+        for d in range(7):
+            step = np.zeros(7)
+            step[d] = 1e-6 * max(1.0, abs(p[d]))
+            Jw[:, d] = (whitened(p + step, i) - whitened(p - step, i)) / (2 * step[d])
+        r, J = np.empty(18), np.empty((18, 7))
+        k._residuals(p, e, i, r, J, True)
+        H, g = J.T @ J, J.T @ r  # as solver_kernel._fit forms them
+        k._prior_gradient_hessian(p, e, i, g, H)
+        np.testing.assert_allclose(H, Jw.T @ Jw, rtol=1e-5, atol=1e-7 * np.abs(H).max())
+        np.testing.assert_allclose(g, Jw.T @ out, rtol=1e-5, atol=1e-7 * np.abs(g).max())
+
+
+def test_rtm3d_solver_numpy_selects_the_reference(P2, monkeypatch):
+    from rtm3d_core import solver as solver_module
+    from rtm3d_core import solver_kernel
 
     monkeypatch.setenv("RTM3D_SOLVER", "numpy")
     assert not solver_module._use_kernel(None)
+    assert solver_module._kernel_functions(None) is solver_kernel.reference
     monkeypatch.delenv("RTM3D_SOLVER")
     assert solver_module._use_kernel(None) == (pytest.importorskip("numba") is not None)
+    assert solver_module._kernel_functions(None) is solver_kernel.compiled()
 
 
 def test_ground_term_is_skipped_for_the_listed_classes():
