@@ -43,6 +43,9 @@
     debug_keypoints: false    # also draw each detection's 9 keypoints on debug_image
     # Frames too dark, flat, over-exposed or covered to detect in: an empty array (false: detect anyway).
     suppress_bad_images: true
+    # A frame darker, brighter or flatter than the training images (half exposure, fog) is mapped back
+    # to their median brightness and contrast first; frames inside their range are untouched (read-only).
+    exposure_normalization: true
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
     # rtm3d_lifecycle_node only: configure + activate by itself (default: wait for ChangeState calls).

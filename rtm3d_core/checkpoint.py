@@ -25,6 +25,7 @@ Command line::
     python -m rtm3d_core.checkpoint info CKPT
     python -m rtm3d_core.checkpoint set-camera CKPT --data ROOT [--split train] [--out OUT]
     python -m rtm3d_core.checkpoint set-domain CKPT {synthetic,kitti,custom} [--out OUT]
+    python -m rtm3d_core.checkpoint set-image-stats CKPT --data ROOT [--split train] [--frames 1000] [--out OUT]
 """
 from __future__ import annotations
 
@@ -370,6 +371,15 @@ def _parser() -> argparse.ArgumentParser:
     camera.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
     camera.add_argument("--split", default="train", help="split name or file (default train)")
     camera.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
+    stats = sub.add_parser(
+        "set-image-stats", help="record the training images' brightness and contrast (exposure normalisation)",
+        description="Measure the luma statistics of a KITTI-layout training split and record them in the "
+                    "checkpoint (rtm3d_core.exposure), for checkpoints written before rtm3d-train recorded them.")
+    stats.add_argument("path", metavar="CKPT")
+    stats.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
+    stats.add_argument("--split", default="train", help="split name or file (default train)")
+    stats.add_argument("--frames", type=int, default=1000, help="at most this many frames (default 1000)")
+    stats.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
     domain = sub.add_parser(
         "set-domain", help="record which data trained a checkpoint (synthetic, kitti, custom)",
         description="Record the data domain of a checkpoint written before rtm3d-train recorded it; the node "
@@ -378,6 +388,23 @@ def _parser() -> argparse.ArgumentParser:
     domain.add_argument("domain", choices=[d for d in DATA_DOMAINS if d != "unknown"])
     domain.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
     return p
+
+
+def _set_image_stats(args: argparse.Namespace) -> str:
+    import cv2
+
+    from rtm3d_core.data import resolve_split
+    from rtm3d_core.exposure import EXTRA_KEY, measure_reference
+
+    frames = resolve_split(args.data, args.split)[: args.frames]
+    folder = os.path.join(args.data, "training", "image_2")
+    reference = measure_reference(cv2.imread(os.path.join(folder, f"{frame}.png"), cv2.IMREAD_COLOR)
+                                  for frame in frames)
+    data = read_checkpoint(args.path)
+    data["extra"] = {**(data.get("extra") or {}), EXTRA_KEY: reference.to_dict()}
+    out = args.out or args.path
+    write_payload(out, data)
+    return f"wrote {out}: {reference.describe()}"
 
 
 def _set_domain(args: argparse.Namespace) -> str:
@@ -444,7 +471,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     try:
         line = {"init": _init, "info": _info, "strip": _strip, "set-camera": _set_camera,
-                "set-domain": _set_domain}[args.command](args)
+                "set-domain": _set_domain, "set-image-stats": _set_image_stats}[args.command](args)
     except (CheckpointError, ConfigError, ValueError, OSError) as exc:
         print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 1

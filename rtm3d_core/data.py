@@ -115,6 +115,10 @@ class KittiDataset(Dataset):
     def labels(self, index: int) -> KittiObjects:
         return read_label(self._path("label_2", self.frames[index], "txt"))
 
+    def left_image(self, index: int) -> np.ndarray:
+        """Frame ``index``'s left image (BGR uint8) as stored, not augmented."""
+        return self._image("image_2", self.frames[index])
+
     def image_size(self, index: int) -> Tuple[int, int]:
         """(width, height) of frame ``index``'s left image as stored (read from the file)."""
         image = self._image("image_2", self.frames[index])

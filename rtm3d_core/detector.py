@@ -48,6 +48,7 @@ from .solver import warm_up_solver
 from .detection import Detection
 from .encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
 from .export import ExportError
+from .exposure import ExposureReference, normalize_exposure
 from .precision import Precision, PrecisionError
 from .preprocess import InputTransform, apply_transform, native_transform, normalized_transform, pad_colour
 from .settings import DEFAULT_MAX_INPUT_SIZE, PipelineSettings
@@ -77,7 +78,7 @@ class Detector:
                  max_input_size: Tuple[int, int] = DEFAULT_MAX_INPUT_SIZE,
                  training_camera: Optional[TrainingCamera] = None,
                  far_field: Optional[FarFieldConfig] = None, origin: str = "",
-                 data_domain: str = "unknown") -> None:
+                 data_domain: str = "unknown", exposure_reference: Optional[ExposureReference] = None) -> None:
         """``model``: a torch network (run by a TorchRunner on ``device`` in ``precision``) or a ready
         runner (rtm3d_core.backends: TorchRunner, OnnxRunner), which then brings its own device. A
         runner with a fixed input shape (an ONNX export without ``--dynamic``) keeps that shape under
@@ -88,6 +89,10 @@ class Detector:
         self.origin = origin
         # which data trained it: synthetic | kitti | custom | unknown (checkpoint.data_domain)
         self.data_domain = data_domain
+        # The training images' brightness and contrast (rtm3d_core.exposure; None: not recorded) and the
+        # one in use (None: exposure normalisation off; configure() sets it from the settings).
+        self.exposure_reference = exposure_reference
+        self.exposure = exposure_reference
         self.far_field = far_field if far_field is not None else FarFieldConfig()
         self.camera_normalization = CameraNormalization.parse(camera_normalization)
         if len(max_input_size) != 2 or any(int(v) < 32 for v in max_input_size):
@@ -170,7 +175,7 @@ class Detector:
         except TrainingCameraError as exc:
             raise CheckpointError(f"checkpoint {path}: {exc}") from None
         return cls(model, config, dim_stats, device, precision, camera_normalization, max_input_size, camera,
-                   far_field, describe_origin(extra), data_domain(extra))
+                   far_field, describe_origin(extra), data_domain(extra), ExposureReference.from_extra(extra))
 
     @classmethod
     def from_file(cls, path, backend: str = "auto", device: str = "cpu", precision: str = "auto",
@@ -245,7 +250,7 @@ class Detector:
         except TrainingCameraError as exc:
             raise ExportError(f"{where}: {exc}") from None
         return cls(runner, config, info.dim_stats, training_camera=camera, origin=describe_origin(extra),
-                   data_domain=data_domain(extra), **options)
+                   data_domain=data_domain(extra), exposure_reference=ExposureReference.from_extra(extra), **options)
 
     # ----------------------------------------------------------------- the camera
     def input_transform(self, image_size: Tuple[int, int], P: Optional[np.ndarray] = None) -> InputTransform:
@@ -288,7 +293,9 @@ class Detector:
     def configure(self, settings: "PipelineSettings") -> List[str]:
         """The far-field pass and the ground plane of ``settings``; one log line each."""
         self.far_field = settings.far_field
+        self.exposure = self.exposure_reference if settings.exposure_normalization else None
         return [self.far_field.describe(),
+                self.exposure.describe() if self.exposure else "exposure normalisation off",
                 self.set_camera_height(float(settings.camera_height), bool(settings.ground_per_image))]
 
     def set_camera_height(self, height: float, per_image: bool = True) -> str:
@@ -350,6 +357,7 @@ class Detector:
             raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
         dcfg = decode if decode is not None else self.config.decode
         t0 = time.perf_counter()
+        image_bgr, gain = normalize_exposure(image_bgr, self.exposure)
         x, transform = self.preprocess(image_bgr, P)
         t1 = time.perf_counter()
         outputs = self.runner(x)
@@ -358,7 +366,7 @@ class Detector:
         dets, ground = self.decode_outputs(outputs, P, transform, dcfg, self.config.solver)
         t3 = time.perf_counter()
         timing = {"preprocess": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "decode": (t3 - t2) * 1e3,
-                  "far_field": 0.0}
+                  "far_field": 0.0, "exposure_gain": gain}
         far = self.far_field
         if far.enabled:
             zoomed = far_field_transform(transform, P[:2, 2] / P[2, 2], far.zoom)

@@ -125,6 +125,11 @@ SETTINGS: Tuple[Setting, ...] = (
             "rtm3d_core.image_quality) gets an empty Detection3DArray instead of the network's guesses "
             "(black frames gave phantom cars); false = detect anyway. Flagged frames are reported in "
             "/diagnostics (WARN) either way.", dynamic=True),
+    Setting("exposure_normalization", True, "bool",
+            "A frame whose brightness or contrast is outside the training images' range (half exposure, "
+            "low sun, fog) is mapped back to their median brightness and contrast before the network runs "
+            "(rtm3d_core.exposure; needs a checkpoint with the training images' statistics); frames inside "
+            "the range are untouched. false = the frame as it comes."),
     Setting("compressed", False, "bool",
             "Subscribe to <image>/compressed (sensor_msgs/CompressedImage) instead of <image>.", node_only=True),
     Setting("marker_lifetime", 0.0, "float",
@@ -214,6 +219,7 @@ class PipelineSettings:
     max_detections: int = default("max_detections")
     classes: Tuple[str, ...] = default("classes")
     suppress_bad_images: bool = default("suppress_bad_images")
+    exposure_normalization: bool = default("exposure_normalization")
     compressed: bool = default("compressed")
     marker_lifetime: float = default("marker_lifetime")
     publish_debug_image: bool = default("publish_debug_image")

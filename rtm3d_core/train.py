@@ -36,6 +36,7 @@ from tqdm import tqdm
 
 from .checkpoint import check_finite, load_checkpoint, read_checkpoint, resolve_device, save_checkpoint
 from .data_domain import data_domain_of
+from .exposure import EXTRA_KEY as EXPOSURE_KEY, measure_reference
 from .config import RTM3DConfig
 from .data import KittiDataset, collate
 from .decode import decode_image
@@ -295,7 +296,8 @@ def _set_up(config: RTM3DConfig, options: TrainOptions) -> _Run:
     camera = measure_training_camera(options.data, options.train_split, config.model.input_size)
     if rank == 0:
         log.info("%s", camera.describe())
-    record = {TRAINING_CAMERA_KEY: camera.to_dict(), "data_domain": options.data_domain or data_domain_of(options.data)}
+    record = {TRAINING_CAMERA_KEY: camera.to_dict(), "data_domain": options.data_domain or data_domain_of(options.data),
+              EXPOSURE_KEY: _exposure_reference(train_set).to_dict()}
     net = model
     if distributed:
         net = torch.nn.parallel.DistributedDataParallel(model,
@@ -308,6 +310,12 @@ def _set_up(config: RTM3DConfig, options: TrainOptions) -> _Run:
     _make_optimiser(run, resumed.get("optimizer"))
     _make_loader(run)
     return run
+
+
+def _exposure_reference(train_set: KittiDataset):
+    """The training images' brightness and contrast (rtm3d_core.exposure), from at most 1000 of them."""
+    step = max(1, len(train_set) // 1000)
+    return measure_reference(train_set.left_image(i) for i in range(0, len(train_set), step))
 
 
 def _resume(caller: RTM3DConfig, options: TrainOptions, device: torch.device):
