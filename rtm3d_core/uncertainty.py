@@ -23,7 +23,6 @@ CENTER_POSE_FROM_PARAMS = np.array([
     [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
     [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
 ])
-POSE_AXES = ("x", "y", "z", "yaw")
 MAX_VARIANCE_INFLATION = 1e10
 
 

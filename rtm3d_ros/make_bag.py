@@ -34,7 +34,7 @@ from rtm3d_core.signals import exit_status, interrupt_name, terminate_as_interru
 
 from .bags import DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagWriter, ns_to_stamp, remove_bag
 
-__all__ = ["DEFAULT_START_NS", "IMAGE_EXTENSIONS", "KITTI_IDS_KEY", "MakeBagSummary", "build_parser", "find_frames",
+__all__ = ["DEFAULT_START_NS", "IMAGE_EXTENSIONS", "KITTI_IDS_KEY", "MakeBagSummary", "build_parser",
            "main", "make_bag"]
 
 #: First stamp: a fixed, obviously synthetic epoch (2001-09-09) so bags made twice are identical
@@ -99,15 +99,6 @@ def _image_index(image_dir: Path) -> Tuple[Dict[str, List[Path]], List[str]]:
         else:
             others.append(path.name)
     return images, others
-
-
-def find_frames(root: Union[str, Path], split: Optional[str] = None) -> List[str]:
-    """Frame ids to put in the bag: the split's, in file order, or every image of image_2 by name."""
-    root = Path(root)
-    training = _training_dir(root)
-    if split is not None:
-        return read_split(_split_file(root, split))
-    return sorted(_image_index(training / "image_2")[0])
 
 
 def _frame_image(images: Dict[str, List[Path]], image_dir: Path, frame: str) -> Path:

@@ -75,9 +75,21 @@ def test_detector_errors(tiny_checkpoint, tmp_path, P2):
         det(np.zeros((10, 10, 3), np.uint8), np.eye(3))
 
 
-def test_warm_up_runs_one_forward(tiny_checkpoint):
+def test_warm_up_runs_one_forward_of_the_size_the_camera_gets(tiny_checkpoint, P2):
+    """The node warms up on its camera's input size (the first real frame must not pay for set-up)."""
     det = Detector.from_checkpoint(tiny_checkpoint)
-    assert det.warm_up() > 0
+    shapes = []
+    inner = det.runner
+
+    def recording(x):
+        shapes.append(tuple(x.shape))
+        return inner(x)
+
+    det.runner = recording
+    assert det.warm_up() > 0 and shapes == [(1, 3, det.input_size[1], det.input_size[0])]
+    camera = det.input_transform((1242, 375), P2).input_size
+    det.warm_up((1242, 375), P2)
+    assert shapes[-1] == (1, 3, camera[1], camera[0]) and len(shapes) == 2
 
 
 def test_preprocess_matches_the_training_normalisation(tiny_checkpoint):
