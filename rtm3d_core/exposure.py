@@ -6,11 +6,12 @@ that lags) and fog lowers contrast; a network trained on well-exposed frames los
 frame at half exposure (issue 22: Car loose AP_BEV of the demo model 73.0 clean, 15 at brightness x0.5).
 Such changes are close to a global affine map of the pixel values, so the inverse map restores the
 frame: ``(image - m) * (s_ref / s) + m_ref`` with (m, s) the frame's luma mean and standard deviation
-and (m_ref, s_ref) the training images' medians. Frames inside the training range (between the 1st
-and 99th percentiles of the training images' mean and above the 1st of their spread, with a margin)
-are left exactly as they are, so normal frames give the same boxes as without it. The gain is capped
-at :data:`MAX_GAIN`; frames with nothing to see are the image-quality monitor's (rtm3d_core.image_quality),
-which runs before this.
+and (m_ref, s_ref) the training images' medians. Only frames darker (mean below the training images'
+1st percentile) or flatter (spread below their 1st percentile) than training, or brighter than their
+99th percentile with less than their median spread (a veil: fog), each with a 5 % margin, are
+mapped; every other frame is left exactly as it is, so normal frames give the same boxes as without
+it. The gain is capped at :data:`MAX_GAIN`; frames with nothing to see are the image-quality
+monitor's (rtm3d_core.image_quality), which runs before this.
 
 The reference statistics are measured on the training images (``measure_reference``) and stored in
 the checkpoint (``extra["image_statistics"]``: rtm3d-train records them; ``python -m
@@ -49,8 +50,8 @@ class ExposureReference:
         return cls(**raw) if isinstance(raw, dict) else None
 
     def describe(self) -> str:
-        return (f"exposure normalisation outside luma mean {self.mean_low:.0f}-{self.mean_high:.0f}, spread >= "
-                f"{self.std_low:.0f} (to {self.mean:.0f} / {self.std:.0f}; {self.frames} training frames)")
+        return (f"exposure normalisation of frames darker than luma mean {self.mean_low:.0f} or flatter than "
+                f"spread {self.std_low:.0f} (to {self.mean:.0f} / {self.std:.0f}; {self.frames} training frames)")
 
 
 def luma_statistics(image_bgr: np.ndarray) -> Tuple[float, float]:
@@ -77,9 +78,14 @@ def normalize_exposure(image_bgr: np.ndarray, reference: Optional[ExposureRefere
         return image_bgr, 1.0
     mean, std = luma_statistics(image_bgr)
     slack_mean, slack_std = MARGIN * reference.mean, MARGIN * reference.std
-    inside = (reference.mean_low - slack_mean <= mean <= reference.mean_high + slack_mean
-              and std >= reference.std_low - slack_std)
-    if inside or std <= 0:
+    # Darker or flatter than training: mapped. Brighter: only when also less contrasted than the typical
+    # training frame (fog, haze: a veil over the scene). A bright frame with its full contrast is as
+    # often a view with more sky in it (a principal point low in the image) as a longer exposure, and
+    # mapping those down cost boxes (benchmarks/corruptions.py: brightness x1.5 96 % of clean unmapped,
+    # 89 % mapped; benchmarks/principal_point.py, row 300: 45.6 unmapped, 40.3 mapped).
+    dark_or_flat = mean < reference.mean_low - slack_mean or std < reference.std_low - slack_std
+    veiled = mean > reference.mean_high + slack_mean and std < reference.std
+    if not (dark_or_flat or veiled) or std <= 0:
         return image_bgr, 1.0
     gain = min(reference.std / std, MAX_GAIN)
     # One pass of OpenCV: out = image * gain + (m_ref - m * gain), rounded and saturated to 0..255.
