@@ -46,7 +46,7 @@ def test_detector_any_image_size(tiny_checkpoint, P2, size):
     img = np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
     # untrained: take the top peaks whatever their score
     dets, timing = det.detect(img, P2, decode=replace(det.config.decode, center_threshold=0.0, vertex_threshold=0.0))
-    assert set(timing) == {"preprocess", "network", "decode", "far_field"}
+    assert set(timing) == {"preprocess", "network", "decode", "far_field", "exposure_gain"}
     assert 0 < len(dets) <= det.config.decode.max_detections  # both passes' merged, still capped
     for d in dets:
         assert d.class_name in det.class_names

@@ -115,7 +115,7 @@ def test_detector_on_onnxruntime_finds_the_same_boxes(tiny, onnx_file, P2):
     decode = replace(ref.config.decode, center_threshold=0.0, vertex_threshold=0.0)
     a, _ = ref.detect(image, P2, decode=decode)
     b, timing = det.detect(image, P2, decode=decode)
-    assert set(timing) == {"preprocess", "network", "decode", "far_field"} and len(a) == len(b) > 0
+    assert set(timing) == {"preprocess", "network", "decode", "far_field", "exposure_gain"} and len(a) == len(b) > 0
     assert [d.class_name for d in a] == [d.class_name for d in b]
     np.testing.assert_allclose([d.score for d in b], [d.score for d in a], atol=1e-4)
     np.testing.assert_allclose(np.array([d.location for d in b]), np.array([d.location for d in a]), atol=1e-2)

@@ -347,7 +347,7 @@ def _replay_command():
 def test_sigterm_and_sighup_leave_a_valid_bag_like_sigint(storage, signum, checkpoint, detector, tmp_path):
     # `timeout N rtm3d-replay ...` sends SIGTERM, a closed terminal SIGHUP: each must end like
     # Ctrl-C, with a closed bag holding every frame processed so far and the KITTI files kept.
-    t, n = 9_000_000_000, 150
+    t, n = 9_000_000_000, 600  # enough frames that the signal lands mid-run even on a fast runtime
     bag = _write(tmp_path / "bag", [(t, "/cam/camera_info", _info(t))]
                  + [(t + i + 1, "/cam/image_raw", _image(t + i + 1)) for i in range(n)], storage=storage)
     out, kitti = tmp_path / "out", tmp_path / "pred"
