@@ -12,6 +12,10 @@ projecting the returned labels with the returned P lands on the returned image.
   the 2D boxes come from the projected 3D boxes since KITTI labels only the left image.
 * :func:`affine` - isotropic scale + shift (not in the paper): u' = s u + tx, v' = s v + ty, so
   P' = A P stays a pinhole projection and the 3D labels are unchanged.
+* :func:`band` - rows above or below a random row painted the model's padding colour, as the input of a
+  camera whose principal point is on another row looks after focal normalisation (issue 22: cy = 300 on
+  a KITTI-focal camera leaves a third of the input padding); objects whose centre is under the band
+  dropped, objects cut by it kept (their keypoints are still where the geometry says).
 * :func:`photometric` - exposure, contrast, noise, blur, JPEG and fog (not in the paper; issue 22:
   half exposure cost the demo model 80 % of its Car AP_BEV), and frames with nothing to see (dark,
   black, partly covered) with the labels of what cannot be seen dropped: geometry and P unchanged.
@@ -156,6 +160,24 @@ def photometric(image: np.ndarray, labels: ObjectLabels, P: np.ndarray, config: 
     return img, labels, P
 
 
+def band(image: np.ndarray, labels: ObjectLabels, P: np.ndarray, rng: np.random.Generator,
+         pad: Tuple[int, int, int]) -> Sample:
+    """One padding band: below a row in 55-95 % of the height (a principal point below the training
+    row: the bottom of the normalised input is padding) or, as often, above a row in 5-35 % (one above
+    it: padding on top). P and the 3D labels are unchanged; objects centred in the band are dropped."""
+    h = image.shape[0]
+    img = image.copy()
+    if rng.random() < 0.5:
+        y0 = int(rng.uniform(0.55, 0.95) * h)
+        img[y0:] = pad
+        hidden = _visible_centres(labels, P)[:, 1] >= y0
+    else:
+        y1 = int(rng.uniform(0.05, 0.35) * h)
+        img[:y1] = pad
+        hidden = _visible_centres(labels, P)[:, 1] < y1
+    return img, _keep(labels, ~hidden), P
+
+
 def random_augment(
     image: np.ndarray,
     labels: ObjectLabels,
@@ -163,9 +185,11 @@ def random_augment(
     config: TrainConfig,
     rng: np.random.Generator,
     right: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+    pad: Tuple[int, int, int] = (0, 0, 0),
 ) -> Sample:
     """The training-time augmentation of TrainConfig: right view (if ``right`` = (image_3, P3)
-    is given), then random affine, then flip, then the photometric ones."""
+    is given), then random affine, then flip, then the padding band (``pad``: the model's padding
+    colour, BGR), then the photometric ones."""
     if right is not None and config.right_image and rng.random() < config.right_image_probability:
         image, labels, P = right_view(right[0], labels, right[1])
     if config.random_affine:
@@ -177,6 +201,8 @@ def random_augment(
         image, labels, P = affine(image, labels, P, s, (tx, ty))
     if config.flip and rng.random() < config.flip_probability:
         image, labels, P = hflip(image, labels, P)
+    if config.band_probability > 0 and rng.random() < config.band_probability:
+        image, labels, P = band(image, labels, P, rng, pad)
     if config.photometric_probability > 0 or config.blank_probability > 0:
         image, labels, P = photometric(image, labels, P, config, rng)
     return image, labels, P

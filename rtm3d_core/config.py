@@ -320,6 +320,10 @@ class TrainConfig:
     # learns that such frames hold no objects. 0 = off (the shipped demo model was trained without).
     photometric_probability: float = 0.0
     blank_probability: float = 0.0
+    # Padding bands (not in the paper; issue 22): with this probability the rows above or below a random
+    # row are the padding colour (rtm3d_core.augment.band), which is what focal normalisation gives a
+    # camera whose principal point is on another row. 0 = off.
+    band_probability: float = 0.0
     num_workers: int = 2
     seed: int = 0
 

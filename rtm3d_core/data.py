@@ -192,7 +192,8 @@ class KittiDataset(Dataset):
                     "image_3" in self._cache or self._path("image_3", frame, "png").is_file()):
                 right_image, A1 = self._load("image_3", index)
                 right = (right_image, A1 @ calib.P3)
-            image, objects, P = random_augment(image, objects, P, self.config.train, rng, right)
+            image, objects, P = random_augment(image, objects, P, self.config.train, rng, right,
+                                               pad_colour(self.convention))
         if self.convention == "rtm3d":
             fitted, transform = fit_to_input(image, self.input_size)
         else:

@@ -242,3 +242,27 @@ def test_blank_frames_drop_the_labels_of_what_cannot_be_seen():
             assert all(out[min(v, out.shape[0] - 1), min(u, out.shape[1] - 1)].any() for u, v in centres)
             kinds.add("covered")
     assert kinds == {"dark", "covered"}
+
+
+def test_padding_bands_paint_the_pad_colour_and_drop_what_is_under_them():
+    from rtm3d_core.augment import band, random_augment
+    from rtm3d_core.preprocess import PAD_BGR
+
+    image, labels, P = _street_sample()
+    sides = set()
+    for seed in range(20):
+        out, out_labels, out_P = band(image, labels, P, np.random.default_rng(seed), PAD_BGR)
+        assert out.shape == image.shape and np.array_equal(out_P, P)
+        padded = (out == np.asarray(PAD_BGR, np.uint8)).all(axis=(1, 2))  # rows wholly the pad colour
+        rows = np.flatnonzero(padded)
+        assert len(rows) >= 0.05 * image.shape[0] - 1 and np.array_equal(rows, np.arange(rows[0], rows[-1] + 1))
+        side = "bottom" if rows[-1] == image.shape[0] - 1 else "top"
+        assert side == "bottom" or rows[0] == 0
+        sides.add(side)
+        b = out_labels.box2d
+        centres = (b[:, 1] + b[:, 3]) / 2
+        assert not ((centres >= rows[0]) & (centres <= rows[-1])).any()  # nobody centred under the band
+        assert np.array_equal(out[~padded], image[~padded])  # the rest untouched
+    assert sides == {"top", "bottom"}
+    same, _, _ = random_augment(image, labels, P, TrainConfig(flip=False), np.random.default_rng(0))
+    assert same is image  # off by default

@@ -66,6 +66,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--blank", type=float, default=0.0, metavar="P",
                    help="probability of an image with nothing to see (dark, black, partly covered) with the hidden "
                         "objects' labels dropped (not in the paper; default 0)")
+    t.add_argument("--band", type=float, default=0.0, metavar="P",
+                   help="probability of a padding band above or below a random row, as focal normalisation gives a "
+                        "camera whose principal point is on another row (not in the paper; default 0)")
     t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     t.add_argument("--workers", type=int, default=None, help="DataLoader workers (default 2)")
     r = p.add_argument_group("run")
@@ -118,6 +121,7 @@ def config_from_args(args: argparse.Namespace) -> RTM3DConfig:
     t.random_affine = args.random_affine
     t.photometric_probability = float(args.photometric)
     t.blank_probability = float(args.blank)
+    t.band_probability = float(args.band)
     # Re-run validation of the whole config (e.g. input size multiple of 32).
     return RTM3DConfig.from_dict(cfg.to_dict())
 
