@@ -367,19 +367,13 @@ def _parser() -> argparse.ArgumentParser:
         description="Measure the camera of a KITTI-layout training split (focal lengths and principal-point "
                     "range in network-input pixels, camera height from the labels) and record it in the "
                     "checkpoint, for checkpoints written before rtm3d-train recorded it.")
-    camera.add_argument("path", metavar="CKPT")
-    camera.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
-    camera.add_argument("--split", default="train", help="split name or file (default train)")
-    camera.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
+    _measured_from_data(camera)
     stats = sub.add_parser(
         "set-image-stats", help="record the training images' brightness and contrast (exposure normalisation)",
         description="Measure the luma statistics of a KITTI-layout training split and record them in the "
                     "checkpoint (rtm3d_core.exposure), for checkpoints written before rtm3d-train recorded them.")
-    stats.add_argument("path", metavar="CKPT")
-    stats.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
-    stats.add_argument("--split", default="train", help="split name or file (default train)")
+    _measured_from_data(stats)
     stats.add_argument("--frames", type=int, default=1000, help="at most this many frames (default 1000)")
-    stats.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
     domain = sub.add_parser(
         "set-domain", help="record which data trained a checkpoint (synthetic, kitti, custom)",
         description="Record the data domain of a checkpoint written before rtm3d-train recorded it; the node "
@@ -388,6 +382,14 @@ def _parser() -> argparse.ArgumentParser:
     domain.add_argument("domain", choices=[d for d in DATA_DOMAINS if d != "unknown"])
     domain.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
     return p
+
+
+def _measured_from_data(parser: argparse.ArgumentParser) -> None:
+    """The arguments of a subcommand that measures something of a checkpoint's training data."""
+    parser.add_argument("path", metavar="CKPT")
+    parser.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
+    parser.add_argument("--split", default="train", help="split name or file (default train)")
+    parser.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
 
 
 def _set_image_stats(args: argparse.Namespace) -> str:

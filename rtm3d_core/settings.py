@@ -16,7 +16,7 @@ import math
 import re
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple, Union
 
 from .camera_normalization import MODES_HELP, CameraNormalization
 from .config import RUNTIME_BACKENDS
@@ -294,16 +294,15 @@ def read_params_file(path: Union[str, Path], node_names: Iterable[str] = ("rtm3d
     names = tuple(node_names)
     if not isinstance(doc, dict):
         raise ParamsFileError(f"{path}: a parameters file is a mapping of node names to ros__parameters")
+    sections = [(key, section) for key, section in doc.items() if any(_node_matches(str(key), n) for n in names)]
+    if not sections:
+        raise ParamsFileError(f"{path}: no section for the node ({', '.join(names)} or /**)")
     merged: Dict[str, Any] = {}
-    for key, section in doc.items():
-        if not _node_matches(str(key), names[0]) and not any(_node_matches(str(key), n) for n in names[1:]):
-            continue
+    for key, section in sections:
         params = section.get("ros__parameters") if isinstance(section, dict) else None
         if not isinstance(params, dict):
             raise ParamsFileError(f"{path}: section {key!r} has no ros__parameters mapping")
         merged.update(params)
-    if not merged and not any(_node_matches(str(k), n) for k in doc for n in names):
-        raise ParamsFileError(f"{path}: no section for the node ({', '.join(names)} or /**)")
     unknown = sorted(k for k in merged if k not in SETTING_BY_NAME and k not in ROS_OWN_PARAMETERS)
     if unknown:
         raise ParamsFileError(f"{path}: unknown parameter(s) {', '.join(unknown)} "
@@ -338,10 +337,6 @@ def help_text(name: str) -> str:
     spec = SETTING_BY_NAME[name]
     extra = spec.constraint_text
     return f"{spec.description} ({extra})" if extra and extra not in spec.description else spec.description
-
-
-def dynamic_names() -> List[str]:
-    return [s.name for s in SETTINGS if s.dynamic]
 
 
 def add_setting_options(parser: Any, names: Sequence[str]) -> None:

@@ -44,7 +44,7 @@ from rtm3d_core.image_quality import ImageQuality
 from rtm3d_core.image_quality import assess as assess_image
 
 from .diagnostics import FrameStats
-from .params import NodeSettings, validate
+from .params import NodeSettings
 
 __all__ = [
     "CameraInfoCheck",
@@ -165,13 +165,9 @@ class FrameProcessor:
         return self._settings
 
     def update_settings(self, **values: Any) -> None:
-        """Apply (already validated, see params.validate) setting changes; ValueError if invalid."""
-        for name, value in values.items():
-            reason = validate(name, value, self.class_names)
-            if reason:
-                raise ValueError(reason)
+        """Apply setting changes; ValueError (params.validate's reason) if one is invalid, nothing applied."""
         with self._lock:  # one assignment: a frame sees the old settings or the new, never a mix
-            self._settings = self._settings.updated(values)
+            self._settings = self._settings.updated(values, self.class_names)
 
     def decode_settings(self, s: NodeSettings) -> DecodeConfig:
         """The decoder settings of a frame processed under ``s``: a value, passed per call."""
