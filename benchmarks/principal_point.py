@@ -5,8 +5,9 @@ training camera on the same scenes' depth range.
 
 Renders ``--frames`` unseen synthetic frames (seed 6060, as benchmarks/cameras.py, whose folders under
 ``--out`` it shares) through KITTI's rig and through the same rig with the principal point on row
-``--cy``, runs the checkpoint with the default focal normalisation on both, and prints Car moderate
-loose AP_BEV (R40): as each camera's own scene, and on the depth range both cameras see.
+``--cy``, runs the checkpoint with the default focal normalisation (or ``--camera-normalization``) on
+both, and prints Car moderate loose AP_BEV (R40): as each camera's own scene, and on the depth range both
+cameras see.
 
 Why the second figure: with cy = 300 on a 375-row image the horizon is 75 rows above the bottom edge,
 so the road is in view only beyond z_min = fy * camera height / (375 - cy) (16 m for KITTI's 1.65 m):
@@ -30,6 +31,7 @@ import numpy as np
 import torch
 
 from cameras import detect_all, make_frames
+from rtm3d_core.camera_normalization import CameraNormalization
 from rtm3d_core.detector import Detector
 from rtm3d_core.evaluation import evaluate, moderate_ap
 from rtm3d_core.kitti import read_calib, read_label, write_label
@@ -56,20 +58,23 @@ def main() -> int:
     p.add_argument("checkpoint", type=Path)
     p.add_argument("--frames", type=int, default=100)
     p.add_argument("--cy", type=float, default=300.0, help="the principal point's row (KITTI: 172.9)")
+    p.add_argument("--camera-normalization", choices=CameraNormalization.names(), default="focal",
+                   help="the Detector's mode for both cameras (default focal, the node's default)")
     p.add_argument("--out", type=Path, default=Path("runs/cameras"))
     args = p.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
-    detector = Detector.from_checkpoint(args.checkpoint)
+    detector = Detector.from_checkpoint(args.checkpoint, camera_normalization=args.camera_normalization)
     roots = {"KITTI": make_frames(args.out / "KITTI", None, args.frames),
              f"cy={args.cy:g}": make_frames(args.out / f"KITTI-cy{args.cy:g}", ("kitti", args.cy), args.frames)}
     calib = read_calib(next((roots[f"cy={args.cy:g}"] / "training" / "calib").glob("*.txt")))
     height = 375
     z_min = calib.P2[1, 1] * 1.65 / (height - args.cy)
-    print(f"\n{args.checkpoint}, {args.frames} unseen frames (seed 6060) per camera, focal normalisation; "
+    print(f"\n{args.checkpoint}, {args.frames} unseen frames (seed 6060) per camera, camera_normalization "
+          f"{args.camera_normalization}; "
           f"Car moderate loose AP_BEV (R40). The cy={args.cy:g} camera sees the road beyond {z_min:.1f} m.")
     rows = {}
     for name, root in roots.items():
-        pred = args.out / "pred" / f"pp_{name}"
+        pred = args.out / "pred" / f"pp_{name}_{args.camera_normalization}"
         detect_all(detector, root, pred, name)
         labels = root / "training" / "label_2"
         own = moderate_ap(evaluate(labels, pred), "loose", "Car", "bev")
