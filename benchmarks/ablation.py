@@ -1,7 +1,7 @@
 """What the solver adds: a checkpoint's KITTI AP with the solver off, the paper's energy, the calibrated
 energy, with and without its depth and ground terms and keypoint snapping (like the paper's Table 4).
 The last row is the default pipeline of one network pass; "ground" is the ground term at each image's
-estimated ground height (rtm3d_core.ground), "fixed ground" the calibrated plane for every image;
+estimated ground height (rtm3d_core.solver.ground), "fixed ground" the calibrated plane for every image;
 "heatmap score" scores boxes by the main-centre heatmap alone, as the paper does (the default
 multiplies it by the depth confidence, DecodeConfig.depth_score_scale). The far-field pass, which
 needs the image, is measured on top of this by benchmarks/far_field.py.
@@ -26,13 +26,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch
 from tqdm import tqdm
 
-from rtm3d_core.checkpoint import load_checkpoint
-from rtm3d_core.data import KittiDataset
-from rtm3d_core.decode import decode_image
-from rtm3d_core.detection import detections_to_kitti
+from rtm3d_core.deploy.checkpoint import load_checkpoint
+from rtm3d_core.training.data import KittiDataset
+from rtm3d_core.inference.decode import decode_image
+from rtm3d_core.core.detection import detections_to_kitti
 from rtm3d_core.evaluation import evaluate_objects, moderate_ap
-from rtm3d_core.precision import PRECISIONS, resolve_precision
-from rtm3d_core.preprocess import native_transform
+from rtm3d_core.core.precision import PRECISIONS, resolve_precision
+from rtm3d_core.core.preprocess import native_transform
 
 
 def variants(config):

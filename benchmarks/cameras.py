@@ -35,9 +35,9 @@ import cv2
 import torch
 from tqdm import tqdm
 
-from rtm3d_core.detector import Detector
+from rtm3d_core.inference.detector import Detector
 from rtm3d_core.evaluation import evaluate, moderate_ap
-from rtm3d_core.detection import detections_to_kitti
+from rtm3d_core.core.detection import detections_to_kitti
 from rtm3d_core.kitti import read_calib, read_label, write_label
 from rtm3d_core.synth.camera import SyntheticCamera, kitti_like_calib
 from rtm3d_core.synth.dataset import generate_dataset

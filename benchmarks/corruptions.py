@@ -23,11 +23,11 @@ from tqdm import tqdm
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from rtm3d_core.detection import detections_to_kitti
-from rtm3d_core.detector import Detector
+from rtm3d_core.core.detection import detections_to_kitti
+from rtm3d_core.inference.detector import Detector
 from rtm3d_core.evaluation import evaluate_objects, moderate_ap
-from rtm3d_core.far_field import FarFieldConfig
-from rtm3d_core.image_quality import assess
+from rtm3d_core.inference.far_field import FarFieldConfig
+from rtm3d_core.inference.image_quality import assess
 from rtm3d_core.kitti import KittiObjects
 from rtm3d_core.synth.dataset import frame_rng, render_frame
 

@@ -24,11 +24,11 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from rtm3d_core.data import resolve_split
-from rtm3d_core.detector import Detector
+from rtm3d_core.training.data import resolve_split
+from rtm3d_core.inference.detector import Detector
 from rtm3d_core.evaluation.rotated_iou import image_box_iou
 from rtm3d_core.kitti import read_calib, read_label
-from rtm3d_core.uncertainty import sigma_shares
+from rtm3d_core.solver.uncertainty import sigma_shares
 
 MIN_IOU = 0.5
 HALF_NORMAL_MEDIAN = 0.6745  # median of |N(0, 1)|

@@ -1,4 +1,4 @@
-"""The far-field pass (rtm3d_core.far_field) and the per-image ground (rtm3d_core.ground), measured:
+"""The far-field pass (rtm3d_core.inference.far_field) and the per-image ground (rtm3d_core.solver.ground), measured:
 KITTI AP of a checkpoint on a labelled synthetic set with the pass off, at its defaults and with other
 depths and classes, and with the fixed ground plane.
 
@@ -24,11 +24,11 @@ import torch
 from tqdm import tqdm
 
 from benchmarks.ablation import print_row, row
-from rtm3d_core.detection import detections_to_kitti
-from rtm3d_core.detector import Detector
-from rtm3d_core.precision import PRECISIONS
+from rtm3d_core.core.detection import detections_to_kitti
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.core.precision import PRECISIONS
 from rtm3d_core.evaluation import evaluate_objects
-from rtm3d_core.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,
+from rtm3d_core.inference.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,
                                   needs_far_field, view_box)
 from rtm3d_core.kitti import read_calib, read_label
 

@@ -1,4 +1,4 @@
-"""The image-quality monitor (rtm3d_core.image_quality) on normal, darkened and covered frames.
+"""The image-quality monitor (rtm3d_core.inference.image_quality) on normal, darkened and covered frames.
 
     python benchmarks/image_quality.py [--frames 2000] [--seed 5555] \\
         [--checkpoint models/rtm3d_demo.pt --dark-frames 50]
@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from rtm3d_core.image_quality import assess
+from rtm3d_core.inference.image_quality import assess
 from rtm3d_core.synth.dataset import frame_rng, render_frame
 
 REPO = Path(__file__).resolve().parents[1]
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     for name, flags in variant_flags.items():
         print(f"  {name:<18} flagged {100 * np.mean(flags):5.1f} %")
     if args.checkpoint is not None:
-        from rtm3d_core.detector import Detector
+        from rtm3d_core.inference.detector import Detector
 
         detector = Detector.from_file(args.checkpoint)
         darkened += [(np.zeros_like(darkened[0][0]), darkened[0][1])] * 5

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from rtm3d_core.detector import Detector
+from rtm3d_core.inference.detector import Detector
 
 
 def _peak_mib() -> float:

@@ -32,11 +32,11 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from rtm3d_core import km3d
-from rtm3d_core.detector import Detector
-from rtm3d_core.far_field import FarFieldConfig
+from rtm3d_core.deploy import km3d
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.inference.far_field import FarFieldConfig
 from rtm3d_core.model import build_model
-from rtm3d_core.precision import cpu_has_native_bf16 as native_bf16
+from rtm3d_core.core.precision import cpu_has_native_bf16 as native_bf16
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -84,7 +84,7 @@ def bench(arch: str, path: Path, runs: int, onnx: bool, frames, tmp: Path) -> Di
     fp32 = Detector.from_file(path, precision="fp32")
     row["load official (s)"] = time.perf_counter() - t0
     imported = tmp / f"{arch}.pt"
-    from rtm3d_core.checkpoint import write_payload
+    from rtm3d_core.deploy.checkpoint import write_payload
 
     write_payload(str(imported), km3d.convert_checkpoint(torch.load(path, map_location="cpu", weights_only=True),
                                                          str(path)))

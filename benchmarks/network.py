@@ -5,8 +5,8 @@
 Prints, per input size x backbone x head width x device, the median forward time of an untrained
 network (weights do not change the time) under torch.inference_mode(), batch 1, in three modes
 measured in the same run: fp32 NCHW (contiguous), fp32 channels_last and bf16 autocast +
-channels_last (rtm3d_core.precision; on CUDA fp16/bf16 autocast), and ONNX Runtime fp32 (the
-rtm3d-export graph of the same network through rtm3d_core.backends.OnnxRunner, best provider
+channels_last (rtm3d_core.core.precision; on CUDA fp16/bf16 autocast), and ONNX Runtime fp32 (the
+rtm3d-export graph of the same network through rtm3d_core.inference.backends.OnnxRunner, best provider
 installed, the same thread count; ``--no-onnx`` skips it), with the ratios to fp32 NCHW. With
 ``--int8`` also ONNX Runtime int8 (static QDQ quantisation, calibrated on ``--calibration-frames``
 rtm3d-synth frames; speed only, the accuracy cost is ``benchmarks/quantize_accuracy.py``).
@@ -23,13 +23,13 @@ from typing import Dict, List, Sequence, Tuple
 import torch
 
 try:
-    from rtm3d_core.config import ModelConfig
+    from rtm3d_core.core.config import ModelConfig
     from rtm3d_core.model import build_model
 except ImportError:  # run as a script from a checkout: put the repository on the path
     import os
 
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from rtm3d_core.config import ModelConfig
+    from rtm3d_core.core.config import ModelConfig
     from rtm3d_core.model import build_model
 
 
@@ -77,9 +77,9 @@ def time_forward(
 
 
 def _onnx_model(backbone: str, head_width: int, size: Tuple[int, int], use_kfpn: bool) -> bytes:
-    from rtm3d_core.config import RTM3DConfig
-    from rtm3d_core.encoding import DimensionStats
-    from rtm3d_core.export import export_model
+    from rtm3d_core.core.config import RTM3DConfig
+    from rtm3d_core.core.encoding import DimensionStats
+    from rtm3d_core.deploy.export import export_model
 
     cfg = RTM3DConfig(model=ModelConfig(backbone=backbone, head_width=head_width, input_size=tuple(size),
                                         use_kfpn=use_kfpn))
@@ -90,7 +90,7 @@ def time_onnxruntime(model: bytes, size: Tuple[int, int] = (1280, 384), runs: in
                      ) -> Dict[str, float]:
     """Forward time of an exported model (bytes) through OnnxRunner, batch 1; like time_forward,
     including the tensor <-> numpy conversions the Detector pays."""
-    from rtm3d_core.backends import OnnxRunner
+    from rtm3d_core.inference.backends import OnnxRunner
 
     runner = OnnxRunner(model)
     w, h = size
@@ -109,14 +109,14 @@ def time_pipeline(size: Tuple[int, int] = (1280, 384), runs: int = 20, seed: int
     """Median pre-processing and decode + solve time per frame on a synthetic KITTI-sized frame,
     with the outputs a perfect network would give (so decoding sees a realistic object count)."""
 
-    from rtm3d_core.config import RTM3DConfig, TargetConfig
-    from rtm3d_core.data import _transform_boxes, labels_to_objects
-    from rtm3d_core.decode import decode_image
-    from rtm3d_core.detector import Detector
-    from rtm3d_core.encoding import DimensionStats
-    from rtm3d_core.oracle import oracle_outputs
+    from rtm3d_core.core.config import RTM3DConfig, TargetConfig
+    from rtm3d_core.training.data import _transform_boxes, labels_to_objects
+    from rtm3d_core.inference.decode import decode_image
+    from rtm3d_core.inference.detector import Detector
+    from rtm3d_core.core.encoding import DimensionStats
+    from rtm3d_core.training.oracle import oracle_outputs
     from rtm3d_core.synth.dataset import frame_rng, render_frame
-    from rtm3d_core.targets import ObjectLabels, build_targets
+    from rtm3d_core.training.targets import ObjectLabels, build_targets
 
     cfg = RTM3DConfig()
     cfg.model.input_size = tuple(size)
@@ -201,7 +201,7 @@ def main(argv: Sequence[str] = ()) -> int:
                         ort = r[stat]
                         providers.add(r["provider"])
                         if args.int8:
-                            from rtm3d_core.quantize import quantize_static_bytes, synthetic_calibration
+                            from rtm3d_core.deploy.quantize import quantize_static_bytes, synthetic_calibration
 
                             calib = synthetic_calibration((w, h), args.calibration_frames)
                             int8 = time_onnxruntime(quantize_static_bytes(model, calib), (w, h), args.runs,

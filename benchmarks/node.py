@@ -5,7 +5,7 @@
     # untrained, paper size:
     .venv/bin/python benchmarks/node.py --input-size 1280 384 --head-width 64 --frames 40 --no-dds
 
-``--precisions`` runs step 1 once per precision (rtm3d_core.precision) and prints them side by side
+``--precisions`` runs step 1 once per precision (rtm3d_core.core.precision) and prints them side by side
 with the speed-up; targets on the 2-core development machine: total <= 60 ms at 640x192 and <= 150 ms
 at 1280x384 in bf16, with everything but the network <= 15 % of the total.
 
@@ -46,11 +46,11 @@ from builtin_interfaces.msg import Time
 from std_msgs.msg import Header
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
-from rtm3d_core.config import RTM3DConfig
-from rtm3d_core.detector import Detector
-from rtm3d_core.precision import PRECISIONS
-from rtm3d_core.far_field import FarFieldConfig
-from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.core.config import RTM3DConfig
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.core.precision import PRECISIONS
+from rtm3d_core.inference.far_field import FarFieldConfig
+from rtm3d_core.core.encoding import DimensionStats
 from rtm3d_core.model.build import build_model
 from rtm3d_ros.frame_processor import FrameProcessor, Skip
 from rtm3d_ros.params import NodeSettings

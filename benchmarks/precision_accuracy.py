@@ -28,9 +28,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from rtm3d_core.data import resolve_split
-from rtm3d_core.detection import detections_to_kitti
-from rtm3d_core.detector import Detector
+from rtm3d_core.training.data import resolve_split
+from rtm3d_core.core.detection import detections_to_kitti
+from rtm3d_core.inference.detector import Detector
 from rtm3d_core.evaluation import evaluate_objects, moderate_ap
 from rtm3d_core.evaluation.rotated_iou import iou_3d
 from rtm3d_core.kitti import read_calib, read_label

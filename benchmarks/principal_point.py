@@ -31,8 +31,8 @@ import numpy as np
 import torch
 
 from cameras import detect_all, make_frames
-from rtm3d_core.camera_normalization import CameraNormalization
-from rtm3d_core.detector import Detector
+from rtm3d_core.core.camera_normalization import CameraNormalization
+from rtm3d_core.inference.detector import Detector
 from rtm3d_core.evaluation import evaluate, moderate_ap
 from rtm3d_core.kitti import read_calib, read_label, write_label
 

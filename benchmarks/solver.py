@@ -22,9 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 from scipy.optimize import least_squares
 
-from rtm3d_core.geometry import project_keypoints, wrap_angle
-from rtm3d_core.config import SolverConfig
-from rtm3d_core.solver import PriorSigmas, initial_parameters, residuals_single, solve
+from rtm3d_core.core.geometry import project_keypoints, wrap_angle
+from rtm3d_core.core.config import SolverConfig
+from rtm3d_core.solver.solve import PriorSigmas, initial_parameters, residuals_single, solve
 
 P2 = np.array([[721.5377, 0.0, 609.5593, 44.85728], [0.0, 721.5377, 172.854, 0.2163791],
                [0.0, 0.0, 1.0, 0.002745884]])
@@ -44,7 +44,7 @@ def make_objects(rng, n, noise_px, z_range=(5.0, 50.0)):
 
 
 def sigmas(n, noise_px):
-    """The calibrated energy's sigmas for make_objects' noise (what rtm3d_core.calibrate would measure)."""
+    """The calibrated energy's sigmas for make_objects' noise (what rtm3d_core.training.calibrate would measure)."""
     return PriorSigmas.uniform(n, keypoint=max(noise_px, 0.5), dimensions=(0.05, 0.05, 0.05), yaw=0.05,
                                log_depth=0.058)  # uniform 0.9-1.1 depth factor: std of log ~ 0.058
 

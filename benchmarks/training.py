@@ -16,9 +16,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rtm3d_core.config import RTM3DConfig
-from rtm3d_core.data import resolve_split
-from rtm3d_core.train import TrainOptions, train
+from rtm3d_core.core.config import RTM3DConfig
+from rtm3d_core.training.data import resolve_split
+from rtm3d_core.training.train import TrainOptions, train
 
 
 def main(argv=None) -> int:

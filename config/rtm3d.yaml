@@ -1,4 +1,4 @@
-# Parameters of the rtm3d node (rtm3d_core/settings.py has the table with ranges and descriptions).
+# Parameters of the rtm3d node (rtm3d_core/inference/settings.py has the table with ranges and descriptions).
 # rtm3d-replay, rtm3d-detect and rtm3d-demo take this file too (--params-file): the same boxes.
 # "/**" applies them to the node whatever its namespace or name remap.
 /**:

@@ -2,7 +2,7 @@
 
 Drawing costs a few milliseconds per frame, so the node should call :func:`make_debug_image` only
 when the debug topic has subscribers; this function does nothing else (no message building), so
-skipping it skips all of the cost. The drawing itself is ``rtm3d_core.visualize.draw_boxes`` (the
+skipping it skips all of the cost. The drawing itself is ``rtm3d_core.inference.visualize.draw_boxes`` (the
 front face carries a cross, colours per class), so the picture matches the rviz markers.
 """
 from __future__ import annotations
@@ -11,8 +11,8 @@ from typing import Sequence
 
 import numpy as np
 
-from rtm3d_core.detection import Detection, detections_to_boxes
-from rtm3d_core.visualize import class_color, draw_boxes, draw_keypoints
+from rtm3d_core.core.detection import Detection, detections_to_boxes
+from rtm3d_core.inference.visualize import class_color, draw_boxes, draw_keypoints
 
 from .markers import detection_label
 

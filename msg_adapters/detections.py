@@ -51,7 +51,7 @@ from vision_msgs.msg import (
     ObjectHypothesisWithPose,
 )
 
-from rtm3d_core.detection import Detection
+from rtm3d_core.core.detection import Detection
 
 from .common import copy_header
 
@@ -67,7 +67,7 @@ __all__ = [
 def rotation_y_to_quaternion(rotation_y: float) -> Quaternion:
     """Quaternion of a rotation by ``rotation_y`` about the (optical) y axis.
 
-    Matches ``rtm3d_core.geometry.rotation_y_matrix``: ``[[c, 0, s], [0, 1, 0], [-s, 0, c]]``.
+    Matches ``rtm3d_core.core.geometry.rotation_y_matrix``: ``[[c, 0, s], [0, 1, 0], [-s, 0, c]]``.
     """
     half = 0.5 * float(rotation_y)
     return Quaternion(x=0.0, y=math.sin(half), z=0.0, w=math.cos(half))

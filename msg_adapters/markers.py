@@ -18,7 +18,7 @@ Conventions (they go into the README):
   Ids are therefore unique within each namespace (they are unique in the whole array) and
   deterministic for a given detection order.
 * Header (stamp and ``frame_id``) = a copy of the image's header: the camera optical frame.
-* Colour per class from ``rtm3d_core.visualize.class_color`` (BGR 0-255 -> RGBA floats, alpha 1),
+* Colour per class from ``rtm3d_core.inference.visualize.class_color`` (BGR 0-255 -> RGBA floats, alpha 1),
   so rviz and the debug image agree.
 * ``lifetime`` is configurable (seconds; 0 = until replaced, which the next DELETEALL does anyway).
   A non-zero lifetime makes boxes vanish if the detector stops publishing.
@@ -32,9 +32,9 @@ from geometry_msgs.msg import Point, Pose, Vector3
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from rtm3d_core.detection import Detection, detections_to_boxes
-from rtm3d_core.geometry import BOX_EDGES, FRONT_FACE
-from rtm3d_core.visualize import class_color
+from rtm3d_core.core.detection import Detection, detections_to_boxes
+from rtm3d_core.core.geometry import BOX_EDGES, FRONT_FACE
+from rtm3d_core.inference.visualize import class_color
 
 from .common import bgr_to_rgba, copy_header, seconds_to_duration
 

@@ -35,7 +35,7 @@ from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterEr
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from rtm3d_core.signals import deferred
+from rtm3d_core.cli.signals import deferred
 
 __all__ = [
     "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "KITTI_IDS_KEY", "STORAGES", "bag_custom_data",

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from rtm3d_core.settings import PipelineSettings, add_setting_options, settings_from_args
+from rtm3d_core.inference.settings import PipelineSettings, add_setting_options, settings_from_args
 
 DEFAULT_SEED = 424242  # not among the demo model's training seeds
 DEMO_SETTINGS = ("checkpoint", "device", "precision", "backend", "far_field_zoom")
@@ -85,7 +85,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"scene seed (default {DEFAULT_SEED})")
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="mcap", help="bag storage (default mcap)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    add_setting_options(p.add_argument_group("the node's parameters (rtm3d_core.settings)"), DEMO_SETTINGS)
+    add_setting_options(p.add_argument_group("the node's parameters (rtm3d_core.inference.settings)"), DEMO_SETTINGS)
     args = p.parse_args(argv)
     if args.frames < 1:
         p.error("--frames must be at least 1")

@@ -35,7 +35,7 @@ class StatsSnapshot:
     camera_info_warning: str = ""  # the CameraInfo in use is implausible: why ("" if it is not)
     ground_height_m: Optional[float] = None  # median over recent frames of the per-image ground estimate
     far_field_frames: int = 0  # processed frames that took the far-field pass
-    bad_images: int = 0  # frames the image-quality monitor flagged (rtm3d_core.image_quality)
+    bad_images: int = 0  # frames the image-quality monitor flagged (rtm3d_core.inference.image_quality)
     suppressed: int = 0  # of those, published empty (suppress_bad_images)
     image_problem: str = ""  # the last flagged frame's one line
 
@@ -189,7 +189,7 @@ def _values(now: StatsSnapshot, dt: float, processed: int,
         ("CameraInfo warning", now.camera_info_warning),
         ("last error", now.last_error),
         # The camera's height above the road as the solver estimated it from each image's objects
-        # (rtm3d_core.ground): a drift from the rig's height is a loaded car, a slope, or a bad calibration.
+        # (rtm3d_core.solver.ground): a drift from the rig's height is a loaded car, a slope, or a bad calibration.
         ("ground height below camera (m, median)", _fmt(now.ground_height_m, 3)),
         ("frames with the far-field pass", str(now.far_field_frames)),
         ("frames flagged by the image-quality monitor", str(now.bad_images)),

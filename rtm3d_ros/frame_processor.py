@@ -37,11 +37,11 @@ from msg_adapters import (
     make_debug_image,
     optical_frame_offset,
 )
-from rtm3d_core.config import DecodeConfig
-from rtm3d_core.pipeline import DetectorInterface, frame_decode
-from rtm3d_core.detection import Detection
-from rtm3d_core.image_quality import ImageQuality
-from rtm3d_core.image_quality import assess as assess_image
+from rtm3d_core.core.config import DecodeConfig
+from rtm3d_core.inference.pipeline import DetectorInterface, frame_decode
+from rtm3d_core.core.detection import Detection
+from rtm3d_core.inference.image_quality import ImageQuality
+from rtm3d_core.inference.image_quality import assess as assess_image
 
 from .diagnostics import FrameStats
 from .params import NodeSettings
@@ -57,7 +57,7 @@ __all__ = [
     "SkipReason",
 ]
 
-#: What the processor needs of a detector: rtm3d_core.pipeline's declared interface (tests implement it).
+#: What the processor needs of a detector: rtm3d_core.inference.pipeline's declared interface (tests implement it).
 DetectorLike = DetectorInterface
 
 
@@ -131,7 +131,7 @@ class FrameResult:
     # includes the 3D solver), messages (vision_msgs + markers; split into messages_3d, messages_2d
     # and markers), debug (drawing + Image), total.
     timings: Dict[str, float] = field(default_factory=dict)
-    # The image-quality monitor's verdict (rtm3d_core.image_quality); with suppress_bad_images a
+    # The image-quality monitor's verdict (rtm3d_core.inference.image_quality); with suppress_bad_images a
     # flagged frame's arrays are empty and the network did not run.
     quality: Optional[ImageQuality] = None
 

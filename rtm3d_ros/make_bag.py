@@ -30,7 +30,7 @@ import numpy as np
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.kitti import KittiFormatError, read_calib, read_split
-from rtm3d_core.signals import exit_status, interrupt_name, terminate_as_interrupt
+from rtm3d_core.cli.signals import exit_status, interrupt_name, terminate_as_interrupt
 
 from .bags import DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagWriter, ns_to_stamp, remove_bag
 

@@ -56,8 +56,8 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 from vision_msgs.msg import Detection2DArray, Detection3DArray
 
-from rtm3d_core.pipeline import build_detector, synthetic_only_warning
-from rtm3d_core.settings import PipelineSettings
+from rtm3d_core.inference.pipeline import build_detector, synthetic_only_warning
+from rtm3d_core.inference.settings import PipelineSettings
 
 from .frame_processor import (
     DetectorLike,
@@ -167,11 +167,12 @@ class DetectionNodeMixin:
 
     # ----------------------------------------------------------------- the detector
     def _load_detector(self, settings: PipelineSettings) -> DetectorLike:
-        """rtm3d_core.pipeline.build_detector, its lines logged; StartupError (one line) on a bad file or value."""
-        from rtm3d_core.backends import BackendError
-        from rtm3d_core.checkpoint import CheckpointError
-        from rtm3d_core.export import ExportError
-        from rtm3d_core.precision import PrecisionError
+        """rtm3d_core.inference.pipeline.build_detector, its lines logged; StartupError (one line) on a bad file or
+        value."""
+        from rtm3d_core.inference.backends import BackendError
+        from rtm3d_core.deploy.checkpoint import CheckpointError
+        from rtm3d_core.deploy.export import ExportError
+        from rtm3d_core.core.precision import PrecisionError
 
         checkpoint = settings.checkpoint
         if not checkpoint:

@@ -1,6 +1,6 @@
-"""The node's ROS parameters: rtm3d_core.settings' table with ROS types, ranges and descriptors.
+"""The node's ROS parameters: rtm3d_core.inference.settings' table with ROS types, ranges and descriptors.
 
-Every name, default, range and choice list is written once, in :data:`rtm3d_core.settings.SETTINGS`;
+Every name, default, range and choice list is written once, in :data:`rtm3d_core.inference.settings.SETTINGS`;
 this module only says how rclpy sees them. The FrameProcessor, the tests, ``config/rtm3d.yaml`` and
 ``rtm3d-replay --params-file`` agree on one set of names and defaults without importing rclpy.Node.
 Validation is the core's too: the node's ``add_on_set_parameters_callback`` and the start-up path both
@@ -14,7 +14,7 @@ from typing import Any, List, Optional, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
-from rtm3d_core.settings import SETTINGS, PipelineSettings, Setting, validate
+from rtm3d_core.inference.settings import SETTINGS, PipelineSettings, Setting, validate
 
 from .package_files import package_file
 
@@ -53,7 +53,7 @@ _ROS_TYPES = {
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One ROS parameter: a :class:`rtm3d_core.settings.Setting` with its rcl_interfaces type."""
+    """One ROS parameter: a :class:`rtm3d_core.inference.settings.Setting` with its rcl_interfaces type."""
 
     name: str
     default: Any
@@ -98,6 +98,6 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     return d
 
 
-#: The FrameProcessor's per-frame snapshot: the whole settings value (rtm3d_core.settings); only the
+#: The FrameProcessor's per-frame snapshot: the whole settings value (rtm3d_core.inference.settings); only the
 #: dynamic parameters change while the node runs, each update making a new value.
 NodeSettings = PipelineSettings

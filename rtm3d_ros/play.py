@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Union
 
 from .bags import BagError, BagTopic, list_topics, message_class, ns_to_stamp, open_bag, read_messages
-from rtm3d_core.signals import exit_status, interrupt_name, terminate_as_interrupt
+from rtm3d_core.cli.signals import exit_status, interrupt_name, terminate_as_interrupt
 
 from .dds_profile import PROFILE_ENV_VARS, large_data_profile_env
 

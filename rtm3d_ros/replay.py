@@ -33,11 +33,11 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from rtm3d_core.pipeline import build_detector, synthetic_only_warning
-from rtm3d_core.settings import (SETTINGS, ParamsFileError, PipelineSettings, add_setting_options,
+from rtm3d_core.inference.pipeline import build_detector, synthetic_only_warning
+from rtm3d_core.inference.settings import (SETTINGS, ParamsFileError, PipelineSettings, add_setting_options,
                                  settings_from_args)
-from rtm3d_core.detection import detections_to_kitti
-from rtm3d_core.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
+from rtm3d_core.core.detection import detections_to_kitti
+from rtm3d_core.cli.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
 
 from .params import NODE_NAME
 from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data,
@@ -202,11 +202,11 @@ REPLAY_SETTINGS = tuple(s.name for s in SETTINGS if s.name not in ("compressed",
 
 
 def _load_detector(settings: PipelineSettings):
-    """rtm3d_core.pipeline.build_detector, as the node builds it; ReplayError (one line) on a bad model."""
-    from rtm3d_core.backends import BackendError
-    from rtm3d_core.checkpoint import CheckpointError
-    from rtm3d_core.export import ExportError
-    from rtm3d_core.precision import PrecisionError
+    """rtm3d_core.inference.pipeline.build_detector, as the node builds it; ReplayError (one line) on a bad model."""
+    from rtm3d_core.inference.backends import BackendError
+    from rtm3d_core.deploy.checkpoint import CheckpointError
+    from rtm3d_core.deploy.export import ExportError
+    from rtm3d_core.core.precision import PrecisionError
 
     from .params import DEMO_MODEL, default_checkpoint
 
@@ -321,7 +321,7 @@ class _FrameSink:
         if self.render_dir is not None:
             import cv2
 
-            from rtm3d_core.visualize import render_detections, truth_boxes
+            from rtm3d_core.inference.visualize import render_detections, truth_boxes
 
             # Converting again costs a little, only with --render; P is the one the processor just
             # used (camera infos are applied between frames only).
@@ -342,13 +342,13 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     ``labels``: a KITTI label_2 folder of the bag's frames (files named like the KITTI outputs); the
     ``render`` pictures then show the ground truth too.
 
-    ``settings``: the node's parameters (rtm3d_core.settings.PipelineSettings, e.g. from its parameters
+    ``settings``: the node's parameters (rtm3d_core.inference.settings.PipelineSettings, e.g. from its parameters
     file): the detector is built and each frame decoded from them exactly as the node does.
-    ``detector`` (anything with rtm3d_core.pipeline.DetectorInterface) replaces loading
+    ``detector`` (anything with rtm3d_core.inference.pipeline.DetectorInterface) replaces loading
     ``settings.checkpoint``, so tests and scripts can reuse one loaded model; ``settings`` still apply.
     Raises BagError / ReplayError (one line) for bad
     inputs; a KeyboardInterrupt stops the run cleanly (``interrupted`` in the summary) -- SIGTERM and
-    SIGHUP too when the caller turns them into one (:func:`rtm3d_core.signals.terminate_as_interrupt`,
+    SIGHUP too when the caller turns them into one (:func:`rtm3d_core.cli.signals.terminate_as_interrupt`,
     as :func:`main` does).
     """
     from .frame_processor import FrameProcessor
@@ -466,7 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--camera-info-topic", metavar="TOPIC",
                         help="CameraInfo topic (default: the bag's only one, or NS/camera_info)")
     settings = parser.add_argument_group(
-        "the node's parameters", "as the node takes them (rtm3d_core.settings): --params-file, then these options")
+        "the node's parameters", "as the node takes them (rtm3d_core.inference.settings): --params-file, then these "
+        "options")
     add_setting_options(settings, REPLAY_SETTINGS)
     parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
     parser.add_argument("--render", type=Path, metavar="DIR", help="also write pictures of the detections here")

@@ -18,7 +18,7 @@
 # again for epochs 24-26, 2e-5 for epoch 27 (run as 24-25, then a resume with --epochs 27 --lr-steps 26),
 # then calibrated on the 600 val frames. The shipped file is the final epoch's weights without the
 # optimiser state. Stage 6 trained nothing: the calibration below, run again with this release's
-# rtm3d-calibrate, adds the per-image ground spreads (rtm3d_core.ground) to the same weights.
+# rtm3d-calibrate, adds the per-image ground spreads (rtm3d_core.solver.ground) to the same weights.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 data="${1:-$root/runs/synth_train}"
@@ -35,10 +35,10 @@ common=(--data "$data" --workers 1 --val-every 1 --val-frames 100)
   --epochs 14 --lr 5e-4 --lr-steps 12 --precision fp32
 "$bin/rtm3d-train" "${common[@]}" --out "$out/stage3" --init-from "$out/stage2/last.pt" --backbone resnet18 \
   --head-width 64 --input-size 640 192 --batch-size 8 --epochs 19 --lr 5e-4 --lr-steps 16 --seed 0
-"$bin/python" -m rtm3d_core.checkpoint strip "$out/stage3/last.pt" "$out/stage3/weights.pt"  # fresh Adam
+"$bin/python" -m rtm3d_core.deploy.checkpoint strip "$out/stage3/last.pt" "$out/stage3/weights.pt"  # fresh Adam
 "$bin/rtm3d-train" --data "$big" --workers 1 --val-every 1 --val-frames 100 --out "$out/stage4" \
   --resume "$out/stage3/weights.pt" --epochs 23 --lr 2e-4 --lr-steps 22
 "$bin/rtm3d-train" --data "$big" --workers 1 --val-every 1 --val-frames 100 --out "$out/stage4" \
   --resume "$out/stage4/last.pt" --epochs 27 --lr 2e-4 --lr-steps 26
-"$bin/python" -m rtm3d_core.checkpoint strip "$out/stage4/last.pt" "$out/rtm3d_demo.pt"
-"$bin/python" -m rtm3d_core.calibrate "$out/rtm3d_demo.pt" --data "$big" --split val
+"$bin/python" -m rtm3d_core.deploy.checkpoint strip "$out/stage4/last.pt" "$out/rtm3d_demo.pt"
+"$bin/python" -m rtm3d_core.training.calibrate "$out/rtm3d_demo.pt" --data "$big" --split val

@@ -58,9 +58,9 @@ def make_tiny_checkpoint(path: Path, input_size=(320, 96), head_width: int = 16,
     """An untrained checkpoint small enough for CPU tests (ResNet-18, narrow heads)."""
     import torch
 
-    from rtm3d_core.checkpoint import save_checkpoint
-    from rtm3d_core.config import RTM3DConfig
-    from rtm3d_core.encoding import DimensionStats
+    from rtm3d_core.deploy.checkpoint import save_checkpoint
+    from rtm3d_core.core.config import RTM3DConfig
+    from rtm3d_core.core.encoding import DimensionStats
     from rtm3d_core.model.build import build_model
 
     torch.manual_seed(seed)

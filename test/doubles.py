@@ -1,14 +1,14 @@
-"""Test doubles of the detector: each implements rtm3d_core.pipeline.DetectorInterface, nothing more."""
+"""Test doubles of the detector: each implements rtm3d_core.inference.pipeline.DetectorInterface, nothing more."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from rtm3d_core.config import DecodeConfig, ModelConfig, RTM3DConfig
-from rtm3d_core.detection import Detection
-from rtm3d_core.ground import GroundEstimate
-from rtm3d_core.settings import PipelineSettings
+from rtm3d_core.core.config import DecodeConfig, ModelConfig, RTM3DConfig
+from rtm3d_core.core.detection import Detection
+from rtm3d_core.solver.ground import GroundEstimate
+from rtm3d_core.inference.settings import PipelineSettings
 
 
 class StubDetector:

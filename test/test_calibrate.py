@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 import torch
 
-from rtm3d_core.calibrate import Calibration, calibrate_checkpoint, match_objects, measure
-from rtm3d_core.checkpoint import load_checkpoint
-from rtm3d_core.config import RTM3DConfig
-from rtm3d_core.data import KittiDataset
-from rtm3d_core.oracle import oracle_outputs
+from rtm3d_core.training.calibrate import Calibration, calibrate_checkpoint, match_objects, measure
+from rtm3d_core.deploy.checkpoint import load_checkpoint
+from rtm3d_core.core.config import RTM3DConfig
+from rtm3d_core.training.data import KittiDataset
+from rtm3d_core.training.oracle import oracle_outputs
 from rtm3d_core.synth.dataset import generate_dataset
 from conftest import make_tiny_checkpoint
 

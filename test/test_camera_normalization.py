@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from conftest import make_tiny_checkpoint
-from rtm3d_core.camera_normalization import CameraNormalization, camera_mismatch
-from rtm3d_core.detector import Detector
+from rtm3d_core.core.camera_normalization import CameraNormalization, camera_mismatch
+from rtm3d_core.inference.detector import Detector
 import cv2
 
-from rtm3d_core.preprocess import (apply_transform, fit_to_input, fit_transform, normalized_transform, shrink_by,
+from rtm3d_core.core.preprocess import (apply_transform, fit_to_input, fit_transform, normalized_transform, shrink_by,
                                   shrink_to)
 from rtm3d_core.synth.camera import kitti_like_calib
-from rtm3d_core.training_camera import kitti_training_camera
+from rtm3d_core.core.training_camera import kitti_training_camera
 
 INPUT = (640, 192)
 KITTI = kitti_training_camera(INPUT)
@@ -82,7 +82,7 @@ def test_apply_transform_puts_each_pixel_where_the_matrix_says():
     ((700, 300), (640, 192), (5, 0)), ((100, 50), (64, 32), (70, 40))])
 def test_pasting_onto_the_padding_colour(image_size, input_size, at):
     """The image at ``at`` on a canvas of the padding colour, cropped to it (one OpenCV border call)."""
-    from rtm3d_core.preprocess import PAD_BGR, _paste
+    from rtm3d_core.core.preprocess import PAD_BGR, _paste
 
     rng = np.random.default_rng(5)
     image = rng.integers(0, 256, (image_size[1], image_size[0] + 7, 3), dtype=np.uint8)[:, 7:]  # not contiguous
@@ -139,7 +139,7 @@ def tiny_checkpoint(tmp_path_factory):
 
 
 def test_detector_input_follows_the_camera_and_boxes_come_back_in_its_pixels(tiny_checkpoint):
-    from rtm3d_core.config import DecodeConfig
+    from rtm3d_core.core.config import DecodeConfig
 
     on = Detector.from_checkpoint(tiny_checkpoint, precision="fp32")
     off = Detector.from_checkpoint(tiny_checkpoint, precision="fp32", camera_normalization="off")
@@ -234,7 +234,7 @@ def test_an_implausible_focal_length_is_refused_and_a_long_one_bounded_in_memory
     """fx = 40 px on a 4000x3000 image would need it enlarged 9x (18x for 743 px): refused with the
     reason; a long-but-possible enlargement is warped straight into the input (today's main resized
     the whole image first: 3.5 GB at fx = 40, 49 GB asked at fx = 10)."""
-    from rtm3d_core.preprocess import CameraScaleError
+    from rtm3d_core.core.preprocess import CameraScaleError
 
     with pytest.raises(CameraScaleError, match="implausible camera"):
         normalized_transform((4000, 3000), 10.0, (2000, 1500), 743.6, (1280, 384), (1280, 384),

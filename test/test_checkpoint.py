@@ -6,10 +6,11 @@ import sys
 import pytest
 import torch
 
-from rtm3d_core import checkpoint as ckpt
-from rtm3d_core.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, resolve_device, save_checkpoint
-from rtm3d_core.config import ModelConfig, RTM3DConfig
-from rtm3d_core.encoding import DimensionStats
+from rtm3d_core.deploy import checkpoint as ckpt
+from rtm3d_core.deploy.checkpoint import (CheckpointError, load_checkpoint, read_checkpoint, resolve_device,
+                                          save_checkpoint)
+from rtm3d_core.core.config import ModelConfig, RTM3DConfig
+from rtm3d_core.core.encoding import DimensionStats
 from rtm3d_core.model import build_model
 
 torch.set_num_threads(1)
@@ -159,7 +160,7 @@ def test_cli_help_and_bad_args():
     env = dict(os.environ, OMP_NUM_THREADS="1")
 
     def run(*a):
-        return subprocess.run([sys.executable, "-m", "rtm3d_core.checkpoint", *a], cwd=REPO, env=env,
+        return subprocess.run([sys.executable, "-m", "rtm3d_core.deploy.checkpoint", *a], cwd=REPO, env=env,
                               capture_output=True, text=True)
 
     r = run("init", "--help")
@@ -194,7 +195,7 @@ def test_strip_drops_optimizer_keeps_weights(tmp_path, capsys):
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
 def test_non_finite_weights_are_rejected_at_load(tmp_path, bad):
     # A diverged run's weights load and run, and find nothing without a word: refuse them.
-    from rtm3d_core.detector import Detector
+    from rtm3d_core.inference.detector import Detector
 
     path, *_ = _saved(tmp_path)
     data = torch.load(path, weights_only=True)

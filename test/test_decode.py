@@ -4,13 +4,13 @@ import pytest
 import torch
 
 from conftest import read_sample_frame
-from rtm3d_core.config import DecodeConfig, TargetConfig
-from rtm3d_core.decode import decode_image
-from rtm3d_core.encoding import DimensionStats, input_to_output_coords
-from rtm3d_core.geometry import wrap_angle
-from rtm3d_core.oracle import oracle_outputs
-from rtm3d_core.preprocess import InputTransform
-from rtm3d_core.targets import ObjectLabels, build_targets
+from rtm3d_core.core.config import DecodeConfig, TargetConfig
+from rtm3d_core.inference.decode import decode_image
+from rtm3d_core.core.encoding import DimensionStats, input_to_output_coords
+from rtm3d_core.core.geometry import wrap_angle
+from rtm3d_core.training.oracle import oracle_outputs
+from rtm3d_core.core.preprocess import InputTransform
+from rtm3d_core.training.targets import ObjectLabels, build_targets
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 INPUT = (1280, 384)
@@ -106,7 +106,7 @@ def test_thresholds_and_empty_output():
 
 
 def test_perfect_outputs_recover_synthetic_scenes():
-    from rtm3d_core.data import labels_to_objects
+    from rtm3d_core.training.data import labels_to_objects
     from rtm3d_core.synth.dataset import frame_rng, render_frame
 
     stats = DimensionStats.defaults(CLASSES)
@@ -133,8 +133,8 @@ def _unique_center_errors(size, snap, per_keypoint=True, frames=40, seed=4242):
     Objects whose main centre shares an output cell with another object's are left out (returned
     as a count): one cell holds one object's regressions, a limit of the CenterNet representation
     at that resolution, not of keypoint grouping."""
-    from rtm3d_core.data import labels_to_objects, _transform_boxes
-    from rtm3d_core.preprocess import fit_transform
+    from rtm3d_core.training.data import labels_to_objects, _transform_boxes
+    from rtm3d_core.core.preprocess import fit_transform
     from rtm3d_core.synth.dataset import frame_rng, render_frame
 
     stats = DimensionStats.defaults(CLASSES)
@@ -185,7 +185,7 @@ def test_window_max_is_max_pool(kernel):
     """Peak finding runs in OpenCV for speed; it must be exactly torch's max-pool NMS."""
     import torch.nn.functional as F
 
-    from rtm3d_core.decode import _window_max
+    from rtm3d_core.inference.decode import _window_max
 
     heat = np.random.default_rng(kernel).random((9, 13, 21)).astype(np.float32)
     heat[0, 4:7, 4:7] = 0.5  # a plateau: every cell of it is a maximum, as with max_pool2d
@@ -200,7 +200,7 @@ def test_peaks_above_match_max_pool_nms_then_topk_then_threshold(threshold, kern
     space on the few peaks only: the same cells and scores."""
     import torch.nn.functional as F
 
-    from rtm3d_core.decode import _HEATMAP_EPS, _peaks_above
+    from rtm3d_core.inference.decode import _HEATMAP_EPS, _peaks_above
 
     logits = np.random.default_rng(7).normal(0.0, 3.0, (3, 24, 40)).astype(np.float32)
     logits[1, 5:8, 5:8] = 12.0  # saturated: clamps to a plateau of peaks, as the probabilities did

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from rtm3d_core.checkpoint import CheckpointError
-from rtm3d_core.detector import Detector
-from rtm3d_core.preprocess import PAD_BGR, fit_to_input, fit_transform
+from rtm3d_core.deploy.checkpoint import CheckpointError
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.core.preprocess import PAD_BGR, fit_to_input, fit_transform
 from conftest import make_tiny_checkpoint
 
 
@@ -95,7 +95,7 @@ def test_warm_up_runs_one_forward_of_the_size_the_camera_gets(tiny_checkpoint, P
 def test_preprocess_matches_the_training_normalisation(tiny_checkpoint):
     """The Detector's one-pass OpenCV colour transform must give the input training saw
     (encoding.normalize_image of the RGB fitted image), or every model would see shifted colours."""
-    from rtm3d_core.encoding import normalize_image
+    from rtm3d_core.core.encoding import normalize_image
 
     det = Detector.from_checkpoint(tiny_checkpoint, precision="fp32")
     image = np.random.default_rng(3).integers(0, 256, (375, 1242, 3), dtype=np.uint8)
@@ -111,7 +111,7 @@ def test_camera_height_zero_restores_the_checkpoints_plane(tmp_path):
 
     from conftest import make_tiny_checkpoint
 
-    from rtm3d_core.checkpoint import load_checkpoint, update_solver_config
+    from rtm3d_core.deploy.checkpoint import load_checkpoint, update_solver_config
 
     path = make_tiny_checkpoint(tmp_path / "t.pt")
     solver = dc_replace(load_checkpoint(path)[1].solver, ground_height=1.65, ground_sigma=0.04)

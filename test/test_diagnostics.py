@@ -124,7 +124,7 @@ def test_diagnostic_status_names_the_input_problem():
 
 
 def test_a_synthetic_only_model_is_named_in_every_status():
-    from rtm3d_core.pipeline import synthetic_only_warning
+    from rtm3d_core.inference.pipeline import synthetic_only_warning
 
     assert synthetic_only_warning("m.pt", "kitti") is None and synthetic_only_warning("m.pt", "unknown") is None
     warning = synthetic_only_warning("models/rtm3d_demo.pt", "synthetic")

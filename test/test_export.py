@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from rtm3d_core.backends import BackendError, OnnxRunner, TorchRunner, choose_providers, resolve_backend
-from rtm3d_core.checkpoint import load_checkpoint, read_checkpoint, write_payload
-from rtm3d_core.detector import Detector
-from rtm3d_core.precision import resolve_precision
-from rtm3d_core.export import ExportError, export_checkpoint, main as export_main, read_metadata
-from rtm3d_core.precision import PrecisionError
+from rtm3d_core.inference.backends import BackendError, OnnxRunner, TorchRunner, choose_providers, resolve_backend
+from rtm3d_core.deploy.checkpoint import load_checkpoint, read_checkpoint, write_payload
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.core.precision import resolve_precision
+from rtm3d_core.deploy.export import ExportError, export_checkpoint, main as export_main, read_metadata
+from rtm3d_core.core.precision import PrecisionError
 from conftest import make_tiny_checkpoint
 
 W, H = 320, 96
@@ -132,8 +132,7 @@ def test_backend_auto_picks_the_faster_runtime_by_the_measured_rule(tiny, onnx_f
     natively (AMX); onnxruntime fp32 on a CPU without native bf16 (README "Which backend where")."""
     import sys
 
-    from rtm3d_core import backends
-
+    from rtm3d_core.inference import backends
     assert backends.choose_backend("auto", onnx_file, "cpu")[0] == "onnxruntime"
     assert backends.choose_backend("torch", tiny, "cpu") == ("torch", "")
     assert backends.choose_backend("auto", tiny, "cuda:0")[0] == "torch"
@@ -208,7 +207,7 @@ def test_backend_errors_are_one_line(tiny, onnx_file, tmp_path):
 
 def test_cli_bad_checkpoint_exits_non_zero_with_one_line(tmp_path):
     missing = tmp_path / "missing.pt"
-    proc = subprocess.run([sys.executable, "-m", "rtm3d_core.export", str(missing), str(tmp_path / "out.onnx")],
+    proc = subprocess.run([sys.executable, "-m", "rtm3d_core.deploy.export", str(missing), str(tmp_path / "out.onnx")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
@@ -234,7 +233,7 @@ def test_export_bytes_are_an_rtm3d_model(tiny):
 
 
 def test_int8_static_quantisation_keeps_metadata_and_roughly_the_outputs(tiny, onnx_file):
-    from rtm3d_core.quantize import quantize_static_bytes, synthetic_calibration
+    from rtm3d_core.deploy.quantize import quantize_static_bytes, synthetic_calibration
 
     calibration = synthetic_calibration((W, H), frames=2, seed=5)
     assert calibration[0].shape == (1, 3, H, W) and calibration[0].dtype == np.float32
@@ -266,7 +265,7 @@ def test_fixed_shape_export_keeps_its_input_size_under_focal_normalisation(tiny,
 def test_a_corrupted_export_is_refused_at_load(onnx_file, tmp_path):
     """4 KB overwritten in the middle of the weights (0xFF bytes are NaN as float32): refused, naming
     the weight; on today's main this loaded and every output was NaN."""
-    from rtm3d_core.export import ExportError
+    from rtm3d_core.deploy.export import ExportError
 
     data = bytearray(onnx_file.read_bytes())
     middle = len(data) // 2
@@ -283,7 +282,7 @@ def test_metadata_on_another_graph_is_refused_at_load(tmp_path):
     error on every frame."""
     import onnx
 
-    from rtm3d_core.export import ExportError
+    from rtm3d_core.deploy.export import ExportError
 
     one = make_tiny_checkpoint(tmp_path / "one.pt", (W, H))
     data = read_checkpoint(one)

@@ -1,11 +1,11 @@
-"""Exposure normalisation (rtm3d_core.exposure): frames outside the training range mapped back, frames
+"""Exposure normalisation (rtm3d_core.inference.exposure): frames outside the training range mapped back, frames
 inside untouched, and the setting that turns it off."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rtm3d_core.exposure import ExposureReference, luma_statistics, measure_reference, normalize_exposure
+from rtm3d_core.inference.exposure import ExposureReference, luma_statistics, measure_reference, normalize_exposure
 from rtm3d_core.synth.dataset import frame_rng, render_frame
 
 
@@ -50,9 +50,9 @@ def test_the_gain_is_capped_and_the_reference_round_trips(reference):
 
 def test_the_setting_turns_it_off_on_a_detector(tmp_path, frames, reference):
     from conftest import make_tiny_checkpoint
-    from rtm3d_core.checkpoint import read_checkpoint, write_payload
-    from rtm3d_core.detector import Detector
-    from rtm3d_core.settings import PipelineSettings
+    from rtm3d_core.deploy.checkpoint import read_checkpoint, write_payload
+    from rtm3d_core.inference.detector import Detector
+    from rtm3d_core.inference.settings import PipelineSettings
 
     path = make_tiny_checkpoint(tmp_path / "tiny.pt")
     data = read_checkpoint(path)

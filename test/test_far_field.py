@@ -4,12 +4,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtm3d_core.config import ConfigError, SolverConfig
-from rtm3d_core.detection import Detection
-from rtm3d_core.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,
+from rtm3d_core.core.config import ConfigError, SolverConfig
+from rtm3d_core.core.detection import Detection
+from rtm3d_core.inference.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,
                                   needs_far_field, view_box)
-from rtm3d_core.ground import GroundEstimate
-from rtm3d_core.preprocess import fit_transform, normalized_transform
+from rtm3d_core.solver.ground import GroundEstimate
+from rtm3d_core.core.preprocess import fit_transform, normalized_transform
 
 P = np.array([[721.5, 0.0, 609.6, 44.9], [0.0, 721.5, 172.9, 0.2], [0.0, 0.0, 1.0, 0.003]])
 DEMO = Path(__file__).resolve().parents[1] / "models" / "rtm3d_demo.pt"
@@ -93,7 +93,7 @@ def test_config_and_solver_settings():
 @pytest.mark.skipif(not DEMO.is_file(), reason="models/rtm3d_demo.pt is not in this checkout")
 def test_the_far_field_pass_places_far_objects_better_with_the_demo_model():
     """20 unseen synthetic frames: the objects beyond 25 m are closer to their labels with the pass."""
-    from rtm3d_core.detector import Detector
+    from rtm3d_core.inference.detector import Detector
     from rtm3d_core.evaluation.rotated_iou import image_box_iou
     from rtm3d_core.synth.dataset import frame_rng, render_frame
 

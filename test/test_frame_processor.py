@@ -21,8 +21,8 @@ from visualization_msgs.msg import Marker
 from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
-from rtm3d_core.detection import Detection
-from rtm3d_core.detector import Detector
+from rtm3d_core.core.detection import Detection
+from rtm3d_core.inference.detector import Detector
 from rtm3d_ros.frame_processor import (
     FrameProcessor,
     FrameResult,
@@ -418,7 +418,7 @@ def test_right_camera_boxes_are_in_the_right_cameras_frame(tmp_path):
     optical frame, the one the header names, i.e. the labels (KITTI's camera-0 frame) moved by K^-1 p4.
     Today's main published them 0.47 m off, in the left camera's frame."""
     from msg_adapters import optical_frame_offset
-    from rtm3d_core.far_field import FarFieldConfig
+    from rtm3d_core.inference.far_field import FarFieldConfig
     from rtm3d_core.kitti import read_calib, read_label
     from rtm3d_core.synth.dataset import generate_dataset
 
@@ -485,9 +485,9 @@ def test_a_normal_frame_is_not_flagged(proc):
 
 
 def test_the_detector_and_every_double_implement_the_declared_interface(tiny_detector):
-    """The node and FrameProcessor use only rtm3d_core.pipeline.DetectorInterface: the real Detector and
+    """The node and FrameProcessor use only rtm3d_core.inference.pipeline.DetectorInterface: the real Detector and
     the test doubles all provide it (no attribute probing left to hide a missing member)."""
-    from rtm3d_core.pipeline import DetectorInterface
+    from rtm3d_core.inference.pipeline import DetectorInterface
 
     for candidate in (tiny_detector, StubDetector(), doubles.WrappedDetector(tiny_detector)):
         assert isinstance(candidate, DetectorInterface), type(candidate).__name__

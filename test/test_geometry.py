@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from conftest import read_sample_frame
-from rtm3d_core.geometry import (
+from rtm3d_core.core.geometry import (
     MIRROR_PERMUTATION,
     Boxes3D,
     alpha_to_rotation_y,

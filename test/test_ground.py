@@ -5,13 +5,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rtm3d_core.calibrate import ground_spreads
-from rtm3d_core.config import ConfigError, SolverConfig
-from rtm3d_core.decode import DecodedObjects, solve_decoded
-from rtm3d_core.geometry import project_keypoints
-from rtm3d_core.ground import estimate_ground
+from rtm3d_core.training.calibrate import ground_spreads
+from rtm3d_core.core.config import ConfigError, SolverConfig
+from rtm3d_core.inference.decode import DecodedObjects, solve_decoded
+from rtm3d_core.core.geometry import project_keypoints
+from rtm3d_core.solver.ground import estimate_ground
 from rtm3d_core.kitti import read_label
-from rtm3d_core.preprocess import InputTransform
+from rtm3d_core.core.preprocess import InputTransform
 from rtm3d_core.synth.dataset import generate_dataset
 
 P = np.array([[721.5, 0.0, 609.6, 44.9], [0.0, 721.5, 172.9, 0.2], [0.0, 0.0, 1.0, 0.003]])

@@ -40,11 +40,11 @@ def test_every_noqa_says_why():
 
 def test_the_inference_path_imports_neither_the_renderer_nor_training():
     """Loading a Detector (what the node does) must not pull in rtm3d_core.synth or the training code."""
-    probe = ("import sys, rtm3d_core.detector, rtm3d_core.pipeline, rtm3d_ros.frame_processor; "
+    probe = ("import sys, rtm3d_core.inference.detector, rtm3d_core.inference.pipeline, rtm3d_ros.frame_processor; "
              "print(' '.join(sorted(m for m in sys.modules if m.startswith('rtm3d_core'))))")
     loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                             cwd=REPO).stdout.split()
     forbidden = [m for m in loaded if m.startswith("rtm3d_core.synth") or m in (
-        "rtm3d_core.train", "rtm3d_core.data", "rtm3d_core.augment", "rtm3d_core.targets", "rtm3d_core.losses",
-        "rtm3d_core.calibrate")]
-    assert "rtm3d_core.detector" in loaded and not forbidden, forbidden
+        "rtm3d_core.training.train", "rtm3d_core.training.data", "rtm3d_core.training.augment",
+        "rtm3d_core.training.targets", "rtm3d_core.training.losses", "rtm3d_core.training.calibrate")]
+    assert "rtm3d_core.inference.detector" in loaded and not forbidden, forbidden

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import KITTI_SAMPLE
-from rtm3d_core.image_quality import QualityThresholds, assess
+from rtm3d_core.inference.image_quality import QualityThresholds, assess
 from rtm3d_core.synth.dataset import frame_rng, render_frame
 
 

@@ -17,12 +17,12 @@ import pytest
 import torch
 
 from km3d_reference import OfficialRes18, faster_decode, official_file, randomised
-from rtm3d_core import km3d
-from rtm3d_core.checkpoint import CheckpointError, load_checkpoint, read_checkpoint
-from rtm3d_core.config import DecodeConfig
-from rtm3d_core.decode import decode_objects
-from rtm3d_core.detector import Detector
-from rtm3d_core.preprocess import centered_transform
+from rtm3d_core.deploy import km3d
+from rtm3d_core.deploy.checkpoint import CheckpointError, load_checkpoint, read_checkpoint
+from rtm3d_core.core.config import DecodeConfig
+from rtm3d_core.inference.decode import decode_objects
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.core.preprocess import centered_transform
 
 BIN = Path(sys.executable).parent
 OUT_KEYS = km3d.OFFICIAL_HEADS
@@ -173,7 +173,7 @@ def test_decode_semantics_on_hand_made_maps():
     objs = decode_objects(out, P, t, km3d.DimensionStats.defaults(km3d.KITTI_CLASSES), cfg, km3d.KITTI_CLASSES, "km3d")
     assert objs.yaw[0] == pytest.approx(0.939513, abs=1e-6)
     # the score of a detection is the heatmap's times sigmoid(prob) (their faster output's score)
-    from rtm3d_core.decode import solve_objects
+    from rtm3d_core.inference.decode import solve_objects
 
     dets = solve_objects(objs, P, t, km3d.KITTI_CLASSES, cfg)
     assert len(dets) == 1
@@ -219,7 +219,7 @@ def _priors_only_matches_official(detector, image, P):
     from dataclasses import replace
 
     from rtm3d_core.cli.detect import apply_ablation
-    from rtm3d_core.far_field import FarFieldConfig
+    from rtm3d_core.inference.far_field import FarFieldConfig
 
     apply_ablation(detector.config, priors_only=True, snap=False)
     detector.far_field = FarFieldConfig(zoom=0)
@@ -302,7 +302,7 @@ def test_evaluation_data_is_prepared_as_the_detector_does(official, synth_kitti)
     make the input the Detector makes (their warp and channel order), and it refuses to train one."""
     import cv2
 
-    from rtm3d_core.data import KittiDataset
+    from rtm3d_core.training.data import KittiDataset
 
     _, config, dim_stats, _ = load_checkpoint(official)
     x, _, meta = KittiDataset(synth_kitti, None, config, dim_stats, train=False)[0]
@@ -315,7 +315,7 @@ def test_evaluation_data_is_prepared_as_the_detector_does(official, synth_kitti)
 
 
 def test_calibrate_their_file(official, synth_kitti, tmp_path):
-    from rtm3d_core.calibrate import calibrate_checkpoint
+    from rtm3d_core.training.calibrate import calibrate_checkpoint
 
     out = tmp_path / "calibrated.pt"
     calibrate_checkpoint(official, synth_kitti, split=None, out=out, frames=2, progress=False)

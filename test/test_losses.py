@@ -2,12 +2,12 @@
 import numpy as np
 import torch
 
-from rtm3d_core import geometry
-from rtm3d_core.config import LossConfig, ModelConfig, TargetConfig
-from rtm3d_core.encoding import DimensionStats, encode_alpha, normalize_image, orientation_vector
-from rtm3d_core.losses import RTM3DLoss, focal_loss, gather_at, multibin_loss
+from rtm3d_core.core import geometry
+from rtm3d_core.core.config import LossConfig, ModelConfig, TargetConfig
+from rtm3d_core.core.encoding import DimensionStats, encode_alpha, normalize_image, orientation_vector
+from rtm3d_core.training.losses import RTM3DLoss, focal_loss, gather_at, multibin_loss
 from rtm3d_core.model import build_model
-from rtm3d_core.targets import ObjectLabels, build_targets, collate_targets
+from rtm3d_core.training.targets import ObjectLabels, build_targets, collate_targets
 
 torch.set_num_threads(1)
 

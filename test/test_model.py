@@ -4,7 +4,7 @@ import logging
 import pytest
 import torch
 
-from rtm3d_core.config import ConfigError, ModelConfig, RTM3DConfig
+from rtm3d_core.core.config import ConfigError, ModelConfig, RTM3DConfig
 from rtm3d_core.model import build_model, load_backbone_weights
 from rtm3d_core.model.dla import DLA34
 from rtm3d_core.model.heads import HEATMAP_BIAS

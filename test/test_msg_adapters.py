@@ -27,8 +27,8 @@ from msg_adapters import (
     projection_to_camera_info,
     seconds_to_duration,
 )
-from rtm3d_core.detection import Detection
-from rtm3d_core.geometry import BOX_EDGES, FRONT_FACE, KEYPOINT_UNIT, projected_box2d
+from rtm3d_core.core.detection import Detection
+from rtm3d_core.core.geometry import BOX_EDGES, FRONT_FACE, KEYPOINT_UNIT, projected_box2d
 
 from conftest import KITTI_P2
 
@@ -396,7 +396,7 @@ def test_markers_contents():
 
 
 def test_marker_colours_follow_class_color():
-    from rtm3d_core.visualize import class_color
+    from rtm3d_core.inference.visualize import class_color
 
     det = random_detections(1)[0]
     det.class_name = "Pedestrian"

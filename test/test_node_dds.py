@@ -30,8 +30,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
-from rtm3d_core.detector import Detector
-from rtm3d_core.far_field import FarFieldConfig
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.inference.far_field import FarFieldConfig
 from rtm3d_ros.node import Rtm3dNode
 from conftest import make_tiny_checkpoint, private_ros_context, ros_env
 from doubles import WrappedDetector

@@ -24,7 +24,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 from vision_msgs.msg import Detection3DArray
 
-from rtm3d_core.settings import read_params_file
+from rtm3d_core.inference.settings import read_params_file
 from rtm3d_core.synth import generate_dataset
 from rtm3d_ros import bags, replay
 from rtm3d_ros.make_bag import make_bag

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from conftest import make_tiny_checkpoint
-from rtm3d_core.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
-from rtm3d_core.detector import Detector
-from rtm3d_core.precision import PrecisionError, cpu_has_native_bf16, resolve_precision
+from rtm3d_core.deploy.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.core.precision import PrecisionError, cpu_has_native_bf16, resolve_precision
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ from vision_msgs.msg import Detection2DArray, Detection3DArray
 
 from msg_adapters import image_to_bgr, projection_to_camera_info
 from rtm3d_core.kitti import read_label
-from rtm3d_core.settings import PipelineSettings
+from rtm3d_core.inference.settings import PipelineSettings
 from doubles import WrappedDetector
 from rtm3d_core.synth import generate_dataset
 from rtm3d_ros import bags, replay
@@ -38,7 +38,7 @@ P = np.array([[250.0, 0.0, 160.0, 0.0], [0.0, 250.0, 48.0, 0.0], [0.0, 0.0, 1.0,
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
-    from rtm3d_core.checkpoint import main as checkpoint_main
+    from rtm3d_core.deploy.checkpoint import main as checkpoint_main
 
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
     assert checkpoint_main(["init", "--backbone", "resnet18", "--head-width", "16", "--input-size", "320", "96",
@@ -48,7 +48,7 @@ def checkpoint(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def detector(checkpoint):
-    from rtm3d_core.detector import Detector
+    from rtm3d_core.inference.detector import Detector
 
     return Detector.from_checkpoint(checkpoint, device="cpu")
 
@@ -381,7 +381,7 @@ def test_sigterm_and_sighup_leave_a_valid_bag_like_sigint(storage, signum, check
 
 
 def test_backend_option_loads_onnx_and_refuses_a_mismatch(checkpoint, tmp_path):
-    from rtm3d_core.export import main as export_main
+    from rtm3d_core.deploy.export import main as export_main
 
     onnx_file = tmp_path / "model.onnx"
     assert export_main([str(checkpoint), str(onnx_file)]) == 0

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from rtm3d_core.config import ConfigError
-from rtm3d_core.geometry import project_keypoints, projected_box2d, wrap_angle
-from rtm3d_core.solver import (
+from rtm3d_core.core.config import ConfigError
+from rtm3d_core.core.geometry import project_keypoints, projected_box2d, wrap_angle
+from rtm3d_core.solver.solve import (
     PriorSigmas,
     SolverConfig,
     energy,
@@ -222,7 +222,7 @@ def test_ground_term_pins_depth_to_the_bottom_keypoints(P2):
     n = 300
     loc, dims, ry, kp = _scene(rng, n, P2, (15.0, 40.0))
     loc[:, 1] = 1.65 + rng.normal(0, 0.03, n)
-    from rtm3d_core.geometry import project_keypoints
+    from rtm3d_core.core.geometry import project_keypoints
     kp = project_keypoints(P2, loc, dims, ry) + rng.normal(0.0, 1.0, (n, 9, 2))
     dims_p = dims + rng.normal(0.0, 0.1, dims.shape)
     z_p = loc[:, 2] * np.exp(rng.normal(0.0, 0.12, n))
@@ -243,9 +243,9 @@ def test_ground_term_pins_depth_to_the_bottom_keypoints(P2):
                                  SolverConfig(ground_term=True, ground_sigma=0.05), SolverConfig(max_iterations=3)],
                          ids=["calibrated", "paper", "ground", "capped"])
 def test_compiled_kernel_is_its_uncompiled_reference(P2, cfg):
-    """rtm3d_core.solver_kernel compiled (the default) and run as plain Python (kernel=False): same boxes,
+    """rtm3d_core.solver.kernel compiled (the default) and run as plain Python (kernel=False): same boxes,
     iteration counts and convergence flags, on noisy, degenerate and behind-the-camera objects alike; and
-    the kernel's wrap-up is rtm3d_core.uncertainty's covariance and reprojection RMS."""
+    the kernel's wrap-up is rtm3d_core.solver.uncertainty's covariance and reprojection RMS."""
     pytest.importorskip("numba")
     rng = np.random.default_rng(11)
     loc, dims, ry, kp = _scene(rng, 40, P2)
@@ -278,11 +278,11 @@ def test_compiled_kernel_is_its_uncompiled_reference(P2, cfg):
 
 
 def _uncertainty_of(res, kp, conf, P, dims_prior, ry_prior, z_prior, image_size, cfg):
-    """rtm3d_core.uncertainty's (centre-pose covariance, reprojection RMS) at solve's result, from the
+    """rtm3d_core.solver.uncertainty's (centre-pose covariance, reprojection RMS) at solve's result, from the
     kernel's residuals, Jacobian and prior Hessian."""
-    from rtm3d_core import solver as solver_module
-    from rtm3d_core.solver_kernel import reference as k
-    from rtm3d_core.uncertainty import center_pose_covariance, parameter_covariance, reprojection_rms
+    from rtm3d_core.solver import solve as solver_module
+    from rtm3d_core.solver.kernel import reference as k
+    from rtm3d_core.solver.uncertainty import center_pose_covariance, parameter_covariance, reprojection_rms
 
     e = solver_module._inputs(kp, conf, P, dims_prior, ry_prior, z_prior, image_size, cfg, None).problem
     params = np.concatenate([res.rotation_y[:, None], res.location, res.dimensions], 1)
@@ -298,8 +298,8 @@ def test_kernel_normal_equations_are_its_energys(P2):
     """The residuals, their Jacobian and the prior terms are each written once in the kernel: the
     normal equations it builds (J^T J and J^T r with the priors' Hessian and gradient) are those of its
     whitened residuals (|r|^2 = E, what residuals_single returns) differentiated numerically."""
-    from rtm3d_core import solver as solver_module
-    from rtm3d_core.solver_kernel import reference as k
+    from rtm3d_core.solver import solve as solver_module
+    from rtm3d_core.solver.kernel import reference as k
 
     rng = np.random.default_rng(4)
     n = 6
@@ -335,9 +335,8 @@ def test_kernel_normal_equations_are_its_energys(P2):
 
 
 def test_rtm3d_solver_numpy_selects_the_reference(P2, monkeypatch):
-    from rtm3d_core import solver as solver_module
-    from rtm3d_core import solver_kernel
-
+    from rtm3d_core.solver import solve as solver_module
+    from rtm3d_core.solver import kernel as solver_kernel
     monkeypatch.setenv("RTM3D_SOLVER", "numpy")
     assert not solver_module._use_kernel(None)
     assert solver_module._kernel_functions(None) is solver_kernel.reference

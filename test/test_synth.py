@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rtm3d_core.geometry import (FRONT_FACE, box_keypoints, project_points, projected_box2d, rotation_y_to_alpha,
+from rtm3d_core.core.geometry import (FRONT_FACE, box_keypoints, project_points, projected_box2d, rotation_y_to_alpha,
                                  wrap_angle)
 from rtm3d_core.kitti import read_calib, read_label, read_split
 from rtm3d_core.synth import (DIMENSION_STATS, KITTI_IMAGE_SIZE, frame_rng, generate_dataset, kitti_like_calib,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from rtm3d_core.cli.synth import main as synth_main
-from rtm3d_core.data_domain import MARKER
-from rtm3d_core.geometry import project_keypoints
+from rtm3d_core.core.data_domain import MARKER
+from rtm3d_core.core.geometry import project_keypoints
 from rtm3d_core.kitti import read_calib, read_label
 from rtm3d_core.synth import (KITTI_IMAGE_SIZE, CameraError, SyntheticCamera, camera_center, frame_rng,
                               generate_dataset, kitti_like_calib, render_frame)
@@ -24,7 +24,7 @@ REFERENCE_DIGESTS = {
 
 
 def _tree_digest(root: Path) -> str:
-    """Of the frames and splits; the dataset marker (rtm3d_core.data_domain, newer than the digests) aside."""
+    """Of the frames and splits; the dataset marker (rtm3d_core.core.data_domain, newer than the digests) aside."""
     h = hashlib.sha256()
     for f in sorted(root.rglob("*")):
         if f.is_file() and f.name != MARKER:

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from rtm3d_core import geometry
-from rtm3d_core.augment import affine, hflip, random_augment, right_view
-from rtm3d_core.config import TargetConfig, TrainConfig
-from rtm3d_core.encoding import (
+from rtm3d_core.core import geometry
+from rtm3d_core.training.augment import affine, hflip, random_augment, right_view
+from rtm3d_core.core.config import TargetConfig, TrainConfig
+from rtm3d_core.core.encoding import (
     DimensionStats,
     decode_alpha,
     decode_depth,
@@ -15,7 +15,7 @@ from rtm3d_core.encoding import (
     orientation_vector,
     output_to_input_coords,
 )
-from rtm3d_core.targets import ObjectLabels, box_area_range, build_targets, flip_targets, gaussian_sigma
+from rtm3d_core.training.targets import ObjectLabels, box_area_range, build_targets, flip_targets, gaussian_sigma
 
 W, H = 384, 128  # network input; output map 96 x 32
 CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -197,7 +197,7 @@ def test_random_augment_runs_and_flips_sometimes():
 
 
 def _street_sample(seed=3):
-    from rtm3d_core.data import labels_to_objects
+    from rtm3d_core.training.data import labels_to_objects
     from rtm3d_core.synth.dataset import frame_rng, render_frame
 
     frame = render_frame(frame_rng(seed, 0))
@@ -206,7 +206,7 @@ def _street_sample(seed=3):
 
 
 def test_photometric_corruptions_keep_geometry_and_labels():
-    from rtm3d_core.augment import photometric
+    from rtm3d_core.training.augment import photometric
 
     image, labels, P = _street_sample()
     cfg = TrainConfig(photometric_probability=1.0)
@@ -222,8 +222,8 @@ def test_photometric_corruptions_keep_geometry_and_labels():
 
 
 def test_blank_frames_drop_the_labels_of_what_cannot_be_seen():
-    from rtm3d_core.augment import photometric
-    from rtm3d_core.image_quality import assess
+    from rtm3d_core.training.augment import photometric
+    from rtm3d_core.inference.image_quality import assess
 
     image, labels, P = _street_sample()
     assert len(labels) >= 2
@@ -245,8 +245,8 @@ def test_blank_frames_drop_the_labels_of_what_cannot_be_seen():
 
 
 def test_padding_bands_paint_the_pad_colour_and_drop_what_is_under_them():
-    from rtm3d_core.augment import band, random_augment
-    from rtm3d_core.preprocess import PAD_BGR
+    from rtm3d_core.training.augment import band, random_augment
+    from rtm3d_core.core.preprocess import PAD_BGR
 
     image, labels, P = _street_sample()
     sides = set()

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtm3d_core.checkpoint import load_checkpoint
+from rtm3d_core.deploy.checkpoint import load_checkpoint
 from rtm3d_core.cli.train import main as train_main
-from rtm3d_core.train import weights_digest
-from rtm3d_core.detector import Detector
+from rtm3d_core.training.train import weights_digest
+from rtm3d_core.inference.detector import Detector
 from rtm3d_core.synth.dataset import generate_dataset
-from rtm3d_core.training_camera import training_camera
+from rtm3d_core.core.training_camera import training_camera
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -127,9 +127,9 @@ def test_checkpoints_record_the_data_domain_and_train_leaves_its_arguments_alone
     import copy
     import shutil
 
-    from rtm3d_core.config import RTM3DConfig
-    from rtm3d_core.data_domain import MARKER
-    from rtm3d_core.train import TrainOptions, train
+    from rtm3d_core.core.config import RTM3DConfig
+    from rtm3d_core.core.data_domain import MARKER
+    from rtm3d_core.training.train import TrainOptions, train
 
     assert (tiny_synth / MARKER).is_file()
     out = tmp_path / "synthetic"

@@ -1,14 +1,14 @@
-"""Per-object covariance and reprojection error of the solver (rtm3d_core.uncertainty)."""
+"""Per-object covariance and reprojection error of the solver (rtm3d_core.solver.uncertainty)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rtm3d_core.config import SolverConfig
-from rtm3d_core.geometry import project_keypoints, wrap_angle
-from rtm3d_core.solver import PriorSigmas, solve
+from rtm3d_core.core.config import SolverConfig
+from rtm3d_core.core.geometry import project_keypoints, wrap_angle
+from rtm3d_core.solver.solve import PriorSigmas, solve
 from rtm3d_core.synth import kitti_like_calib
-from rtm3d_core.uncertainty import (center_pose_covariance, parameter_covariance, reprojection_rms,
+from rtm3d_core.solver.uncertainty import (center_pose_covariance, parameter_covariance, reprojection_rms,
                                     sigma_shares)
 
 IMAGE = (1242, 375)
@@ -104,8 +104,8 @@ def test_exact_keypoints_fit_with_small_rms_and_paper_energy_has_no_covariance()
 
 
 def test_birds_eye_view_draws_the_one_sigma_ellipse() -> None:
-    from rtm3d_core.geometry import Boxes3D
-    from rtm3d_core.visualize import ELLIPSE_COLOR, birds_eye_view, covariance_ellipse
+    from rtm3d_core.core.geometry import Boxes3D
+    from rtm3d_core.inference.visualize import ELLIPSE_COLOR, birds_eye_view, covariance_ellipse
 
     outline = covariance_ellipse(np.array([0.0, 35.0]), np.diag([1.0, 4.0]))  # 1 m across, 2 m along z
     radii = np.abs(outline - [0.0, 35.0])
@@ -121,8 +121,8 @@ def test_birds_eye_view_draws_the_one_sigma_ellipse() -> None:
 
 
 def test_covariance_scale_of_the_calibration_scales_each_class() -> None:
-    from rtm3d_core.decode import DecodedObjects, solve_decoded
-    from rtm3d_core.preprocess import InputTransform
+    from rtm3d_core.inference.decode import DecodedObjects, solve_decoded
+    from rtm3d_core.core.preprocess import InputTransform
 
     P, kp, priors, _, _ = _noisy_scene(6, seed=6)
     n = len(kp)

@@ -18,12 +18,13 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
-from ..checkpoint import CheckpointError
-from ..data import resolve_split
-from ..detection import detections_to_kitti
-from ..kitti import KittiFormatError, read_calib, write_label
-from ..settings import SETTINGS, ParamsFileError, PipelineSettings, add_setting_options, settings_from_args
-from ..visualize import render_detections, truth_boxes
+from rtm3d_core.deploy.checkpoint import CheckpointError
+from rtm3d_core.training.data import resolve_split
+from rtm3d_core.core.detection import detections_to_kitti
+from rtm3d_core.kitti import KittiFormatError, read_calib, write_label
+from rtm3d_core.inference.settings import (SETTINGS, ParamsFileError, PipelineSettings, add_setting_options,
+                                           settings_from_args)
+from rtm3d_core.inference.visualize import render_detections, truth_boxes
 
 #: The node's parameters that change the boxes (its topics and drawing are not rtm3d-detect's).
 DETECT_SETTINGS = tuple(s.name for s in SETTINGS if not s.node_only)
@@ -37,7 +38,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="folder for the prediction files")
     p.add_argument("--render", type=Path, default=None, help="also write PNGs with the boxes drawn here")
     add_setting_options(p.add_argument_group(
-        "the node's parameters", "as the ROS node takes them (rtm3d_core.settings): --params-file, then these; "
+        "the node's parameters", "as the ROS node takes them (rtm3d_core.inference.settings): --params-file, then "
+        "these; "
         "a checkpoint is needed, from either"), DETECT_SETTINGS)
     s = p.add_argument_group("solver (ablations; defaults are the checkpoint's)")
     s.add_argument("--priors-only", action="store_true",
@@ -90,7 +92,8 @@ def _settings(args: argparse.Namespace) -> PipelineSettings:
 
 
 def _load(args: argparse.Namespace, settings: PipelineSettings):
-    from ..pipeline import build_detector, synthetic_only_warning  # torch only once the command line is valid
+    # torch only once the command line is valid
+    from rtm3d_core.inference.pipeline import build_detector, synthetic_only_warning
 
     detector = build_detector(settings)
     warning = synthetic_only_warning(settings.checkpoint, detector.data_domain)
@@ -106,8 +109,8 @@ def _load(args: argparse.Namespace, settings: PipelineSettings):
 def _detect_frames(args: argparse.Namespace, settings: PipelineSettings, detector, frames) -> int:
     """Every frame through the detector as the node runs it (its decoding, its image-quality gate);
     returns the number of detections."""
-    from ..image_quality import assess
-    from ..pipeline import frame_decode
+    from rtm3d_core.inference.image_quality import assess
+    from rtm3d_core.inference.pipeline import frame_decode
 
     decode = frame_decode(detector.config.decode, settings.score_threshold, settings.keypoint_threshold,
                           settings.max_detections, settings.classes)
@@ -130,7 +133,7 @@ def _detect_frames(args: argparse.Namespace, settings: PipelineSettings, detecto
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from ..export import ExportError
+    from rtm3d_core.deploy.export import ExportError
 
     try:
         settings = _settings(args)

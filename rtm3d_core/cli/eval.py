@@ -7,9 +7,9 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-from ..evaluation import format_table
-from ..evaluation.kitti_eval import evaluate
-from ..kitti.errors import KittiFormatError
+from rtm3d_core.evaluation import format_table
+from rtm3d_core.evaluation.kitti_eval import evaluate
+from rtm3d_core.kitti.errors import KittiFormatError
 
 _DESCRIPTION = """\
 Evaluate 3D object detections with the semantics of the KITTI object benchmark's

@@ -5,7 +5,7 @@
 The authors (github.com/Banconxuan/RTM3D, README "KM3D Baseline and Model Zoo") publish KITTI-trained
 ResNet-18 and DLA-34 networks as ``{'epoch', 'state_dict'[, 'optimizer']}`` files. The node,
 rtm3d-detect, rtm3d-replay and rtm3d-export read such a file directly; this writes it as one of our
-checkpoints, recording what ours record: the config of their network (rtm3d_core.km3d), the class
+checkpoints, recording what ours record: the config of their network (rtm3d_core.deploy.km3d), the class
 names, the training camera (KITTI's at their input transform), the data domain (kitti) and where it
 came from. Their optimiser state is not kept (it resumes only their training script). Calibrate the
 solver's sigmas on a KITTI-layout val split afterwards with rtm3d-calibrate.
@@ -17,9 +17,9 @@ import os
 import sys
 from typing import Optional, Sequence
 
-from ..checkpoint import CheckpointError, load_checkpoint, write_payload
+from rtm3d_core.deploy.checkpoint import CheckpointError, load_checkpoint, write_payload
 from .common import OneLineParser
-from ..km3d import ARCHS, KM3DFormatError, convert_checkpoint
+from rtm3d_core.deploy.km3d import ARCHS, KM3DFormatError, convert_checkpoint
 
 
 def _parser() -> argparse.ArgumentParser:

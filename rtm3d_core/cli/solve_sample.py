@@ -14,10 +14,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..geometry import Boxes3D, project_keypoints, wrap_angle
-from ..kitti import KittiFormatError, read_calib, read_label
-from ..solver import solve
-from ..visualize import birds_eye_view, class_color, draw_boxes, side_by_side
+from rtm3d_core.core.geometry import Boxes3D, project_keypoints, wrap_angle
+from rtm3d_core.kitti import KittiFormatError, read_calib, read_label
+from rtm3d_core.solver.solve import solve
+from rtm3d_core.inference.visualize import birds_eye_view, class_color, draw_boxes, side_by_side
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "kitti_sample"
 WHITE = (255, 255, 255)

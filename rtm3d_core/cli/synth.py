@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import List, Optional
 
 from .common import OneLineParser
-from ..synth import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, CameraError, SyntheticCamera, generate_dataset
+from rtm3d_core.synth import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, CameraError, SyntheticCamera, generate_dataset
 
 _OWNED_DIRS = ("training/image_2", "training/image_3", "training/calib", "training/label_2")
 

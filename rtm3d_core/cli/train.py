@@ -24,12 +24,12 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from ..checkpoint import CheckpointError, DeviceError
-from ..config import ConfigError, RTM3DConfig
-from ..kitti import KittiFormatError
-from ..precision import PRECISIONS
-from ..signals import interrupt_signum, terminate_as_interrupt
-from ..train import TrainOptions, train
+from rtm3d_core.deploy.checkpoint import CheckpointError, DeviceError
+from rtm3d_core.core.config import ConfigError, RTM3DConfig
+from rtm3d_core.kitti import KittiFormatError
+from rtm3d_core.core.precision import PRECISIONS
+from rtm3d_core.cli.signals import interrupt_signum, terminate_as_interrupt
+from rtm3d_core.training.train import TrainOptions, train
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -57,20 +57,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 2e-4, paper)")
     t.add_argument("--lr-steps", type=int, nargs="*", default=None,
                    help="x0.1 after each of these epochs (default 150 180)")
-    t.add_argument("--no-flip", action="store_true", help="disable horizontal flip augmentation")
-    t.add_argument("--no-right-image", action="store_true", help="disable the right-image (P3) augmentation")
-    t.add_argument("--random-affine", action="store_true", help="random scale/shift augmentation (not in the paper)")
-    t.add_argument("--photometric", type=float, default=0.0, metavar="P",
-                   help="probability of a photometric corruption per image: exposure, contrast, noise, blur, JPEG, "
-                        "fog (not in the paper; default 0)")
-    t.add_argument("--blank", type=float, default=0.0, metavar="P",
-                   help="probability of an image with nothing to see (dark, black, partly covered) with the hidden "
-                        "objects' labels dropped (not in the paper; default 0)")
-    t.add_argument("--band", type=float, default=0.0, metavar="P",
-                   help="probability of a padding band above or below a random row, as focal normalisation gives a "
-                        "camera whose principal point is on another row (not in the paper; default 0)")
     t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     t.add_argument("--workers", type=int, default=None, help="DataLoader workers (default 2)")
+    _add_augmentation_options(p.add_argument_group("augmentation"))
     r = p.add_argument_group("run")
     r.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
     r.add_argument("--precision", choices=list(PRECISIONS), default="auto",
@@ -95,6 +84,21 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--max-steps", type=int, default=None, help="stop after N optimiser steps of this run (smoke runs)")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
+
+
+def _add_augmentation_options(a: argparse._ArgumentGroup) -> None:
+    a.add_argument("--no-flip", action="store_true", help="disable horizontal flip augmentation")
+    a.add_argument("--no-right-image", action="store_true", help="disable the right-image (P3) augmentation")
+    a.add_argument("--random-affine", action="store_true", help="random scale/shift augmentation (not in the paper)")
+    a.add_argument("--photometric", type=float, default=0.0, metavar="P",
+                   help="probability of a photometric corruption per image: exposure, contrast, noise, blur, JPEG, "
+                        "fog (not in the paper; default 0)")
+    a.add_argument("--blank", type=float, default=0.0, metavar="P",
+                   help="probability of an image with nothing to see (dark, black, partly covered) with the hidden "
+                        "objects' labels dropped (not in the paper; default 0)")
+    a.add_argument("--band", type=float, default=0.0, metavar="P",
+                   help="probability of a padding band above or below a random row, as focal normalisation gives a "
+                        "camera whose principal point is on another row (not in the paper; default 0)")
 
 
 def config_from_args(args: argparse.Namespace) -> RTM3DConfig:

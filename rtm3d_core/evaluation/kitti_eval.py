@@ -22,9 +22,9 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from tqdm import tqdm
 
-from ..kitti.errors import KittiFileNotFoundError, PathLike
-from ..kitti.labels import KittiObjects, read_label
-from ..kitti.splits import read_split
+from rtm3d_core.kitti.errors import KittiFileNotFoundError, PathLike
+from rtm3d_core.kitti.labels import KittiObjects, read_label
+from rtm3d_core.kitti.splits import read_split
 from . import devkit_rules as rules
 from .matching import PRCounts, pr_counts
 from .overlaps import StackedFrames, stack_frames

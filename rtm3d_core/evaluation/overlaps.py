@@ -14,7 +14,7 @@ from typing import Dict, Sequence, Tuple
 
 import numpy as np
 
-from ..kitti.labels import KittiObjects
+from rtm3d_core.kitti.labels import KittiObjects
 from . import devkit_rules as rules
 from .rotated_iou import (bev_aabb, bev_intersection_pairs, bev_iou_pairs, image_box_overlap_pairs, iou_3d_pairs,
                           kitti_to_bev)

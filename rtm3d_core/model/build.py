@@ -8,7 +8,7 @@ from typing import Dict, List, Optional, Tuple, Union
 import torch
 from torch import nn
 
-from rtm3d_core.config import ModelConfig, RTM3DConfig
+from rtm3d_core.core.config import ModelConfig, RTM3DConfig
 
 from .rtm3d_net import RTM3DNet
 

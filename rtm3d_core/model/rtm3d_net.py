@@ -3,7 +3,7 @@
 Output contract (the decoder and the losses rely on it)
 -------------------------------------------------------
 ``RTM3DNet(images)`` takes ``images`` [B, 3, H, W] float32, RGB, normalised with
-``rtm3d_core.encoding.normalize_image`` (ImageNet mean/std), H and W multiples of 32, and
+``rtm3d_core.core.encoding.normalize_image`` (ImageNet mean/std), H and W multiples of 32, and
 returns a dict name -> tensor [B, ch, H/4, W/4] (channels first, output stride 4). Only enabled
 heads are present (``ModelConfig.enabled_heads()``):
 
@@ -24,11 +24,11 @@ orientation       8    multi-bin observation angle alpha: ``encoding.decode_alph
 depth             1    log of camera-z of the 3D centre: ``encoding.decode_depth``
 ================  ===  ===========================================================================
 
-With ``ModelConfig.head_layout == "km3d"`` (the authors' released networks, rtm3d_core.km3d) the
+With ``ModelConfig.head_layout == "km3d"`` (the authors' released networks, rtm3d_core.deploy.km3d) the
 heads are theirs under these names (main_center, vertex_heatmap, vertex_coords, center_offset,
 vertex_offset with 2 shared channels, dimensions in metres, orientation in their decoding, box_size
 and box_score), every head reads the neck's one stride-4 map, and output-map coordinates are theirs
-(u_in = 4 u_out); rtm3d_core.km3d describes each.
+(u_in = 4 u_out); rtm3d_core.deploy.km3d describes each.
 
 Output-map coordinates convert to input pixels with ``encoding.output_to_input_coords``
 (u = 4 (u_out + 0.5) - 0.5); a cell index j is the coordinate of that cell's centre.
@@ -40,8 +40,8 @@ from typing import Dict, List, Tuple
 import torch
 from torch import nn
 
-from rtm3d_core.config import ModelConfig
-from rtm3d_core.encoding import ORIENTATION_CHANNELS, OUTPUT_STRIDE
+from rtm3d_core.core.config import ModelConfig
+from rtm3d_core.core.encoding import ORIENTATION_CHANNELS, OUTPUT_STRIDE
 
 from .deconv_neck import DeconvNeck
 from .dla import DLA34
@@ -61,7 +61,7 @@ REGRESSION_CHANNELS = {
 }
 HEATMAP_HEADS = ("main_center", "vertex_heatmap")
 # The km3d layout's heads that ours do not have: the 2D box (w, h) in output cells, and the logit of
-# the 3D IoU the authors' geometric module would reach (rtm3d_core.km3d).
+# the 3D IoU the authors' geometric module would reach (rtm3d_core.deploy.km3d).
 KM3D_EXTRA_CHANNELS = {"box_size": 2, "box_score": 1}
 
 

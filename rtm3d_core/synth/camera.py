@@ -14,10 +14,10 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ..kitti import KittiCalib
+from rtm3d_core.kitti import KittiCalib
 # KITTI's rig lives with the KITTI formats (the Detector needs it without the renderer); the
 # synthetic rig is that rig, re-exported here under the names the generator has always used.
-from ..kitti.rig import (KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, intrinsics_for_size, kitti_like_calib,  # noqa: F401 -- re-exported
+from rtm3d_core.kitti.rig import (KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, intrinsics_for_size, kitti_like_calib,  # noqa: F401 -- re-exported
                          rig_calib)
 
 def camera_center(P: np.ndarray) -> np.ndarray:

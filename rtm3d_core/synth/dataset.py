@@ -17,9 +17,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from ..geometry import projected_box2d, rotation_y_to_alpha
-from ..data_domain import write_synthetic_marker
-from ..kitti import KittiCalib, KittiObjects, write_calib, write_label, write_split
+from rtm3d_core.core.geometry import projected_box2d, rotation_y_to_alpha
+from rtm3d_core.core.data_domain import write_synthetic_marker
+from rtm3d_core.kitti import KittiCalib, KittiObjects, write_calib, write_label, write_split
 from .camera import KITTI_IMAGE_SIZE, SyntheticCamera
 from .render import RenderedView, prepare_scene, render_view
 from .scene import SceneObject, sample_scene

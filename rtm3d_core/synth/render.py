@@ -15,7 +15,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
-from ..geometry import box_keypoints, project_points
+from rtm3d_core.core.geometry import box_keypoints, project_points
 from .camera import camera_center, level_to_camera
 from .scene import Building, Color, Scene, SceneObject, bev_corners, separating_axis
 

@@ -11,7 +11,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..geometry import box_keypoints, projected_box2d, wrap_angle
+from rtm3d_core.core.geometry import box_keypoints, projected_box2d, wrap_angle
 from .camera import KITTI_CAMERA_HEIGHT, level_to_camera
 
 CLASSES: Tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
