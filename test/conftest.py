@@ -71,6 +71,18 @@ def make_tiny_checkpoint(path: Path, input_size=(320, 96), head_width: int = 16,
     return Path(path)
 
 
+#: The DDS test modules. Each gets its own block of ROS domain ids and the pid picks one inside it, so
+#: the modules of one session never share a domain and two sessions on one host rarely do (Fast DDS
+#: takes ids 0..232; 0, the default, is left to whoever else runs ROS here).
+DDS_MODULES = ("node", "lifecycle", "live_path", "pipeline_parity", "play", "play_loop", "km3d")
+_DOMAIN_BLOCK = 232 // len(DDS_MODULES)
+
+
+def dds_domain(module: str) -> int:
+    """The ROS domain id of DDS test module ``module`` (one of DDS_MODULES) in this session."""
+    return 1 + DDS_MODULES.index(module) * _DOMAIN_BLOCK + os.getpid() % _DOMAIN_BLOCK
+
+
 def ros_env(domain_id: int) -> dict:
     """The environment of a ROS process under test: its own domain, discovery on this host only."""
     env = dict(os.environ)
@@ -100,3 +112,16 @@ def private_ros_context(domain_id: int):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@pytest.fixture(scope="module")
+def context(request):
+    """The DDS test module's private rclpy Context, on the module's ``DOMAIN_ID``."""
+    yield from private_ros_context(request.module.DOMAIN_ID)
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(request, tmp_path_factory) -> Path:
+    """An untrained checkpoint of the module's ``TINY_INPUT_SIZE`` (default 320x96), shared by its tests."""
+    size = getattr(request.module, "TINY_INPUT_SIZE", (320, 96))
+    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", size)

@@ -24,21 +24,16 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 from vision_msgs.msg import Detection3DArray
 
-from conftest import private_ros_context, ros_env
+from conftest import dds_domain, ros_env
 from km3d_reference import OfficialRes18, official_file, randomised
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 
 pytestmark = pytest.mark.dds
 
 NODE_SCRIPT = Path(sys.executable).with_name("rtm3d_node")
-DOMAIN_ID = 232  # the highest Fast DDS allows; the other DDS tests use 1..231
+DOMAIN_ID = dds_domain("km3d")
 W, H = 320, 96  # small messages; the node resamples them to the network's 1280x384
 P = np.array([[180.0, 0, 160.0, 0], [0, 180.0, 44.0, 0], [0, 0, 1, 0]])
-
-
-@pytest.fixture(scope="module")
-def context():
-    yield from private_ros_context(DOMAIN_ID)
 
 
 @pytest.mark.skipif(not NODE_SCRIPT.exists(), reason="rtm3d_node not installed (pip install -e .)")

@@ -32,12 +32,12 @@ from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_ros.lifecycle_node import Rtm3dLifecycleNode
-from conftest import make_tiny_checkpoint, private_ros_context, ros_env
+from conftest import dds_domain, ros_env
 
 pytestmark = pytest.mark.dds
 
 W, H = 320, 96
-DOMAIN_ID = 1 + (os.getpid() + 101) % 200  # not test_node_dds' id in the same session
+DOMAIN_ID = dds_domain("lifecycle")
 NAMESPACE = f"/lifecycle_{os.getpid()}"
 NODE_SCRIPT = Path(sys.executable).with_name("rtm3d_lifecycle_node")
 RELIABLE = QoSProfile(depth=100)
@@ -45,16 +45,6 @@ RELIABLE = QoSProfile(depth=100)
 
 def _ros_env() -> Dict[str, str]:
     return ros_env(DOMAIN_ID)
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory) -> Path:
-    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", (W, H))
-
-
-@pytest.fixture(scope="module")
-def context():
-    yield from private_ros_context(DOMAIN_ID)
 
 
 class Manager:

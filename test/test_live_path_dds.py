@@ -9,7 +9,6 @@ Detection3DArray. Own domain id, discovery limited to localhost, as test_node_dd
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 import threading
@@ -28,6 +27,7 @@ from rclpy.qos import QoSProfile
 from vision_msgs.msg import Detection3DArray
 
 from rtm3d_ros.dds_profile import PROFILE_ENV_VARS, large_data_profile_env
+from conftest import dds_domain, ros_env
 
 pytestmark = pytest.mark.dds
 
@@ -37,13 +37,11 @@ FRAMES = 12
 # node runs one network pass: the demo model with its far-field pass took 0.22 s a frame in fp32 on 2
 # CPU cores without AMX alone, 0.36-0.8 s under the test suite's load, and dropped frames at 2 Hz.
 RATE = 0.2
-DOMAIN_ID = 220 + os.getpid() % 12  # apart from test_node_dds (1..200) and test_play_dds (150..219)
+DOMAIN_ID = dds_domain("live_path")
 
 
 def _env() -> Dict[str, str]:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    env.pop("ROS_LOCALHOST_ONLY", None)
+    env = ros_env(DOMAIN_ID)
     for name in PROFILE_ENV_VARS:  # the test decides who gets the profile, not the caller's shell
         env.pop(name, None)
     return env

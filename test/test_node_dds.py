@@ -5,7 +5,6 @@ localhost, so parallel runs by other people on this machine do not see each othe
 """
 from __future__ import annotations
 
-import os
 import signal
 import statistics
 import subprocess
@@ -33,29 +32,19 @@ from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.inference.detector import Detector
 from rtm3d_core.inference.far_field import FarFieldConfig
 from rtm3d_ros.node import Rtm3dNode
-from conftest import make_tiny_checkpoint, private_ros_context, ros_env
+from conftest import dds_domain, ros_env
 from doubles import WrappedDetector
 
 pytestmark = pytest.mark.dds
 
 W, H = 320, 96
-DOMAIN_ID = 1 + os.getpid() % 200
+DOMAIN_ID = dds_domain("node")
 NODE_SCRIPT = Path(sys.executable).with_name("rtm3d_node")
 RELIABLE = QoSProfile(depth=100)
 
 
 def _ros_env() -> Dict[str, str]:
     return ros_env(DOMAIN_ID)
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory) -> Path:
-    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", (W, H))
-
-
-@pytest.fixture(scope="module")
-def context():
-    yield from private_ros_context(DOMAIN_ID)
 
 
 class SlowDetector(WrappedDetector):

@@ -7,7 +7,6 @@ CameraInfo and Image and waits for its Detection3DArray before the next, so no f
 """
 from __future__ import annotations
 
-import os
 import threading
 import time
 from pathlib import Path
@@ -30,11 +29,11 @@ from rtm3d_ros import bags, replay
 from rtm3d_ros.make_bag import make_bag
 from rtm3d_ros.node import Rtm3dNode
 from rtm3d_ros.params import default_checkpoint
-from conftest import private_ros_context
+from conftest import dds_domain, private_ros_context
 
 pytestmark = pytest.mark.dds
 
-DOMAIN_ID = 205 + os.getpid() % 10
+DOMAIN_ID = dds_domain("pipeline_parity")
 FRAMES = 4
 # Every pipeline setting away from its default, as a vehicle's parameters file would be.
 PARAMS = """\

@@ -16,6 +16,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 from sensor_msgs.msg import CameraInfo, Image
 
 from rtm3d_ros import bags, play
+from conftest import dds_domain, ros_env
 
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = 5
@@ -91,10 +92,8 @@ def test_play_delivers_bag_over_dds(tmp_path, monkeypatch):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    domain = 150 + os.getpid() % 70  # not the default 0: other engineers' DDS tests run beside us
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               OMP_NUM_THREADS="1")
-    env.pop("ROS_LOCALHOST_ONLY", None)
+    domain = dds_domain("play")
+    env = ros_env(domain)
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         monkeypatch.setenv(key, env[key])
     bag = _bag(tmp_path / "bag")
@@ -139,8 +138,7 @@ def test_play_delivers_bag_over_dds(tmp_path, monkeypatch):
 def test_play_loop_stops_cleanly_on_sigint(tmp_path):
     import signal
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + (os.getpid() + 1) % 70),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", OMP_NUM_THREADS="1")
+    env = ros_env(dds_domain("play_loop"))
     bag = _bag(tmp_path / "bag")
     proc = subprocess.Popen([sys.executable, "-m", "rtm3d_ros.play", str(bag), "--loop", "--rate", "10"],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
