@@ -35,10 +35,10 @@ common=(--data "$data" --workers 1 --val-every 1 --val-frames 100)
   --epochs 14 --lr 5e-4 --lr-steps 12 --precision fp32
 "$bin/rtm3d-train" "${common[@]}" --out "$out/stage3" --init-from "$out/stage2/last.pt" --backbone resnet18 \
   --head-width 64 --input-size 640 192 --batch-size 8 --epochs 19 --lr 5e-4 --lr-steps 16 --seed 0
-"$bin/python" -m rtm3d_core.deploy.checkpoint strip "$out/stage3/last.pt" "$out/stage3/weights.pt"  # fresh Adam
+"$bin/rtm3d-checkpoint" strip "$out/stage3/last.pt" "$out/stage3/weights.pt"  # fresh Adam
 "$bin/rtm3d-train" --data "$big" --workers 1 --val-every 1 --val-frames 100 --out "$out/stage4" \
   --resume "$out/stage3/weights.pt" --epochs 23 --lr 2e-4 --lr-steps 22
 "$bin/rtm3d-train" --data "$big" --workers 1 --val-every 1 --val-frames 100 --out "$out/stage4" \
   --resume "$out/stage4/last.pt" --epochs 27 --lr 2e-4 --lr-steps 26
-"$bin/python" -m rtm3d_core.deploy.checkpoint strip "$out/stage4/last.pt" "$out/rtm3d_demo.pt"
-"$bin/python" -m rtm3d_core.training.calibrate "$out/rtm3d_demo.pt" --data "$big" --split val
+"$bin/rtm3d-checkpoint" strip "$out/stage4/last.pt" "$out/rtm3d_demo.pt"
+"$bin/rtm3d-calibrate" "$out/rtm3d_demo.pt" --data "$big" --split val
