@@ -6,6 +6,7 @@ import sys
 import pytest
 import torch
 
+from rtm3d_core.cli.checkpoint import main as checkpoint_main
 from rtm3d_core.deploy import checkpoint as ckpt
 from rtm3d_core.deploy.checkpoint import (CheckpointError, load_checkpoint, read_checkpoint, resolve_device,
                                           save_checkpoint)
@@ -142,25 +143,25 @@ def test_cuda_absent(tmp_path, monkeypatch):
 
 def test_cli_init_writes_loadable_checkpoint(tmp_path, capsys):
     out = tmp_path / "init.ckpt"
-    rc = ckpt.main(["init", "--backbone", "dla34", "--head-width", "16", "--input-size", "320", "96", str(out)])
+    rc = checkpoint_main(["init", "--backbone", "dla34", "--head-width", "16", "--input-size", "320", "96", str(out)])
     assert rc == 0 and "wrote" in capsys.readouterr().out
     model, cfg, stats, extra = load_checkpoint(out)
     assert cfg.model.backbone == "dla34" and cfg.model.head_width == 16 and cfg.model.input_size == (320, 96)
     assert extra == {} and stats.class_names == ("Car", "Pedestrian", "Cyclist")
-    assert ckpt.main(["info", str(out)]) == 0
+    assert checkpoint_main(["info", str(out)]) == 0
     assert "dla34" in capsys.readouterr().out
     # Bad values exit non-zero with one line.
-    assert ckpt.main(["init", "--backbone", "resnet18", "--input-size", "100", "96", str(tmp_path / "x")]) == 1
+    assert checkpoint_main(["init", "--backbone", "resnet18", "--input-size", "100", "96", str(tmp_path / "x")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "input_size" in err
-    assert ckpt.main(["info", str(tmp_path / "missing.ckpt")]) == 1
+    assert checkpoint_main(["info", str(tmp_path / "missing.ckpt")]) == 1
 
 
 def test_cli_help_and_bad_args():
     env = dict(os.environ, OMP_NUM_THREADS="1")
 
     def run(*a):
-        return subprocess.run([sys.executable, "-m", "rtm3d_core.deploy.checkpoint", *a], cwd=REPO, env=env,
+        return subprocess.run([sys.executable, "-m", "rtm3d_core.cli.checkpoint", *a], cwd=REPO, env=env,
                               capture_output=True, text=True)
 
     r = run("init", "--help")
@@ -180,15 +181,15 @@ def test_strip_drops_optimizer_keeps_weights(tmp_path, capsys):
     src, dst = tmp_path / "last.pt", tmp_path / "deploy.pt"
     save_checkpoint(src, model, cfg, DimensionStats.defaults(cfg.model.class_names),
                     {"epoch": 4, "history": [{"epoch": 1}], "optimizer": optimizer.state_dict()})
-    assert ckpt.main(["strip", str(src), str(dst)]) == 0
+    assert checkpoint_main(["strip", str(src), str(dst)]) == 0
     assert "removed optimizer" in capsys.readouterr().out
     assert dst.stat().st_size < src.stat().st_size
     _, _, _, extra = load_checkpoint(dst)
     assert extra == {"epoch": 4, "history": [{"epoch": 1}]}
     a, b = read_checkpoint(src)["state_dict"], read_checkpoint(dst)["state_dict"]
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    assert ckpt.main(["info", str(dst)]) == 0 and "5 epochs trained" in capsys.readouterr().out
-    assert ckpt.main(["strip", str(tmp_path / "missing.pt"), str(dst)]) == 1
+    assert checkpoint_main(["info", str(dst)]) == 0 and "5 epochs trained" in capsys.readouterr().out
+    assert checkpoint_main(["strip", str(tmp_path / "missing.pt"), str(dst)]) == 1
     assert "missing.pt" in capsys.readouterr().err
 
 

@@ -47,7 +47,7 @@ def test_detect_errors_are_one_line(setup, tmp_path, capsys):
 def test_detect_onnxruntime_backend_writes_the_torch_fp32_boxes(setup, tmp_path, capsys):
     """--backend onnxruntime (on the .pt, exported in memory, and on an .onnx file) gives the
     predictions torch fp32 gives, up to float rounding; a .onnx with --backend torch is one line."""
-    from rtm3d_core.deploy.export import main as export_main
+    from rtm3d_core.cli.export import main as export_main
 
     onnx_file = tmp_path / "m.onnx"
     assert export_main([str(setup / "m.pt"), str(onnx_file)]) == 0

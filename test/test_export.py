@@ -12,7 +12,8 @@ from rtm3d_core.inference.backends import BackendError, OnnxRunner, TorchRunner,
 from rtm3d_core.deploy.checkpoint import load_checkpoint, read_checkpoint, write_payload
 from rtm3d_core.inference.detector import Detector
 from rtm3d_core.core.precision import resolve_precision
-from rtm3d_core.deploy.export import ExportError, export_checkpoint, main as export_main, read_metadata
+from rtm3d_core.cli.export import main as export_main
+from rtm3d_core.deploy.export import ExportError, export_checkpoint, read_metadata
 from rtm3d_core.core.precision import PrecisionError
 from conftest import make_tiny_checkpoint
 
@@ -207,7 +208,7 @@ def test_backend_errors_are_one_line(tiny, onnx_file, tmp_path):
 
 def test_cli_bad_checkpoint_exits_non_zero_with_one_line(tmp_path):
     missing = tmp_path / "missing.pt"
-    proc = subprocess.run([sys.executable, "-m", "rtm3d_core.deploy.export", str(missing), str(tmp_path / "out.onnx")],
+    proc = subprocess.run([sys.executable, "-m", "rtm3d_core.cli.export", str(missing), str(tmp_path / "out.onnx")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()

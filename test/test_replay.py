@@ -38,7 +38,7 @@ P = np.array([[250.0, 0.0, 160.0, 0.0], [0.0, 250.0, 48.0, 0.0], [0.0, 0.0, 1.0,
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
-    from rtm3d_core.deploy.checkpoint import main as checkpoint_main
+    from rtm3d_core.cli.checkpoint import main as checkpoint_main
 
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
     assert checkpoint_main(["init", "--backbone", "resnet18", "--head-width", "16", "--input-size", "320", "96",
@@ -381,7 +381,7 @@ def test_sigterm_and_sighup_leave_a_valid_bag_like_sigint(storage, signum, check
 
 
 def test_backend_option_loads_onnx_and_refuses_a_mismatch(checkpoint, tmp_path):
-    from rtm3d_core.deploy.export import main as export_main
+    from rtm3d_core.cli.export import main as export_main
 
     onnx_file = tmp_path / "model.onnx"
     assert export_main([str(checkpoint), str(onnx_file)]) == 0

@@ -1,4 +1,5 @@
-"""The training camera a checkpoint records (rtm3d_core.core.training_camera, checkpoint info / set-camera)."""
+"""The training camera a checkpoint records (rtm3d_core.core.training_camera, measured by
+rtm3d_core.training.dataset_camera; rtm3d-checkpoint info / set-camera)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtm3d_core.deploy.checkpoint import main as checkpoint_main, read_checkpoint
+from rtm3d_core.cli.checkpoint import main as checkpoint_main
+from rtm3d_core.deploy.checkpoint import read_checkpoint
 from rtm3d_core.core.preprocess import fit_transform
 from rtm3d_core.synth import SyntheticCamera, generate_dataset
-from rtm3d_core.core.training_camera import (TrainingCamera, TrainingCameraError, kitti_training_camera,
-                                        measure_training_camera, training_camera)
+from rtm3d_core.core.training_camera import TrainingCamera, TrainingCameraError, kitti_training_camera, training_camera
+from rtm3d_core.training.dataset_camera import measure_training_camera
 
 
 @pytest.fixture(scope="module")

@@ -2,11 +2,12 @@
 
 A monocular network learns depth from apparent size at the training focal length, and the ground
 plane from the training camera's height: both are properties of the training data that inference on
-another camera needs to know. ``rtm3d-train`` measures them from the training split and stores them
-in the checkpoint's ``extra["training_camera"]`` (``python -m rtm3d_core.deploy.checkpoint set-camera``
-stamps an existing checkpoint). All pixel values are in *network-input* pixels: each frame's P2 is
-mapped by the same :func:`~rtm3d_core.core.preprocess.fit_transform` that preprocessing applies (shrink
-to fit, pad right/bottom), so they compare directly with a camera seen through the same transform.
+another camera needs to know. ``rtm3d-train`` measures them from the training split
+(rtm3d_core.training.dataset_camera) and stores them in the checkpoint's ``extra["training_camera"]``
+(``rtm3d-checkpoint set-camera`` stamps an existing checkpoint). All pixel values are in
+*network-input* pixels: each frame's P2 is mapped by the same
+:func:`~rtm3d_core.core.preprocess.fit_transform` that preprocessing applies (shrink to fit, pad
+right/bottom), so they compare directly with a camera seen through the same transform.
 
 Checkpoints written before the record existed are read as KITTI's camera (fx = fy = 721.5377 and
 KITTI's principal point on a 1242x375 image, fitted to the checkpoint's input size; 1.65 m above the
@@ -15,12 +16,8 @@ road) with ``assumed = True``.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence, Tuple
-
-import numpy as np
 
 from rtm3d_core.core.preprocess import fit_transform
 from rtm3d_core.kitti.rig import KITTI_CAMERA_HEIGHT, KITTI_IMAGE_SIZE, kitti_like_calib
@@ -109,53 +106,3 @@ def training_camera(source: Mapping[str, Any], input_size: Optional[Sequence[int
     if input_size is None:
         raise TrainingCameraError("no training camera record and no input size to assume KITTI's camera at")
     return kitti_training_camera(input_size)
-
-
-def _png_size(path: Path) -> Optional[Tuple[int, int]]:
-    """(w, h) from a PNG's header without decoding it (None: not a PNG)."""
-    with open(path, "rb") as fh:
-        head = fh.read(24)
-    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
-        return None
-    w, h = struct.unpack(">II", head[16:24])
-    return int(w), int(h)
-
-
-def _image_size(path: Path) -> Tuple[int, int]:
-    size = _png_size(path) if path.is_file() else None
-    if size is not None:
-        return size
-    import cv2
-
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise TrainingCameraError(f"{path}: missing or unreadable image")
-    return image.shape[1], image.shape[0]
-
-
-def measure_training_camera(root: Path, split: Optional[str], input_size: Sequence[int]) -> TrainingCamera:
-    """The camera of KITTI-layout data ``root``/``split`` (None: every labelled frame) as the network
-    sees it at ``input_size``: median fx, fy and the cx, cy range of each frame's P2 through
-    fit_transform, and the median bottom-face y of all labelled objects (DontCare excluded)."""
-    from rtm3d_core.training.data import resolve_split
-    from rtm3d_core.kitti import read_calib, read_label
-
-    root = Path(root)
-    size = (int(input_size[0]), int(input_size[1]))
-    frames = resolve_split(root, split)
-    if not frames:
-        raise TrainingCameraError(f"{root}: split {split!r} lists no frames")
-    intrinsics, bottoms = [], []
-    for frame in frames:
-        P2 = read_calib(root / "training" / "calib" / f"{frame}.txt").P2
-        P = fit_transform(_image_size(root / "training" / "image_2" / f"{frame}.png"), size).projection_to_input(P2)
-        intrinsics.append((P[0, 0], P[1, 1], P[0, 2], P[1, 2]))
-        labels = read_label(root / "training" / "label_2" / f"{frame}.txt")
-        bottoms.append(labels.location[labels.type != "DontCare", 1])
-    k = np.array(intrinsics)
-    y = np.concatenate(bottoms) if bottoms else np.zeros(0)
-    if not len(y):
-        raise TrainingCameraError(f"{root}: no labelled objects to measure the camera height from")
-    return TrainingCamera(size, float(np.median(k[:, 0])), float(np.median(k[:, 1])),
-                          (float(k[:, 2].min()), float(k[:, 2].max())), (float(k[:, 3].min()), float(k[:, 3].max())),
-                          float(np.median(y)), len(frames), f"{root}/{split or 'all'}")

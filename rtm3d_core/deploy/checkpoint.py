@@ -19,28 +19,25 @@ else, a newer version, a state_dict that does not fit its config, NaN/inf weight
 state, an unavailable device) raises :class:`CheckpointError` with a one-line message naming the
 file.
 
-Command line::
+Command line (rtm3d_core.cli.checkpoint)::
 
-    python -m rtm3d_core.deploy.checkpoint init --backbone resnet18 [--head-width 64] [--input-size 1280 384] OUT
-    python -m rtm3d_core.deploy.checkpoint info CKPT
-    python -m rtm3d_core.deploy.checkpoint set-camera CKPT --data ROOT [--split train] [--out OUT]
-    python -m rtm3d_core.deploy.checkpoint set-domain CKPT {synthetic,kitti,custom} [--out OUT]
-    python -m rtm3d_core.deploy.checkpoint set-image-stats CKPT --data ROOT [--split train] [--frames 1000] [--out OUT]
+    rtm3d-checkpoint init --backbone resnet18 [--head-width 64] [--input-size 1280 384] OUT
+    rtm3d-checkpoint info CKPT
+    rtm3d-checkpoint strip CKPT OUT
+    rtm3d-checkpoint set-camera CKPT --data ROOT [--split train] [--out OUT]
+    rtm3d-checkpoint set-domain CKPT {synthetic,kitti,custom} [--out OUT]
+    rtm3d-checkpoint set-image-stats CKPT --data ROOT [--split train] [--frames 1000] [--out OUT]
 """
 from __future__ import annotations
 
-import argparse
 import os
-import sys
-from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Tuple, Union
 
 import torch
 from torch import nn
 
 from rtm3d_core.core.atomic import write_atomic
-from rtm3d_core.cli.common import OneLineParser
-
-from rtm3d_core.core.config import BACKBONES, ConfigError, ModelConfig, RTM3DConfig, SolverConfig
+from rtm3d_core.core.config import ConfigError, RTM3DConfig, SolverConfig
 from rtm3d_core.core.encoding import DimensionStats
 from rtm3d_core.model import RTM3DNet, build_model
 
@@ -330,156 +327,3 @@ def load_checkpoint(
     model.to(dev).eval()
     extra = data.get("extra") or {}
     return model, config, dim_stats, extra
-
-
-# --------------------------------------------------------------------------- command line
-def _parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="python -m rtm3d_core.deploy.checkpoint", description="Create or inspect RTM3D checkpoints.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    init = sub.add_parser(
-        "init",
-        help="write an untrained checkpoint (tests, smoke runs, or a training start)",
-        description="Write an untrained RTM3D checkpoint with the default config, changed by the options.",
-    )
-    init.add_argument("out", metavar="OUT", help="checkpoint file to write")
-    init.add_argument("--backbone", choices=BACKBONES, required=True, help="network backbone")
-    init.add_argument("--head-width", type=int, default=None,
-                      help="channels of each head's 3x3 conv (default: config default, 64)")
-    init.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
-                      help="network input size, multiples of 32 (default 1280 384)")
-    init.add_argument("--classes", nargs="+", default=None, help="class names (default Car Pedestrian Cyclist)")
-    init.add_argument("--no-kfpn", action="store_true", help="build without the keypoint feature pyramid")
-    init.add_argument("--backbone-weights", default=None,
-                      help="ImageNet weights: torchvision resnet18 or dla34-ba72cf86.pth")
-    init.add_argument("--seed", type=int, default=0, help="random seed of the initialisation (default 0)")
-    info = sub.add_parser("info", help="print a checkpoint's summary", description="Print a checkpoint's summary.")
-    info.add_argument("path", metavar="CKPT")
-    strip = sub.add_parser(
-        "strip", help="copy a checkpoint without its optimiser state (for deployment)",
-        description="Copy a training checkpoint (e.g. last.pt) without its optimiser state: "
-                    "about a third of the size, same weights and config. The copy cannot resume "
-                    "the optimiser (a --resume from it starts a fresh Adam).")
-    strip.add_argument("src", metavar="CKPT")
-    strip.add_argument("dst", metavar="OUT")
-    camera = sub.add_parser(
-        "set-camera", help="record the training camera of a checkpoint from its training data",
-        description="Measure the camera of a KITTI-layout training split (focal lengths and principal-point "
-                    "range in network-input pixels, camera height from the labels) and record it in the "
-                    "checkpoint, for checkpoints written before rtm3d-train recorded it.")
-    _measured_from_data(camera)
-    stats = sub.add_parser(
-        "set-image-stats", help="record the training images' brightness and contrast (exposure normalisation)",
-        description="Measure the luma statistics of a KITTI-layout training split and record them in the "
-                    "checkpoint (rtm3d_core.inference.exposure), for checkpoints written before rtm3d-train "
-                    "recorded them.")
-    _measured_from_data(stats)
-    stats.add_argument("--frames", type=int, default=1000, help="at most this many frames (default 1000)")
-    domain = sub.add_parser(
-        "set-domain", help="record which data trained a checkpoint (synthetic, kitti, custom)",
-        description="Record the data domain of a checkpoint written before rtm3d-train recorded it; the node "
-                    "warns at start about a model trained on synthetic scenes only.")
-    domain.add_argument("path", metavar="CKPT")
-    domain.add_argument("domain", choices=[d for d in DATA_DOMAINS if d != "unknown"])
-    domain.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
-    return p
-
-
-def _measured_from_data(parser: argparse.ArgumentParser) -> None:
-    """The arguments of a subcommand that measures something of a checkpoint's training data."""
-    parser.add_argument("path", metavar="CKPT")
-    parser.add_argument("--data", required=True, metavar="ROOT", help="KITTI-layout root the model was trained on")
-    parser.add_argument("--split", default="train", help="split name or file (default train)")
-    parser.add_argument("--out", default=None, metavar="OUT", help="write here (default: in place)")
-
-
-def _set_image_stats(args: argparse.Namespace) -> str:
-    import cv2
-
-    from rtm3d_core.training.data import resolve_split
-    from rtm3d_core.inference.exposure import EXTRA_KEY, measure_reference
-
-    frames = resolve_split(args.data, args.split)[: args.frames]
-    folder = os.path.join(args.data, "training", "image_2")
-    reference = measure_reference(cv2.imread(os.path.join(folder, f"{frame}.png"), cv2.IMREAD_COLOR)
-                                  for frame in frames)
-    data = read_checkpoint(args.path)
-    data["extra"] = {**(data.get("extra") or {}), EXTRA_KEY: reference.to_dict()}
-    out = args.out or args.path
-    write_payload(out, data)
-    return f"wrote {out}: {reference.describe()}"
-
-
-def _set_domain(args: argparse.Namespace) -> str:
-    out = args.out or args.path
-    set_data_domain(args.path, args.domain, out)
-    return f"wrote {out}: trained on {args.domain} data"
-
-
-def _set_camera(args: argparse.Namespace) -> str:
-    from rtm3d_core.core.training_camera import measure_training_camera
-
-    data = read_checkpoint(args.path)
-    input_size = (data["config"].get("model") or {}).get("input_size") or ModelConfig().input_size
-    camera = measure_training_camera(args.data, args.split, input_size)
-    out = args.out or args.path
-    set_training_camera(args.path, camera, out)
-    return f"wrote {out}: {camera.describe()}"
-
-
-def _strip(args: argparse.Namespace) -> str:
-    removed = strip_checkpoint(args.src, args.dst)
-
-    def size(f) -> float:
-        return os.path.getsize(f) / 1e6
-
-    what = ", ".join(removed) if removed else "nothing (no training state)"
-    return f"wrote {args.dst}: {size(args.dst):.1f} MB (from {size(args.src):.1f} MB), removed {what}"
-
-
-def _init(args: argparse.Namespace) -> str:
-    kwargs: Dict[str, Any] = {"backbone": args.backbone, "use_kfpn": not args.no_kfpn}
-    if args.head_width is not None:
-        kwargs["head_width"] = args.head_width
-    if args.input_size is not None:
-        kwargs["input_size"] = tuple(args.input_size)
-    if args.classes is not None:
-        kwargs["class_names"] = tuple(args.classes)
-    config = RTM3DConfig(model=ModelConfig(**kwargs))
-    torch.manual_seed(args.seed)
-    model = build_model(config, backbone_weights=args.backbone_weights)
-    save_checkpoint(args.out, model, config, DimensionStats.defaults(config.model.class_names))
-    n = sum(p.numel() for p in model.parameters())
-    return (f"wrote {args.out}: untrained {config.model.backbone}, head_width {config.model.head_width}, "
-            f"input {config.model.input_size[0]}x{config.model.input_size[1]}, {n / 1e6:.2f}M parameters")
-
-
-def _info(args: argparse.Namespace) -> str:
-    data = read_checkpoint(args.path)
-    m = data["config"].get("model", {})
-    extra = data.get("extra") or {}
-    from rtm3d_core.core.training_camera import training_camera
-
-    epoch = f", {int(extra['epoch']) + 1} epochs trained" if "epoch" in extra else ""  # saved 0-based
-    input_size = m.get("input_size") or ModelConfig().input_size
-    return (
-        f"{args.path}: {FORMAT} v{data['version']}, backbone {m.get('backbone')}, head_width {m.get('head_width')}, "
-        f"input {m.get('input_size')}, classes {data['class_names']}, {len(data['state_dict'])} tensors{epoch}\n"
-        f"{training_camera(data, input_size).describe()}"
-        + (f"\nweights: {describe_origin(extra)}" if describe_origin(extra) else "")
-    )
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        line = {"init": _init, "info": _info, "strip": _strip, "set-camera": _set_camera,
-                "set-domain": _set_domain, "set-image-stats": _set_image_stats}[args.command](args)
-    except (CheckpointError, ConfigError, ValueError, OSError) as exc:
-        print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
-        return 1
-    print(line)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

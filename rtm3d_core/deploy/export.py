@@ -1,7 +1,6 @@
 """ONNX export of an RTM3D checkpoint: the network only, self-describing.
 
-    python -m rtm3d_core.deploy.export CKPT OUT.onnx [--input-size W H] [--dynamic] [--opset N]
-    rtm3d-export CKPT OUT.onnx ...
+    rtm3d-export CKPT OUT.onnx [--input-size W H] [--dynamic] [--opset N]
 
 The graph has one input ``images`` [N, 3, H, W] float32 (RGB, normalised with ImageNet mean/std:
 ``(x / 255 - mean) / std``, exactly what ``Detector.preprocess`` feeds the torch model) and one
@@ -29,12 +28,10 @@ needs only the ``onnx`` package (the dynamo exporter would also pull in onnxscri
 """
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import math
 import os
-import sys
 import warnings
 from dataclasses import dataclass, replace
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
@@ -43,9 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rtm3d_core.core.atomic import write_atomic
-from rtm3d_core.deploy.checkpoint import TRAINING_STATE_KEYS, CheckpointError, load_checkpoint, read_checkpoint
-from rtm3d_core.cli.common import OneLineParser
+from rtm3d_core.deploy.checkpoint import TRAINING_STATE_KEYS, load_checkpoint, read_checkpoint
 from rtm3d_core.core.config import ConfigError, RTM3DConfig
 from rtm3d_core.core.encoding import DimensionStats
 
@@ -272,51 +267,3 @@ def export_checkpoint(checkpoint: PathLike, input_size: Optional[Tuple[int, int]
     model, config, dim_stats, _ = load_checkpoint(path, device="cpu")
     records = checkpoint_records(read_checkpoint(path))
     return export_model(model, config, dim_stats, records, input_size, dynamic, opset, where=path)
-
-
-# --------------------------------------------------------------------------- command line
-def _parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="rtm3d-export", description="Export an RTM3D checkpoint's network to ONNX, with "
-                       "its config, classes, dimension statistics and calibration in the file's metadata.")
-    p.add_argument("checkpoint", metavar="CKPT",
-                   help="RTM3D checkpoint (.pt) or a file of the authors' KM3D release (.pth)")
-    p.add_argument("out", metavar="OUT.onnx", help="ONNX file to write")
-    p.add_argument("--input-size", type=int, nargs=2, metavar=("W", "H"), default=None,
-                   help="network input size, multiples of 32 (default: the checkpoint's)")
-    p.add_argument("--dynamic", action="store_true", help="symbolic batch, height and width (default: fixed)")
-    p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default {DEFAULT_OPSET})")
-    return p
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        data = export_checkpoint(args.checkpoint, tuple(args.input_size) if args.input_size else None,
-                                 args.dynamic, args.opset)
-        out_dir = os.path.dirname(os.path.abspath(args.out))
-        if not os.path.isdir(out_dir):
-            raise ExportError(f"{args.out}: folder {out_dir} does not exist")
-        write_atomic(args.out, data)
-        info = parse_metadata(_props(data), args.out)
-    except (CheckpointError, ExportError) as exc:
-        print(f"rtm3d-export: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 1
-    except (OSError, RuntimeError, ValueError) as exc:  # an unwritable file, an opset torch cannot emit
-        print(f"rtm3d-export: {args.checkpoint}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-              file=sys.stderr)
-        return 1
-    w, h = info.config.model.input_size
-    shape = f"N x 3 x H x W (dynamic; exported at {w}x{h})" if info.dynamic else f"1 x 3 x {h} x {w}"
-    print(f"rtm3d-export: wrote {args.out} ({len(data) / 1e6:.1f} MB, opset {args.opset}): input {INPUT_NAME} "
-          f"{shape}, {info.config.model.backbone}, classes {list(info.class_names)}")
-    return 0
-
-
-def _props(data: bytes) -> Dict[str, str]:
-    import onnx
-
-    return {p.key: p.value for p in onnx.load_from_string(data).metadata_props}
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """int8 static quantisation of an rtm3d-export model with ONNX Runtime (CPU).
 
-    python -m rtm3d_core.deploy.quantize MODEL.onnx OUT.onnx [--frames 16] [--seed 4242] [--all-ops]
+    rtm3d-quantize MODEL.onnx OUT.onnx [--frames 16] [--seed 4242] [--all-ops]
 
 Calibration runs the fp32 model over synthetic frames rendered like rtm3d-synth's (``--seed``: pick one
 the evaluation never uses), pre-processed exactly as the Detector does (fit to the input size, RGB,
@@ -15,10 +15,8 @@ rtm3d-eval on unseen frames (accuracy; README).
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import os
-import sys
 import tempfile
 from typing import Iterator, List, Optional, Sequence, Tuple
 
@@ -94,32 +92,3 @@ def quantize_static_bytes(model_bytes: bytes, calibration: Sequence[np.ndarray],
     what = "convolutions" if op_types == CONV_ONLY else ("all ops" if not op_types else "+".join(op_types))
     entry.key, entry.value = "rtm3d_quantization", f"int8 static ({what})"
     return out.SerializeToString()
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rtm3d_core.deploy.quantize", description=__doc__.split("\n\n")[0])
-    p.add_argument("model", metavar="MODEL.onnx", help="fp32 rtm3d-export model")
-    p.add_argument("out", metavar="OUT.onnx")
-    p.add_argument("--frames", type=int, default=16, help="synthetic calibration frames (default 16)")
-    p.add_argument("--seed", type=int, default=4242, help="their seed (default 4242)")
-    p.add_argument("--all-ops", action="store_true", help="quantise every op type, not only convolutions")
-    args = p.parse_args(argv)
-    from rtm3d_core.core.atomic import write_atomic
-    from rtm3d_core.deploy.export import ExportError, read_metadata
-
-    try:
-        info = read_metadata(args.model)
-        with open(args.model, "rb") as fh:
-            data = fh.read()
-        calib = synthetic_calibration(info.config.model.input_size, args.frames, args.seed)
-        write_atomic(args.out, quantize_static_bytes(data, calib, None if args.all_ops else CONV_ONLY))
-    except (ExportError, OSError, ValueError) as exc:
-        print(f"rtm3d-quantize: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 1
-    print(f"wrote {args.out}: int8 static ({'all ops' if args.all_ops else 'convolutions'}), {args.frames} "
-          f"calibration frames (seed {args.seed})")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

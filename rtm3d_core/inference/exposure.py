@@ -14,8 +14,8 @@ it. The gain is capped at :data:`MAX_GAIN`; frames with nothing to see are the i
 monitor's (rtm3d_core.inference.image_quality), which runs before this.
 
 The reference statistics are measured on the training images (``measure_reference``) and stored in
-the checkpoint (``extra["image_statistics"]``: rtm3d-train records them; ``python -m
-rtm3d_core.deploy.checkpoint set-image-stats`` adds them to an older file). Without them nothing is changed.
+the checkpoint (``extra["image_statistics"]``: rtm3d-train records them; ``rtm3d-checkpoint
+set-image-stats`` adds them to an older file). Without them nothing is changed.
 """
 from __future__ import annotations
 

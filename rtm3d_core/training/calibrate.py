@@ -34,10 +34,8 @@ default sigmas.
 """
 from __future__ import annotations
 
-import argparse
 import datetime
 import logging
-import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -52,7 +50,7 @@ from rtm3d_core.core.encoding import DimensionStats
 from rtm3d_core.evaluation.devkit_rules import min_overlap
 from rtm3d_core.evaluation.rotated_iou import bev_iou_pairs
 from rtm3d_core.core.geometry import project_keypoints, wrap_angle
-from rtm3d_core.core.precision import PRECISIONS, Precision, resolve_precision
+from rtm3d_core.core.precision import Precision, resolve_precision
 from rtm3d_core.core.preprocess import native_transform
 
 log = logging.getLogger("rtm3d.calibrate")
@@ -434,35 +432,3 @@ def calibrate_checkpoint(path: Path, data: Path, split: str = "val", out: Option
     cal = measure(model, dataset, config, dim_stats, dev, prec, limit=frames, progress=progress, source=source)
     update_solver_config(path, cal.apply(config.solver), out or path)
     return cal
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rtm3d_core.training.calibrate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("checkpoint", type=Path, help="RTM3D checkpoint to calibrate")
-    p.add_argument("--data", type=Path, required=True, help="KITTI-layout root with labels")
-    p.add_argument("--split", default="val", help="split name or file (default val)")
-    p.add_argument("--out", type=Path, default=None, help="write the calibrated checkpoint here (default: in place)")
-    p.add_argument("--frames", type=int, default=None, help="use the first N frames only")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--precision", default="auto", choices=list(PRECISIONS))
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="[rtm3d-calibrate] %(message)s")
-    from rtm3d_core.deploy.checkpoint import CheckpointError, DeviceError
-    from rtm3d_core.core.config import ConfigError
-    from rtm3d_core.kitti import KittiFormatError
-
-    try:
-        cal = calibrate_checkpoint(args.checkpoint, args.data, args.split, args.out, args.frames, args.device,
-                                   args.precision, progress=not args.quiet)
-    except (CheckpointError, DeviceError, ConfigError, KittiFormatError, OSError, ValueError) as exc:
-        print(f"rtm3d-calibrate: {exc}", file=sys.stderr)
-        return 1
-    print(cal.table())
-    print(f"rtm3d-calibrate: sigmas of {cal.source} written to {args.out or args.checkpoint}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

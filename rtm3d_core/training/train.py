@@ -46,7 +46,8 @@ from rtm3d_core.training.losses import RTM3DLoss
 from rtm3d_core.model.build import build_model
 from rtm3d_core.core.precision import Precision, resolve_precision
 from rtm3d_core.core.preprocess import fit_transform
-from rtm3d_core.core.training_camera import EXTRA_KEY as TRAINING_CAMERA_KEY, measure_training_camera
+from rtm3d_core.core.training_camera import EXTRA_KEY as TRAINING_CAMERA_KEY
+from rtm3d_core.training.dataset_camera import measure_training_camera
 
 log = logging.getLogger("rtm3d.train")
 
