@@ -84,6 +84,15 @@ def label_objects(objects: Sequence[SceneObject], view: RenderedView, P: np.ndar
     a centre behind the camera are left out; all others keep their class (no DontCare)."""
     if not objects:
         return KittiObjects.empty()
+    kitti, keep = label_all_objects(objects, view, P, image_size)
+    return kitti[keep]
+
+
+def label_all_objects(objects: Sequence[SceneObject], view: RenderedView, P: np.ndarray,
+                      image_size: Tuple[int, int]) -> Tuple[KittiObjects, np.ndarray]:
+    """The labels of every object (in order) and the mask of those :func:`label_objects` keeps."""
+    if not objects:
+        return KittiObjects.empty(), np.zeros(0, dtype=bool)
     loc = np.array([o.location for o in objects], dtype=np.float64)
     dims = np.array([o.dimensions for o in objects], dtype=np.float64)
     ry = np.array([o.rotation_y for o in objects], dtype=np.float64)
@@ -101,7 +110,7 @@ def label_objects(objects: Sequence[SceneObject], view: RenderedView, P: np.ndar
         bbox=projected_box2d(P, loc, dims, ry, image_size),
         dimensions=dims, location=loc, rotation_y=ry,
     )
-    return kitti[keep]
+    return kitti, keep
 
 
 def _camera_for(image_size: Optional[Tuple[int, int]], camera: Optional[SyntheticCamera]) -> SyntheticCamera:

@@ -333,7 +333,8 @@ def _building_quads(b: Building, scene: Scene) -> Tuple[np.ndarray, np.ndarray, 
 def backdrop_quads(scene: Scene) -> Quads:
     """Sidewalks, road (in pieces so each gets its own haze), lane marks, facades, contact shadows."""
     road = scene.road
-    spans = np.array([(-5.0, 15.0), (15.0, 35.0), (35.0, 70.0), (70.0, 140.0), (140.0, 600.0)])
+    spans = road.split_along(np.array([(-5.0, 15.0), (15.0, 35.0), (35.0, 70.0), (70.0, 140.0), (140.0, 600.0)]))
+    solid = road.split_along(np.array([(-5.0, 300.0)]))  # the along span of a solid line
     parts: List[Tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     strips = ((road.left - road.sidewalk, road.left, scene.sidewalk_color),
               (road.right, road.right + road.sidewalk, scene.sidewalk_color),
@@ -344,13 +345,15 @@ def backdrop_quads(scene: Scene) -> Quads:
     marks_lat: List[Tuple[float, float]] = []
     marks_along: List[Tuple[float, float]] = []
     for edge in (road.left + 0.3, road.right - 0.3):  # solid edge lines
-        marks_lat.append((edge - 0.08, edge + 0.08))
-        marks_along.append((-5.0, 300.0))
+        for a0, a1 in solid.tolist():
+            marks_lat.append((edge - 0.08, edge + 0.08))
+            marks_along.append((a0, a1))
     for lane in range(1, road.lanes):  # the line between directions solid, the others dashed
         x = road.left + lane * road.lane_width
         if lane == road.oncoming_lanes:
-            marks_lat.append((x - 0.1, x + 0.1))
-            marks_along.append((-5.0, 300.0))
+            for a0, a1 in solid.tolist():
+                marks_lat.append((x - 0.1, x + 0.1))
+                marks_along.append((a0, a1))
             continue
         for a0 in np.arange(-4.0, 150.0, 12.0):  # 3 m dash, 9 m gap
             marks_lat.append((x - 0.07, x + 0.07))
@@ -410,23 +413,27 @@ def _fill_quads(image: np.ndarray, P: np.ndarray, quads: Quads,
     return drawn
 
 
-def _add_texture(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Low-frequency brightness variation plus sensor noise, so regions are not flat colours."""
+def _add_texture(image: np.ndarray, rng: np.random.Generator,
+                 noise_rng: Optional[np.random.Generator] = None) -> np.ndarray:
+    """Low-frequency brightness variation plus sensor noise, so regions are not flat colours; the
+    noise comes from ``noise_rng`` when given (a drive keeps the brightness pattern, not the noise)."""
     h, w = image.shape[:2]
     low = rng.random((h // 24 + 2, w // 24 + 2), dtype=np.float32)
     gain = (118.0 + 20.0 * cv2.resize(low, (w, h), interpolation=cv2.INTER_LINEAR)).astype(np.uint8)
     image = cv2.multiply(image, cv2.merge([gain, gain, gain]), scale=1.0 / 128.0)
     image = cv2.GaussianBlur(image, (3, 3), 0)  # soften the polygon edges a little, as optics do
     # Luminance noise from raw random bytes: a third of the cost of per-channel integers.
-    noise = np.frombuffer(rng.bytes(h * w), np.uint8).reshape(h, w) & 7
+    noise = np.frombuffer((rng if noise_rng is None else noise_rng).bytes(h * w), np.uint8).reshape(h, w) & 7
     return cv2.subtract(cv2.add(image, cv2.merge([noise, noise, noise])), (4, 4, 4, 0))
 
 
 def render_view(scene: Scene, P: np.ndarray, image_size: Tuple[int, int], rng: np.random.Generator,
-                with_ids: bool = False, prepared: Optional[PreparedScene] = None) -> RenderedView:
+                with_ids: bool = False, prepared: Optional[PreparedScene] = None,
+                noise_rng: Optional[np.random.Generator] = None) -> RenderedView:
     """The scene seen through P (3x4) at image_size (w, h); ``with_ids`` also counts each object's
     visible and stand-alone pixels (for the occlusion label). Pass ``prepared`` (from
-    :func:`prepare_scene`) to share the camera-independent work between views."""
+    :func:`prepare_scene`) to share the camera-independent work between views. The texture is drawn
+    from ``rng``, its sensor noise from ``noise_rng`` if given (else from ``rng`` too)."""
     P = np.asarray(P, dtype=np.float64)
     prepared = prepare_scene(scene) if prepared is None else prepared
     w, h = image_size
@@ -443,7 +450,7 @@ def render_view(scene: Scene, P: np.ndarray, image_size: Tuple[int, int], rng: n
         drawn = _fill_quads(image, P, obj.quads, facing[obj.face])
         if ids is not None:
             alone[i] = _silhouette(ids, drawn, i + 1)
-    image = _add_texture(image, rng)
+    image = _add_texture(image, rng, noise_rng)
     if ids is None:
         return RenderedView(image)
     visible = np.bincount(ids.ravel(), minlength=n + 1)[1:].astype(np.int64)

@@ -91,6 +91,11 @@ class Road:
         # Road forward direction (sin yaw, cos yaw) and its right normal (cos yaw, -sin yaw).
         return np.stack([lateral * c + along * s, -lateral * s + along * c], axis=-1)
 
+    def split_along(self, spans: np.ndarray) -> np.ndarray:
+        """Spans [M, 2] along the road cut into pieces that a flat quad can follow: a straight road
+        needs no cut (the spans come back as given); a curved one (see drive.PathRoad) does."""
+        return spans
+
     @property
     def forward_rotation_y(self) -> float:
         """rotation_y of a box heading along the road (away from the camera)."""
@@ -282,12 +287,15 @@ def sample_objects(rng: np.random.Generator, road: Road, camera_height: float, P
     return objects
 
 
-def _sample_buildings(rng: np.random.Generator, road: Road) -> Tuple[Building, ...]:
+def sample_buildings(rng: np.random.Generator, road: Road, start: Tuple[float, float] = (-10.0, 5.0),
+                     end: float = 160.0, sides: Tuple[int, ...] = (-1, 1)) -> Tuple[Building, ...]:
+    """Facades along ``sides`` of ``road`` (-1 left, +1 right; in that order): blocks from a start drawn
+    in ``start`` up to ``end`` metres along the road, with gaps (side streets, car parks) between some."""
     buildings: List[Building] = []
-    for side in (-1, 1):
+    for side in sides:
         edge = road.left - road.sidewalk if side < 0 else road.right + road.sidewalk
-        along = rng.uniform(-10.0, 5.0)
-        while along < 160.0:
+        along = rng.uniform(*start)
+        while along < end:
             length = rng.uniform(8.0, 35.0)
             if rng.random() < 0.8:  # else a gap (a side street, a car park)
                 setback = rng.uniform(0.5, 6.0)
@@ -349,7 +357,7 @@ def sample_scene(rng: np.random.Generator, P: np.ndarray, image_size: Tuple[int,
         ground_color=_pick(rng, ((70, 120, 90), (80, 110, 120), (60, 100, 70), (110, 130, 140)), 15),
         asphalt_color=_pick(rng, ((85, 85, 88), (100, 100, 100), (70, 72, 75)), 8),
         sidewalk_color=_pick(rng, ((145, 150, 155), (120, 125, 135), (160, 160, 160)), 10),
-        buildings=_sample_buildings(rng, road), objects=scene_objects, pitch_deg=float(pitch_deg),
+        buildings=sample_buildings(rng, road), objects=scene_objects, pitch_deg=float(pitch_deg),
     )
 
 
