@@ -1,0 +1,17 @@
+"""3D multi-object tracking of the detector's monocular boxes (pure numpy/scipy): per-track Kalman
+filters on the ground plane fed with each detection's own covariance, class-gated Mahalanobis
+assignment, the pi heading ambiguity, and ego-motion compensation from ego poses.
+
+    tracker = Tracker(TrackerConfig())
+    tracks = tracker.update(detections, stamp_s, ego_pose=None)  # List[Track], camera frame
+
+Modules: ``config`` (TrackerConfig), ``kalman`` (the filters), ``maneuver`` (process noise that follows
+a lagging filter), ``association`` (gating and assignment), ``heading`` (the yaw flip), ``frames``
+(tracking frame and ego motion), ``measurement`` (detections as arrays with their noise), ``bank`` (the
+live tracks' stacked state), ``track`` (the output type), ``tracker`` (Tracker).
+"""
+from rtm3d_core.tracking.config import MotionNoise, TrackerConfig
+from rtm3d_core.tracking.track import Track
+from rtm3d_core.tracking.tracker import FrameStats, Tracker
+
+__all__ = ["FrameStats", "MotionNoise", "Track", "Tracker", "TrackerConfig"]

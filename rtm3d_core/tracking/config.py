@@ -1,0 +1,121 @@
+"""How the tracker behaves: per-class motion noise, gating, track birth and death, measurement noise.
+
+Every number is in SI units (metres, seconds, radians). The motion model is constant velocity on the
+ground plane and constant yaw rate, driven by white acceleration noise (rtm3d_core.tracking.kalman);
+``MotionNoise`` sets how fast each class's velocity and yaw rate may wander.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, Optional, Tuple
+
+
+@dataclass(frozen=True)
+class MotionNoise:
+    """One class's process noise and the uncertainty of a newborn track's velocity.
+
+    The walks are continuous white noise on the acceleration (and angular acceleration): the standard
+    deviation of the velocity's (yaw rate's) change over one second, growing with the square root of
+    time. Small values trust the constant-velocity model (smooth velocities, slow to follow a brake or
+    a turn), large ones the detections (noisy velocities from noisy monocular depth)."""
+
+    velocity_walk: float  # m/s per sqrt(s), each of vx, vz
+    yaw_rate_walk: float  # rad/s per sqrt(s)
+    initial_speed_sigma: float  # m/s, per axis: a track's first detection says nothing of its velocity
+    initial_yaw_rate_sigma: float  # rad/s
+
+
+def default_motion() -> Dict[str, MotionNoise]:
+    """Vehicles move smoothly; pedestrians start, stop and turn on the spot, so their noise is higher
+    in absolute terms and much higher relative to their speed (36 % of a 1.4 m/s walk in one second,
+    against 2 % of a 10 m/s car's)."""
+    return {
+        "Car": MotionNoise(velocity_walk=0.2, yaw_rate_walk=0.2, initial_speed_sigma=10.0,
+                           initial_yaw_rate_sigma=0.3),
+        "Cyclist": MotionNoise(velocity_walk=0.3, yaw_rate_walk=0.3, initial_speed_sigma=5.0,
+                               initial_yaw_rate_sigma=0.5),
+        "Pedestrian": MotionNoise(velocity_walk=0.5, yaw_rate_walk=1.0, initial_speed_sigma=2.0,
+                                  initial_yaw_rate_sigma=1.0),
+    }
+
+
+@dataclass
+class TrackerConfig:
+    """Settings of :class:`rtm3d_core.tracking.Tracker`."""
+
+    motion: Dict[str, MotionNoise] = field(default_factory=default_motion)
+    # For a class missing from ``motion``.
+    default_motion: MotionNoise = MotionNoise(velocity_walk=0.3, yaw_rate_walk=0.5, initial_speed_sigma=5.0,
+                                              initial_yaw_rate_sigma=0.5)
+    # Maneuvers (a brake, a turn) against the smooth motion model (rtm3d_core.tracking.maneuver): each
+    # track's velocity walk variance is scaled by a factor in [1, max_noise_scale], multiplied every
+    # update by T / maneuver_threshold, T the chi-square (2 dof, mean 2) statistic of the track's
+    # whitened ground-plane innovations averaged with weight maneuver_memory on the past.
+    # max_noise_scale = 1: off.
+    maneuver_memory: float = 0.7
+    maneuver_threshold: float = 3.0
+    max_noise_scale: float = 100.0
+    # Squared Mahalanobis distance of a detection's ground-plane position from a track's prediction above
+    # which the pair is not matched: the chi-square 99 % quantile for 2 degrees of freedom.
+    gate_mahalanobis_sq: float = 9.21
+    # Second chance for a confirmed track left without a detection in the first round: it may take a
+    # still free detection of its class this far (chi-square 2 dof at 1 - 1e-8, 6 sigma) - its model
+    # has lagged behind a maneuver; a new object's detection is rarely that close to a lost track.
+    recapture_gate_mahalanobis_sq: float = 36.8
+    # A track is output once it has been matched in this many consecutive frames.
+    min_hits: int = 3
+    # A confirmed track survives this many consecutive missed frames and is deleted at the next miss;
+    # None: max_coast_s * frame_rate_hz, rounded. A tentative track dies at its first miss.
+    max_misses: Optional[int] = None
+    max_coast_s: float = 0.5
+    frame_rate_hz: float = 10.0
+    # Output confirmed tracks that were not matched this frame too (their predicted box, coasting=True).
+    output_coasting: bool = False
+    # A stamp earlier than the previous one, or later by more than this, resets every track.
+    time_jump_reset_s: float = 1.0
+    # Floors on a detection's standard deviations (the solver's covariance can be over-confident): the
+    # covariance is scaled per axis to at least these, keeping its correlations.
+    position_sigma_floor: float = 0.1  # m, each of x, y, z
+    yaw_sigma_floor: float = 0.05  # rad
+    # Noise of a detection without a covariance, along and across the viewing ray, as a fraction of its
+    # ground-plane range (monocular depth error grows with distance; the lateral error much more slowly).
+    default_depth_sigma_per_m: float = 0.05
+    default_lateral_sigma_per_m: float = 0.01
+    default_height_sigma_per_m: float = 0.01
+    default_yaw_sigma: float = 0.3  # rad
+    # Random walk of the bottom-face height (m / sqrt(s)): the road is not flat, the ego pitches.
+    height_walk_sigma: float = 0.2
+    # Dimensions are a running mean of the matched detections' over the last ~this many hits.
+    dimension_window: int = 10
+    # Weight of the newest matched detection in the track's smoothed detection score.
+    score_smoothing: float = 0.3
+    # With ego poses (absolute velocities), a track of these classes moving at least this fast and
+    # sure of it (speed > 3 sigma) whose heading points against its velocity has its heading turned by
+    # pi: the yaw flip only keeps the heading consistent with itself, this fixes a track born flipped.
+    # None: off.
+    heading_from_motion_min_speed: Optional[float] = 2.0
+    heading_from_motion_classes: Tuple[str, ...] = ("Car", "Cyclist")
+
+    def __post_init__(self) -> None:
+        problems = [text for bad, text in (
+            (self.min_hits < 1, "min_hits must be >= 1"),
+            (not 0.0 < self.gate_mahalanobis_sq <= self.recapture_gate_mahalanobis_sq,
+             "need 0 < gate_mahalanobis_sq <= recapture_gate_mahalanobis_sq"),
+            (not 0.0 <= self.maneuver_memory < 1.0, "maneuver_memory must be in [0, 1)"),
+            (self.max_noise_scale < 1.0 or self.maneuver_threshold <= 0.0,
+             "need max_noise_scale >= 1 and maneuver_threshold > 0"),
+            (self.position_sigma_floor <= 0.0 or self.yaw_sigma_floor <= 0.0, "the noise floors must be > 0"),
+            (self.time_jump_reset_s <= 0.0, "time_jump_reset_s must be > 0"),
+        ) if bad]
+        if problems:
+            raise ValueError("TrackerConfig: " + "; ".join(problems))
+
+    def misses_allowed(self) -> int:
+        """Consecutive misses a confirmed track survives."""
+        if self.max_misses is not None:
+            return int(self.max_misses)
+        return max(1, int(round(self.max_coast_s * self.frame_rate_hz)))
+
+    def motion_of(self, class_name: str) -> MotionNoise:
+        """The motion noise of ``class_name`` (``default_motion`` for an unlisted class)."""
+        return self.motion.get(class_name, self.default_motion)

@@ -1,0 +1,299 @@
+"""The 3D multi-object tracker (rtm3d_core.tracking) on simulated detections with fixed seeds.
+
+Every detection's noise is drawn from the covariance it carries, so the filter's noise model is the
+truth unless a test says otherwise. 10 Hz unless a test says otherwise.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rtm3d_core.core.detection import Detection
+from rtm3d_core.core.geometry import rotation_y_matrix, wrap_angle
+from rtm3d_core.tracking import Track, Tracker, TrackerConfig
+from rtm3d_core.tracking.measurement import detection_covariances
+
+DT = 0.1
+HEIGHT = 1.6  # bottom-face y of every simulated object (camera 1.6 m above a flat road)
+DIMS = {"Car": (1.5, 1.6, 3.9), "Pedestrian": (1.75, 0.6, 0.8), "Cyclist": (1.7, 0.6, 1.8)}
+
+
+def detection(x, z, yaw=0.3, sigma=(0.1, 0.05, 0.3, 0.05), cls="Car", score=0.9, covariance="diag"):
+    """A box at (x, HEIGHT, z); ``covariance`` "diag" (from ``sigma``: x, y, z, yaw), None or an array."""
+    cov = np.diag(np.square(sigma)) if isinstance(covariance, str) else covariance
+    return Detection(class_name=cls, score=score, box2d=np.array([10.0, 20.0, 30.0, 40.0]),
+                     location=np.array([x, HEIGHT, z]), dimensions=np.array(DIMS[cls]), rotation_y=float(yaw),
+                     alpha=0.0, covariance=cov)
+
+
+def noisy(rng, x, z, yaw=0.3, sigma=(0.1, 0.05, 0.3, 0.05), cls="Car", y=HEIGHT):
+    """A detection of the box at (x, y, z, yaw) with noise drawn from its own (diagonal) covariance."""
+    e = rng.normal(0.0, 1.0, 4) * np.asarray(sigma)
+    d = detection(x + e[0], z + e[2], wrap_angle(yaw + e[3]), sigma, cls)
+    d.location[1] = y + e[1]
+    return d
+
+
+def by_id(tracks):
+    return {t.id: t for t in tracks}
+
+
+def test_constant_velocity_object_is_recovered():
+    """Velocity within 0.3 m/s after 20 frames, and the filtered position closer to the truth than
+    the detections (over frames 5-19), for every one of 8 seeds."""
+    velocity = np.array([3.0, 1.0])  # (vx, vz) m/s
+    sigma = (0.1, 0.05, 0.3, 0.05)
+    costs = []
+    for seed in range(8):
+        rng, tracker = np.random.default_rng(seed), Tracker()
+        raw, filtered = [], []
+        for k in range(20):
+            truth = np.array([-5.0, 20.0]) + velocity * DT * k
+            det = noisy(rng, *truth, sigma=sigma)
+            tracks = tracker.update([det], k * DT)
+            if k >= 5:
+                costs.append(tracker.stats.mean_association_cost)
+                (track,) = tracks
+                raw.append(det.location[[0, 2]] - truth)
+                filtered.append(track.box.location[[0, 2]] - truth)
+        assert track.id == 0 and track.hits == 20 and not track.coasting
+        error = np.hypot(*(track.velocity[[0, 2]] - velocity))
+        assert error < 0.3, (seed, track.velocity)
+        assert track.velocity[1] == 0.0
+        assert np.sqrt(np.mean(np.square(filtered))) < np.sqrt(np.mean(np.square(raw))), seed
+        # The filter knows how sure it is: the velocity covariance is small and positive definite.
+        assert np.all(np.linalg.eigvalsh(track.velocity_covariance) > 0.0)
+        assert np.sqrt(np.trace(track.velocity_covariance)) < 0.6
+        assert abs(track.box.rotation_y - 0.3) < 0.05 and track.box.covariance.shape == (4, 4)
+        np.testing.assert_allclose(track.box.dimensions, DIMS["Car"])
+    # The squared Mahalanobis distances average about 2 (their degrees of freedom): the noise models fit.
+    assert 1.4 < np.mean(costs) < 2.6, np.mean(costs)
+
+
+def test_an_occlusion_of_three_frames_is_bridged_with_the_same_id():
+    for output_coasting in (False, True):
+        rng = np.random.default_rng(1)
+        tracker = Tracker(TrackerConfig(output_coasting=output_coasting))
+        seen = []
+        for k in range(25):
+            truth = (-4.0 + 2.0 * DT * k, 15.0 + 0.5 * DT * k)
+            occluded = 10 <= k < 13
+            tracks = tracker.update([] if occluded else [noisy(rng, *truth)], k * DT)
+            if occluded:
+                if output_coasting:
+                    (track,) = tracks
+                    assert track.coasting and track.misses == k - 9
+                    assert np.isnan(track.box.box2d).all()  # no detection this frame
+                    # The prediction keeps moving with the track's velocity.
+                    assert abs(track.box.location[0] - truth[0]) < 0.5
+                else:
+                    assert tracks == []
+            elif k >= 2:
+                (track,) = tracks
+                assert not track.coasting and track.misses == 0
+                seen.append(track.id)
+        assert set(seen) == {0}
+        assert track.hits == 22 and track.age == 24
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_two_pedestrians_crossing_paths_keep_their_ids(seed):
+    """Opposite walks 0.5 m apart in depth, at the same x at the same moment (t = 1.5 s), with 0.3 m
+    depth noise: only the motion model can tell them apart. Which track is which is read while they
+    are more than 1.5 m apart, before and after the crossing."""
+    rng, tracker = np.random.default_rng(seed), Tracker()
+    sigma = (0.1, 0.05, 0.3, 0.1)
+    history = {0: [], 1: []}
+    for k in range(40):
+        t = k * DT
+        truths = [(-3.0 + 2.0 * t, 12.0), (3.0 - 2.0 * t, 12.5)]
+        dets = [noisy(rng, x, z, yaw=0.0, sigma=sigma, cls="Pedestrian") for x, z in truths]
+        order = rng.permutation(2)  # the detector's order says nothing
+        tracks = tracker.update([dets[i] for i in order], t)
+        assert len(tracks) == (0 if k < 2 else 2), k
+        if k < 2 or abs(truths[0][0] - truths[1][0]) < 1.5:
+            continue
+        for i, (x, z) in enumerate(truths):
+            nearest = min(tracks, key=lambda tr: np.hypot(tr.box.location[0] - x, tr.box.location[2] - z))
+            history[i].append(nearest.id)
+    assert set(history[0]) == {0} or set(history[0]) == {1}, history
+    assert set(history[1]) == {1 - history[0][0]}, history
+    assert len(history[0]) > 20
+    assert tracker.stats.mean_association_cost < 9.21
+
+
+def test_births_after_min_hits_and_deaths_after_max_misses():
+    config = TrackerConfig(output_coasting=True)
+    assert config.min_hits == 3 and config.misses_allowed() == 5  # 0.5 s at 10 Hz
+    assert TrackerConfig(frame_rate_hz=30.0).misses_allowed() == 15
+    assert TrackerConfig(max_misses=2).misses_allowed() == 2
+    with pytest.raises(ValueError, match="min_hits"):
+        TrackerConfig(min_hits=0)
+    tracker = Tracker(config)
+    # Tentative: two hits, a miss (dies unseen), then three hits: a new track, shown at its third hit.
+    for k, (detected, shown) in enumerate([(1, 0), (1, 0), (0, 0), (1, 0), (1, 0), (1, 1)]):
+        tracks = tracker.update([detection(1.0, 10.0)] if detected else [], k * DT)
+        assert len(tracks) == shown, k
+    assert tracks[0].id == 1 and tracks[0].hits == 3  # id 0 died tentative; ids are not reused
+    # Confirmed: coasts (shown, flagged) for 5 missed frames, deleted at the 6th.
+    for miss in range(1, 7):
+        tracks = tracker.update([], (5 + miss) * DT)
+        if miss <= 5:
+            (track,) = tracks
+            assert track.coasting and track.misses == miss and track.id == 1
+        else:
+            assert tracks == [] and tracker.stats.deleted == 1
+    # The object comes back: a new id, after min_hits again.
+    for k in range(12, 15):
+        tracks = tracker.update([detection(1.0, 10.0)], k * DT)
+    assert [t.id for t in tracks] == [2]
+
+
+def test_time_running_backwards_resets_every_track():
+    tracker = Tracker()
+    for k in range(5):
+        (old,) = tracker.update([detection(2.0, 12.0)], 100.0 + k * DT) or [None]
+    assert old is not None and old.id == 0
+    assert tracker.update([detection(2.0, 12.0)], 99.0) == [] and tracker.stats.reset
+    tracker.update([detection(2.0, 12.0)], 99.1)
+    assert not tracker.stats.reset
+    (new,) = tracker.update([detection(2.0, 12.0)], 99.2)
+    assert new.id == 1 and new.hits == 3
+    # A gap longer than time_jump_reset_s resets too; one within it does not.
+    tracker.update([detection(2.0, 12.0)], 99.2 + 0.9)
+    assert not tracker.stats.reset
+    assert tracker.update([detection(2.0, 12.0)], 99.2 + 0.9 + 1.5) == [] and tracker.stats.reset
+    tracker.reset()
+    assert tracker.update([detection(2.0, 12.0)], 0.0) == []
+
+
+def _turning_drive(frames, speed=8.0, yaw_rate=0.2):
+    """Per frame: (world-from-camera pose in a z-up map frame, start-camera-from-camera transform, ego
+    yaw) of an ego driving a right-hand curve at ``speed`` (its yaw, like rotation_y, grows by
+    ``yaw_rate`` rad/s about the camera's y axis)."""
+    # The map frame is x forward, y left, z up at the start; the camera is x right, y down, z forward.
+    map_from_start = np.eye(4)
+    map_from_start[:3, :3] = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
+    map_from_start[:3, 3] = (100.0, 50.0, 1.6)
+    poses = []
+    for k in range(frames):
+        t = k * DT
+        theta = yaw_rate * t
+        start_from_cam = np.eye(4)
+        start_from_cam[:3, :3] = rotation_y_matrix(theta)
+        r = speed / yaw_rate
+        start_from_cam[:3, 3] = (r * (1.0 - np.cos(theta)), 0.0, r * np.sin(theta))
+        poses.append((map_from_start @ start_from_cam, start_from_cam, theta))
+    return poses
+
+
+def test_ego_motion_compensation_on_a_turning_drive():
+    """A parked car seen from an ego turning at 8 m/s: with the ego poses its world velocity is ~0 and
+    its box is right in every camera frame; without them its velocity relative to the ego is not."""
+    parked, parked_yaw = np.array([12.0, HEIGHT, 45.0]), 0.4  # in the start camera frame
+    sigma = (0.1, 0.05, 0.3, 0.05)
+    for seed, with_pose in ((3, True), (4, True), (3, False)):
+        rng, tracker = np.random.default_rng(seed), Tracker()
+        for k, (world_from_cam, start_from_cam, theta) in enumerate(_turning_drive(40)):
+            R, t = start_from_cam[:3, :3], start_from_cam[:3, 3]
+            here = R.T @ (parked - t)  # the parked car in this camera frame
+            yaw_here = wrap_angle(parked_yaw - theta)
+            det = noisy(rng, here[0], here[2], yaw=yaw_here, sigma=sigma)
+            tracks = tracker.update([det], k * DT, ego_pose=world_from_cam if with_pose else None)
+        (track,) = tracks
+        assert track.id == 0
+        if with_pose:
+            assert track.velocity_world is not None and np.linalg.norm(track.velocity_world) < 0.3
+            assert np.linalg.norm(track.velocity) < 0.3  # the same absolute velocity, camera axes
+            assert np.linalg.norm(track.box.location - here) < 0.5
+            assert abs(wrap_angle(track.box.rotation_y - yaw_here)) < 0.1
+        else:
+            assert track.velocity_world is None
+            assert np.linalg.norm(track.velocity) > 3.0
+
+
+def test_world_velocity_of_a_moving_car_is_its_own_not_the_egos():
+    """The same drive with a car crossing at 5 m/s along the start camera's x: its world velocity (in
+    the map frame: x forward, y left) and camera-axes velocity both say so."""
+    rng, tracker = np.random.default_rng(4), Tracker()
+    for k, (world_from_cam, start_from_cam, theta) in enumerate(_turning_drive(40)):
+        R, t = start_from_cam[:3, :3], start_from_cam[:3, 3]
+        car = np.array([-5.0 + 5.0 * k * DT, HEIGHT, 40.0])
+        here = R.T @ (car - t)
+        det = noisy(rng, here[0], here[2], yaw=wrap_angle(0.0 - theta), sigma=(0.15, 0.05, 0.4, 0.05))
+        tracks = tracker.update([det], k * DT, ego_pose=world_from_cam)
+    (track,) = tracks
+    np.testing.assert_allclose(track.velocity_world, [0.0, -5.0, 0.0], atol=0.5)  # start-camera +x = map -y
+    np.testing.assert_allclose(track.velocity, R.T @ [5.0, 0.0, 0.0], atol=0.5)
+
+
+def test_a_heading_flipped_by_pi_does_not_flip_the_track():
+    for yaw in (0.3, 3.1):  # 3.1: the flipped measurement lands across the wrap at -pi
+        tracker = Tracker()
+        for k in range(10):
+            tracker.update([detection(3.0, 15.0, yaw=yaw)], k * DT)
+        for k in range(10, 14):  # the detector turns the box around for a few frames
+            (track,) = tracker.update([detection(3.0, 15.0, yaw=wrap_angle(yaw + np.pi))], k * DT)
+            assert abs(wrap_angle(track.box.rotation_y - yaw)) < 0.05, (yaw, track.box.rotation_y)
+        # Across the wrap: 3.1 and -3.1 are 0.08 apart, not 6.2; the track stays near +-pi.
+        (track,) = tracker.update([detection(3.0, 15.0, yaw=wrap_angle(yaw + 0.08))], 1.4)
+        assert abs(wrap_angle(track.box.rotation_y - yaw)) < 0.1
+
+
+def test_a_car_born_facing_backwards_is_turned_by_its_motion_with_ego_poses():
+    rng, tracker = np.random.default_rng(5), Tracker()
+    for k in range(30):  # drives along +x (rotation_y 0) but every detection says pi
+        det = noisy(rng, -5.0 + 6.0 * k * DT, 20.0, yaw=np.pi, sigma=(0.1, 0.05, 0.3, 0.05))
+        tracks = tracker.update([det], k * DT, ego_pose=np.eye(4))
+    assert abs(wrap_angle(tracks[0].box.rotation_y)) < 0.2
+
+
+def test_a_far_uncertain_detection_moves_the_track_less_than_a_near_sure_one():
+    moved = {}
+    for name, sigma in (("near", (0.1, 0.05, 0.1, 0.05)), ("far", (1.0, 0.2, 3.0, 0.2))):
+        tracker = Tracker()
+        for k in range(10):
+            (before,) = tracker.update([detection(2.0, 20.0)], k * DT) or [None]
+        (after,) = tracker.update([detection(2.3, 20.0, sigma=sigma)], 1.0)
+        moved[name] = abs(after.box.location[0] - before.box.location[0])
+    assert moved["near"] > 0.05 and moved["far"] < 0.2 * moved["near"], moved
+
+
+def test_measurement_noise_from_the_covariance_with_a_floor_and_a_depth_scaled_default():
+    config = TrackerConfig()
+    cov = np.array([[0.01, 0.0, 0.002, 0.001], [0.0, 0.01, 0.0, 0.0], [0.002, 0.0, 0.04, 0.0],
+                    [0.001, 0.0, 0.0, 0.01]])
+    dets = [detection(1.0, 10.0, covariance=cov), detection(1.0, 10.0, sigma=(0.01, 0.01, 0.01, 0.001)),
+            detection(1.0, 10.0, covariance=None), detection(4.0, 40.0, covariance=None),
+            detection(1.0, 10.0, covariance=np.full((4, 4), np.nan))]
+    position = np.stack([d.location for d in dets])
+    out = detection_covariances(dets, position, config)
+    np.testing.assert_allclose(out[0], cov)  # above every floor: as given
+    np.testing.assert_allclose(np.sqrt(np.diag(out[1])), [0.1, 0.1, 0.1, 0.05])  # raised to the floors
+    assert out[3][2, 2] > 10.0 * out[2][2, 2]  # no covariance: depth error grows with range
+    assert out[2][2, 2] > 4.0 * out[2][0, 0]  # ... and dominates the lateral error
+    np.testing.assert_allclose(out[4], out[2])  # unusable covariance: the default
+    assert np.all(np.linalg.eigvalsh(out) > 0.0)
+
+
+def test_classes_gate_and_outputs_are_the_tracks_own():
+    tracker = Tracker()
+    for k in range(3):
+        tracks = tracker.update([detection(2.0, 12.0, cls="Car"), detection(2.1, 12.0, cls="Pedestrian")], k * DT)
+    assert sorted((t.class_name, t.id) for t in tracks) == [("Car", 0), ("Pedestrian", 1)]
+    assert all(isinstance(t, Track) and t.box.class_name == t.class_name for t in tracks)
+    # A caller editing an output does not edit the tracker.
+    tracks[0].box.location[:] = 99.0
+    tracks[0].box.dimensions[:] = 99.0
+    again = by_id(tracker.update([detection(2.0, 12.0, cls="Car"), detection(2.1, 12.0, cls="Pedestrian")], 0.3))
+    assert abs(again[0].box.location[0] - 2.0) < 0.1 and again[0].box.dimensions[0] < 2.0
+    # Detections with a NaN box are ignored, and an empty frame is fine.
+    bad = dataclasses.replace(detection(2.0, 12.0), location=np.array([np.nan, 1.6, 12.0]))
+    assert len(tracker.update([bad], 0.4)) == 0 and tracker.stats.matched == 0
+    assert tracker.update([], 0.5) == []
+    with pytest.raises(ValueError):
+        tracker.update([], float("nan"))
+    with pytest.raises(ValueError):
+        tracker.update([], 0.6, ego_pose=np.eye(3))
