@@ -53,6 +53,27 @@ def beyond(src: Path, dst: Path, z_min: float, labels: bool) -> Path:
     return dst
 
 
+def shifted_copy(kitti: Path, other: Path, dst: Path) -> Path:
+    """KITTI's renders moved down to the principal-point row of ``other`` (the same scenes: the first rows
+    repeat the top row), with ``other``'s calibration and labels: the network input's top rows are then the
+    training camera's, byte for byte, and only what lies below them differs (``--shifted``)."""
+    import shutil
+
+    import cv2
+
+    rows = int(round(read_calib(next((other / "training" / "calib").glob("*.txt"))).P2[1, 2]
+                     - read_calib(next((kitti / "training" / "calib").glob("*.txt"))).P2[1, 2]))
+    for folder in ("calib", "label_2"):
+        shutil.copytree(other / "training" / folder, dst / "training" / folder, dirs_exist_ok=True)
+    (dst / "training" / "image_2").mkdir(parents=True, exist_ok=True)
+    for path in sorted((kitti / "training" / "image_2").glob("*.png")):
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        moved = np.empty_like(image)
+        moved[rows:], moved[:rows] = image[:image.shape[0] - rows], image[:1]
+        cv2.imwrite(str(dst / "training" / "image_2" / path.name), moved)
+    return dst
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", type=Path)
@@ -60,12 +81,18 @@ def main() -> int:
     p.add_argument("--cy", type=float, default=300.0, help="the principal point's row (KITTI: 172.9)")
     p.add_argument("--camera-normalization", choices=CameraNormalization.names(), default="focal",
                    help="the Detector's mode for both cameras (default focal, the node's default)")
+    p.add_argument("--shifted", action="store_true",
+                   help="also score KITTI's own renders moved down to row --cy (the same scenes): what is left "
+                        "of the gap when the network sees the training camera's rows above and padding below")
     p.add_argument("--out", type=Path, default=Path("runs/cameras"))
     args = p.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detector = Detector.from_checkpoint(args.checkpoint, camera_normalization=args.camera_normalization)
     roots = {"KITTI": make_frames(args.out / "KITTI", None, args.frames),
              f"cy={args.cy:g}": make_frames(args.out / f"KITTI-cy{args.cy:g}", ("kitti", args.cy), args.frames)}
+    if args.shifted:
+        roots["shifted"] = shifted_copy(roots["KITTI"], roots[f"cy={args.cy:g}"],
+                                        args.out / f"KITTI-shifted-cy{args.cy:g}")
     calib = read_calib(next((roots[f"cy={args.cy:g}"] / "training" / "calib").glob("*.txt")))
     height = 375
     z_min = calib.P2[1, 1] * 1.65 / (height - args.cy)
@@ -84,6 +111,9 @@ def main() -> int:
         rows[name] = (own, far)
         print(f"{name:<10} own scene {own:6.1f}   beyond {z_min:4.1f} m {far:6.1f}")
     (ref_own, ref_far), (own, far) = rows["KITTI"], rows[f"cy={args.cy:g}"]
+    if args.shifted:
+        print(f"KITTI's renders moved to row {args.cy:g}: same depth range {rows['shifted'][1] - ref_far:+.1f} "
+              "to the training camera")
     print(f"difference to the training camera: own scenes {own - ref_own:+.1f}, same depth range {far - ref_far:+.1f}"
           f" -> target (within 3 on the same range): {'met' if far - ref_far >= -3 else 'NOT met'}")
     return 0
