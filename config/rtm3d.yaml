@@ -46,6 +46,8 @@
     # A frame darker, brighter or flatter than the training images (half exposure, fog) is mapped back
     # to their median brightness and contrast first; frames inside their range are untouched (read-only).
     exposure_normalization: true
+    # Track the boxes over frames and publish the confirmed tracks on 'tracks' (Detection3D.id = track id).
+    tracking: false
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
     # rtm3d_lifecycle_node only: configure + activate by itself (default: wait for ChangeState calls).

@@ -25,6 +25,7 @@ from .detections import (
     detections_to_detection2d_array,
     detections_to_detection3d_array,
     rotation_y_to_quaternion,
+    tracks_to_detection3d_array,
 )
 from .image import SUPPORTED_ENCODINGS, ImageConversionError, bgr_to_image_msg, image_to_bgr
 from .markers import LINE_LIST_INDICES, detection_label, detections_to_marker_array
@@ -52,4 +53,5 @@ __all__ = [
     "optical_frame_offset",
     "rotation_y_to_quaternion",
     "seconds_to_duration",
+    "tracks_to_detection3d_array",
 ]

@@ -6,5 +6,6 @@
 * ``deploy`` - checkpoints, ONNX export, quantisation, the authors' KITTI release
 * ``inference`` - decoding, far field, exposure, image quality, runners, the Detector, settings, pipeline
 * ``evaluation`` - the KITTI metric;  ``training`` - data, augmentation, targets, losses, training loop
+* ``tracking`` - 3D multi-object tracking of the boxes over frames (Kalman filters, gated assignment)
 * ``synth`` - the synthetic scene generator;  ``cli`` - the command-line tools
 """

@@ -38,6 +38,11 @@ class StatsSnapshot:
     bad_images: int = 0  # frames the image-quality monitor flagged (rtm3d_core.inference.image_quality)
     suppressed: int = 0  # of those, published empty (suppress_bad_images)
     image_problem: str = ""  # the last flagged frame's one line
+    tracks: Optional[int] = None  # confirmed tracks after the last frame (None: tracking off)
+    tracks_born: int = 0  # tracks started, over the node's life
+    tracks_ended: int = 0  # tracks dropped after their misses
+    tracker_resets: int = 0  # time jumps backwards, gaps, camera changes
+    association_cost: Optional[float] = None  # median over recent frames of the mean squared Mahalanobis distance
 
 
 class FrameStats:
@@ -58,6 +63,9 @@ class FrameStats:
         self.last_error = ""
         self.bad_images = self.suppressed = 0
         self.image_problem = ""
+        self.tracks: Optional[int] = None
+        self.tracks_born = self.tracks_ended = self.tracker_resets = 0
+        self._association: Deque[float] = deque(maxlen=window)
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -97,6 +105,16 @@ class FrameStats:
                 self._ground.append(ground_height_m)
             self.far_field_frames += bool(far_field)
 
+    def tracking(self, tracks: int, born: int, ended: int, association_cost: float, reset: bool) -> None:
+        """What the tracker did with a frame: its confirmed tracks, births, deaths, mean association cost."""
+        with self._lock:
+            self.tracks = int(tracks)
+            self.tracks_born += int(born)
+            self.tracks_ended += int(ended)
+            self.tracker_resets += int(bool(reset))
+            if math.isfinite(association_cost):
+                self._association.append(float(association_cost))
+
     def snapshot(self) -> StatsSnapshot:
         def med(values: Deque[float]) -> Optional[float]:
             return statistics.median(values) if values else None
@@ -108,7 +126,8 @@ class FrameStats:
                 self.camera_info_rejected, med(self._latency), med(self._stamp_age),
                 med(self._processing), self.last_error, self.camera_info_implausible,
                 self.camera_info_warning, med(self._ground), self.far_field_frames,
-                self.bad_images, self.suppressed, self.image_problem,
+                self.bad_images, self.suppressed, self.image_problem, self.tracks, self.tracks_born,
+                self.tracks_ended, self.tracker_resets, med(self._association),
             )
 
 
@@ -196,6 +215,10 @@ def _values(now: StatsSnapshot, dt: float, processed: int,
         ("flagged frames published empty", str(now.suppressed)),
         ("last image-quality problem", now.image_problem),
     ]
+    if now.tracks is not None:  # tracking on: what a planner's consumer of 'tracks' wants to watch
+        values += [("live tracks", str(now.tracks)), ("tracks born", str(now.tracks_born)),
+                   ("tracks ended", str(now.tracks_ended)), ("tracker resets", str(now.tracker_resets)),
+                   ("association cost (mean squared Mahalanobis, median)", _fmt(now.association_cost, 2))]
     if input_health is not None:
         values += list(input_health.values)
         values += [(f"input problem: {p.issue.value}", p.message) for p in input_health.problems]

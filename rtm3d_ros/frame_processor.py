@@ -36,12 +36,14 @@ from msg_adapters import (
     image_to_bgr,
     make_debug_image,
     optical_frame_offset,
+    tracks_to_detection3d_array,
 )
 from rtm3d_core.core.config import DecodeConfig
 from rtm3d_core.inference.pipeline import DetectorInterface, frame_decode
 from rtm3d_core.core.detection import Detection
 from rtm3d_core.inference.image_quality import ImageQuality
 from rtm3d_core.inference.image_quality import assess as assess_image
+from rtm3d_core.tracking import Tracker, TrackerConfig
 
 from .diagnostics import FrameStats
 from .params import NodeSettings
@@ -134,6 +136,8 @@ class FrameResult:
     # The image-quality monitor's verdict (rtm3d_core.inference.image_quality); with suppress_bad_images a
     # flagged frame's arrays are empty and the network did not run.
     quality: Optional[ImageQuality] = None
+    # The confirmed tracks after this frame (setting ``tracking``), Detection3D.id = track id; None: off.
+    tracks: Optional[Detection3DArray] = None
 
 
 class FrameProcessor:
@@ -158,6 +162,9 @@ class FrameProcessor:
         self._base_decode: DecodeConfig = detector.config.decode
         self._settings = NodeSettings()
         self.update_settings(**vars(settings or NodeSettings()))
+        # Tracks of the camera in use (setting ``tracking``): made when tracking is turned on, dropped
+        # when it is turned off or the camera changes (a track's frame is the camera's).
+        self._tracker: Optional[Tracker] = None
 
     # ----------------------------------------------------------------- settings
     @property
@@ -213,6 +220,8 @@ class FrameProcessor:
                                           f"model's training camera: {m}", repeat=False)
                           for m in self.detector.camera_mismatch(P, size))
         with self._lock:
+            if self._P is not None and (self._size != size or not np.allclose(self._P, P)):
+                self._tracker = None  # another camera: its tracks are not this one's
             self._P, self._size = P, size
         self.stats.set_camera_info_warning("; ".join(w.message for w in warnings))
         return CameraInfoCheck(warnings=warnings)
@@ -264,7 +273,7 @@ class FrameProcessor:
         messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers)
         if isinstance(messages, Skip):
             return messages
-        d3, d2, marker_array, message_times = messages
+        d3, d2, marker_array, tracks, message_times = messages
         t3 = time.perf_counter()
         debug = None
         if debug_image:
@@ -283,7 +292,7 @@ class FrameProcessor:
             "debug": (t4 - t3) * 1e3,
             "total": (t4 - t0) * 1e3,
         }
-        return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality)
+        return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality, tracks)
 
     def _convert(self, image_msg: Union[Image, CompressedImage], size: Tuple[int, int]) -> Union[np.ndarray, Skip]:
         """The image as BGR, or the Skip saying why it cannot be used."""
@@ -314,11 +323,26 @@ class FrameProcessor:
             marker_array = None
             if markers:
                 marker_array = detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime)
+            t_markers = time.perf_counter()
+            tracks = self._track(in_frame, header, s)
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
             return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()
-        return d3, d2, marker_array, {"messages_3d": (t_3d - t0) * 1e3, "messages_2d": (t_2d - t_3d) * 1e3,
-                                      "markers": (t3 - t_2d) * 1e3}
+        return d3, d2, marker_array, tracks, {"messages_3d": (t_3d - t0) * 1e3, "messages_2d": (t_2d - t_3d) * 1e3,
+                                              "markers": (t_markers - t_2d) * 1e3, "tracking": (t3 - t_markers) * 1e3}
+
+    def _track(self, detections: List[Detection], header, s: NodeSettings) -> Optional[Detection3DArray]:
+        """The tracks after this frame's boxes (in the image's optical frame), or None with tracking off."""
+        if not s.tracking:
+            self._tracker = None
+            return None
+        if self._tracker is None:
+            self._tracker = Tracker(TrackerConfig())
+        stamp = float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+        tracks = self._tracker.update(detections, stamp)
+        step = self._tracker.stats
+        self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset)
+        return tracks_to_detection3d_array(tracks, header)
 
     @staticmethod
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:

@@ -228,11 +228,12 @@ class DetectionNodeMixin:
                                         qos_overriding_options=overrides)
         self.pub_markers = create(MarkerArray, "markers", OUTPUT_QOS, qos_overriding_options=overrides)
         self.pub_debug = create(Image, "debug_image", OUTPUT_QOS, qos_overriding_options=overrides)
+        self.pub_tracks = create(Detection3DArray, "tracks", OUTPUT_QOS, qos_overriding_options=overrides)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
 
     def _outputs(self) -> List[Any]:
         """The publishers ``create`` made in ``_create_outputs`` (not /diagnostics)."""
-        return [self.pub_detections, self.pub_detections_2d, self.pub_markers, self.pub_debug]
+        return [self.pub_detections, self.pub_detections_2d, self.pub_markers, self.pub_debug, self.pub_tracks]
 
     def _image_topic(self, compressed: bool) -> Tuple[str, type]:
         if compressed:
@@ -410,6 +411,8 @@ class DetectionNodeMixin:
             self.pub_markers.publish(result.markers)
         if result.debug_image is not None:
             self.pub_debug.publish(result.debug_image)
+        if result.tracks is not None:
+            self.pub_tracks.publish(result.tracks)
 
     def _log_skip(self, skip: Skip) -> None:
         log = self.get_logger()

@@ -125,6 +125,12 @@ SETTINGS: Tuple[Setting, ...] = (
             "rtm3d_core.inference.image_quality) gets an empty Detection3DArray instead of the network's guesses "
             "(black frames gave phantom cars); false = detect anyway. Flagged frames are reported in "
             "/diagnostics (WARN) either way.", dynamic=True),
+    Setting("tracking", False, "bool",
+            "Track the boxes over frames (rtm3d_core.tracking: a Kalman filter per object on the ground plane, "
+            "each box weighted by its solver covariance, Mahalanobis association within a class, confirmed "
+            "after 3 hits, dropped after 5 misses, reset when the stamps jump back or the camera changes) and "
+            "publish the confirmed tracks on 'tracks', Detection3D.id = the track id, stable across frames. "
+            "Off by default until measured on drives (issue 24).", dynamic=True, node_only=True),
     Setting("exposure_normalization", True, "bool",
             "A frame whose brightness or contrast is outside the training images' range (half exposure, "
             "low sun, fog) is mapped back to their median brightness and contrast before the network runs "
@@ -220,6 +226,7 @@ class PipelineSettings:
     classes: Tuple[str, ...] = default("classes")
     suppress_bad_images: bool = default("suppress_bad_images")
     exposure_normalization: bool = default("exposure_normalization")
+    tracking: bool = default("tracking")
     compressed: bool = default("compressed")
     marker_lifetime: float = default("marker_lifetime")
     publish_debug_image: bool = default("publish_debug_image")
