@@ -54,6 +54,32 @@ def read_sample_frame(root: Path, frame: str):
     return calib["P2"].reshape(3, 4), (image.shape[1], image.shape[0]), objects
 
 
+def tree_digest(root: Path) -> str:
+    """SHA-256 of every file below ``root`` (path and bytes, in sorted order), the dataset marker
+    (rtm3d_core.core.data_domain, newer than the digests the synth tests pin) aside."""
+    import hashlib
+
+    from rtm3d_core.core.data_domain import MARKER
+
+    h = hashlib.sha256()
+    for f in sorted(Path(root).rglob("*")):
+        if f.is_file() and f.name != MARKER:
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def assert_one_line_usage_errors(main, argv_prefix, bad_argvs, capsys) -> None:
+    """Each of ``bad_argvs`` after ``argv_prefix`` makes ``main`` exit 2 with one line on stderr naming the error."""
+    for bad in bad_argvs:
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exc:
+            main(list(argv_prefix) + list(bad))
+        assert exc.value.code == 2, bad
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "error" in err, (bad, err)
+
+
 def make_tiny_checkpoint(path: Path, input_size=(320, 96), head_width: int = 16, seed: int = 0) -> Path:
     """An untrained checkpoint small enough for CPU tests (ResNet-18, narrow heads)."""
     import torch

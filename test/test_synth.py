@@ -16,6 +16,7 @@ from rtm3d_core.synth import (DIMENSION_STATS, KITTI_IMAGE_SIZE, frame_rng, gene
                               make_object, render_frame, sample_scene)
 from rtm3d_core.synth.scene import bev_corners, footprints_overlap
 from rtm3d_core.cli.synth import main as synth_main
+from conftest import assert_one_line_usage_errors
 
 SMALL = (621, 188)  # half KITTI size keeps the suite quick
 
@@ -165,10 +166,6 @@ def test_cli(tmp_path: Path, capsys) -> None:
     assert exc.value.code != 0
     assert synth_main([str(out), "--frames", "2", "--overwrite", "--quiet"]) == 0
     assert len(list((out / "training" / "label_2").iterdir())) == 2
-    for bad in (["--frames", "0"], ["--frames", "2", "--val-fraction", "1.5"], ["--frames", "x"], []):
-        capsys.readouterr()
-        with pytest.raises(SystemExit) as exc:
-            synth_main([str(tmp_path / "bad")] + bad)
-        assert exc.value.code == 2
-        err = capsys.readouterr().err
-        assert err.count("\n") == 1 and "error" in err
+    assert_one_line_usage_errors(synth_main, [str(tmp_path / "bad")],
+                                 (["--frames", "0"], ["--frames", "2", "--val-fraction", "1.5"], ["--frames", "x"], []),
+                                 capsys)

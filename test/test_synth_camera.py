@@ -1,7 +1,6 @@
 """Synthetic cameras other than KITTI's: SyntheticCamera, rtm3d-synth's camera options."""
 from __future__ import annotations
 
-import hashlib
 import math
 from pathlib import Path
 
@@ -9,9 +8,9 @@ import numpy as np
 import pytest
 
 from rtm3d_core.cli.synth import main as synth_main
-from rtm3d_core.core.data_domain import MARKER
 from rtm3d_core.core.geometry import project_keypoints
 from rtm3d_core.kitti import read_calib, read_label
+from conftest import tree_digest
 from rtm3d_core.synth import (KITTI_IMAGE_SIZE, CameraError, SyntheticCamera, camera_center, frame_rng,
                               generate_dataset, kitti_like_calib, render_frame)
 
@@ -23,24 +22,16 @@ REFERENCE_DIGESTS = {
 }
 
 
-def _tree_digest(root: Path) -> str:
-    """Of the frames and splits; the dataset marker (rtm3d_core.core.data_domain, newer than the digests) aside."""
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*")):
-        if f.is_file() and f.name != MARKER:
-            h.update(str(f.relative_to(root)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
 
 
 @pytest.mark.parametrize("size", sorted(REFERENCE_DIGESTS))
 def test_default_camera_writes_the_same_bytes_as_before(tmp_path: Path, size) -> None:
     generate_dataset(tmp_path / "default", frames=3, seed=11, image_size=size)
-    assert _tree_digest(tmp_path / "default") == REFERENCE_DIGESTS[size]
+    assert tree_digest(tmp_path / "default") == REFERENCE_DIGESTS[size]
     # Passing KITTI's camera explicitly is the same path.
     generate_dataset(tmp_path / "explicit", frames=3, seed=11,
                      camera=SyntheticCamera.kitti(size, height_above_ground=1.65, pitch_deg=0.0))
-    assert _tree_digest(tmp_path / "explicit") == REFERENCE_DIGESTS[size]
+    assert tree_digest(tmp_path / "explicit") == REFERENCE_DIGESTS[size]
 
 
 def test_kitti_camera_matches_kitti_calib() -> None:

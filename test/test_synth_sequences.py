@@ -2,7 +2,6 @@
 root), the 17-column tracking labels, the poses, and the --frames mode left as it was."""
 from __future__ import annotations
 
-import hashlib
 import re
 from collections import defaultdict
 from pathlib import Path
@@ -19,6 +18,7 @@ from rtm3d_core.kitti import (KittiFormatError, KittiObjects, KittiTracks, read_
 from rtm3d_core.synth import SyntheticCamera
 from rtm3d_core.synth.drive import EGO_SPEED
 from rtm3d_core.synth.sequences import drive_world, generate_sequences
+from conftest import assert_one_line_usage_errors, tree_digest
 
 SIZE = (414, 125)
 SEED, SEQUENCES, FRAMES, FPS = 2, 2, 8, 10.0  # seed 2 shows lane and parked cars, walkers, cyclists and a crosser
@@ -30,13 +30,6 @@ ARGS = ["--sequences", str(SEQUENCES), "--sequence-frames", str(FRAMES), "--seed
 FRAMES_MODE_DIGEST = "0dfa7374283cf86b54dc6dbeb4363c898597f123d967ed5fb3c93e41f0afccb4"
 
 
-def _tree_digest(root: Path) -> str:
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*")):
-        if f.is_file() and f.name != MARKER:
-            h.update(str(f.relative_to(root)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +130,7 @@ def test_tracking_label_format_by_hand(tmp_path: Path) -> None:
 
 def test_same_seed_same_bytes(drives: Path, tmp_path: Path) -> None:
     generate_sequences(tmp_path / "again", SEQUENCES, FRAMES, SEED, FPS, 0.5, SyntheticCamera.kitti(SIZE))
-    assert _tree_digest(tmp_path / "again") == _tree_digest(drives)
+    assert tree_digest(tmp_path / "again") == tree_digest(drives)
     generate_sequences(tmp_path / "other", 1, 2, SEED + 1, FPS, 0.5, SyntheticCamera.kitti(SIZE))
     assert (tmp_path / "other" / "training" / "label_02" / "0000.txt").read_bytes() != (
         drives / "training" / "label_02" / "0000.txt").read_bytes()
@@ -248,7 +241,7 @@ def test_frames_mode_writes_what_it_wrote_before(tmp_path: Path) -> None:
     out = tmp_path / "frames"
     assert synth_main([str(out), "--frames", "3", "--seed", "5", "--width", "414", "--height", "125", "--pitch",
                        "1.5", "--camera-height", "1.5", "--quiet"]) == 0
-    assert _tree_digest(out) == FRAMES_MODE_DIGEST
+    assert tree_digest(out) == FRAMES_MODE_DIGEST
 
 
 def test_cli_options_and_overwrite(tmp_path: Path, capsys) -> None:
@@ -264,11 +257,6 @@ def test_cli_options_and_overwrite(tmp_path: Path, capsys) -> None:
     assert exc.value.code == 2
     assert synth_main([str(out), "--sequences", "1", "--sequence-frames", "3", "--overwrite"] + common) == 0
     assert len(list((out / "object" / "training" / "label_2").iterdir())) == 3
-    for bad in (["--frames", "2", "--fps", "5"], ["--frames", "2", "--sequences", "1"],
-                ["--sequences", "1", "--fps", "0"], ["--sequences", "0"]):
-        capsys.readouterr()
-        with pytest.raises(SystemExit) as exc:
-            synth_main([str(tmp_path / "bad")] + bad)
-        assert exc.value.code == 2
-        err = capsys.readouterr().err
-        assert err.count("\n") == 1 and "error" in err
+    assert_one_line_usage_errors(synth_main, [str(tmp_path / "bad")],
+                                 (["--frames", "2", "--fps", "5"], ["--frames", "2", "--sequences", "1"],
+                                  ["--sequences", "1", "--fps", "0"], ["--sequences", "0"]), capsys)
