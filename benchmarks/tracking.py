@@ -1,0 +1,163 @@
+"""Tracked against per-frame boxes of a model on unseen synthetic drives (issue 24).
+
+    .venv/bin/python benchmarks/tracking.py models/rtm3d_demo.pt [--sequences 4] [--frames 100] [--seed 9100]
+
+Renders ``--sequences`` coherent drives (rtm3d-synth --sequences, in memory, KITTI's camera, 10 fps) of a
+seed no training or tuning used, runs the Detector on every frame and rtm3d_core.tracking on its boxes,
+with the ego poses and without them, and prints, per-frame boxes against tracked ones:
+
+* the median ground-plane centre error (x, z) of the cars beyond 20 m that both find (match: the nearest
+  box of the class whose centre is within max(2 m, 10 % of the depth)); target: tracked >= 20 % lower;
+* Car, Pedestrian and Cyclist moderate loose AP_BEV (R40) of the per-frame boxes and of the tracks
+  (confirmed, updated this frame, scored by the track's score); target: tracked not lower for any class;
+* Car velocity RMSE (m/s, on the ground plane) of cars within 40 m whose track is >= 10 frames old: with
+  poses the absolute velocity against the labels' world motion, without them the velocity relative to
+  the ego against the labels' motion in the camera frame (central differences); target <= 1.0 with poses;
+* the tracker's time per frame (median).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from rtm3d_core.core.detection import Detection, detections_to_kitti
+from rtm3d_core.evaluation import evaluate, moderate_ap
+from rtm3d_core.inference.detector import Detector
+from rtm3d_core.kitti import write_label
+from rtm3d_core.synth.sequences import render_drive
+from rtm3d_core.tracking import Tracker, TrackerConfig
+
+CLASSES = ("Car", "Pedestrian", "Cyclist")
+FPS = 10.0
+
+
+def _centre(loc: np.ndarray) -> np.ndarray:
+    return np.asarray(loc, np.float64)[[0, 2]]
+
+
+def _nearest(target: np.ndarray, boxes: List[Detection], cls: str) -> Optional[int]:
+    """Index of the box of class ``cls`` nearest to the ground-plane point ``target`` within the gate."""
+    best, best_d = None, max(2.0, 0.1 * float(target[1]))
+    for i, b in enumerate(boxes):
+        if b.class_name == cls:
+            d = float(np.linalg.norm(_centre(b.location) - target))
+            if d < best_d:
+                best, best_d = i, d
+    return best
+
+
+def _gt_velocities(frames) -> Tuple[Dict[Tuple[int, int], np.ndarray], Dict[Tuple[int, int], np.ndarray]]:
+    """{(frame, track id): (vx, vz)} of the labels: in the world of the poses, and in the camera frame."""
+    world, camera = {}, {}
+    for k in range(1, len(frames) - 1):
+        before, now, after = frames[k - 1], frames[k], frames[k + 1]
+        for tid, loc in now[0].items():
+            if tid in before[0] and tid in after[0]:
+                w0 = before[1][:, :3] @ before[0][tid] + before[1][:, 3]
+                w1 = after[1][:, :3] @ after[0][tid] + after[1][:, 3]
+                world[(k, tid)] = _centre((w1 - w0) * FPS / 2)
+                camera[(k, tid)] = _centre((after[0][tid] - before[0][tid]) * FPS / 2)
+    return world, camera
+
+
+def run_sequence(detector: Detector, seed: int, sequence: int, frames: int, gt_dir: Path, pred_dirs: Dict[str, Path],
+                 stats: Dict[str, list]) -> None:
+    """Detect and track one drive; predictions per frame into ``pred_dirs``, errors into ``stats``."""
+    trackers = {"tracked": Tracker(TrackerConfig()), "tracked_no_pose": Tracker(TrackerConfig())}
+    labelled = []  # per frame: ({track id: bottom-centre location}, pose 3x4) of the labelled Cars
+    outputs = []  # per frame: {kind: boxes}, {kind: tracks}
+    for k, frame in enumerate(tqdm(render_drive(seed, sequence, frames, FPS), total=frames, leave=False,
+                                   desc=f"drive {sequence}")):
+        name = f"{sequence:02d}{k:04d}"
+        write_label(gt_dir / f"{name}.txt", frame.objects)
+        dets, _ = detector.detect(frame.image_left, frame.calib.P2)
+        pose = np.vstack([frame.pose, [0.0, 0.0, 0.0, 1.0]])
+        t0 = time.perf_counter()
+        tracks = {"tracked": trackers["tracked"].update(dets, k / FPS, ego_pose=pose)}
+        stats["tracker_ms"].append((time.perf_counter() - t0) * 1e3)
+        tracks["tracked_no_pose"] = trackers["tracked_no_pose"].update(dets, k / FPS)
+        boxes = {"per-frame": dets, **{kind: [t.box for t in ts] for kind, ts in tracks.items()}}
+        for kind, bs in boxes.items():
+            scored = bs if kind == "per-frame" else [_with_score(t) for t in tracks[kind]]
+            write_label(pred_dirs[kind] / f"{name}.txt", detections_to_kitti(scored))
+        cars = {int(t): loc for t, loc, ty in zip(frame.tracks.track_id, frame.tracks.objects.location,
+                                                  frame.tracks.objects.type) if ty == "Car"}
+        labelled.append((cars, frame.pose))
+        outputs.append((boxes, tracks))
+    _score_sequence(labelled, outputs, stats)
+
+
+def _with_score(track) -> Detection:
+    from dataclasses import replace
+    return replace(track.box, score=float(track.score))
+
+
+def _score_sequence(labelled, outputs, stats: Dict[str, list]) -> None:
+    """Centre errors of far cars (both per-frame and tracked find them) and velocity errors."""
+    world_v, camera_v = _gt_velocities(labelled)
+    for k, ((cars, _), (boxes, tracks)) in enumerate(zip(labelled, outputs)):
+        for tid, loc in cars.items():
+            target = _centre(loc)
+            i, j = _nearest(target, boxes["per-frame"], "Car"), _nearest(target, boxes["tracked"], "Car")
+            if loc[2] > 20.0 and i is not None and j is not None:
+                stats["err_frame"].append(float(np.linalg.norm(_centre(boxes["per-frame"][i].location) - target)))
+                stats["err_track"].append(float(np.linalg.norm(_centre(boxes["tracked"][j].location) - target)))
+            if loc[2] > 40.0 or (k, tid) not in world_v:
+                continue
+            for kind, truth, key in (("tracked", world_v, "v_world"), ("tracked_no_pose", camera_v, "v_rel")):
+                m = _nearest(target, boxes[kind], "Car")
+                if m is not None and tracks[kind][m].age >= 10:
+                    v = tracks[kind][m].velocity_world if kind == "tracked" else tracks[kind][m].velocity
+                    stats[key].append(float(np.sum((_centre(v) - truth[(k, tid)]) ** 2)))
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--sequences", type=int, default=4)
+    p.add_argument("--frames", type=int, default=100, help="frames per drive (10 fps)")
+    p.add_argument("--seed", type=int, default=9100, help="drives' seed (default 9100: used by nothing else)")
+    args = p.parse_args()
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+    detector = Detector.from_checkpoint(args.checkpoint)
+    stats: Dict[str, list] = {k: [] for k in ("err_frame", "err_track", "v_world", "v_rel", "tracker_ms")}
+    with tempfile.TemporaryDirectory() as tmp:
+        gt = Path(tmp) / "gt"
+        preds = {k: Path(tmp) / k for k in ("per-frame", "tracked", "tracked_no_pose")}
+        for d in [gt, *preds.values()]:
+            d.mkdir()
+        for s in range(args.sequences):
+            run_sequence(detector, args.seed, s, args.frames, gt, preds, stats)
+        ap = {k: evaluate(gt, d) for k, d in preds.items()}
+    print(f"\n{args.checkpoint}: {args.sequences} drives x {args.frames} frames (seed {args.seed}, 10 fps), "
+          f"{detector.backend_description}")
+    e_f, e_t = np.median(stats["err_frame"]), np.median(stats["err_track"])
+    print(f"cars beyond 20 m found by both ({len(stats['err_frame'])}): median ground-plane centre error "
+          f"per-frame {e_f:.2f} m, tracked {e_t:.2f} m ({100 * (1 - e_t / e_f):+.1f} % lower; target >= 20 %)")
+    for cls in CLASSES:
+        row = "  ".join(f"{k} {moderate_ap(r, 'loose', cls, 'bev'):5.1f}" for k, r in ap.items())
+        print(f"{cls:<10} moderate loose AP_BEV (R40): {row}")
+    for key, label in (("v_world", "with ego poses (absolute)"), ("v_rel", "without poses (relative)")):
+        v = stats[key]
+        rmse = float(np.sqrt(np.mean(v))) if v else float("nan")
+        print(f"Car velocity RMSE {label}, within 40 m, tracks >= 10 frames old: {rmse:.2f} m/s ({len(v)} samples)"
+              + ("; target <= 1.0" if key == "v_world" else ""))
+    print(f"tracker: median {statistics.median(stats['tracker_ms']):.2f} ms a frame")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
