@@ -6,14 +6,18 @@ Renders ``--sequences`` coherent drives (rtm3d-synth --sequences, in memory, KIT
 seed no training or tuning used, runs the Detector on every frame and rtm3d_core.tracking on its boxes,
 with the ego poses and without them, and prints, per-frame boxes against tracked ones:
 
-* the median ground-plane centre error (x, z) of the cars beyond 20 m that both find (match: the nearest
-  box of the class whose centre is within max(2 m, 10 % of the depth)); target: tracked >= 20 % lower;
+* the median ground-plane centre error (x, z) of the cars beyond 20 m that both find (match: one-to-one,
+  the optimal assignment of centres within max(2 m, 10 % of the depth)); target: tracked >= 20 % lower;
 * Car, Pedestrian and Cyclist moderate loose AP_BEV (R40) of the per-frame boxes and of the tracks
   (confirmed, updated this frame, scored by the track's score); target: tracked not lower for any class;
 * Car velocity RMSE (m/s, on the ground plane) of cars within 40 m whose track is >= 10 frames old: with
   poses the absolute velocity against the labels' world motion, without them the velocity relative to
   the ego against the labels' motion in the camera frame (central differences); target <= 1.0 with poses;
 * the tracker's time per frame (median).
+
+``--oracle-noise S`` replaces the Detector by the labelled cars with white depth noise of S m at 30 m
+(scaled with the depth) and the matching covariance: the tracking chain (tracker, poses, this script's
+ground truth) alone, which should give velocities near exact.
 """
 from __future__ import annotations
 
@@ -48,15 +52,22 @@ def _centre(loc: np.ndarray) -> np.ndarray:
     return np.asarray(loc, np.float64)[[0, 2]]
 
 
-def _nearest(target: np.ndarray, boxes: List[Detection], cls: str) -> Optional[int]:
-    """Index of the box of class ``cls`` nearest to the ground-plane point ``target`` within the gate."""
-    best, best_d = None, max(2.0, 0.1 * float(target[1]))
-    for i, b in enumerate(boxes):
-        if b.class_name == cls:
-            d = float(np.linalg.norm(_centre(b.location) - target))
-            if d < best_d:
-                best, best_d = i, d
-    return best
+def _assign(cars: Dict[int, np.ndarray], boxes: List[Detection]) -> Dict[int, int]:
+    """{track id of a labelled car: index of its box}: the optimal one-to-one assignment of ground-plane
+    centres, pairs farther apart than max(2 m, 10 % of the depth) left out (so a car whose own box is
+    missing is not scored against its neighbour's)."""
+    from scipy.optimize import linear_sum_assignment
+
+    ids = list(cars)
+    idx = [i for i, b in enumerate(boxes) if b.class_name == "Car"]
+    if not ids or not idx:
+        return {}
+    truth = np.stack([_centre(cars[t]) for t in ids])
+    found = np.stack([_centre(boxes[i].location) for i in idx])
+    d = np.linalg.norm(truth[:, None] - found[None], axis=2)
+    gate = np.maximum(2.0, 0.1 * truth[:, 1])[:, None]
+    rows, cols = linear_sum_assignment(np.where(d < gate, d, 1e6))
+    return {ids[r]: idx[c] for r, c in zip(rows, cols) if d[r, c] < gate[r, 0]}
 
 
 def _gt_velocities(frames) -> Tuple[Dict[Tuple[int, int], np.ndarray], Dict[Tuple[int, int], np.ndarray]]:
@@ -73,8 +84,21 @@ def _gt_velocities(frames) -> Tuple[Dict[Tuple[int, int], np.ndarray], Dict[Tupl
     return world, camera
 
 
-def run_sequence(detector: Detector, seed: int, sequence: int, frames: int, gt_dir: Path, pred_dirs: Dict[str, Path],
-                 stats: Dict[str, list]) -> None:
+def oracle_boxes(objects, noise: float, rng: np.random.Generator) -> List[Detection]:
+    """The labelled cars as detections, their depth perturbed by ``noise`` m at 30 m (white, scaled with depth)."""
+    out = []
+    for i in np.flatnonzero(objects.type == "Car"):
+        loc = np.asarray(objects.location[i], np.float64)
+        sigma = max(noise, 0.05) * loc[2] / 30.0
+        out.append(Detection("Car", 0.9, np.asarray(objects.bbox[i], np.float64), loc + [0.0, 0.0, noise * loc[2] / 30.0
+                                                                                         * rng.normal()],
+                             np.asarray(objects.dimensions[i], np.float64), float(objects.rotation_y[i]), 0.0,
+                             covariance=np.diag([0.1, 0.05, sigma, 0.05]) ** 2))
+    return out
+
+
+def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames: int, gt_dir: Path,
+                 pred_dirs: Dict[str, Path], stats: Dict[str, list], oracle_noise: Optional[float] = None) -> None:
     """Detect and track one drive; predictions per frame into ``pred_dirs``, errors into ``stats``."""
     trackers = {"tracked": Tracker(TrackerConfig()), "tracked_no_pose": Tracker(TrackerConfig())}
     labelled = []  # per frame: ({track id: bottom-centre location}, pose 3x4) of the labelled Cars
@@ -83,7 +107,10 @@ def run_sequence(detector: Detector, seed: int, sequence: int, frames: int, gt_d
                                    desc=f"drive {sequence}")):
         name = f"{sequence:02d}{k:04d}"
         write_label(gt_dir / f"{name}.txt", frame.objects)
-        dets, _ = detector.detect(frame.image_left, frame.calib.P2)
+        if oracle_noise is None:
+            dets, _ = detector.detect(frame.image_left, frame.calib.P2)
+        else:
+            dets = oracle_boxes(frame.objects, oracle_noise, np.random.default_rng([seed, sequence, k]))
         pose = np.vstack([frame.pose, [0.0, 0.0, 0.0, 1.0]])
         t0 = time.perf_counter()
         tracks = {"tracked": trackers["tracked"].update(dets, k / FPS, ego_pose=pose)}
@@ -109,16 +136,17 @@ def _score_sequence(labelled, outputs, stats: Dict[str, list]) -> None:
     """Centre errors of far cars (both per-frame and tracked find them) and velocity errors."""
     world_v, camera_v = _gt_velocities(labelled)
     for k, ((cars, _), (boxes, tracks)) in enumerate(zip(labelled, outputs)):
+        pairs = {kind: _assign(cars, boxes[kind]) for kind in boxes}
         for tid, loc in cars.items():
             target = _centre(loc)
-            i, j = _nearest(target, boxes["per-frame"], "Car"), _nearest(target, boxes["tracked"], "Car")
+            i, j = pairs["per-frame"].get(tid), pairs["tracked"].get(tid)
             if loc[2] > 20.0 and i is not None and j is not None:
                 stats["err_frame"].append(float(np.linalg.norm(_centre(boxes["per-frame"][i].location) - target)))
                 stats["err_track"].append(float(np.linalg.norm(_centre(boxes["tracked"][j].location) - target)))
             if loc[2] > 40.0 or (k, tid) not in world_v:
                 continue
             for kind, truth, key in (("tracked", world_v, "v_world"), ("tracked_no_pose", camera_v, "v_rel")):
-                m = _nearest(target, boxes[kind], "Car")
+                m = pairs[kind].get(tid)
                 if m is not None and tracks[kind][m].age >= 10:
                     v = tracks[kind][m].velocity_world if kind == "tracked" else tracks[kind][m].velocity
                     stats[key].append(float(np.sum((_centre(v) - truth[(k, tid)]) ** 2)))
@@ -130,6 +158,8 @@ def main() -> int:
     p.add_argument("--sequences", type=int, default=4)
     p.add_argument("--frames", type=int, default=100, help="frames per drive (10 fps)")
     p.add_argument("--seed", type=int, default=9100, help="drives' seed (default 9100: used by nothing else)")
+    p.add_argument("--oracle-noise", type=float, default=None, metavar="S",
+                   help="track the labelled cars (depth noise S m at 30 m) instead of the model's boxes")
     args = p.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detector = Detector.from_checkpoint(args.checkpoint)
@@ -140,10 +170,11 @@ def main() -> int:
         for d in [gt, *preds.values()]:
             d.mkdir()
         for s in range(args.sequences):
-            run_sequence(detector, args.seed, s, args.frames, gt, preds, stats)
+            run_sequence(detector, args.seed, s, args.frames, gt, preds, stats, args.oracle_noise)
         ap = {k: evaluate(gt, d) for k, d in preds.items()}
     print(f"\n{args.checkpoint}: {args.sequences} drives x {args.frames} frames (seed {args.seed}, 10 fps), "
-          f"{detector.backend_description}")
+          + (f"oracle boxes, depth noise {args.oracle_noise:g} m at 30 m" if args.oracle_noise is not None
+             else detector.backend_description))
     e_f, e_t = np.median(stats["err_frame"]), np.median(stats["err_track"])
     print(f"cars beyond 20 m found by both ({len(stats['err_frame'])}): median ground-plane centre error "
           f"per-frame {e_f:.2f} m, tracked {e_t:.2f} m ({100 * (1 - e_t / e_f):+.1f} % lower; target >= 20 %)")
