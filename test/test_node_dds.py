@@ -29,11 +29,12 @@ from visualization_msgs.msg import Marker, MarkerArray
 from vision_msgs.msg import Detection3DArray
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
+from rtm3d_core.core.detection import Detection
 from rtm3d_core.inference.detector import Detector
 from rtm3d_core.inference.far_field import FarFieldConfig
 from rtm3d_ros.node import Rtm3dNode
 from conftest import dds_domain, ros_env
-from doubles import WrappedDetector
+from doubles import StubDetector, WrappedDetector
 
 pytestmark = pytest.mark.dds
 
@@ -409,3 +410,38 @@ def test_camera_info_problems_get_a_line_per_kind_and_implausible_ones_are_used(
     h.node._on_camera_info(projection_to_camera_info(far, 1242, 375))
     assert len(lines) == 1 and lines[0][0] == "warning" and "5000" in lines[0][1]
     assert np.allclose(h.node.processor.projection, far)  # used anyway
+
+
+class MovingCars(StubDetector):
+    """Two cars on constant courses, one step of 0.1 s per processed frame (the frames are sent one at a
+    time, so none is dropped and the stamps advance with them)."""
+
+    def detect(self, image, P, decode=None):
+        k = len(self.calls)
+        self.detections = [
+            Detection("Car", 0.9, np.array([10.0, 20.0, 60.0, 70.0]), np.array([x, 1.65, z]),
+                      np.array([1.5, 1.6, 3.9]), 0.0, 0.0, covariance=np.diag([0.2, 0.05, 0.5, 0.05]) ** 2)
+            for x, z in ((-3.0, 30.0 - 0.5 * k), (3.0, 15.0 + 0.8 * k))]
+        return super().detect(image, P, decode)
+
+
+def test_tracks_keep_their_ids_across_frames_over_dds(make_harness, P2):
+    """Issue 24: with tracking on, every processed frame gives a 'tracks' array whose ids, once the two cars
+    are confirmed, are the same in every later frame; the arrays carry the image's header."""
+    h = make_harness(MovingCars(), [Parameter("tracking", value=True)])
+    received: List[Detection3DArray] = []
+    h.peer.create_subscription(Detection3DArray, "tracks", received.append, RELIABLE)
+    h.wait_connected()
+    assert h.wait_for(lambda: h.node.pub_tracks.get_subscription_count() > 0, 10.0)
+    h.pub_info.publish(projection_to_camera_info(P2, W, H, Header(frame_id="cam_front_optical")))
+    assert h.wait_for(lambda: h.node.processor.has_camera_info, 10.0)  # no frame waits for its CameraInfo
+    for i in range(12):  # 10 Hz stamps, one frame at a time
+        header = Header(stamp=Time(sec=2000 + i // 10, nanosec=(i % 10) * 100_000_000), frame_id="cam_front_optical")
+        h.pub_info.publish(projection_to_camera_info(P2, W, H, header))
+        h.pub_image.publish(bgr_to_image_msg(h.pixels, header))
+        assert h.wait_for(lambda: len(received) > i, 20.0), f"no tracks array for frame {i}"
+    ids = [sorted(d.id for d in msg.detections) for msg in received]
+    assert ids[0] == [] and ids[1] == []  # tentative until the third hit
+    assert len(ids[2]) == 2 and all(x == ids[2] for x in ids[2:]), ids
+    assert [m.header.stamp.nanosec for m in received[:3]] == [0, 100_000_000, 200_000_000]
+    assert all(m.header.frame_id == "cam_front_optical" for m in received)
