@@ -117,19 +117,13 @@ def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames:
         stats["tracker_ms"].append((time.perf_counter() - t0) * 1e3)
         tracks["tracked_no_pose"] = trackers["tracked_no_pose"].update(dets, k / FPS)
         boxes = {"per-frame": dets, **{kind: [t.box for t in ts] for kind, ts in tracks.items()}}
-        for kind, bs in boxes.items():
-            scored = bs if kind == "per-frame" else [_with_score(t) for t in tracks[kind]]
-            write_label(pred_dirs[kind] / f"{name}.txt", detections_to_kitti(scored))
+        for kind, bs in boxes.items():  # a track's box carries the track's score
+            write_label(pred_dirs[kind] / f"{name}.txt", detections_to_kitti(bs))
         cars = {int(t): loc for t, loc, ty in zip(frame.tracks.track_id, frame.tracks.objects.location,
                                                   frame.tracks.objects.type) if ty == "Car"}
         labelled.append((cars, frame.pose))
         outputs.append((boxes, tracks))
     _score_sequence(labelled, outputs, stats)
-
-
-def _with_score(track) -> Detection:
-    from dataclasses import replace
-    return replace(track.box, score=float(track.score))
 
 
 def _score_sequence(labelled, outputs, stats: Dict[str, list]) -> None:

@@ -35,7 +35,6 @@ Conventions (they go into the README):
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Sequence
 
@@ -134,10 +133,9 @@ def detections_to_detection3d_array(detections: Sequence[Detection], header: Hea
 
 
 def tracks_to_detection3d_array(tracks: Sequence, header: Header) -> Detection3DArray:
-    """One ``Detection3D`` per track (rtm3d_core.tracking.Track: its filtered box, covariance and score),
-    ``id`` = the track id as text, the same in every frame the track lives."""
-    boxes = [dataclasses.replace(t.box, score=float(t.score)) for t in tracks]
-    out = detections_to_detection3d_array(boxes, header)
+    """One ``Detection3D`` per track (rtm3d_core.tracking.Track: its filtered box, covariance and score, which
+    ``Track.box`` carries), ``id`` = the track id as text, the same in every frame the track lives."""
+    out = detections_to_detection3d_array([t.box for t in tracks], header)
     for msg, track in zip(out.detections, tracks):
         msg.id = str(int(track.id))
     return out
