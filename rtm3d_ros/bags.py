@@ -38,7 +38,8 @@ from rosbags.typesys.store import Typestore
 from rtm3d_core.cli.signals import deferred
 
 __all__ = [
-    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "KITTI_IDS_KEY", "STORAGES", "bag_custom_data",
+    "BagError", "BagMessage", "BagTopic", "BagWriter", "DEFAULT_QOS", "KITTI_IDS_KEY", "KITTI_SEQUENCE_FRAMES_KEY",
+    "KITTI_SEQUENCE_KEY", "STORAGES", "bag_custom_data",
     "bag_storage",
     "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag",
     "serialize", "stamp_to_ns", "topics_of_type", "typestore", "vision_msgs_definition_dir",
@@ -52,6 +53,10 @@ _BAG_VERSION = 9
 # Bag metadata key (custom_data) under which rtm3d-make-bag records the KITTI frame id of each image,
 # so rtm3d-replay --kitti-out can name its prediction files after the frames.
 KITTI_IDS_KEY = "rtm3d.kitti_frame_ids"
+# A bag of one drive of a KITTI tracking folder (rtm3d-make-bag --sequence): the sequence's name (SSSS)
+# and each image's frame number in it (NNNNNN), for rtm3d-replay's tracking result files.
+KITTI_SEQUENCE_KEY = "rtm3d.kitti_sequence"
+KITTI_SEQUENCE_FRAMES_KEY = "rtm3d.kitti_sequence_frames"
 _REPO = Path(__file__).resolve().parents[1]
 
 

@@ -337,3 +337,120 @@ def test_a_truncated_mcap_gives_every_whole_message_before_the_cut(tmp_path):
     with pytest.raises(bags.BagError, match="cannot open bag"):
         with bags.open_bag(path):
             pass
+
+
+# ------------------------------------------------------------------------------ make_bag.py: drives
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory) -> Path:
+    """rtm3d-synth --sequences 2 --sequence-frames 6 at 5 fps (not the default 10), 320x96."""
+    from rtm3d_core.synth.camera import SyntheticCamera
+    from rtm3d_core.synth.sequences import generate_sequences
+
+    root = tmp_path_factory.mktemp("drives")
+    generate_sequences(root, sequences=2, frames=6, seed=5, fps=5.0, camera=SyntheticCamera.kitti((320, 96)))
+    return root
+
+
+def _drive_messages(bag: Path):
+    with bags.open_bag(bag) as reader:
+        return [(m, bags.deserialize(m.data, m.msgtype)) for m in bags.read_messages(reader)]
+
+
+def test_make_bag_of_a_drive_stamps_at_its_fps_with_its_odometry(drives, tmp_path):
+    from msg_adapters import optical_frame_offset
+    from nav_msgs.msg import Odometry
+    from scipy.spatial.transform import Rotation
+
+    from rtm3d_core.kitti import read_tracking_calib
+    from rtm3d_ros.drive_odometry import read_poses
+
+    out = tmp_path / "bag"
+    summary = make_bag.make_bag(drives, out, sequence="1", frame_id="cam0")
+    assert summary.sequence == "0001" and summary.rate == 5.0 and summary.odometry_topic == "/odom"
+    text = summary.format()
+    assert "6 frames of sequence 0001 (5 Hz)" in text and "/odom [nav_msgs/msg/Odometry]" in text
+    topics = bags.list_topics(out)
+    assert {n: (t.msgtype, t.count) for n, t in topics.items()} == {
+        "/camera/camera_info": ("sensor_msgs/msg/CameraInfo", 6), "/odom": ("nav_msgs/msg/Odometry", 6),
+        "/camera/image_raw": ("sensor_msgs/msg/Image", 6)}
+    custom = bags.bag_custom_data(out)
+    frames = " ".join(f"{k:06d}" for k in range(6))
+    assert custom[bags.KITTI_SEQUENCE_KEY] == "0001" and custom[bags.KITTI_SEQUENCE_FRAMES_KEY] == frames
+    # object ids of OUT/object/ (frame_map.txt): sequence 1's frames follow sequence 0's six
+    assert custom[bags.KITTI_IDS_KEY] == " ".join(f"{6 + k:06d}" for k in range(6))
+    msgs = _drive_messages(out)
+    assert [m.topic for m, _ in msgs[:3]] == ["/camera/camera_info", "/odom", "/camera/image_raw"]
+    images = [(m, x) for m, x in msgs if isinstance(x, Image)]
+    odom = [(m, x) for m, x in msgs if isinstance(x, Odometry)]
+    start = make_bag.DEFAULT_START_NS
+    assert [m.log_time for m, _ in images] == [start + k * 200_000_000 for k in range(6)]  # 1 / 5 fps apart
+    assert [m.log_time for m, _ in odom] == [m.log_time for m, _ in images]
+    png = cv2.imread(str(drives / "training" / "image_02" / "0001" / "000003.png"))
+    assert np.array_equal(np.frombuffer(bytes(images[3][1].data), np.uint8).reshape(png.shape), png)
+    # The pose is the optical frame's (the file's camera 0 moved by P2's offset t): same rotation,
+    # translation p + (I - R) t.
+    poses = read_poses(drives / "training" / "poses" / "0001.txt")
+    t = optical_frame_offset(read_tracking_calib(drives / "training" / "calib" / "0001.txt").P2)
+    assert 0.03 < np.linalg.norm(t) < 0.1
+    for (m, msg), pose in zip(odom, poses):
+        assert msg.header.frame_id == "odom" and msg.child_frame_id == "cam0"
+        assert bags.stamp_to_ns(msg.header.stamp) == m.log_time
+        q = msg.pose.pose.orientation
+        assert np.allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), pose[:3, :3], atol=1e-7)
+        p = msg.pose.pose.position
+        assert np.allclose([p.x, p.y, p.z], pose[:3, 3] + t - pose[:3, :3] @ t, atol=1e-9)
+    # Twist in the child frame by central differences: the ego drives forward, +z of the optical frame.
+    v = odom[2][1].twist.twist.linear
+    optical = [pose[:3, 3] + t - pose[:3, :3] @ t for pose in poses]
+    expected = poses[2][:3, :3].T @ (optical[3] - optical[1]) / 0.4
+    assert np.allclose([v.x, v.y, v.z], expected, atol=1e-6) and v.z > 1.0
+    assert all(x.twist.twist.linear.z > 1.0 for _, x in odom)
+
+
+def test_make_bag_of_a_drive_choice_and_errors(drives, tmp_path, capsys):
+    assert make_bag.main([str(drives), "--out", str(tmp_path / "a"), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "2 sequences (0000, 0001)" in err and "--sequence" in err and "\n" not in err
+    assert make_bag.main([str(drives), "--out", str(tmp_path / "b"), "--sequence", "0007"]) == 1
+    assert "no such sequence" in capsys.readouterr().err
+    assert make_bag.main([str(drives), "--out", str(tmp_path / "c"), "--sequence", "0", "--split", "val"]) == 1
+    assert "--sequence" in capsys.readouterr().err
+    assert not any((tmp_path / n).exists() for n in "abc")
+    # --rate wins over the drive's fps; a drive without a poses file gives a bag without odometry.
+    (drives / "training" / "poses" / "0000.txt").rename(tmp_path / "poses.txt")
+    try:
+        assert make_bag.main([str(drives), "--out", str(tmp_path / "d"), "--sequence", "0", "--rate", "20"]) == 0
+    finally:
+        (tmp_path / "poses.txt").rename(drives / "training" / "poses" / "0000.txt")
+    assert "no odometry" in capsys.readouterr().out
+    assert set(bags.list_topics(tmp_path / "d")) == {"/camera/camera_info", "/camera/image_raw"}
+    assert [m.log_time for m, x in _drive_messages(tmp_path / "d") if isinstance(x, Image)][:2] == [
+        make_bag.DEFAULT_START_NS, make_bag.DEFAULT_START_NS + 50_000_000]
+
+
+def test_make_bag_of_the_only_drive_without_naming_it(tmp_path):
+    from rtm3d_core.synth.camera import SyntheticCamera
+    from rtm3d_core.synth.sequences import generate_sequences
+
+    generate_sequences(tmp_path / "one", sequences=1, frames=2, seed=1, camera=SyntheticCamera.kitti((160, 48)))
+    summary = make_bag.make_bag(tmp_path / "one", tmp_path / "bag")
+    assert summary.sequence == "0000" and summary.rate == 10.0 and summary.frames == 2
+
+
+def test_pose_twists_turning_and_single_frame():
+    from rtm3d_ros.drive_odometry import body_twists
+
+    # A yaw about the camera's y axis (down) at 0.5 rad/s while driving 2 m/s along its own z.
+    t = np.arange(5) * 0.1
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    heading = 0.5 * t
+    poses[:, 0, 0] = poses[:, 2, 2] = np.cos(heading)
+    poses[:, 0, 2], poses[:, 2, 0] = np.sin(heading), -np.sin(heading)
+    poses[:, 0, 3], poses[:, 2, 3] = 4.0 * (1.0 - np.cos(heading)), 4.0 * np.sin(heading)  # s / w = 4 m
+    linear, angular = body_twists(poses, t)
+    assert np.allclose(angular, [[0.0, 0.5, 0.0]] * 5, atol=1e-9)
+    assert np.allclose(linear[1:-1, 2], 2.0, atol=0.01) and np.allclose(linear[:, 1], 0.0)
+    one = body_twists(poses[:1], t[:1])
+    assert not one[0].any() and not one[1].any()
+    with pytest.raises(ValueError, match="increase"):
+        body_twists(poses, t[::-1])
