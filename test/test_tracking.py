@@ -297,3 +297,35 @@ def test_classes_gate_and_outputs_are_the_tracks_own():
         tracker.update([], float("nan"))
     with pytest.raises(ValueError):
         tracker.update([], 0.6, ego_pose=np.eye(3))
+
+
+def test_trails_hold_the_last_filtered_centres_in_the_current_camera_frame():
+    """trail_length 5: each track's trail is its last <= 5 filtered bottom-face centres, oldest first and
+    ending with the current box; with ego poses on the turning drive the parked car's trail stays on the
+    car in the current camera frame (a path over ground), and editing a trail does not edit the tracker."""
+    assert Tracker().update([detection(1.0, 10.0)], 0.0) == [] and TrackerConfig().trail_length == 0
+    rng, tracker = np.random.default_rng(6), Tracker(TrackerConfig(trail_length=5))
+    parked = np.array([12.0, HEIGHT, 45.0])
+    lengths, mover = [], None
+    for k, (world_from_cam, start_from_cam, theta) in enumerate(_turning_drive(12)):
+        R, t = start_from_cam[:3, :3], start_from_cam[:3, 3]
+        here = R.T @ (parked - t)
+        moving = R.T @ (np.array([-5.0 + 5.0 * k * DT, HEIGHT, 30.0]) - t)
+        dets = [noisy(rng, here[0], here[2], yaw=wrap_angle(0.4 - theta)),
+                noisy(rng, moving[0], moving[2], yaw=wrap_angle(-theta))]
+        tracks = by_id(tracker.update(dets, k * DT, ego_pose=world_from_cam))
+        if tracks:
+            lengths.append(len(tracks[0].trail))
+            mover = tracks[1]
+    assert lengths == [3, 4, 5, 5, 5, 5, 5, 5, 5, 5]  # confirmed at the third hit, with its three centres
+    parked_track = tracks[0]
+    np.testing.assert_allclose(parked_track.trail[-1], parked_track.box.location)
+    assert np.linalg.norm(parked_track.trail - here, axis=1).max() < 0.6  # over ground: it did not move
+    # The crossing car's trail runs along its path: 5 m/s over the 4 steps between its oldest and newest.
+    assert 1.2 < np.linalg.norm(mover.trail[-1] - mover.trail[0]) < 2.8
+    parked_track.trail[:] = 99.0
+    again = by_id(tracker.update(dets, 1.2, ego_pose=world_from_cam))
+    assert np.abs(again[0].trail).max() < 60.0
+    assert np.isfinite(again[0].yaw_rate_variance) and again[0].yaw_rate_variance > 0.0
+    with pytest.raises(ValueError, match="trail_length"):
+        TrackerConfig(trail_length=-1)

@@ -32,6 +32,10 @@ class TrackBank:
     confirmed: np.ndarray  # [N] bool: reached min_hits consecutive hits once
     updated: np.ndarray  # [N] bool: matched (or born) this frame
     score: np.ndarray  # [N] smoothed score of the matched detections
+    # [N, L, 3] the last L (config.trail_length) filtered bottom-face centres (x, height, z) in the tracking
+    # frame, oldest first; the last trail_count [N] rows of each are filled.
+    trail: np.ndarray
+    trail_count: np.ndarray
 
     @classmethod
     def empty(cls) -> "TrackBank":
@@ -47,7 +51,7 @@ class TrackBank:
                    dimensions=floats(3), box2d=floats(4), velocity_walk=floats(), yaw_rate_walk=floats(),
                    noise_scale=floats(), innovation_mean=floats(2),
                    hits=ints(), streak=ints(), misses=ints(), age=ints(), confirmed=np.zeros(0, bool),
-                   updated=np.zeros(0, bool), score=floats())
+                   updated=np.zeros(0, bool), score=floats(), trail=floats(0, 3), trail_count=ints())
 
     def __len__(self) -> int:
         return len(self.ids)

@@ -71,6 +71,9 @@ class TrackerConfig:
     frame_rate_hz: float = 10.0
     # Output confirmed tracks that were not matched this frame too (their predicted box, coasting=True).
     output_coasting: bool = False
+    # Each track keeps its last this many filtered bottom-face centres (Track.trail, for rviz trails); 0: none
+    # (Track.trail None), which costs nothing.
+    trail_length: int = 0
     # A stamp earlier than the previous one, or later by more than this, resets every track.
     time_jump_reset_s: float = 1.0
     # Floors on a detection's standard deviations (the solver's covariance can be over-confident): the
@@ -106,6 +109,7 @@ class TrackerConfig:
              "need max_noise_scale >= 1 and maneuver_threshold > 0"),
             (self.position_sigma_floor <= 0.0 or self.yaw_sigma_floor <= 0.0, "the noise floors must be > 0"),
             (self.time_jump_reset_s <= 0.0, "time_jump_reset_s must be > 0"),
+            (self.trail_length < 0, "trail_length must be >= 0"),
         ) if bad]
         if problems:
             raise ValueError("TrackerConfig: " + "; ".join(problems))

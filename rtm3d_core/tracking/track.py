@@ -26,7 +26,9 @@ class Track:
     poses, else the velocity relative to the ego; the filter has no vertical velocity, so vy is 0 up to
     the camera's tilt against the tracking frame. ``velocity_covariance`` [2, 2] over (vx, vz) in the
     same axes. ``velocity_world`` [3]: the absolute velocity in the world frame of the ego poses (None
-    without them).
+    without them). ``trail`` [K, 3]: the track's last K <= config.trail_length filtered bottom-face centres
+    in the current camera frame, oldest first, ending with this frame's (None with trail_length 0); like
+    the velocity, a path over ground with ego poses, else relative to the moving camera.
     """
 
     id: int
@@ -41,6 +43,8 @@ class Track:
     misses: int  # consecutive frames unmatched up to this one
     score: float  # smoothed detection score times the fraction of frames matched
     coasting: bool  # not matched this frame: the box is the prediction
+    yaw_rate_variance: float = float("nan")  # rad^2/s^2, of yaw_rate
+    trail: Optional[np.ndarray] = None
 
 
 # Where the ground-plane filter's (x, z, yaw) go in a (x, y, z, yaw) covariance.
@@ -69,6 +73,20 @@ def velocities(bank: TrackBank, transform: Optional[FrameTransform]):
     return v @ Rt.T, R2 @ vcov @ R2.T, v @ transform.world_rotation.T
 
 
+def trails(bank: TrackBank, transform: Optional[FrameTransform]) -> List[Optional[np.ndarray]]:
+    """Each track's filled trail rows [K, 3] in the current camera frame (None each without trails)."""
+    n, length = len(bank), bank.trail.shape[1]
+    if length == 0:
+        return [None] * n
+    if transform is None:
+        points = bank.trail.copy()  # handed out: the caller's to modify, not the tracker's state
+    else:  # p_c = R^T (p_t - t), as rows: (p_t - t) @ R; one 2D product is the fastest
+        points = ((bank.trail.reshape(-1, 3) - transform.translation) @ transform.rotation).reshape(bank.trail.shape)
+    if (bank.trail_count == length).all():  # every trail full (the steady state): whole rows, no slicing
+        return list(points)
+    return [points[i, s:] for i, s in enumerate((length - bank.trail_count).tolist())]
+
+
 def build_tracks(bank: TrackBank, class_names: Sequence[str], transform: Optional[FrameTransform]) -> List[Track]:
     """The output of the tracks in ``bank`` (all of them), in the current camera frame. Every array
     handed out is a row of an array made here, so a caller may modify it without touching the tracker."""
@@ -87,10 +105,12 @@ def build_tracks(bank: TrackBank, class_names: Sequence[str], transform: Optiona
                alpha.tolist(), bank.state[:, kalman.YAW_RATE].tolist(), bank.age.tolist(), bank.hits.tolist(),
                bank.misses.tolist(), bank.updated.tolist(), list(box2d), list(position), list(bank.dimensions.copy()),
                list(cov), list(np.full((n, 9, 2), np.nan)), list(np.zeros((n, 9))), list(v), list(vcov),
-               [None] * n if v_world is None else list(v_world))
+               [None] * n if v_world is None else list(v_world),
+               bank.cov[:, kalman.YAW_RATE, kalman.YAW_RATE].tolist(), trails(bank, transform))
     return [Track(id=track_id, class_name=name, box=Detection(
                 class_name=name, score=s, box2d=b2d, location=loc, dimensions=dims, rotation_y=ry, alpha=a,
                 keypoints=kp, keypoint_confidences=kc, covariance=c), velocity=vel, velocity_covariance=vc,
-                velocity_world=vw, yaw_rate=yaw_rate, age=age, hits=hits, misses=misses, score=s, coasting=not updated)
-            for (track_id, name, s, ry, a, yaw_rate, age, hits, misses, updated, b2d, loc, dims, c, kp, kc, vel, vc, vw)
-            in rows]
+                velocity_world=vw, yaw_rate=yaw_rate, age=age, hits=hits, misses=misses, score=s, coasting=not updated,
+                yaw_rate_variance=yaw_rate_var, trail=trail)
+            for (track_id, name, s, ry, a, yaw_rate, age, hits, misses, updated, b2d, loc, dims, c, kp, kc, vel, vc, vw,
+                 yaw_rate_var, trail) in rows]

@@ -88,6 +88,7 @@ class Tracker:
             self._turn_around()
         deleted = self._prune()
         self._spawn(meas, codes, assoc.unmatched_detections)
+        self._record_trail()
         self._bank.confirmed |= self._bank.streak >= self.config.min_hits
         self.stats = FrameStats(len(assoc.matches), len(assoc.unmatched_detections), deleted, assoc.mean_cost,
                                 was_reset)
@@ -211,9 +212,19 @@ class Tracker:
             dimensions=meas.dimensions[index], box2d=meas.box2d[index], velocity_walk=table.velocity_walk[c],
             yaw_rate_walk=table.yaw_rate_walk[c], noise_scale=np.ones(k), innovation_mean=np.zeros((k, 2)),
             hits=ones, streak=ones.copy(), misses=zeros, age=zeros.copy(), confirmed=np.zeros(k, bool),
-            updated=np.ones(k, bool), score=meas.score[index])
+            updated=np.ones(k, bool), score=meas.score[index],
+            trail=np.zeros((k, self.config.trail_length, 3)), trail_count=zeros.copy())
         self._next_id += k
         self._bank = self._bank.extend(born)
+
+    def _record_trail(self) -> None:
+        """Append every track's filtered bottom-face centre (tracking frame) to its trail (config.trail_length)."""
+        b = self._bank
+        if self.config.trail_length == 0 or len(b) == 0:
+            return
+        b.trail[:, :-1] = b.trail[:, 1:]  # numpy copies overlapping slices as if through a buffer
+        b.trail[:, -1, 0], b.trail[:, -1, 1], b.trail[:, -1, 2] = b.state[:, kalman.X], b.height, b.state[:, kalman.Z]
+        np.minimum(b.trail_count + 1, self.config.trail_length, out=b.trail_count)
 
     def _output(self, transform: Optional[FrameTransform]) -> List[Track]:
         """The confirmed tracks to report this frame."""
