@@ -43,7 +43,7 @@ from rtm3d_core.inference.pipeline import DetectorInterface, frame_decode
 from rtm3d_core.core.detection import Detection
 from rtm3d_core.inference.image_quality import ImageQuality
 from rtm3d_core.inference.image_quality import assess as assess_image
-from rtm3d_core.tracking import Tracker, TrackerConfig
+from rtm3d_core.tracking import Track, Tracker, TrackerConfig
 
 from .diagnostics import FrameStats
 from .params import NodeSettings
@@ -138,6 +138,8 @@ class FrameResult:
     quality: Optional[ImageQuality] = None
     # The confirmed tracks after this frame (setting ``tracking``), Detection3D.id = track id; None: off.
     tracks: Optional[Detection3DArray] = None
+    # The same tracks as the tracker's Track objects (boxes in the image's optical frame, as the message's).
+    track_list: Optional[List[Track]] = None
 
 
 class FrameProcessor:
@@ -292,7 +294,7 @@ class FrameProcessor:
             "debug": (t4 - t3) * 1e3,
             "total": (t4 - t0) * 1e3,
         }
-        return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality, tracks)
+        return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality, *tracks)
 
     def _convert(self, image_msg: Union[Image, CompressedImage], size: Tuple[int, int]) -> Union[np.ndarray, Skip]:
         """The image as BGR, or the Skip saying why it cannot be used."""
@@ -331,18 +333,20 @@ class FrameProcessor:
         return d3, d2, marker_array, tracks, {"messages_3d": (t_3d - t0) * 1e3, "messages_2d": (t_2d - t_3d) * 1e3,
                                               "markers": (t_markers - t_2d) * 1e3, "tracking": (t3 - t_markers) * 1e3}
 
-    def _track(self, detections: List[Detection], header, s: NodeSettings) -> Optional[Detection3DArray]:
-        """The tracks after this frame's boxes (in the image's optical frame), or None with tracking off."""
+    def _track(self, detections: List[Detection], header, s: NodeSettings
+               ) -> Tuple[Optional[Detection3DArray], Optional[List[Track]]]:
+        """The tracks after this frame's boxes (in the image's optical frame) as the message and the
+        Track list, or (None, None) with tracking off."""
         if not s.tracking:
             self._tracker = None
-            return None
+            return None, None
         if self._tracker is None:
             self._tracker = Tracker(TrackerConfig())
         stamp = float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
         tracks = self._tracker.update(detections, stamp)
         step = self._tracker.stats
         self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset)
-        return tracks_to_detection3d_array(tracks, header)
+        return tracks_to_detection3d_array(tracks, header), tracks
 
     @staticmethod
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:
