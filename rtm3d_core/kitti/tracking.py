@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Dict, Iterable, List, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -218,3 +218,66 @@ def read_tracking_calib(path: PathLike) -> KittiCalib:
     if missing:
         raise KittiFormatError(path, f"missing key(s): {', '.join(missing)}")
     return KittiCalib(**found)
+
+
+class _BoxLike(Protocol):
+    """What :func:`write_tracking_results` reads of a box: the fields of
+    :class:`rtm3d_core.core.detection.Detection` (not imported here: core imports this package)."""
+
+    class_name: str
+    score: float
+    box2d: np.ndarray
+    location: np.ndarray
+    dimensions: np.ndarray
+    rotation_y: float
+    alpha: float
+
+
+class _TrackLike(Protocol):
+    """A :class:`rtm3d_core.tracking.Track`: an ``id`` and the filtered ``box``."""
+
+    id: int
+    box: _BoxLike
+
+
+#: One frame's tracked boxes: Track objects or ``(track_id, Detection)`` pairs.
+FrameTracks = Tuple[int, Sequence[Union[_TrackLike, Tuple[int, _BoxLike]]]]
+
+
+def _result_line(frame: int, item: Union[_TrackLike, Tuple[int, _BoxLike]]) -> str:
+    track_id, box = (item.id, item.box) if hasattr(item, "box") else item
+    if int(track_id) < 0:
+        raise ValueError(f"frame {frame}: track id {track_id} is negative (KITTI's -1 is DontCare)")
+    # A coasting track has no matched 2D box (NaN); KITTI's format has no "unknown" for it, and
+    # readers reject NaN, so it is written as an empty box at the origin (IoU 0 with everything).
+    bbox = np.nan_to_num(np.asarray(box.box2d, dtype=np.float64), nan=0.0)
+    return format_tracking_line(frame, int(track_id), str(box.class_name), -1, -1, float(box.alpha), bbox,
+                                box.dimensions, box.location, float(box.rotation_y), float(box.score))
+
+
+def write_tracking_results(path: PathLike, frames_tracks: Iterable[FrameTracks]) -> int:
+    """Write a KITTI tracking *results* file (``SSSS.txt``, one per sequence); returns the rows written.
+
+    ``frames_tracks`` yields ``(frame_index, items)`` per frame, where each item is a
+    :class:`rtm3d_core.tracking.Track` (its ``id`` and filtered ``box``; the box's score is the track
+    score) or a ``(track_id, Detection)`` pair. Each item becomes one 18-column line: frame, id, type,
+    truncated -1 and occluded -1 (unknown for predictions, as in KITTI's results format), alpha, bbox,
+    dimensions, location, rotation_y and score. Frames without items write nothing; parent folders are
+    created. Read back with :func:`read_tracking_results`.
+    """
+    lines = [_result_line(int(frame), item) for frame, items in frames_tracks for item in items]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(line + "\n" for line in lines))
+    return len(lines)
+
+
+def read_tracking_results(path: PathLike) -> KittiTracks:
+    """Read a tracking results file: :func:`read_tracking_label` that requires the 18th (score) column
+    (an empty file is zero rows with scores)."""
+    tracks = read_tracking_label(path)
+    if len(tracks) == 0:
+        return KittiTracks(tracks.frame, tracks.track_id, KittiObjects.empty(with_score=True))
+    if tracks.objects.score is None:
+        raise KittiFormatError(path, "a tracking results file needs the score (18th field) on every line", 1)
+    return tracks

@@ -1,0 +1,140 @@
+"""How alike a ground-truth box and a predicted box are, in [0, 1]: the score every tracking metric
+thresholds (a CLEAR / IDF1 match needs >= 0.5; HOTA sweeps the threshold alpha over 0.05 .. 0.95).
+
+Two similarities, chosen with ``--similarity``:
+
+``iou2d`` (:class:`BoxIoU2D`) -- the intersection over union of the image-plane boxes (the ``bbox``
+columns), as KITTI's 2D tracking benchmark and TrackEval's Kitti2DBox score it. Degenerate boxes (zero
+or negative area) have IoU 0 with everything.
+
+``ground`` (:class:`GroundCentreSimilarity`) -- the distance ``d`` between the two boxes' bottom-face
+centres on the ground plane (``x`` and ``z`` of the location; ``y``, the height, left out), scaled with
+the ground truth's depth::
+
+    sim = max(0, 1 - d / (tau * max(z_gt, z0)))        tau = 0.1, z0 = 10 m by default
+
+Why scaled with depth: a monocular detector measures depth from the apparent size and position of an
+object, so its depth error grows roughly in proportion to the depth (a pixel of error at 40 m is four
+times the metres of a pixel at 10 m). A fixed metre threshold (TrackEval's MOT15-3D similarity is
+``1 - d / 2 m``) therefore either forgives everything near by or matches nothing far away. With the
+defaults a CLEAR / IDF1 match (sim >= 0.5) needs the centre within 5 % of the depth: 0.5 m up to 10 m,
+1 m at 20 m, 2.5 m at 50 m; the similarity reaches 0 at twice that. ``z0`` keeps near objects from
+being held to centimetres (and the scale away from 0). The scale uses the *ground truth's* depth only,
+so a prediction cannot widen its own tolerance by placing itself farther away, and the matrix is the
+same whichever way a tracker errs.
+
+Both are plain functions of whole columns (one broadcast per frame, no Python loop over boxes).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, NamedTuple, Union
+
+import numpy as np
+
+_EPS = np.finfo(np.float64).eps
+
+
+class BoxColumns(NamedTuple):
+    """The columns a similarity reads of N boxes: ``bbox`` (N, 4) x1 y1 x2 y2 pixels and ``location``
+    (N, 3) bottom-face centre x y z in metres (camera frame), as in KITTI's files."""
+
+    bbox: np.ndarray
+    location: np.ndarray
+
+
+def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise overlap areas of (N, 4) and (M, 4) x1 y1 x2 y2 boxes, (N, M)."""
+    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    return np.maximum(width, 0.0) * np.maximum(height, 0.0)
+
+
+def _area(boxes: np.ndarray) -> np.ndarray:
+    return (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+
+
+def box_iou_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of (N, 4) and (M, 4) image boxes (x1 y1 x2 y2), (N, M); 0 for degenerate boxes."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    inter = _intersection(a, b)
+    area_a, area_b = _area(a), _area(b)
+    union = area_a[:, None] + area_b[None, :] - inter
+    inter[area_a <= _EPS, :] = 0.0
+    inter[:, area_b <= _EPS] = 0.0
+    inter[union <= _EPS] = 0.0
+    union[union <= _EPS] = 1.0
+    return inter / union
+
+
+def box_ioa_2d(a: np.ndarray, regions: np.ndarray) -> np.ndarray:
+    """Share of each box of ``a`` (N, 4) that lies inside each region (M, 4), (N, M): the overlap over
+    the box's own area (0 for a degenerate box). KITTI uses it to drop predictions in DontCare areas."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    regions = np.asarray(regions, dtype=np.float64).reshape(-1, 4)
+    inter = _intersection(a, regions)
+    area_a = _area(a)
+    out = np.zeros_like(inter)
+    valid = area_a > _EPS
+    out[valid] = inter[valid] / area_a[valid, None]
+    return out
+
+
+@dataclass(frozen=True)
+class BoxIoU2D:
+    """KITTI 2D tracking's similarity: IoU of the ``bbox`` columns."""
+
+    name: str = "iou2d"
+
+    def __call__(self, gt: BoxColumns, pred: BoxColumns) -> np.ndarray:
+        return box_iou_2d(gt.bbox, pred.bbox)
+
+    def describe(self) -> Dict[str, Union[str, float]]:
+        return {"name": self.name, "formula": "IoU of the image-plane boxes (bbox columns)"}
+
+
+@dataclass(frozen=True)
+class GroundCentreSimilarity:
+    """Ground-plane centre distance scaled with the ground truth's depth (see the module docstring)."""
+
+    tau: float = 0.1  # the similarity is 0 at a distance of tau * depth
+    z0: float = 10.0  # metres: depths below it are scaled as if at z0
+    name: str = "ground"
+
+    def __post_init__(self) -> None:
+        if not (self.tau > 0 and np.isfinite(self.tau)) or not (self.z0 > 0 and np.isfinite(self.z0)):
+            raise ValueError(f"GroundCentreSimilarity: tau and z0 must be positive, got {self.tau}, {self.z0}")
+
+    def __call__(self, gt: BoxColumns, pred: BoxColumns) -> np.ndarray:
+        return ground_centre_similarity(gt.location, pred.location, self.tau, self.z0)
+
+    def describe(self) -> Dict[str, Union[str, float]]:
+        return {"name": self.name, "formula": "max(0, 1 - d_xz / (tau * max(z_gt, z0)))",
+                "tau": self.tau, "z0_m": self.z0}
+
+
+def ground_centre_similarity(gt_location: np.ndarray, pred_location: np.ndarray, tau: float = 0.1,
+                             z0: float = 10.0) -> np.ndarray:
+    """``max(0, 1 - d / (tau * max(z_gt, z0)))`` for (N, 3) and (M, 3) camera-frame locations, (N, M);
+    ``d`` is the distance in the ground plane (x, z)."""
+    gt_location = np.asarray(gt_location, dtype=np.float64).reshape(-1, 3)
+    pred_location = np.asarray(pred_location, dtype=np.float64).reshape(-1, 3)
+    dx = gt_location[:, None, 0] - pred_location[None, :, 0]
+    dz = gt_location[:, None, 2] - pred_location[None, :, 2]
+    scale = tau * np.maximum(gt_location[:, 2], z0)
+    return np.maximum(0.0, 1.0 - np.hypot(dx, dz) / scale[:, None])
+
+
+#: The similarities by their ``--similarity`` name.
+Similarity = Union[BoxIoU2D, GroundCentreSimilarity]
+SIMILARITIES = ("iou2d", "ground")
+
+
+def make_similarity(name: str, tau: float = 0.1, z0: float = 10.0) -> Similarity:
+    """The similarity called ``name`` ("iou2d" or "ground"; tau and z0 only apply to "ground")."""
+    if name == "iou2d":
+        return BoxIoU2D()
+    if name == "ground":
+        return GroundCentreSimilarity(tau=float(tau), z0=float(z0))
+    raise ValueError(f"unknown similarity {name!r}: expected one of {', '.join(SIMILARITIES)}")
