@@ -15,6 +15,15 @@ Outputs, next to the image topic's namespace ``NS`` (``/camera/image_raw`` -> ``
 * ``NS/detections``     vision_msgs/msg/Detection3DArray (empty array when nothing was found)
 * ``NS/detections_2d``  vision_msgs/msg/Detection2DArray
 * ``NS/markers``        visualization_msgs/msg/MarkerArray (rviz boxes + labels)
+* ``NS/tracks``         vision_msgs/msg/Detection3DArray of the confirmed tracks, Detection3D.id = the
+  track id (only with the node's setting ``tracking`` on, as the node publishes it)
+
+With tracking on, ``tracking_results`` (``--tracking-results DIR``) also writes KITTI tracking result
+files: DIR/SSSS.txt for the bag's drive (rtm3d-make-bag --sequence records SSSS and each image's frame
+number; else 0000.txt and the image index), 18 columns per track and frame (rtm3d_core.kitti.tracking.
+write_tracking_results) in the labels' camera-0 frame, as --kitti-out's files are; a track without a
+2D box this frame gets its 3D box's projection. The tracker runs without ego poses here: a bag's
+``/odom`` is not read (the FrameProcessor takes none yet).
 
 A frame that cannot be processed (image before any CameraInfo, undecodable image, size mismatch
 with the CameraInfo, detector failure) gets no output message; it is listed with its reason in the
@@ -23,6 +32,7 @@ summary instead, so every input image is accounted for.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 import time
@@ -36,16 +46,18 @@ import numpy as np
 from rtm3d_core.inference.pipeline import build_detector, synthetic_only_warning
 from rtm3d_core.inference.settings import (SETTINGS, ParamsFileError, PipelineSettings, add_setting_options,
                                  settings_from_args)
-from rtm3d_core.core.detection import detections_to_kitti
+from rtm3d_core.core.detection import Detection, detections_to_kitti
 from rtm3d_core.cli.signals import deferred, exit_status, interrupt_name, terminate_as_interrupt
 
 from .params import NODE_NAME
-from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, STORAGES, BagError, BagMessage, BagTopic, BagWriter, bag_custom_data,
-                   bag_storage, deserialize, list_topics, message_class, open_bag, read_messages, topics_of_type)
+from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, KITTI_SEQUENCE_FRAMES_KEY, KITTI_SEQUENCE_KEY, STORAGES, BagError,
+                   BagMessage, BagTopic, BagWriter, bag_custom_data, bag_storage, deserialize, list_topics,
+                   message_class, open_bag, read_messages, topics_of_type)
 
 __all__ = [
-    "CAMERA_INFO_TYPE", "IMAGE_TYPES", "OUTPUT_TOPICS", "ReplayError", "ReplaySummary", "SkippedFrame", "build_parser",
-    "choose_topics", "detections_to_kitti", "main", "output_namespace", "output_topics", "replay",
+    "CAMERA_INFO_TYPE", "IMAGE_TYPES", "OUTPUT_TOPICS", "ReplayError", "ReplaySummary", "SkippedFrame",
+    "TrackingResults", "build_parser", "choose_topics", "detections_to_kitti", "labels_frame_box", "main",
+    "output_namespace", "output_topics", "replay",
 ]
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -55,6 +67,7 @@ OUTPUT_TOPICS: Dict[str, Tuple[str, str]] = {
     "detections_3d": ("detections", "vision_msgs/msg/Detection3DArray"),
     "detections_2d": ("detections_2d", "vision_msgs/msg/Detection2DArray"),
     "markers": ("markers", "visualization_msgs/msg/MarkerArray"),
+    "tracks": ("tracks", "vision_msgs/msg/Detection3DArray"),  # only with tracking on
 }
 # Reasons a frame can be skipped (the FrameProcessor's SkipReason values, plus our own for CDR).
 UNDECODABLE = "bad_image"
@@ -88,6 +101,9 @@ class ReplaySummary:
     copied: Dict[str, int] = field(default_factory=dict)  # --copy-input: topic -> messages
     not_copied: Dict[str, str] = field(default_factory=dict)  # topic -> why
     kitti_names: str = ""  # "" (no --kitti-out), "index" or "kitti ids"
+    track_boxes: int = 0  # tracked boxes written on NS/tracks (tracking on)
+    track_ids: int = 0  # distinct track ids among them
+    tracking_results: str = ""  # the KITTI tracking result file written ("" none)
     seconds: float = 0.0
     interrupted: bool = False
     interrupted_by: str = ""  # SIGINT, SIGTERM or SIGHUP
@@ -125,6 +141,10 @@ class ReplaySummary:
             lines.append(f"  not copied: {topic}: {why}")
         if self.kitti_names:
             lines.append(f"  KITTI files named by {self.kitti_names}")
+        if "tracks" in self.output_topics:
+            lines.append(f"  tracking: {self.track_boxes} tracked boxes of {self.track_ids} tracks on "
+                         f"{self.output_topics['tracks']}"
+                         + (f"; KITTI tracking results {self.tracking_results}" if self.tracking_results else ""))
         return "\n".join(lines)
 
 
@@ -137,9 +157,10 @@ def output_namespace(image_topic: str) -> str:
     return "/" + "/".join(parts[:-1]) if len(parts) > 1 else ""
 
 
-def output_topics(namespace: str) -> Dict[str, str]:
+def output_topics(namespace: str, tracking: bool = False) -> Dict[str, str]:
+    """role -> topic of the outputs under ``namespace``; ``tracks`` only with ``tracking``."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    return {role: f"{ns}/{name}" for role, (name, _) in OUTPUT_TOPICS.items()}
+    return {role: f"{ns}/{name}" for role, (name, _) in OUTPUT_TOPICS.items() if tracking or role != "tracks"}
 
 
 def _listing(topics: Sequence[BagTopic]) -> str:
@@ -194,6 +215,48 @@ def _kitti_ids(bag: Path, image: BagTopic) -> Optional[List[str]]:
     return ids if ids and len(ids) == image.count and all(i.isdigit() for i in ids) else None
 
 
+def _sequence_frames(bag: Path, image: BagTopic) -> Tuple[str, Optional[List[int]]]:
+    """(SSSS, each image's frame number) as rtm3d-make-bag --sequence recorded them; ("0000", None)
+    (the image index then) for a bag without them or whose numbers do not match its images."""
+    custom = bag_custom_data(bag)
+    frames = custom.get(KITTI_SEQUENCE_FRAMES_KEY, "").split()
+    numbers = [int(f) for f in frames] if len(frames) == image.count and all(f.isdigit() for f in frames) else None
+    return custom.get(KITTI_SEQUENCE_KEY, "").strip() or "0000", numbers
+
+
+def labels_frame_box(box: Detection, P: np.ndarray, image_size: Tuple[int, int]) -> Detection:
+    """A track's box, which the FrameProcessor keeps in the image's optical frame, in the frame P projects
+    from (the labels' camera 0, as --kitti-out writes), its alpha from there; its 2D box the matched
+    detection's, else (coasting) the projection of the 3D box clipped to the image."""
+    from msg_adapters import optical_frame_offset
+    from rtm3d_core.core.geometry import projected_box2d, rotation_y_to_alpha
+
+    box = box.translated(-optical_frame_offset(P))
+    box2d = np.asarray(box.box2d, dtype=np.float64)
+    if not np.isfinite(box2d).all():
+        box2d = projected_box2d(P, box.location[None], np.asarray(box.dimensions)[None], [box.rotation_y],
+                                image_size)[0]
+    return dataclasses.replace(box, box2d=box2d, alpha=float(rotation_y_to_alpha(box.rotation_y, box.location)))
+
+
+class TrackingResults:
+    """A replay's KITTI tracking result rows, frame by frame, written to ``path`` at its end."""
+
+    def __init__(self, path: Path, frame_numbers: Optional[List[int]]) -> None:
+        self.path, self.frame_numbers = path, frame_numbers
+        self.frames: List[Tuple[int, List[Tuple[int, Detection]]]] = []
+
+    def add(self, index: int, tracks: Sequence[Any], P: np.ndarray, image_size: Tuple[int, int]) -> None:
+        """The tracks (rtm3d_core.tracking.Track) after image ``index`` of the bag."""
+        frame = self.frame_numbers[index] if self.frame_numbers else index
+        self.frames.append((frame, [(int(t.id), labels_frame_box(t.box, P, image_size)) for t in tracks]))
+
+    def write(self) -> int:
+        from rtm3d_core.kitti.tracking import write_tracking_results
+
+        return write_tracking_results(self.path, self.frames)
+
+
 # ------------------------------------------------------------------------------ replay
 #: The node's parameters that change what a replay writes (the others -- compressed, debug_image -- are
 #: about the node's topics; a parameters file may still carry them).
@@ -230,7 +293,7 @@ def _add_output_topics(writer: BagWriter, outputs: Dict[str, str], copied: Dict[
                        summary: ReplaySummary) -> None:
     """The detection topics, and the input topics to copy (a type neither the bag nor our typestore
     defines is listed in the summary instead)."""
-    for role, topic in outputs.items():
+    for role, topic in outputs.items():  # the node's order: tracks (with tracking) last
         writer.add_topic(topic, OUTPUT_TOPICS[role][1], qos=(DEFAULT_QOS,))
     for t in copied.values():
         try:
@@ -240,16 +303,19 @@ def _add_output_topics(writer: BagWriter, outputs: Dict[str, str], copied: Dict[
 
 
 class _FrameSink:
-    """The per-frame half of a replay: each image through the FrameProcessor, its three messages into
-    the output bag and its KITTI file / PNG beside it, the summary kept up to date."""
+    """The per-frame half of a replay: each image through the FrameProcessor, its messages into the
+    output bag and its KITTI file / PNG / tracking rows beside it, the summary kept up to date."""
 
     def __init__(self, processor, image: BagTopic, writer: BagWriter, outputs: Dict[str, str],
                  summary: ReplaySummary, bar, kitti_dir: Optional[Path], render_dir: Optional[Path],
-                 kitti_ids: Optional[List[str]], labels_dir: Optional[Path] = None) -> None:
+                 kitti_ids: Optional[List[str]], labels_dir: Optional[Path] = None,
+                 tracking_results: Optional[TrackingResults] = None) -> None:
         self.processor, self.image, self.writer, self.outputs = processor, image, writer, outputs
         self.summary, self.bar = summary, bar
         self.kitti_dir, self.render_dir, self.kitti_ids = kitti_dir, render_dir, kitti_ids
         self.labels_dir = labels_dir
+        self.tracking_results = tracking_results
+        self.track_ids: set = set()
         self.image_cls = message_class(image.msgtype)
 
     def run(self, reader, info: BagTopic, copy_input: bool) -> None:
@@ -281,6 +347,15 @@ class _FrameSink:
     def frames(self, pending: List[BagMessage]) -> None:
         for msg in pending:
             self.frame(msg)
+
+    def tracks(self, index: int, log_time: int, result) -> None:
+        """The frame's tracks array into the bag, its rows into the tracking results."""
+        self.writer.write(self.outputs["tracks"], log_time, result.tracks)
+        self.summary.track_boxes += len(result.tracks.detections)
+        self.track_ids.update(d.id for d in result.tracks.detections)
+        self.summary.track_ids = len(self.track_ids)
+        if self.tracking_results is not None and result.track_list is not None:
+            self.tracking_results.add(index, result.track_list, self.processor.projection, self.processor.image_size)
 
     def frame(self, msg: BagMessage) -> None:
         from msg_adapters import image_to_bgr
@@ -318,6 +393,8 @@ class _FrameSink:
             summary.processed += 1
             summary.detections += len(result.detections)
             summary.frame_ms.append(float(result.timings.get("total", 0.0)))
+            if result.tracks is not None and "tracks" in self.outputs:
+                self.tracks(index, msg.log_time, result)
         if self.render_dir is not None:
             import cv2
 
@@ -336,11 +413,13 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
            kitti_out: Optional[Union[str, Path]] = None, render: Optional[Union[str, Path]] = None,
            copy_input: bool = False, storage: Optional[str] = None, namespace: Optional[str] = None,
            overwrite: bool = False, progress: bool = False,
-           labels: Optional[Union[str, Path]] = None) -> ReplaySummary:
+           labels: Optional[Union[str, Path]] = None,
+           tracking_results: Optional[Union[str, Path]] = None) -> ReplaySummary:
     """Run the detector over ``input_bag`` and write ``output_bag``; see the module docstring.
 
     ``labels``: a KITTI label_2 folder of the bag's frames (files named like the KITTI outputs); the
-    ``render`` pictures then show the ground truth too.
+    ``render`` pictures then show the ground truth too. ``tracking_results``: a folder for the KITTI
+    tracking result file of the bag's drive (needs ``settings.tracking``).
 
     ``settings``: the node's parameters (rtm3d_core.inference.settings.PipelineSettings, e.g. from its parameters
     file): the detector is built and each frame decoded from them exactly as the node does.
@@ -357,10 +436,14 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     storage = _check_output(input_bag, output_bag, storage, overwrite)
     settings = settings if settings is not None else PipelineSettings()
     kitti_dir, render_dir, labels_dir = _output_folders(kitti_out, render, labels)
+    if tracking_results is not None and not settings.tracking:
+        raise ReplayError("--tracking-results needs the tracker: pass --tracking (or tracking: true in the "
+                          "parameters file)")
     with open_bag(input_bag) as reader:
         topics = list_topics(reader)
         image, info = choose_topics(input_bag, topics, image_topic, camera_info_topic)
-        outputs = output_topics(output_namespace(image.name) if namespace is None else namespace)
+        outputs = output_topics(output_namespace(image.name) if namespace is None else namespace,
+                                tracking=bool(settings.tracking))
         if copy_input and (clash := sorted(set(outputs.values()) & set(topics))):
             raise ReplayError(f"{input_bag}: output topics {', '.join(clash)} already exist in the input; "
                               f"--copy-input would mix them (choose --output-namespace)")
@@ -373,12 +456,26 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
         summary = ReplaySummary(input_bag, output_bag, storage, image.name, info.name, outputs,
                                 kitti_names="" if kitti_dir is None else
                                 ("KITTI frame ids from the bag (rtm3d-make-bag)" if kitti_ids else "image index"))
+        results = _tracking_results(tracking_results, input_bag, image)
         with BagWriter(output_bag, storage, overwrite=overwrite) as writer:
             _add_output_topics(writer, outputs, topics if copy_input else {}, summary)
             _run_frames(reader, info, copy_input, progress, summary, image.count,
                         lambda bar: _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir,
-                                               kitti_ids, labels_dir))
+                                               kitti_ids, labels_dir, results))
+    if results is not None:  # also after an interrupt: the rows of the frames replayed
+        results.write()
+        summary.tracking_results = str(results.path)
     return summary
+
+
+def _tracking_results(folder: Optional[Union[str, Path]], bag: Path, image: BagTopic) -> Optional[TrackingResults]:
+    """The result file DIR/SSSS.txt of the bag's drive (its folder created), None without a folder."""
+    if folder is None:
+        return None
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    name, numbers = _sequence_frames(bag, image)
+    return TrackingResults(folder / f"{name}.txt", numbers)
 
 
 def _check_output(input_bag: Path, output_bag: Path, storage: Optional[str], overwrite: bool) -> str:
@@ -431,6 +528,8 @@ a new bag with the detections, exactly as the rtm3d node would publish them:
   NS/detections     vision_msgs/msg/Detection3DArray   (empty array when nothing is found)
   NS/detections_2d  vision_msgs/msg/Detection2DArray
   NS/markers        visualization_msgs/msg/MarkerArray
+  NS/tracks         vision_msgs/msg/Detection3DArray, the confirmed tracks (only with --tracking;
+                    Detection3D.id = the track id, stable across frames)
 
 NS is the image topic's namespace (/camera/image_raw -> /camera). Each output has the image's
 header and log time. The image topic (sensor_msgs/msg/Image or CompressedImage) and the
@@ -444,6 +543,9 @@ _EPILOG = """\
 --kitti-out writes one KITTI prediction file per image (also empty ones, and for skipped images),
 named by the frame ids rtm3d-make-bag stored in the bag, else by image index (000000.txt, ...),
 ready for rtm3d-eval. --render writes PNGs: boxes on the image plus a bird's-eye view.
+--tracking --tracking-results DIR writes DIR/SSSS.txt, KITTI's tracking results format (frame,
+track id, type, -1, -1, alpha, bbox, dimensions, location, rotation_y, score per tracked box),
+frames numbered as rtm3d-make-bag --sequence recorded them.
 
 exit status: 0 success, 1 unreadable bag / unclear topics / bad checkpoint (one line on stderr
 naming the file), 2 bad command line, 128 + the signal number when stopped by SIGINT (130),
@@ -471,6 +573,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_setting_options(settings, REPLAY_SETTINGS)
     parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
     parser.add_argument("--render", type=Path, metavar="DIR", help="also write pictures of the detections here")
+    parser.add_argument("--tracking-results", type=Path, metavar="DIR",
+                        help="with --tracking: also write the KITTI tracking result file of the bag's drive here "
+                             "(DIR/SSSS.txt, SSSS as rtm3d-make-bag --sequence recorded it, else 0000)")
     parser.add_argument("--labels", type=Path, metavar="DIR",
                         help="KITTI label_2 folder of the bag's frames: --render draws the ground truth too")
     parser.add_argument("--copy-input", action="store_true",
@@ -490,7 +595,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             summary = replay(args.input, args.out, image_topic=args.image_topic,
                              camera_info_topic=args.camera_info_topic, settings=settings,
                              kitti_out=args.kitti_out, render=args.render,
-                             labels=args.labels,
+                             labels=args.labels, tracking_results=args.tracking_results,
                              copy_input=args.copy_input, storage=args.storage, namespace=args.output_namespace,
                              overwrite=args.overwrite, progress=not args.no_progress and sys.stderr.isatty())
     except (BagError, ReplayError, ParamsFileError) as err:

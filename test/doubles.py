@@ -68,3 +68,43 @@ class WrappedDetector:
 
     def detect(self, image, P, decode: Optional[DecodeConfig] = None):
         return self.inner.detect(image, P, decode)
+
+
+class TruthDetector(StubDetector):
+    """The labelled objects of a drive as its detections (score 0.9, a fixed 4x4 covariance): a perfect
+    detector for testing what comes after it (tracking). Which frame an image is comes from its pixels
+    (the drive's image_02 PNGs, as rtm3d-make-bag puts them in a bag), so dropped or repeated frames
+    are still answered right; an unknown image gets no detections (recorded in ``unknown``)."""
+
+    def __init__(self, root, sequence: str = "0000") -> None:
+        import hashlib
+        from pathlib import Path
+
+        import cv2
+
+        from rtm3d_core.kitti import read_tracking_label
+
+        super().__init__()
+        self._digest = lambda image: hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest()
+        training = Path(root) / "training"
+        self.labels = read_tracking_label(training / "label_02" / f"{sequence}.txt")
+        self.frame_of = {self._digest(cv2.imread(str(path), cv2.IMREAD_COLOR)): int(path.stem)
+                         for path in sorted((training / "image_02" / sequence).glob("*.png"))}
+        self.frames_seen: List[int] = []
+        self.unknown = 0
+
+    def detect(self, image, P, decode: Optional[DecodeConfig] = None):
+        frame = self.frame_of.get(self._digest(image))
+        if frame is None:
+            self.unknown += 1
+            self.detections = []
+        else:
+            self.frames_seen.append(frame)
+            rows = self.labels.at_frame(frame)
+            o = rows.objects[rows.track_id >= 0]
+            cov = np.diag([0.2, 0.05, 0.5, 0.05]) ** 2
+            self.detections = [Detection(str(o.type[i]), 0.9, o.bbox[i].copy(), o.location[i].copy(),
+                                         o.dimensions[i].copy(), float(o.rotation_y[i]), float(o.alpha[i]),
+                                         covariance=cov.copy()) for i in range(len(o))
+                               if str(o.type[i]) in self.class_names]
+        return super().detect(image, P, decode)

@@ -402,3 +402,69 @@ def test_a_bag_where_nothing_could_be_processed_exits_non_zero(checkpoint, tmp_p
     err = capsys.readouterr().err
     assert status == 1
     assert "none of the 3 images could be processed (3 no_camera_info)" in err
+
+
+# ------------------------------------------------------------------------------ tracking
+@pytest.fixture(scope="module")
+def drive_bag(tmp_path_factory):
+    """A 10-frame drive (rtm3d-synth --sequences, 320x96) and its bag (rtm3d-make-bag --sequence 0)."""
+    from rtm3d_core.synth.camera import SyntheticCamera
+    from rtm3d_core.synth.sequences import generate_sequences
+
+    root = tmp_path_factory.mktemp("drive")
+    generate_sequences(root / "drive", sequences=1, frames=10, seed=11, camera=SyntheticCamera.kitti(SIZE))
+    make_bag(root / "drive", root / "bag", sequence="0")
+    return root / "drive", root / "bag"
+
+
+def test_replay_with_tracking_writes_tracks_and_kitti_tracking_results(drive_bag, tmp_path):
+    from doubles import TruthDetector
+    from msg_adapters import optical_frame_offset
+    from rtm3d_core.kitti import read_tracking_calib, read_tracking_label
+    from rtm3d_core.kitti.tracking import read_tracking_results
+
+    drive, bag = drive_bag
+    truth = TruthDetector(drive)
+    summary = replay.replay(bag, tmp_path / "out", detector=truth, settings=PipelineSettings(tracking=True),
+                            tracking_results=tmp_path / "results")
+    assert truth.frames_seen == list(range(10)) and truth.unknown == 0
+    assert summary.output_topics["tracks"] == "/camera/tracks"
+    assert bags.list_topics(tmp_path / "out")["/camera/tracks"].msgtype == "vision_msgs/msg/Detection3DArray"
+    arrays = [x for m, x in _read(tmp_path / "out") if m.topic == "/camera/tracks"]
+    assert len(arrays) == 10 and arrays[0].detections == [] and arrays[-1].detections  # confirmed from the 3rd hit
+    assert summary.track_boxes == sum(len(a.detections) for a in arrays) > 0
+    assert summary.tracking_results == str(tmp_path / "results" / "0000.txt") and "tracking:" in summary.format()
+    rows = read_tracking_results(tmp_path / "results" / "0000.txt")
+    assert len(rows) == summary.track_boxes and rows.objects.score is not None
+    assert all(len(line.split()) == 18 for line in (tmp_path / "results" / "0000.txt").read_text().splitlines())
+    # The rows are the tracks arrays' boxes (same ids per frame) moved from the image's optical frame
+    # (the messages') to the labels' camera 0 (P2's offset t undone), bottom-face centres.
+    calib = read_tracking_calib(drive / "training" / "calib" / "0000.txt")
+    t = optical_frame_offset(calib.P2)
+    for frame, array in enumerate(arrays):
+        at = rows[rows.frame == frame]
+        assert sorted(at.track_id.tolist()) == sorted(int(d.id) for d in array.detections)
+        for d in array.detections:
+            row = at.objects[at.track_id == int(d.id)]
+            c, size = d.bbox.center.position, d.bbox.size
+            assert np.allclose(row.location[0], [c.x - t[0], c.y - t[1] + size.y / 2, c.z - t[2]], atol=2e-6)
+    labels = read_tracking_label(drive / "training" / "label_02" / "0000.txt")
+    for i in range(len(rows)):  # each track is on a labelled road user (the filter lags a little)
+        at = labels.at_frame(int(rows.frame[i]))
+        assert np.linalg.norm(at.objects.location - rows.objects.location[i], axis=1).min() < 1.5
+    assert np.isfinite(rows.objects.bbox).all() and (rows.objects.bbox[:, 2] > rows.objects.bbox[:, 0]).all()
+
+
+def test_replay_without_tracking_writes_no_tracks(drive_bag, tmp_path, capsys):
+    from doubles import TruthDetector
+
+    drive, bag = drive_bag
+    summary = replay.replay(bag, tmp_path / "out", detector=TruthDetector(drive))
+    assert "tracks" not in summary.output_topics and "/camera/tracks" not in bags.list_topics(tmp_path / "out")
+    assert "tracking:" not in summary.format()
+    with pytest.raises(replay.ReplayError, match="--tracking"):
+        replay.replay(bag, tmp_path / "out2", detector=TruthDetector(drive), tracking_results=tmp_path / "r")
+    assert not (tmp_path / "out2").exists() and not (tmp_path / "r").exists()
+    # The command line: --tracking from the options (or the parameters file), the file named by the sequence.
+    assert replay.main([str(bag), "--out", str(tmp_path / "out3"), "--tracking-results", str(tmp_path / "r")]) == 1
+    assert "--tracking" in capsys.readouterr().err
