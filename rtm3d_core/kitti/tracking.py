@@ -15,6 +15,10 @@ differences that KITTI's tracking devkit spells out:
 ``occluded`` is 0 fully visible, 1 partly, 2 largely occluded, 3 unknown. Floats are written with
 six decimals ("%f"), as KITTI's own files are; the score, if any, as the shortest exact decimal.
 
+Tracking *results* (a tracker's output, what rtm3d-eval-tracking scores) are the same lines with the
+score: :func:`write_tracking_results` writes them from Track objects or ``(id, Detection)`` pairs
+(truncated and occluded -1), :func:`read_tracking_results` reads them back.
+
 A tracking calib file holds the same matrices as an object one but spells them as KITTI's tracking
 files do: ``P0:`` .. ``P3:`` with a colon, then ``R_rect``, ``Tr_velo_cam`` and ``Tr_imu_velo``
 without one. :func:`read_tracking_calib` reads both spellings (and the object benchmark's key names).

@@ -43,42 +43,80 @@ class BoxColumns(NamedTuple):
     location: np.ndarray
 
 
-def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise overlap areas of (N, 4) and (M, 4) x1 y1 x2 y2 boxes, (N, M)."""
-    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    return np.maximum(width, 0.0) * np.maximum(height, 0.0)
-
-
 def _area(boxes: np.ndarray) -> np.ndarray:
     return (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
 
 
-def box_iou_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of (N, 4) and (M, 4) image boxes (x1 y1 x2 y2), (N, M); 0 for degenerate boxes."""
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Overlap areas of aligned (K, 4) x1 y1 x2 y2 boxes, (K,)."""
+    width = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
+    height = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
+    return np.maximum(width, 0.0) * np.maximum(height, 0.0)
+
+
+def _boxes(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64).reshape(-1, 4)
+
+
+def _all_pairs(n: int, m: int):
+    """Row indices (n * m,) of every (i, j) pair, row-major: (0, 0), (0, 1), ..."""
+    return np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+
+
+def iou_aligned(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of aligned image boxes ``a[k]``, ``b[k]`` (x1 y1 x2 y2), (K,); 0 for a degenerate box."""
+    a, b = _boxes(a), _boxes(b)
     inter = _intersection(a, b)
     area_a, area_b = _area(a), _area(b)
-    union = area_a[:, None] + area_b[None, :] - inter
-    inter[area_a <= _EPS, :] = 0.0
-    inter[:, area_b <= _EPS] = 0.0
-    inter[union <= _EPS] = 0.0
+    union = area_a + area_b - inter
+    inter[(area_a <= _EPS) | (area_b <= _EPS) | (union <= _EPS)] = 0.0
     union[union <= _EPS] = 1.0
     return inter / union
 
 
-def box_ioa_2d(a: np.ndarray, regions: np.ndarray) -> np.ndarray:
-    """Share of each box of ``a`` (N, 4) that lies inside each region (M, 4), (N, M): the overlap over
-    the box's own area (0 for a degenerate box). KITTI uses it to drop predictions in DontCare areas."""
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    regions = np.asarray(regions, dtype=np.float64).reshape(-1, 4)
+def ioa_aligned(a: np.ndarray, regions: np.ndarray) -> np.ndarray:
+    """Share of box ``a[k]`` inside region ``regions[k]``, (K,): the overlap over the box's own area (0 for
+    a degenerate box). KITTI uses it to drop predictions in DontCare areas."""
+    a, regions = _boxes(a), _boxes(regions)
     inter = _intersection(a, regions)
     area_a = _area(a)
     out = np.zeros_like(inter)
     valid = area_a > _EPS
-    out[valid] = inter[valid] / area_a[valid, None]
+    out[valid] = inter[valid] / area_a[valid]
     return out
+
+
+def box_iou_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of (N, 4) and (M, 4) image boxes, (N, M)."""
+    a, b = _boxes(a), _boxes(b)
+    i, j = _all_pairs(len(a), len(b))
+    return iou_aligned(a[i], b[j]).reshape(len(a), len(b))
+
+
+def box_ioa_2d(a: np.ndarray, regions: np.ndarray) -> np.ndarray:
+    """Pairwise :func:`ioa_aligned` of (N, 4) boxes and (M, 4) regions, (N, M)."""
+    a, regions = _boxes(a), _boxes(regions)
+    i, j = _all_pairs(len(a), len(regions))
+    return ioa_aligned(a[i], regions[j]).reshape(len(a), len(regions))
+
+
+def ground_aligned(gt_location: np.ndarray, pred_location: np.ndarray, tau: float = 0.1,
+                   z0: float = 10.0) -> np.ndarray:
+    """``max(0, 1 - d / (tau * max(z_gt, z0)))`` of aligned (K, 3) camera-frame locations, (K,); ``d`` is
+    the distance in the ground plane (x, z)."""
+    gt_location = np.asarray(gt_location, dtype=np.float64).reshape(-1, 3)
+    pred_location = np.asarray(pred_location, dtype=np.float64).reshape(-1, 3)
+    distance = np.hypot(gt_location[:, 0] - pred_location[:, 0], gt_location[:, 2] - pred_location[:, 2])
+    return np.maximum(0.0, 1.0 - distance / (tau * np.maximum(gt_location[:, 2], z0)))
+
+
+def ground_centre_similarity(gt_location: np.ndarray, pred_location: np.ndarray, tau: float = 0.1,
+                             z0: float = 10.0) -> np.ndarray:
+    """Pairwise :func:`ground_aligned` of (N, 3) and (M, 3) locations, (N, M)."""
+    gt_location = np.asarray(gt_location, dtype=np.float64).reshape(-1, 3)
+    pred_location = np.asarray(pred_location, dtype=np.float64).reshape(-1, 3)
+    i, j = _all_pairs(len(gt_location), len(pred_location))
+    return ground_aligned(gt_location[i], pred_location[j], tau, z0).reshape(len(gt_location), len(pred_location))
 
 
 @dataclass(frozen=True)
@@ -87,7 +125,12 @@ class BoxIoU2D:
 
     name: str = "iou2d"
 
+    def aligned(self, gt: BoxColumns, pred: BoxColumns) -> np.ndarray:
+        """Similarity of the aligned rows ``gt[k]``, ``pred[k]``, (K,)."""
+        return iou_aligned(gt.bbox, pred.bbox)
+
     def __call__(self, gt: BoxColumns, pred: BoxColumns) -> np.ndarray:
+        """Similarity matrix (N, M)."""
         return box_iou_2d(gt.bbox, pred.bbox)
 
     def describe(self) -> Dict[str, Union[str, float]]:
@@ -106,24 +149,17 @@ class GroundCentreSimilarity:
         if not (self.tau > 0 and np.isfinite(self.tau)) or not (self.z0 > 0 and np.isfinite(self.z0)):
             raise ValueError(f"GroundCentreSimilarity: tau and z0 must be positive, got {self.tau}, {self.z0}")
 
+    def aligned(self, gt: BoxColumns, pred: BoxColumns) -> np.ndarray:
+        """Similarity of the aligned rows ``gt[k]``, ``pred[k]``, (K,)."""
+        return ground_aligned(gt.location, pred.location, self.tau, self.z0)
+
     def __call__(self, gt: BoxColumns, pred: BoxColumns) -> np.ndarray:
+        """Similarity matrix (N, M)."""
         return ground_centre_similarity(gt.location, pred.location, self.tau, self.z0)
 
     def describe(self) -> Dict[str, Union[str, float]]:
         return {"name": self.name, "formula": "max(0, 1 - d_xz / (tau * max(z_gt, z0)))",
                 "tau": self.tau, "z0_m": self.z0}
-
-
-def ground_centre_similarity(gt_location: np.ndarray, pred_location: np.ndarray, tau: float = 0.1,
-                             z0: float = 10.0) -> np.ndarray:
-    """``max(0, 1 - d / (tau * max(z_gt, z0)))`` for (N, 3) and (M, 3) camera-frame locations, (N, M);
-    ``d`` is the distance in the ground plane (x, z)."""
-    gt_location = np.asarray(gt_location, dtype=np.float64).reshape(-1, 3)
-    pred_location = np.asarray(pred_location, dtype=np.float64).reshape(-1, 3)
-    dx = gt_location[:, None, 0] - pred_location[None, :, 0]
-    dz = gt_location[:, None, 2] - pred_location[None, :, 2]
-    scale = tau * np.maximum(gt_location[:, 2], z0)
-    return np.maximum(0.0, 1.0 - np.hypot(dx, dz) / scale[:, None])
 
 
 #: The similarities by their ``--similarity`` name.
