@@ -46,8 +46,20 @@
     # A frame darker, brighter or flatter than the training images (half exposure, fog) is mapped back
     # to their median brightness and contrast first; frames inside their range are untouched (read-only).
     exposure_normalization: true
-    # Track the boxes over frames and publish the confirmed tracks on 'tracks' (Detection3D.id = track id).
+    # Track the boxes over frames and publish the confirmed tracks on 'tracks' (Detection3D.id = track id)
+    # and, with their velocities, on 'tracked_objects' (rtm3d_msgs/TrackedObject3DArray); rviz markers of
+    # them (labels, velocity arrows, trails) on 'track_markers' while someone subscribes.
     tracking: false
+    # With tracking: the ego's nav_msgs/Odometry (e.g. "/odom") for velocities over ground; "" = none,
+    # velocities relative to the camera (read-only).
+    odom_topic: ""
+    # [x, y, z, roll, pitch, yaw] (m, rad, fixed axes as URDF / tf2_echo) of the image's optical frame in
+    # the odometry's child_frame_id (e.g. base_link); unused when child_frame_id is the image's frame_id.
+    # A parameter since this pip ROS has no tf2_ros. Default: a forward-looking camera at the child frame's
+    # origin (REP 103 optical frame: roll -pi/2, yaw -pi/2) (read-only).
+    camera_mount: [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, -1.5707963267948966]
+    # Points in each track's trail on track_markers (its last filtered centres); 0 = no trails (read-only).
+    track_trail_length: 20
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
     # rtm3d_lifecycle_node only: configure + activate by itself (default: wait for ChangeState calls).

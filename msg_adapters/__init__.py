@@ -6,7 +6,10 @@ to topics. One concept per module:
 * :mod:`.image` -- ``sensor_msgs/Image`` / ``CompressedImage`` <-> BGR numpy images;
 * :mod:`.camera_info` -- ``sensor_msgs/CameraInfo`` <-> 3x4 P of the delivered image;
 * :mod:`.detections` -- Detections -> ``vision_msgs`` Detection3DArray / Detection2DArray;
+* :mod:`.tracks` -- Tracks -> ``vision_msgs`` Detection3DArray / ``rtm3d_msgs`` TrackedObject3DArray;
 * :mod:`.markers` -- Detections -> rviz ``MarkerArray``;
+* :mod:`.track_markers` -- Tracks -> rviz ``MarkerArray`` (labels, velocity arrows, trails);
+* :mod:`.odometry` -- ``nav_msgs/Odometry`` -> 4x4 pose;
 * :mod:`.debug_image` -- the image with the boxes drawn on it.
 """
 from .camera_info import (
@@ -25,15 +28,19 @@ from .detections import (
     detections_to_detection2d_array,
     detections_to_detection3d_array,
     rotation_y_to_quaternion,
-    tracks_to_detection3d_array,
 )
 from .image import SUPPORTED_ENCODINGS, ImageConversionError, bgr_to_image_msg, image_to_bgr
 from .markers import LINE_LIST_INDICES, detection_label, detections_to_marker_array
+from .odometry import OdometryError, OdometryPose, odometry_to_pose, quaternion_to_matrix
+from .track_markers import track_label, tracks_to_marker_array
+from .tracks import track_twist, tracks_to_detection3d_array, tracks_to_tracked_objects, twist_covariance
 
 __all__ = [
     "CameraInfoError",
     "CameraInfoWarning",
     "ImageConversionError",
+    "OdometryError",
+    "OdometryPose",
     "LINE_LIST_INDICES",
     "SUPPORTED_ENCODINGS",
     "bgr_to_image_msg",
@@ -49,9 +56,16 @@ __all__ = [
     "detections_to_marker_array",
     "image_to_bgr",
     "make_debug_image",
+    "odometry_to_pose",
     "projection_to_camera_info",
+    "quaternion_to_matrix",
     "optical_frame_offset",
     "rotation_y_to_quaternion",
     "seconds_to_duration",
+    "track_label",
+    "track_twist",
     "tracks_to_detection3d_array",
+    "tracks_to_marker_array",
+    "tracks_to_tracked_objects",
+    "twist_covariance",
 ]

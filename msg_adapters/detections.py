@@ -61,7 +61,6 @@ __all__ = [
     "pose_covariance",
     "detections_to_detection3d_array",
     "detections_to_detection2d_array",
-    "tracks_to_detection3d_array",
 ]
 
 
@@ -129,15 +128,6 @@ def detections_to_detection3d_array(detections: Sequence[Detection], header: Hea
         msg.results.append(_hypothesis(det, _copy_pose(pose)))
         msg.bbox = BoundingBox3D(center=pose, size=Vector3(x=length, y=h, z=w))
         out.detections.append(msg)
-    return out
-
-
-def tracks_to_detection3d_array(tracks: Sequence, header: Header) -> Detection3DArray:
-    """One ``Detection3D`` per track (rtm3d_core.tracking.Track: its filtered box, covariance and score, which
-    ``Track.box`` carries), ``id`` = the track id as text, the same in every frame the track lives."""
-    out = detections_to_detection3d_array([t.box for t in tracks], header)
-    for msg, track in zip(out.detections, tracks):
-        msg.id = str(int(track.id))
     return out
 
 

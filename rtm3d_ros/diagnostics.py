@@ -43,6 +43,11 @@ class StatsSnapshot:
     tracks_ended: int = 0  # tracks dropped after their misses
     tracker_resets: int = 0  # time jumps backwards, gaps, camera changes
     association_cost: Optional[float] = None  # median over recent frames of the mean squared Mahalanobis distance
+    ego_motion: str = ""  # with tracking: whether the last frame's tracks had the ego pose (ego_motion.describe_ego)
+    ego_problem: str = ""  # ... and the warning when odometry is expected but missing or stale ("" if none)
+    odometry_gap_s: Optional[float] = None  # last frame's image stamp minus the nearest odometry stamp
+    odometry_received: int = 0
+    odometry_rejected: int = 0
 
 
 class FrameStats:
@@ -66,6 +71,9 @@ class FrameStats:
         self.tracks: Optional[int] = None
         self.tracks_born = self.tracks_ended = self.tracker_resets = 0
         self._association: Deque[float] = deque(maxlen=window)
+        self.ego_state = self.ego_problem = ""
+        self.odometry_gap_s: Optional[float] = None
+        self.odometry_received = self.odometry_rejected = 0
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -115,6 +123,12 @@ class FrameStats:
             if math.isfinite(association_cost):
                 self._association.append(float(association_cost))
 
+    def ego_motion(self, state: str, problem: str, gap_s: Optional[float]) -> None:
+        """Whether the tracker had the ego pose for a frame (``state``, ``problem``: ego_motion.describe_ego)
+        and the image stamp minus the nearest odometry stamp (None: no odometry)."""
+        with self._lock:
+            self.ego_state, self.ego_problem, self.odometry_gap_s = state, problem, gap_s
+
     def snapshot(self) -> StatsSnapshot:
         def med(values: Deque[float]) -> Optional[float]:
             return statistics.median(values) if values else None
@@ -127,7 +141,9 @@ class FrameStats:
                 med(self._processing), self.last_error, self.camera_info_implausible,
                 self.camera_info_warning, med(self._ground), self.far_field_frames,
                 self.bad_images, self.suppressed, self.image_problem, self.tracks, self.tracks_born,
-                self.tracks_ended, self.tracker_resets, med(self._association),
+                self.tracks_ended, self.tracker_resets, med(self._association), self.ego_state,
+                self.ego_problem if self.tracks is not None else "", self.odometry_gap_s, self.odometry_received,
+                self.odometry_rejected,
             )
 
 
@@ -187,6 +203,8 @@ def _level_and_message(now: StatsSnapshot, delta, dt: float, input_health: Optio
         return DiagnosticStatus.WARN, "no images received"
     if now.camera_info_warning:
         return DiagnosticStatus.WARN, now.camera_info_warning
+    if now.ego_problem:  # tracking with odometry expected: velocities not over ground, or from a stale pose
+        return DiagnosticStatus.WARN, now.ego_problem
     return DiagnosticStatus.OK, f"processing at {processed / dt if dt > 0 else 0.0:.1f} Hz"
 
 
@@ -218,7 +236,11 @@ def _values(now: StatsSnapshot, dt: float, processed: int,
     if now.tracks is not None:  # tracking on: what a planner's consumer of 'tracks' wants to watch
         values += [("live tracks", str(now.tracks)), ("tracks born", str(now.tracks_born)),
                    ("tracks ended", str(now.tracks_ended)), ("tracker resets", str(now.tracker_resets)),
-                   ("association cost (mean squared Mahalanobis, median)", _fmt(now.association_cost, 2))]
+                   ("association cost (mean squared Mahalanobis, median)", _fmt(now.association_cost, 2)),
+                   ("ego motion", now.ego_motion or "n/a"),
+                   ("odometry gap at the last image (s, image stamp - nearest odometry)", _fmt(now.odometry_gap_s, 3)),
+                   ("odometry messages received", str(now.odometry_received)),
+                   ("odometry rejected", str(now.odometry_rejected))]
     if input_health is not None:
         values += list(input_health.values)
         values += [(f"input problem: {p.issue.value}", p.message) for p in input_health.problems]

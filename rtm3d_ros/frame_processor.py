@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
+from nav_msgs.msg import Odometry
+from rtm3d_msgs.msg import TrackedObject3DArray
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 from vision_msgs.msg import Detection2DArray, Detection3DArray
@@ -26,6 +28,7 @@ from msg_adapters import (
     CameraInfoError,
     CameraInfoWarning,
     ImageConversionError,
+    OdometryError,
     bgr_to_image_msg,
     camera_info_size,
     camera_info_to_projection,
@@ -35,8 +38,11 @@ from msg_adapters import (
     detections_to_marker_array,
     image_to_bgr,
     make_debug_image,
+    odometry_to_pose,
     optical_frame_offset,
     tracks_to_detection3d_array,
+    tracks_to_marker_array,
+    tracks_to_tracked_objects,
 )
 from rtm3d_core.core.config import DecodeConfig
 from rtm3d_core.inference.pipeline import DetectorInterface, frame_decode
@@ -46,6 +52,7 @@ from rtm3d_core.inference.image_quality import assess as assess_image
 from rtm3d_core.tracking import Track, Tracker, TrackerConfig
 
 from .diagnostics import FrameStats
+from .ego_motion import EgoMotion, EgoPose, EgoStatus, describe_ego
 from .params import NodeSettings
 
 __all__ = [
@@ -140,6 +147,10 @@ class FrameResult:
     tracks: Optional[Detection3DArray] = None
     # The same tracks as the tracker's Track objects (boxes in the image's optical frame, as the message's).
     track_list: Optional[List[Track]] = None
+    # The same tracks with their velocities (rtm3d_msgs; over ground with odometry); None: tracking off.
+    tracked_objects: Optional[TrackedObject3DArray] = None
+    # Their rviz labels, velocity arrows and trails; None: tracking off or not asked for.
+    track_markers: Optional[MarkerArray] = None
 
 
 class FrameProcessor:
@@ -167,6 +178,9 @@ class FrameProcessor:
         # Tracks of the camera in use (setting ``tracking``): made when tracking is turned on, dropped
         # when it is turned off or the camera changes (a track's frame is the camera's).
         self._tracker: Optional[Tracker] = None
+        # The ego's odometry (on_odometry), made at the first message; the tracker's poses come from it.
+        self._ego: Optional[EgoMotion] = None
+        self._ego_epoch = 0  # the odometry epoch the tracker's tracks belong to
 
     # ----------------------------------------------------------------- settings
     @property
@@ -228,6 +242,23 @@ class FrameProcessor:
         self.stats.set_camera_info_warning("; ".join(w.message for w in warnings))
         return CameraInfoCheck(warnings=warnings)
 
+    # ----------------------------------------------------------------- odometry
+    def on_odometry(self, msg: Odometry) -> Optional[str]:
+        """Buffer the ego's pose (rtm3d_ros.ego_motion); None, or a one-line reason the message was ignored."""
+        try:
+            odom = odometry_to_pose(msg)
+        except (OdometryError, ValueError, TypeError) as exc:
+            reason = f"ignoring Odometry (frame '{msg.child_frame_id}'): {exc}"
+            self.stats.error("odometry_rejected", reason)
+            return reason
+        with self._lock:
+            if self._ego is None:
+                self._ego = EgoMotion(self._settings.camera_mount)
+            ego = self._ego
+        ego.add(odom)
+        self.stats.count("odometry_received")
+        return None
+
     # ----------------------------------------------------------------- frames
     def _skip(self, reason: SkipReason, detail: str) -> Skip:
         counter = {
@@ -243,13 +274,15 @@ class FrameProcessor:
         return Skip(reason, detail)
 
     def process(self, image_msg: Union[Image, CompressedImage], debug_image: bool = False,
-                detections_2d: bool = True, markers: bool = True) -> Union[FrameResult, Skip]:
+                detections_2d: bool = True, markers: bool = True,
+                track_markers: bool = False) -> Union[FrameResult, Skip]:
         """The messages for one image, or the :class:`Skip` saying why there are none (counters are updated).
 
         ``debug_image`` asks for the drawn picture too; the node passes True only while the topic
         has subscribers and publish_debug_image is set, because drawing costs milliseconds.
         ``detections_2d`` and ``markers`` likewise: the node builds them only for subscribers (rviz's
         markers are 60 % of the message-building time: 28 points a box). The 3D array is always built.
+        ``track_markers`` (with tracking): the tracks' rviz markers, for the same reason.
         """
         t0 = time.perf_counter()
         with self._lock:
@@ -272,7 +305,7 @@ class FrameProcessor:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
         t2 = time.perf_counter()
-        messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers)
+        messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers, track_markers)
         if isinstance(messages, Skip):
             return messages
         d3, d2, marker_array, tracks, message_times = messages
@@ -310,7 +343,7 @@ class FrameProcessor:
         return bgr
 
     def _messages(self, header, P: np.ndarray, dets: List[Detection], s: NodeSettings, detections_2d: bool,
-                  markers: bool):
+                  markers: bool, track_markers: bool = False):
         """(Detection3DArray, Detection2DArray or None, MarkerArray or None, their times in ms), or a Skip."""
         t0 = time.perf_counter()
         # The boxes are in the frame P projects from (a stereo right camera's P: the left camera's);
@@ -326,27 +359,43 @@ class FrameProcessor:
             if markers:
                 marker_array = detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime)
             t_markers = time.perf_counter()
-            tracks = self._track(in_frame, header, s)
+            tracks = self._track(in_frame, header, s, track_markers)
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
             return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()
         return d3, d2, marker_array, tracks, {"messages_3d": (t_3d - t0) * 1e3, "messages_2d": (t_2d - t_3d) * 1e3,
                                               "markers": (t_markers - t_2d) * 1e3, "tracking": (t3 - t_markers) * 1e3}
 
-    def _track(self, detections: List[Detection], header, s: NodeSettings
-               ) -> Tuple[Optional[Detection3DArray], Optional[List[Track]]]:
-        """The tracks after this frame's boxes (in the image's optical frame) as the message and the
-        Track list, or (None, None) with tracking off."""
+    def _track(self, detections: List[Detection], header, s: NodeSettings, track_markers: bool = False):
+        """The tracks after this frame's boxes (in the image's optical frame): the Detection3DArray, the
+        Track list, the TrackedObject3DArray and (``track_markers``) their MarkerArray; all None with
+        tracking off. With odometry (on_odometry) the tracker gets the camera's pose at the image's stamp."""
         if not s.tracking:
             self._tracker = None
-            return None, None
-        if self._tracker is None:
-            self._tracker = Tracker(TrackerConfig())
+            return None, None, None, None
+        if self._tracker is None or self._tracker.config.trail_length != s.track_trail_length:
+            self._tracker = Tracker(TrackerConfig(trail_length=s.track_trail_length))
         stamp = float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
-        tracks = self._tracker.update(detections, stamp)
+        ego, restarted = self._ego_pose(stamp, header.frame_id, s)
+        tracks = self._tracker.update(detections, stamp, ego_pose=ego.pose)
         step = self._tracker.stats
-        self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset)
-        return tracks_to_detection3d_array(tracks, header), tracks
+        self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset or restarted)
+        marker_array = tracks_to_marker_array(tracks, header, lifetime_s=s.marker_lifetime) if track_markers else None
+        return (tracks_to_detection3d_array(tracks, header), tracks,
+                tracks_to_tracked_objects(tracks, header, velocity_over_ground=ego.pose is not None), marker_array)
+
+    def _ego_pose(self, stamp: float, frame_id: str, s: NodeSettings) -> Tuple[EgoPose, bool]:
+        """The camera's pose at ``stamp`` from the odometry (pose None without), and whether the tracks were
+        restarted because the odometry's world changed (EgoMotion.epoch: another frame, a looped bag)."""
+        with self._lock:
+            ego = self._ego
+        pose = EgoPose(None, EgoStatus.NONE, None) if ego is None else ego.pose_at(stamp, frame_id)
+        restarted = ego is not None and ego.epoch != self._ego_epoch
+        if restarted:
+            self._tracker.reset()
+            self._ego_epoch = ego.epoch
+        self.stats.ego_motion(*describe_ego(pose, ego is not None, s.odom_topic), pose.gap_s)
+        return pose, restarted
 
     @staticmethod
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:

@@ -7,10 +7,15 @@ Topics (relative names, so ``__ns`` and remaps apply)::
 
     sub  image            sensor_msgs/Image            (compressed:=true -> <image>/compressed, CompressedImage)
     sub  camera_info      sensor_msgs/CameraInfo
+    sub  <odom_topic>     nav_msgs/Odometry            (only with odom_topic set: the ego's motion for the tracker)
     pub  detections       vision_msgs/Detection3DArray (one per processed frame, header = image's)
     pub  detections_2d    vision_msgs/Detection2DArray
     pub  markers          visualization_msgs/MarkerArray
     pub  debug_image      sensor_msgs/Image            (drawn only while someone subscribes)
+    pub  tracks           vision_msgs/Detection3DArray (tracking:=true; Detection3D.id = the track id)
+    pub  tracked_objects  rtm3d_msgs/TrackedObject3DArray (tracking:=true; the same tracks with velocities)
+    pub  track_markers    visualization_msgs/MarkerArray (tracking:=true; labels, velocity arrows, trails;
+                                                          built only while someone subscribes)
     pub  /diagnostics     diagnostic_msgs/DiagnosticArray (~1 Hz)
 
 Threading: the image callback only puts the newest message into a one-slot mailbox (replacing an
@@ -49,9 +54,11 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, qos_policy_name_from_kind, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.time import Time
+from nav_msgs.msg import Odometry
+from rtm3d_msgs.msg import TrackedObject3DArray
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 from vision_msgs.msg import Detection2DArray, Detection3DArray
@@ -76,6 +83,9 @@ __all__ = ["DetectionNodeMixin", "Rtm3dNode", "StartupError", "main"]
 THROTTLE_S = 5.0  # one line per problem per 5 s: a 30 Hz camera with a bad setting must not flood the log
 DIAGNOSTICS_PERIOD_S = 1.0
 OUTPUT_QOS = QoSProfile(depth=10)  # reliable, like image_pipeline's outputs; overridable per topic
+# Best effort matches reliable and best-effort odometry publishers alike; depth for a 100 Hz source while
+# the executor is busy for a few ms (a lost message only widens the interpolation).
+ODOMETRY_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 class StartupError(RuntimeError):
@@ -97,6 +107,7 @@ class DetectionNodeMixin:
     processor: Optional[FrameProcessor] = None
     sub_image: Any = None
     sub_camera_info: Any = None
+    sub_odometry: Any = None
 
     def _init_wiring(self) -> None:
         self._worker: Optional[threading.Thread] = None
@@ -229,11 +240,15 @@ class DetectionNodeMixin:
         self.pub_markers = create(MarkerArray, "markers", OUTPUT_QOS, qos_overriding_options=overrides)
         self.pub_debug = create(Image, "debug_image", OUTPUT_QOS, qos_overriding_options=overrides)
         self.pub_tracks = create(Detection3DArray, "tracks", OUTPUT_QOS, qos_overriding_options=overrides)
+        self.pub_tracked_objects = create(TrackedObject3DArray, "tracked_objects", OUTPUT_QOS,
+                                          qos_overriding_options=overrides)
+        self.pub_track_markers = create(MarkerArray, "track_markers", OUTPUT_QOS, qos_overriding_options=overrides)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
 
     def _outputs(self) -> List[Any]:
         """The publishers ``create`` made in ``_create_outputs`` (not /diagnostics)."""
-        return [self.pub_detections, self.pub_detections_2d, self.pub_markers, self.pub_debug, self.pub_tracks]
+        return [self.pub_detections, self.pub_detections_2d, self.pub_markers, self.pub_debug, self.pub_tracks,
+                self.pub_tracked_objects, self.pub_track_markers]
 
     def _image_topic(self, compressed: bool) -> Tuple[str, type]:
         if compressed:
@@ -256,13 +271,20 @@ class DetectionNodeMixin:
             self.sub_camera_info = self.create_subscription(
                 CameraInfo, "camera_info", self._on_camera_info, qos_profile_sensor_data,
                 callback_group=MutuallyExclusiveCallbackGroup(), qos_overriding_options=overrides)
+        odom_topic = self.processor.settings.odom_topic
+        if odom_topic:
+            self._odometry_throttle = LogThrottle(THROTTLE_S)
+            with _qos_override_errors(self.resolve_topic_name(odom_topic)):
+                self.sub_odometry = self.create_subscription(
+                    Odometry, odom_topic, self._on_odometry, ODOMETRY_QOS,
+                    callback_group=MutuallyExclusiveCallbackGroup(), qos_overriding_options=overrides)
 
     def _unsubscribe(self) -> None:
         """Undo :meth:`_subscribe` and drop an image waiting in the mailbox."""
-        for sub in (self.sub_image, self.sub_camera_info):
+        for sub in (self.sub_image, self.sub_camera_info, self.sub_odometry):
             if sub is not None:
                 self.destroy_subscription(sub)
-        self.sub_image = self.sub_camera_info = None
+        self.sub_image = self.sub_camera_info = self.sub_odometry = None
         with self._cv:
             self._mailbox = None
 
@@ -318,9 +340,10 @@ class DetectionNodeMixin:
         s = self.processor.settings
         outputs = ", ".join(p.topic_name for p in self._outputs() + [self.pub_diagnostics])
         topic, msg_type = self._image_topic(compressed)
+        odometry = f", {self.sub_odometry.topic_name} (Odometry)" if self.sub_odometry is not None else ""
         self.get_logger().info(
             f"rtm3d ready: model {model} on {self._hardware_id}, classes {list(self.processor.class_names)}; "
-            f"subscribed {self.resolve_topic_name(topic)} ({msg_type.__name__}) and "
+            f"subscribed {self.resolve_topic_name(topic)} ({msg_type.__name__}){odometry} and "
             f"{self.resolve_topic_name('camera_info')}; publishing {outputs}; score_threshold "
             f"{self.processor.decode_settings(s).center_threshold:g}, "
             f"max_detections {s.max_detections}, classes filter {list(s.classes) or 'all'}")
@@ -369,6 +392,11 @@ class DetectionNodeMixin:
                 f"the node uses P and expects rectified images (image_rect); raw images give boxes off by the "
                 f"lens distortion")
 
+    def _on_odometry(self, msg: Odometry) -> None:
+        reason = self.processor.on_odometry(msg)
+        if reason is not None and self._odometry_throttle.ready("rejected", time.monotonic()):
+            self.get_logger().error(reason)
+
     def _run_worker(self) -> None:
         while True:
             with self._cv:
@@ -392,10 +420,13 @@ class DetectionNodeMixin:
         want_debug = self.processor.settings.publish_debug_image and self.pub_debug.get_subscription_count() > 0
         result = self.processor.process(msg, debug_image=want_debug,
                                         detections_2d=self.pub_detections_2d.get_subscription_count() > 0,
-                                        markers=self.pub_markers.get_subscription_count() > 0)
+                                        markers=self.pub_markers.get_subscription_count() > 0,
+                                        track_markers=self.pub_track_markers.get_subscription_count() > 0)
         if isinstance(result, Skip):
             self._log_skip(result)
             return
+        if result.tracks is not None and self.stats.ego_problem:  # odometry expected, missing or stale
+            self.get_logger().warning(self.stats.ego_problem, throttle_duration_sec=THROTTLE_S)
         self._publish(result)
         published = time.monotonic()
         stamp = Time.from_msg(msg.header.stamp, clock_type=self.get_clock().clock_type)
@@ -413,6 +444,10 @@ class DetectionNodeMixin:
             self.pub_debug.publish(result.debug_image)
         if result.tracks is not None:
             self.pub_tracks.publish(result.tracks)
+        if result.tracked_objects is not None:
+            self.pub_tracked_objects.publish(result.tracked_objects)
+        if result.track_markers is not None:
+            self.pub_track_markers.publish(result.track_markers)
 
     def _log_skip(self, skip: Skip) -> None:
         log = self.get_logger()

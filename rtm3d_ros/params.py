@@ -47,6 +47,7 @@ _ROS_TYPES = {
     "float": ParameterType.PARAMETER_DOUBLE,
     "str": ParameterType.PARAMETER_STRING,
     "int_array": ParameterType.PARAMETER_INTEGER_ARRAY,
+    "float_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
     "str_array": ParameterType.PARAMETER_STRING_ARRAY,
 }
 

@@ -1,17 +1,23 @@
 """Tracking in the node's per-frame path (FrameProcessor, setting ``tracking``): the ``tracks`` array's ids
 stay the same while the boxes move, the tracker resets on a stamp jump back and on a camera change, and
-/diagnostics reports what the tracker does. No DDS: the node only publishes FrameResult.tracks."""
+/diagnostics reports what the tracker does; with odometry (on_odometry) the velocities of
+``tracked_objects`` are over ground. No DDS: the node only publishes FrameResult's messages."""
 from __future__ import annotations
 
+import math
 from typing import List
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+from scipy.spatial.transform import Rotation
 from std_msgs.msg import Header
 
 from msg_adapters import bgr_to_image_msg, projection_to_camera_info
 from rtm3d_core.core.detection import Detection
 from rtm3d_ros.diagnostics import diagnostic_status
+from rtm3d_ros.ego_motion import DEFAULT_CAMERA_MOUNT, mount_transform
 from rtm3d_ros.frame_processor import FrameProcessor, FrameResult
 
 import doubles
@@ -88,3 +94,96 @@ def test_a_stamp_jump_back_and_a_camera_change_reset_the_tracks(P2):
     assert _ids(_frame(proc, stub, -15, [_car(0.0, 20.0)])) == []  # its tracks start afresh
     proc.update_settings(tracking=False)
     assert _frame(proc, stub, -14, [_car(0.0, 20.0)]).tracks is None
+
+
+# ----------------------------------------------------------------------------- odometry
+def _odometry(stamp_s: float, world_from_base: np.ndarray, child: str = "base_link") -> Odometry:
+    msg = Odometry()
+    sec, frac = divmod(stamp_s, 1.0)
+    msg.header = Header(stamp=Time(sec=int(sec), nanosec=int(round(frac * 1e9))), frame_id="odom")
+    msg.child_frame_id = child
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z = (float(v) for v in world_from_base[:3, 3])
+    q.x, q.y, q.z, q.w = (float(v) for v in Rotation.from_matrix(world_from_base[:3, :3]).as_quat())
+    return msg
+
+
+def _start_from_camera(t: float, speed: float = 8.0, yaw_rate: float = 0.2) -> np.ndarray:
+    """The camera (optical frame) at time ``t`` of a right-hand curve, in the optical frame at t = 0."""
+    theta = yaw_rate * t
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("y", theta).as_matrix()  # rotation_y's sense: turning right
+    r = speed / yaw_rate
+    T[:3, 3] = (r * (1.0 - np.cos(theta)), 0.0, r * np.sin(theta))
+    return T
+
+
+def _turning_drive(proc: FrameProcessor, stub: doubles.StubDetector, frames: int, odometry: bool):
+    """An ego turning at 8 m/s past a parked car (start optical frame (8, 1.65, 40)); 50 Hz base_link odometry
+    in a z-up odom frame (camera_mount default: a forward camera at base_link), the images at 10 Hz between
+    its stamps. Returns the last frame's result and the number of odometry messages."""
+    base_from_camera = mount_transform(DEFAULT_CAMERA_MOUNT)
+    odom_from_start = np.eye(4)
+    odom_from_start[:3, 3] = (30.0, -4.0, 0.0)  # the drive starts somewhere in the odom frame
+    odom_from_start = odom_from_start @ base_from_camera  # ... with the camera looking along odom's x
+    parked = np.array([8.0, 1.65, 40.0, 1.0])
+    sent = 0
+    for k in range(frames):
+        t = k / 10.0
+        while odometry and sent * 0.02 + 0.007 <= t + 0.03:  # odometry runs a little ahead of the images
+            ts = sent * 0.02 + 0.007
+            world_from_base = odom_from_start @ _start_from_camera(ts) @ np.linalg.inv(base_from_camera)
+            assert proc.on_odometry(_odometry(100.0 + ts, world_from_base)) is None
+            sent += 1
+        here = np.linalg.inv(_start_from_camera(t)) @ parked  # the parked car in this image's camera frame
+        result = _frame(proc, stub, k, [_car(here[0], here[2])])
+    return result, sent
+
+
+def test_with_odometry_a_parked_car_seen_from_a_turning_ego_stands_still_over_ground(P2):
+    P = P2.copy()
+    P[:, 3] = 0.0  # the image's optical frame is P's: the odometry's camera is the boxes' camera
+    with_odom, stub = _processor(P)
+    with_odom.update_settings(tracking=True, odom_topic="/odom")
+    last, sent = _turning_drive(with_odom, stub, 30, odometry=True)
+    objects = last.tracked_objects
+    assert objects.velocity_over_ground and len(objects.objects) == 1
+    assert objects.header.frame_id == "camera_optical_frame" and objects.objects[0].id == last.tracks.detections[0].id
+    v = objects.objects[0].velocity.twist.linear
+    assert math.hypot(v.x, v.z) < 0.5, v  # over ground: parked
+    cov = np.asarray(objects.objects[0].velocity.covariance).reshape(6, 6)
+    assert 0.0 < cov[0, 0] < 1.0 and 0.0 < cov[2, 2] < 1.0
+    values = dict((kv.key, kv.value) for kv in diagnostic_status(with_odom.stats.snapshot(), None, "n", "cpu").values)
+    assert values["ego motion"].startswith("in use") and values["odometry messages received"] == str(sent)
+    assert abs(float(values["odometry gap at the last image (s, image stamp - nearest odometry)"])) <= 0.01
+    assert values["tracker resets"] == "0" and values["odometry rejected"] == "0"
+    # Without odometry the same drive's parked car moves against the ego: relative velocities.
+    relative, stub = _processor(P)
+    relative.update_settings(tracking=True)
+    objects = _turning_drive(relative, stub, 30, odometry=False)[0].tracked_objects
+    assert not objects.velocity_over_ground
+    v = objects.objects[0].velocity.twist.linear
+    assert math.hypot(v.x, v.z) > 5.0, v
+
+
+def test_odometry_that_stops_is_reported_and_a_bad_message_is_counted(P2):
+    P = P2.copy()
+    P[:2, 2] = (W / 2, H / 2)  # a CameraInfo without warnings: the odometry's is the status's message
+    proc, stub = _processor(P)
+    proc.update_settings(tracking=True, odom_topic="/odom")
+    _frame(proc, stub, 0, [_car(0.0, 20.0)])
+    status = diagnostic_status(proc.stats.snapshot(), None, "n", "cpu")
+    assert status.level == DiagnosticStatus.WARN and "waiting for odometry on /odom" in status.message
+    for k in range(3):
+        assert proc.on_odometry(_odometry(100.0 + 0.1 * k, np.eye(4), child="camera_optical_frame")) is None
+    assert _frame(proc, stub, 2, [_car(0.0, 20.0)]).tracked_objects.velocity_over_ground
+    assert _frame(proc, stub, 7, [_car(0.0, 20.0)]).tracked_objects.velocity_over_ground  # 0.5 s on: stale
+    status = diagnostic_status(proc.stats.snapshot(), None, "n", "cpu")
+    assert status.level == DiagnosticStatus.WARN and "extrapolated" in status.message
+    result = _frame(proc, stub, 15, [_car(0.0, 20.0)])  # 1.3 s after the last odometry: none
+    assert not result.tracked_objects.velocity_over_ground
+    assert "no odometry on /odom within 1 s" in proc.stats.snapshot().ego_problem
+    bad = _odometry(101.6, np.eye(4))
+    bad.pose.pose.orientation.w = 0.0
+    assert "quaternion" in proc.on_odometry(bad)
+    assert proc.stats.snapshot().odometry_rejected == 1

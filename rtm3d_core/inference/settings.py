@@ -40,15 +40,21 @@ __all__ = [
 DEFAULT_MAX_INPUT_SIZE: Tuple[int, int] = (1280, 384)
 #: 'cpu', 'cuda' or 'cuda:N'; rtm3d_core.deploy.checkpoint.resolve_device checks that the GPU exists.
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?)$")
+#: A ROS 2 topic name, relative or absolute (rcl checks the rest when it subscribes).
+TOPIC_PATTERN = re.compile(r"^[~/]?[A-Za-z_][A-Za-z0-9_/]*$")
 PRECISION_NAMES: Tuple[str, ...] = PRECISIONS
 MAX_DETECTIONS_LIMIT = 1000  # more boxes than this per frame is a configuration mistake
 MAX_MARKER_LIFETIME = 3600.0  # seconds; a ROS FloatingPointRange needs a finite upper end
 USE_CHECKPOINT = -1.0  # a threshold of "the checkpoint's own"
+#: REP 103's forward-looking camera at the odometry child frame's origin: [x, y, z, roll, pitch, yaw] of its
+#: optical frame (z forward, x right, y down against x forward, y left, z up).
+DEFAULT_CAMERA_MOUNT = [0.0, 0.0, 0.0, -math.pi / 2, 0.0, -math.pi / 2]
+MAX_TRAIL_LENGTH = 1000
 
 
 @dataclass(frozen=True)
 class Setting:
-    """One parameter: ``kind`` is one of bool, int, float, str, int_array, str_array."""
+    """One parameter: ``kind`` is one of bool, int, float, str, int_array, float_array, str_array."""
 
     name: str
     default: Any
@@ -131,6 +137,22 @@ SETTINGS: Tuple[Setting, ...] = (
             "after 3 hits, dropped after 5 misses, reset when the stamps jump back or the camera changes) and "
             "publish the confirmed tracks on 'tracks', Detection3D.id = the track id, stable across frames. "
             "Off by default until measured on drives (issue 24).", dynamic=True, node_only=True),
+    Setting("odom_topic", "", "str",
+            "With tracking: nav_msgs/Odometry of the ego (e.g. /odom) to compensate its motion: the tracker "
+            "gets the camera's pose at each image's stamp (interpolated between the two nearest messages, "
+            "extrapolated at constant velocity up to 1 s past them), so tracked_objects' velocities are over "
+            "ground (velocity_over_ground true); without odometry within 1 s of an image they are relative to the "
+            "camera. Empty (default) = no odometry.", node_only=True),
+    Setting("camera_mount", list(DEFAULT_CAMERA_MOUNT), "float_array",
+            "[x, y, z, roll, pitch, yaw] (m, rad; roll, pitch, yaw about the fixed x, y, z axes, as URDF and "
+            "tf2_echo write them) of the image's optical frame in the odometry's child_frame_id (e.g. base_link), "
+            "to turn the odometry's pose into the camera's; unused when child_frame_id is the image's frame_id. "
+            "A parameter because this package's pip ROS has no tf2_ros to look it up. Default: a camera at the "
+            "child frame's origin looking forward (REP 103 optical frame: roll -pi/2, yaw -pi/2).",
+            node_only=True, constraints="six finite numbers"),
+    Setting("track_trail_length", 20, "int",
+            "With tracking: each track's trail on track_markers is a line through its last this many filtered "
+            "centres; 0 = no trails.", int_range=(0, MAX_TRAIL_LENGTH), node_only=True),
     Setting("exposure_normalization", True, "bool",
             "A frame whose brightness or contrast is outside the training images' range (half exposure, "
             "low sun, fog) is mapped back to their median brightness and contrast before the network runs "
@@ -194,6 +216,14 @@ def _validate_special(name: str, value: Any, class_names: Sequence[str]) -> Opti
         values = list(value or [])
         if len(values) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 32 for v in values):
             return f"max_input_size must be two integers [width, height], each at least 32, got {value!r}"
+    if name == "odom_topic" and value and (not TOPIC_PATTERN.match(str(value)) or "//" in str(value)
+                                           or str(value).endswith("/")):
+        return f"odom_topic must be empty or a ROS topic name (e.g. /odom), got {value!r}"
+    if name == "camera_mount":
+        values = list(value or [])
+        if len(values) != 6 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                                       for v in values):
+            return f"camera_mount must be six finite numbers [x, y, z, roll, pitch, yaw], got {value!r}"
     if name == "device" and not DEVICE_PATTERN.match(str(value)):
         return f"device must be 'cpu', 'cuda' or 'cuda:N', got {value!r}"
     if name == "classes":
@@ -227,6 +257,9 @@ class PipelineSettings:
     suppress_bad_images: bool = default("suppress_bad_images")
     exposure_normalization: bool = default("exposure_normalization")
     tracking: bool = default("tracking")
+    odom_topic: str = default("odom_topic")
+    camera_mount: Tuple[float, ...] = default("camera_mount")
+    track_trail_length: int = default("track_trail_length")
     compressed: bool = default("compressed")
     marker_lifetime: float = default("marker_lifetime")
     publish_debug_image: bool = default("publish_debug_image")
@@ -265,8 +298,10 @@ def _coerce(spec: Setting, value: Any) -> Any:
     (``camera_height: 2``) is the float; a tuple is a list."""
     if spec.kind == "float" and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
-    if spec.kind.endswith("_array") and isinstance(value, tuple):
-        return list(value)
+    if spec.kind.endswith("_array") and not isinstance(value, (list, str)) and hasattr(value, "__iter__"):
+        value = list(value)  # a tuple, or rclpy's array.array of a DOUBLE_ARRAY parameter
+    if spec.kind == "float_array" and isinstance(value, list):
+        return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
     return value
 
 
@@ -365,6 +400,8 @@ def add_setting_options(parser: Any, names: Sequence[str]) -> None:
             kw.update(type=int, nargs=2, metavar=("W", "H"))
         elif spec.kind == "str_array":
             kw.update(nargs="+", metavar="NAME")
+        elif spec.kind == "float_array":
+            kw.update(type=float, nargs="+", metavar="X")
         else:
             kw.update(type={"float": float, "int": int, "str": str}[spec.kind])
             if spec.choices:
