@@ -28,7 +28,7 @@ Both are plain functions of whole columns (one broadcast per frame, no Python lo
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, NamedTuple, Union
+from typing import Dict, NamedTuple, Tuple, Union
 
 import numpy as np
 
@@ -58,7 +58,7 @@ def _boxes(a: np.ndarray) -> np.ndarray:
     return np.asarray(a, dtype=np.float64).reshape(-1, 4)
 
 
-def _all_pairs(n: int, m: int):
+def _all_pairs(n: int, m: int) -> Tuple[np.ndarray, np.ndarray]:
     """Row indices (n * m,) of every (i, j) pair, row-major: (0, 0), (0, 1), ..."""
     return np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
 
