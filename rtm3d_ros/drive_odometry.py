@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from rtm3d_core.kitti import KittiFormatError
 
-__all__ = ["ODOM_FRAME_ID", "body_twists", "odometry_message", "optical_frame_poses", "read_poses"]
+__all__ = ["ODOM_FRAME_ID", "body_twists", "odometry_message", "odometry_pose", "optical_frame_poses", "read_poses"]
 
 #: header.frame_id of the odometry: the fixed frame (REP 105's name for a drifting continuous one).
 ODOM_FRAME_ID = "odom"
@@ -104,3 +104,12 @@ def odometry_message(pose: np.ndarray, linear: np.ndarray, angular: np.ndarray, 
     twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in linear)
     twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in angular)
     return msg
+
+
+def odometry_pose(msg) -> np.ndarray:
+    """The 4x4 pose of a nav_msgs/Odometry (child in header.frame_id), as :func:`odometry_message` wrote it."""
+    pose = np.eye(4)
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    pose[:3, 3] = (p.x, p.y, p.z)
+    pose[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    return pose

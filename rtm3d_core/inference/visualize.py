@@ -191,3 +191,67 @@ def render_detections(image_bgr: np.ndarray, P: np.ndarray, detections: Sequence
                          colors=[class_color(d.class_name) for d in detections])
     sets.append((boxes, (0, 200, 255)))
     return side_by_side(picture, birds_eye_view(sets, ellipses=center_ellipses(detections)))
+
+
+# ------------------------------------------------------------------------------ tracks
+_GOLDEN = 0.6180339887498949
+
+
+def track_color(track_id: int) -> Color:
+    """A stable, saturated colour per track id: hues stepped by the golden ratio, so ids close in
+    number (born close in time, often side by side) get far-apart colours."""
+    hue = int(round(((int(track_id) * _GOLDEN) % 1.0) * 179))
+    bgr = cv2.cvtColor(np.uint8([[[hue, 220, 255]]]), cv2.COLOR_HSV2BGR)[0, 0]
+    return int(bgr[0]), int(bgr[1]), int(bgr[2])
+
+
+def _bev_pixels(x: np.ndarray, z: np.ndarray, x_range: Tuple[float, float], z_range: Tuple[float, float],
+                pixels_per_metre: float) -> np.ndarray:
+    """(x, z) metres -> [..., 2] pixels of :func:`birds_eye_view`'s picture (same ranges and scale)."""
+    return np.stack([(np.asarray(x) - x_range[0]) * pixels_per_metre, (z_range[1] - np.asarray(z)) * pixels_per_metre],
+                    -1)
+
+
+def draw_tracks_bev(boxes: Boxes3D, ids: Sequence[int], trails: Sequence[Optional[np.ndarray]] = (),
+                    truth: Optional[Boxes3D] = None, x_range: Tuple[float, float] = (-25.0, 25.0),
+                    z_range: Tuple[float, float] = (0.0, 70.0), pixels_per_metre: float = 8.0) -> np.ndarray:
+    """:func:`birds_eye_view` of tracked boxes: each in its id's colour (:func:`track_color`) with the id
+    written beside it, its trail -- points [K, 3] (x, y, z) or [K, 2] (x, z) in the same camera frame,
+    oldest first -- as a line fading into the past; ground truth, when given, in thin white below."""
+    img = birds_eye_view([(truth, WHITE)] if truth is not None and len(truth) else [], x_range, z_range,
+                         pixels_per_metre)
+    h, w = img.shape[:2]
+    for trail, track_id in zip(trails, ids):
+        if trail is None or len(trail) < 2:
+            continue
+        xz = np.asarray(trail, dtype=np.float64)[:, [0, -1]]
+        px = _bev_pixels(xz[:, 0], xz[:, 1], x_range, z_range, pixels_per_metre)
+        if not np.isfinite(px).all() or np.abs(px).max() > 1e5:
+            continue
+        px = np.round(px).astype(np.int32)
+        color = np.array(track_color(track_id), dtype=np.float64)
+        for k in range(1, len(px)):  # older segments darker: the direction of travel reads at a glance
+            shade = tuple(int(c) for c in color * (0.25 + 0.75 * k / (len(px) - 1)))
+            cv2.line(img, tuple(px[k - 1]), tuple(px[k]), shade, 2, cv2.LINE_AA)
+    if len(boxes) == 0:
+        return img
+    corners = box_keypoints(boxes.location, boxes.dimensions, boxes.rotation_y)[:, :4]  # bottom face
+    quads = _bev_pixels(corners[..., 0], corners[..., 2], x_range, z_range, pixels_per_metre)
+    for quad, track_id in zip(np.ascontiguousarray(np.round(quads), dtype=np.int32), ids):
+        color = track_color(track_id)
+        cv2.polylines(img, [quad.reshape(-1, 1, 2)], True, color, 2, cv2.LINE_AA)
+        cv2.line(img, tuple(quad[0]), tuple(quad[1]), color, 4, cv2.LINE_AA)  # front edge
+        x, y = int(quad[:, 0].max()) + 3, int(quad[:, 1].min()) + 4
+        if 0 <= x < w and 0 <= y < h:
+            cv2.putText(img, str(int(track_id)), (x, max(10, y)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1,
+                        cv2.LINE_AA)
+    return img
+
+
+def render_tracks(image_bgr: np.ndarray, P: np.ndarray, boxes: Boxes3D, ids: Sequence[int],
+                  trails: Sequence[Optional[np.ndarray]] = (), truth: Optional[Boxes3D] = None) -> np.ndarray:
+    """The picture of one tracked frame: the boxes on the image labelled "#id" in their id's colour (the
+    class would crowd the far boxes; the shape tells it), and beside it :func:`draw_tracks_bev` with
+    their trails (``boxes`` and ``trails`` in the frame ``P`` projects from)."""
+    picture = draw_boxes(image_bgr, P, boxes, labels=[f"#{int(i)}" for i in ids], colors=[track_color(i) for i in ids])
+    return side_by_side(picture, draw_tracks_bev(boxes, ids, trails, truth))
