@@ -9,6 +9,7 @@ PACKAGE = "rtm3d_ros"
 CONSOLE_SCRIPTS = [
     ("rtm3d-solve-sample", "rtm3d_core.cli.solve_sample:main"),
     ("rtm3d-eval", "rtm3d_core.cli.eval:main"),
+    ("rtm3d-eval-tracking", "rtm3d_core.cli.eval_tracking:main"),
     ("rtm3d_node", "rtm3d_ros.node:main"),
     ("rtm3d-train", "rtm3d_core.cli.train:main"),
     ("rtm3d-detect", "rtm3d_core.cli.detect:main"),
