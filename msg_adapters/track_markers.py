@@ -17,16 +17,16 @@ Conventions (they go into the README):
 """
 from __future__ import annotations
 
-from typing import List, Sequence
+from typing import List, Sequence, Tuple
 
 import numpy as np
-from geometry_msgs.msg import Point, Pose, Vector3
+from geometry_msgs.msg import Point
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from rtm3d_core.inference.visualize import class_color
 
-from .common import bgr_to_rgba, copy_header, seconds_to_duration
+from .common import copy_header, seconds_to_duration
 
 __all__ = ["MIN_ARROW_SPEED", "track_label", "tracks_to_marker_array"]
 
@@ -40,50 +40,56 @@ def track_label(track) -> str:
     return f"{track.class_name} {int(track.id)} {speed:.1f} m/s"
 
 
-def _point(xyz) -> Point:
-    x, y, z = (float(v) for v in xyz)
-    return Point(x=x, y=y, z=z)
+def _points(xyz: np.ndarray) -> List[Point]:
+    return [Point(x=x, y=y, z=z) for x, y, z in np.asarray(xyz, dtype=np.float64).reshape(-1, 3).tolist()]
 
 
-def _track_markers(track, header: Header, ns_prefix: str, lifetime_s: float, text_height: float,
-                   width: float) -> List[Marker]:
+def _marker(header: Header, ns: str, marker_id: int, kind: int, rgba: Tuple[float, float, float], lifetime) -> Marker:
+    """A Marker filled in place (a rosidl constructor builds a default for every sub-message even when it is
+    given one: a Marker has eight, and replacing them doubled this module's time)."""
+    m = Marker()
+    m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = header.stamp.sec, header.stamp.nanosec, \
+        header.frame_id
+    m.ns, m.id, m.type, m.action = ns, marker_id, kind, Marker.ADD
+    m.color.r, m.color.g, m.color.b, m.color.a = rgba[0], rgba[1], rgba[2], 1.0
+    m.lifetime.sec, m.lifetime.nanosec = lifetime.sec, lifetime.nanosec
+    return m
+
+
+def _track_markers(track, header: Header, ns_prefix: str, lifetime, text_height: float, width: float) -> List[Marker]:
     """The label, arrow and trail of one track (the ones it has); no sub-message is shared between them."""
-    box = track.box
+    box, track_id = track.box, int(track.id)
     h = float(box.dimensions[0])
     lift = np.array([0.0, -0.5 * h, 0.0])  # bottom-face centre -> box centre (y is down)
     centre = np.asarray(box.location, dtype=np.float64) + lift
-    bgr = class_color(track.class_name)
-
-    def common():
-        return dict(id=int(track.id), action=Marker.ADD, color=bgr_to_rgba(bgr),
-                    lifetime=seconds_to_duration(lifetime_s))
-
-    label_at = centre + np.array([0.0, -0.5 * h - float(text_height), 0.0])
-    out = [Marker(header=copy_header(header), ns=f"{ns_prefix}/labels", type=Marker.TEXT_VIEW_FACING,
-                  pose=Pose(position=_point(label_at)), scale=Vector3(z=float(text_height)), text=track_label(track),
-                  **common())]
+    b, g, r = (float(c) / 255.0 for c in class_color(track.class_name))
+    label = _marker(header, f"{ns_prefix}/labels", track_id, Marker.TEXT_VIEW_FACING, (r, g, b), lifetime)
+    position = label.pose.position
+    position.x, position.y, position.z = float(centre[0]), float(centre[1] - 0.5 * h - text_height), float(centre[2])
+    label.scale.z, label.text = text_height, track_label(track)
+    out = [label]
     velocity = np.asarray(track.velocity, dtype=np.float64).reshape(3)
     if np.linalg.norm(velocity) >= MIN_ARROW_SPEED:
+        arrow = _marker(header, f"{ns_prefix}/velocity", track_id, Marker.ARROW, (r, g, b), lifetime)
+        arrow.points = _points(np.stack([centre, centre + velocity]))
         # ARROW with two points: scale.x = shaft diameter, y = head diameter, z = head length.
-        out.append(Marker(header=copy_header(header), ns=f"{ns_prefix}/velocity", type=Marker.ARROW, pose=Pose(),
-                          points=[_point(centre), _point(centre + velocity)],
-                          scale=Vector3(x=2.0 * width, y=4.0 * width, z=6.0 * width), **common()))
+        arrow.scale.x, arrow.scale.y, arrow.scale.z = 2.0 * width, 4.0 * width, 6.0 * width
+        out.append(arrow)
     trail = getattr(track, "trail", None)
     if trail is not None and len(trail) >= 2:
-        points = np.asarray(trail, dtype=np.float64) + lift
-        out.append(Marker(header=copy_header(header), ns=f"{ns_prefix}/trails", type=Marker.LINE_STRIP, pose=Pose(),
-                          points=[Point(x=x, y=y, z=z) for x, y, z in points.tolist()], scale=Vector3(x=width),
-                          **common()))
+        line = _marker(header, f"{ns_prefix}/trails", track_id, Marker.LINE_STRIP, (r, g, b), lifetime)
+        line.points = _points(np.asarray(trail, dtype=np.float64) + lift)
+        line.scale.x = width
+        out.append(line)
     return out
 
 
 def tracks_to_marker_array(tracks: Sequence, header: Header, lifetime_s: float = 0.0, ns_prefix: str = "rtm3d_tracks",
                            text_height: float = 0.5, line_width: float = 0.05) -> MarkerArray:
     """rviz markers of the tracks: labels, velocity arrows and trails (conventions in the module docstring)."""
-    seconds_to_duration(lifetime_s)  # validate once, before building anything
+    lifetime = seconds_to_duration(lifetime_s)  # validated once, before building anything; copied per marker
     out = MarkerArray()
     out.markers.append(Marker(header=copy_header(header), action=Marker.DELETEALL))
     for track in tracks:
-        out.markers.extend(_track_markers(track, header, ns_prefix, float(lifetime_s), float(text_height),
-                                          float(line_width)))
+        out.markers.extend(_track_markers(track, header, ns_prefix, lifetime, float(text_height), float(line_width)))
     return out

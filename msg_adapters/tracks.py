@@ -28,12 +28,12 @@ from typing import Sequence
 
 import numpy as np
 from geometry_msgs.msg import Twist, TwistWithCovariance, Vector3
+from vision_msgs.msg import Detection3DArray, ObjectHypothesisWithPose
 from rtm3d_msgs.msg import TrackedObject3D, TrackedObject3DArray
 from std_msgs.msg import Header
-from vision_msgs.msg import Detection3DArray
 
 from .common import copy_header
-from .detections import UNESTIMATED_VARIANCE, detections_to_detection3d_array
+from .detections import UNESTIMATED_VARIANCE, detections_to_detection3d_array, pose_covariance
 
 __all__ = ["track_twist", "tracks_to_detection3d_array", "tracks_to_tracked_objects", "twist_covariance"]
 
@@ -71,15 +71,39 @@ def track_twist(track) -> TwistWithCovariance:
     return TwistWithCovariance(twist=twist, covariance=twist_covariance(track).reshape(36))
 
 
+def _set_pose(pose, centre: np.ndarray, rotation_y: float) -> None:
+    """``pose`` (a geometry_msgs/Pose, in place) = the box centre and the quaternion of rotation_y
+    (detections.detection_pose's values without building new sub-messages)."""
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in centre)
+    pose.orientation.y, pose.orientation.w = math.sin(0.5 * rotation_y), math.cos(0.5 * rotation_y)
+
+
+def _tracked_object(track) -> TrackedObject3D:
+    """One track's message. Filled in place: a rosidl constructor builds a default for every sub-message
+    even when it is given one, so replacing them would build each twice (measured: 3x the time)."""
+    box, out = track.box, TrackedObject3D()
+    out.id = str(int(track.id))
+    centre, rotation_y = box.center, float(box.rotation_y)
+    hypothesis = ObjectHypothesisWithPose()
+    hypothesis.hypothesis.class_id, hypothesis.hypothesis.score = str(box.class_name), float(box.score)
+    _set_pose(hypothesis.pose.pose, centre, rotation_y)
+    hypothesis.pose.covariance = pose_covariance(box).reshape(36)
+    out.results.append(hypothesis)
+    _set_pose(out.bbox.center, centre, rotation_y)
+    h, w, length = (float(v) for v in np.asarray(box.dimensions, dtype=np.float64).reshape(3))
+    out.bbox.size.x, out.bbox.size.y, out.bbox.size.z = length, h, w
+    twist = out.velocity.twist
+    twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in np.asarray(track.velocity, np.float64))
+    twist.angular.y = float(track.yaw_rate)
+    out.velocity.covariance = twist_covariance(track).reshape(36)
+    out.age, out.hits, out.misses = int(track.age), int(track.hits), int(track.misses)
+    out.coasting, out.existence_score = bool(track.coasting), float(track.score)
+    return out
+
+
 def tracks_to_tracked_objects(tracks: Sequence, header: Header, velocity_over_ground: bool) -> TrackedObject3DArray:
     """One ``TrackedObject3D`` per track, in the image's frame and stamp (conventions above);
     ``velocity_over_ground``: whether the tracker had ego poses (the velocities are absolute)."""
     out = TrackedObject3DArray(header=copy_header(header), velocity_over_ground=bool(velocity_over_ground))
-    # The box fields are the Detection3D's, built afresh (no sub-message shared with the 'tracks' array).
-    boxes = detections_to_detection3d_array([t.box for t in tracks], header).detections
-    for track, box in zip(tracks, boxes):
-        out.objects.append(TrackedObject3D(
-            id=str(int(track.id)), results=box.results, bbox=box.bbox, velocity=track_twist(track),
-            age=int(track.age), hits=int(track.hits), misses=int(track.misses), coasting=bool(track.coasting),
-            existence_score=float(track.score)))
+    out.objects = [_tracked_object(track) for track in tracks]
     return out
