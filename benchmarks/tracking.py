@@ -13,6 +13,9 @@ with the ego poses and without them, and prints, per-frame boxes against tracked
 * Car velocity RMSE (m/s, on the ground plane) of cars within 40 m whose track is >= 10 frames old: with
   poses the absolute velocity against the labels' world motion, without them the velocity relative to
   the ego against the labels' motion in the camera frame (central differences); target <= 1.0 with poses;
+* the tracking metrics of the tracks (rtm3d-eval-tracking's evaluator): Car and Pedestrian HOTA, MOTA, IDF1 and
+  ID switches per 100 ground-truth tracks within 50 m, with the ground-plane similarity (centre within 5 % of
+  the depth); targets: Car IDF1 >= 80, MOTA >= 70 (with poses);
 * the tracker's time per frame (median).
 
 ``--oracle-noise S`` replaces the Detector by the labelled cars with white depth noise of S m at 30 m
@@ -40,7 +43,9 @@ from tqdm import tqdm
 from rtm3d_core.core.detection import Detection, detections_to_kitti
 from rtm3d_core.evaluation import evaluate, moderate_ap
 from rtm3d_core.inference.detector import Detector
+from rtm3d_core.evaluation.tracking import KittiTrackingRules, TrackingEvalConfig, evaluate_tracking, make_similarity
 from rtm3d_core.kitti import write_label
+from rtm3d_core.kitti.tracking import KittiTracks, write_tracking_label, write_tracking_results
 from rtm3d_core.synth.sequences import render_drive
 from rtm3d_core.tracking import Tracker, TrackerConfig
 
@@ -99,8 +104,10 @@ def oracle_boxes(objects, noise: float, rng: np.random.Generator) -> List[Detect
 
 def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames: int, gt_dir: Path,
                  pred_dirs: Dict[str, Path], stats: Dict[str, list], oracle_noise: Optional[float] = None) -> None:
-    """Detect and track one drive; predictions per frame into ``pred_dirs``, errors into ``stats``."""
+    """Detect and track one drive; predictions per frame into ``pred_dirs``, errors into ``stats``, the
+    drive's tracking labels and tracking results into ``gt_dir.parent / 'tracking'``."""
     trackers = {"tracked": Tracker(TrackerConfig()), "tracked_no_pose": Tracker(TrackerConfig())}
+    rows, results = [], {kind: [] for kind in trackers}  # KITTI tracking labels; (frame, tracks) per kind
     labelled = []  # per frame: ({track id: bottom-centre location}, pose 3x4) of the labelled Cars
     outputs = []  # per frame: {kind: boxes}, {kind: tracks}
     for k, frame in enumerate(tqdm(render_drive(seed, sequence, frames, FPS), total=frames, leave=False,
@@ -123,7 +130,41 @@ def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames:
                                                   frame.tracks.objects.type) if ty == "Car"}
         labelled.append((cars, frame.pose))
         outputs.append((boxes, tracks))
+        rows.append(frame.tracks)
+        for kind, ts in tracks.items():
+            results[kind].append((k, ts))
     _score_sequence(labelled, outputs, stats)
+    root = gt_dir.parent / "tracking"
+    write_tracking_label(_mkdir(root / "gt") / f"{sequence:04d}.txt", KittiTracks.cat(rows))
+    for kind, per_frame in results.items():
+        write_tracking_results(_mkdir(root / kind) / f"{sequence:04d}.txt", per_frame)
+
+
+def _mkdir(path: Path) -> Path:
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def tracking_metrics(root: Path, max_depth: float = 50.0) -> Dict[str, Dict[str, Dict[str, float]]]:
+    """{kind: {class: figures}} of the tracking results under ``root`` (run_sequence's), ground-plane
+    similarity, objects within ``max_depth`` m."""
+    config = TrackingEvalConfig(classes=("Car", "Pedestrian", "Cyclist"), similarity=make_similarity("ground"),
+                                rules=KittiTrackingRules(max_depth=max_depth))
+    out = {}
+    for kind in ("tracked", "tracked_no_pose"):
+        result = evaluate_tracking(root / "gt", root / kind, config=config)
+        out[kind] = {cls: result.figures(cls) for cls in config.classes}
+    return out
+
+
+def print_tracking_metrics(metrics: Dict[str, Dict[str, Dict[str, float]]]) -> None:
+    for kind, by_class in metrics.items():
+        for cls, f in by_class.items():
+            per100 = f["IDSW_per_100_gt_tracks"]
+            print(f"{kind:<16} {cls:<10} within 50 m, ground similarity: HOTA {100 * f['HOTA']:5.1f}  "
+                  f"MOTA {100 * f['MOTA']:6.1f}  IDF1 {100 * f['IDF1']:5.1f}  ID switches {f['IDSW']} "
+                  f"({per100:.1f} per 100 of {f['GT_IDs']} tracks)"
+                  + ("; targets IDF1 >= 80, MOTA >= 70" if kind == "tracked" and cls == "Car" else ""))
 
 
 def _score_sequence(labelled, outputs, stats: Dict[str, list]) -> None:
@@ -166,6 +207,7 @@ def main() -> int:
         for s in range(args.sequences):
             run_sequence(detector, args.seed, s, args.frames, gt, preds, stats, args.oracle_noise)
         ap = {k: evaluate(gt, d) for k, d in preds.items()}
+        metrics = tracking_metrics(Path(tmp) / "tracking")
     print(f"\n{args.checkpoint}: {args.sequences} drives x {args.frames} frames (seed {args.seed}, 10 fps), "
           + (f"oracle boxes, depth noise {args.oracle_noise:g} m at 30 m" if args.oracle_noise is not None
              else detector.backend_description))
@@ -180,6 +222,7 @@ def main() -> int:
         rmse = float(np.sqrt(np.mean(v))) if v else float("nan")
         print(f"Car velocity RMSE {label}, within 40 m, tracks >= 10 frames old: {rmse:.2f} m/s ({len(v)} samples)"
               + ("; target <= 1.0" if key == "v_world" else ""))
+    print_tracking_metrics(metrics)
     print(f"tracker: median {statistics.median(stats['tracker_ms']):.2f} ms a frame")
     return 0
 
