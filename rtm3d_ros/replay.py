@@ -22,8 +22,13 @@ With tracking on, ``tracking_results`` (``--tracking-results DIR``) also writes 
 files: DIR/SSSS.txt for the bag's drive (rtm3d-make-bag --sequence records SSSS and each image's frame
 number; else 0000.txt and the image index), 18 columns per track and frame (rtm3d_core.kitti.tracking.
 write_tracking_results) in the labels' camera-0 frame, as --kitti-out's files are; a track without a
-2D box this frame gets its 3D box's projection. The tracker runs without ego poses here: a bag's
-``/odom`` is not read (the FrameProcessor takes none yet).
+2D box this frame gets its 3D box's projection.
+
+Ego poses: with tracking on, the bag's odometry (nav_msgs/msg/Odometry: the node's ``odom_topic``
+setting when given, else the bag's only Odometry topic, e.g. rtm3d-make-bag's ``/odom`` of a drive)
+goes to the FrameProcessor in log-time order like the CameraInfo (FrameProcessor.on_odometry: the
+camera's pose at each image's stamp, so the tracks' motion is over the ground); without one the
+tracks are relative to the camera, as the node's are without odometry.
 
 A frame that cannot be processed (image before any CameraInfo, undecodable image, size mismatch
 with the CameraInfo, detector failure) gets no output message; it is listed with its reason in the
@@ -62,6 +67,7 @@ __all__ = [
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 #: role -> (topic name under the output namespace, message type)
 OUTPUT_TOPICS: Dict[str, Tuple[str, str]] = {
     "detections_3d": ("detections", "vision_msgs/msg/Detection3DArray"),
@@ -104,6 +110,9 @@ class ReplaySummary:
     track_boxes: int = 0  # tracked boxes written on NS/tracks (tracking on)
     track_ids: int = 0  # distinct track ids among them
     tracking_results: str = ""  # the KITTI tracking result file written ("" none)
+    odometry_topic: str = ""  # the odometry given to the tracker ("" none)
+    odometry_messages: int = 0
+    odometry_rejected: List[str] = field(default_factory=list)
     seconds: float = 0.0
     interrupted: bool = False
     interrupted_by: str = ""  # SIGINT, SIGTERM or SIGHUP
@@ -142,9 +151,12 @@ class ReplaySummary:
         if self.kitti_names:
             lines.append(f"  KITTI files named by {self.kitti_names}")
         if "tracks" in self.output_topics:
+            ego = (f"ego poses from {self.odometry_topic} ({self.odometry_messages} messages)" if self.odometry_topic
+                   else "no odometry: motion relative to the camera")
             lines.append(f"  tracking: {self.track_boxes} tracked boxes of {self.track_ids} tracks on "
-                         f"{self.output_topics['tracks']}"
+                         f"{self.output_topics['tracks']}, {ego}"
                          + (f"; KITTI tracking results {self.tracking_results}" if self.tracking_results else ""))
+            lines += [f"  {reason}" for reason in self.odometry_rejected[:max_listed]]
         return "\n".join(lines)
 
 
@@ -309,12 +321,13 @@ class _FrameSink:
     def __init__(self, processor, image: BagTopic, writer: BagWriter, outputs: Dict[str, str],
                  summary: ReplaySummary, bar, kitti_dir: Optional[Path], render_dir: Optional[Path],
                  kitti_ids: Optional[List[str]], labels_dir: Optional[Path] = None,
-                 tracking_results: Optional[TrackingResults] = None) -> None:
+                 tracking_results: Optional[TrackingResults] = None, odometry: Optional[BagTopic] = None) -> None:
         self.processor, self.image, self.writer, self.outputs = processor, image, writer, outputs
         self.summary, self.bar = summary, bar
         self.kitti_dir, self.render_dir, self.kitti_ids = kitti_dir, render_dir, kitti_ids
         self.labels_dir = labels_dir
         self.tracking_results = tracking_results
+        self.odometry = odometry
         self.track_ids: set = set()
         self.image_cls = message_class(image.msgtype)
 
@@ -322,19 +335,32 @@ class _FrameSink:
         """Every message of the bag in log order: camera infos update P between frames, images that
         share a log time are processed together after any camera info logged with them."""
         info_cls = message_class(CAMERA_INFO_TYPE)
+        odometry = self.odometry.name if self.odometry is not None else None
         pending: List[BagMessage] = []
-        for msg in read_messages(reader, None if copy_input else [self.image.name, info.name]):
+        wanted = [t for t in (self.image.name, info.name, odometry) if t]
+        for msg in read_messages(reader, None if copy_input else wanted):
             if pending and msg.log_time > pending[0].log_time:
                 self.frames(pending)
                 pending = []
             if msg.topic == info.name:
                 self.camera_info(msg, info_cls)
+            elif msg.topic == odometry:
+                self.odometry_message(msg)
             elif msg.topic == self.image.name:
                 pending.append(msg)
             if copy_input and self.writer.has_topic(msg.topic):
                 self.writer.write(msg.topic, msg.log_time, msg.data)
                 self.summary.copied[msg.topic] = self.summary.copied.get(msg.topic, 0) + 1
         self.frames(pending)
+
+    def odometry_message(self, msg: BagMessage) -> None:
+        try:
+            reason = self.processor.on_odometry(deserialize(msg.data, ODOMETRY_TYPE))
+        except Exception as exc:  # noqa: BLE001 -- corrupt CDR
+            reason = f"ignoring Odometry: cannot deserialize: {type(exc).__name__}: {exc}"
+        self.summary.odometry_messages += 1
+        if reason:
+            self.summary.odometry_rejected.append(f"log time {msg.log_time / 1e9:.9f}: {reason}")
 
     def camera_info(self, msg: BagMessage, info_cls) -> None:
         try:
@@ -436,9 +462,7 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
     storage = _check_output(input_bag, output_bag, storage, overwrite)
     settings = settings if settings is not None else PipelineSettings()
     kitti_dir, render_dir, labels_dir = _output_folders(kitti_out, render, labels)
-    if tracking_results is not None and not settings.tracking:
-        raise ReplayError("--tracking-results needs the tracker: pass --tracking (or tracking: true in the "
-                          "parameters file)")
+    _check_tracking(settings, tracking_results)
     with open_bag(input_bag) as reader:
         topics = list_topics(reader)
         image, info = choose_topics(input_bag, topics, image_topic, camera_info_topic)
@@ -457,15 +481,32 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
                                 kitti_names="" if kitti_dir is None else
                                 ("KITTI frame ids from the bag (rtm3d-make-bag)" if kitti_ids else "image index"))
         results = _tracking_results(tracking_results, input_bag, image)
+        odometry = _odometry_topic(input_bag, topics, settings) if settings.tracking else None
+        summary.odometry_topic = odometry.name if odometry is not None else ""
         with BagWriter(output_bag, storage, overwrite=overwrite) as writer:
             _add_output_topics(writer, outputs, topics if copy_input else {}, summary)
             _run_frames(reader, info, copy_input, progress, summary, image.count,
                         lambda bar: _FrameSink(processor, image, writer, outputs, summary, bar, kitti_dir, render_dir,
-                                               kitti_ids, labels_dir, results))
+                                               kitti_ids, labels_dir, results, odometry))
     if results is not None:  # also after an interrupt: the rows of the frames replayed
         results.write()
         summary.tracking_results = str(results.path)
     return summary
+
+
+def _check_tracking(settings: PipelineSettings, tracking_results) -> None:
+    if tracking_results is not None and not settings.tracking:
+        raise ReplayError("--tracking-results needs the tracker: pass --tracking (or tracking: true in the "
+                          "parameters file)")
+
+
+def _odometry_topic(bag: Path, topics: Dict[str, BagTopic], settings: PipelineSettings) -> Optional[BagTopic]:
+    """The odometry for the tracker: the ``odom_topic`` setting's (checked), else the bag's only one, else None."""
+    requested = settings.odom_topic or None
+    if requested is None and not topics_of_type(topics, [ODOMETRY_TYPE]):
+        return None
+    return _pick_topic(bag, topics, requested, [ODOMETRY_TYPE], "--odom-topic", "odometry", ODOMETRY_TYPE,
+                       "no odometry")
 
 
 def _tracking_results(folder: Optional[Union[str, Path]], bag: Path, image: BagTopic) -> Optional[TrackingResults]:
@@ -536,7 +577,9 @@ header and log time. The image topic (sensor_msgs/msg/Image or CompressedImage) 
 CameraInfo topic are found automatically when the bag has one of each; each image uses the latest
 CameraInfo logged at or before it. Images that cannot be processed (before any CameraInfo,
 undecodable, size differing from the CameraInfo) produce no output message and are listed with
-their reason in the summary.
+their reason in the summary. With --tracking, the bag's odometry (--odom-topic, else its only
+nav_msgs/msg/Odometry topic, e.g. rtm3d-make-bag's /odom of a drive) gives the tracker the camera's
+pose at each image, as the node's odom_topic does.
 """
 
 _EPILOG = """\

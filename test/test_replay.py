@@ -429,6 +429,9 @@ def test_replay_with_tracking_writes_tracks_and_kitti_tracking_results(drive_bag
                             tracking_results=tmp_path / "results")
     assert truth.frames_seen == list(range(10)) and truth.unknown == 0
     assert summary.output_topics["tracks"] == "/camera/tracks"
+    # the drive's odometry (rtm3d-make-bag's /odom, the bag's only one) went to the tracker, every message taken
+    assert (summary.odometry_topic, summary.odometry_messages, summary.odometry_rejected) == ("/odom", 10, [])
+    assert "ego poses from /odom (10 messages)" in summary.format()
     assert bags.list_topics(tmp_path / "out")["/camera/tracks"].msgtype == "vision_msgs/msg/Detection3DArray"
     arrays = [x for m, x in _read(tmp_path / "out") if m.topic == "/camera/tracks"]
     assert len(arrays) == 10 and arrays[0].detections == [] and arrays[-1].detections  # confirmed from the 3rd hit
@@ -461,7 +464,10 @@ def test_replay_without_tracking_writes_no_tracks(drive_bag, tmp_path, capsys):
     drive, bag = drive_bag
     summary = replay.replay(bag, tmp_path / "out", detector=TruthDetector(drive))
     assert "tracks" not in summary.output_topics and "/camera/tracks" not in bags.list_topics(tmp_path / "out")
-    assert "tracking:" not in summary.format()
+    assert "tracking:" not in summary.format() and summary.odometry_topic == ""  # odometry is the tracker's
+    with pytest.raises(replay.ReplayError, match="--odom-topic /nope is not in the bag"):
+        replay.replay(bag, tmp_path / "out4", detector=TruthDetector(drive),
+                      settings=PipelineSettings(tracking=True, odom_topic="/nope"))
     with pytest.raises(replay.ReplayError, match="--tracking"):
         replay.replay(bag, tmp_path / "out2", detector=TruthDetector(drive), tracking_results=tmp_path / "r")
     assert not (tmp_path / "out2").exists() and not (tmp_path / "r").exists()
