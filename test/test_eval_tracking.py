@@ -220,7 +220,7 @@ def test_cli_prints_a_table_and_writes_every_figure_as_json(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("problem", ["missing gt folder", "missing pred file", "malformed line", "repeated id"])
-def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys, problem):
+def test_cli_bad_input_is_one_line_and_exit_1(tmp_path, capsys, problem):
     rows = car_track(1, 100, range(3))
     gt_dir, pred_dir = _write_case(tmp_path, rows, rows)
     expect = str(gt_dir / "nope")
@@ -238,15 +238,19 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys, problem):
         with (gt_dir / "0000.txt").open("a") as f:
             f.write(tracks(rows[:1]).to_lines()[0] + "\n")
         expect = f"{gt_dir / '0000.txt'}:4: frame 0: track id 1 (Car) appears twice"
-    assert cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir)]) == 2
+    assert cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir)]) == 1
     out, err = capsys.readouterr()
     assert out == "" and len(err.strip().splitlines()) == 1 and expect in err, err
 
 
 def test_cli_bad_options_exit_2(tmp_path, capsys):
-    assert cli.main(["--gt", str(tmp_path), "--pred", str(tmp_path), "--max-depth", "-5"]) == 2
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--gt", str(tmp_path), "--pred", str(tmp_path), "--max-depth", "-5"])
+    assert stop.value.code == 2
     assert "--max-depth" in capsys.readouterr().err
-    assert cli.main(["--gt", str(tmp_path), "--pred", str(tmp_path), "--classes", "Tram"]) == 2
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--gt", str(tmp_path), "--pred", str(tmp_path), "--classes", "Tram"])
+    assert stop.value.code == 2
 
 
 def _detection(x, cls="Car", score=0.7, box2d=(10.0, 20.0, 50.0, 60.0)):

@@ -39,8 +39,8 @@ depth, as a monocular detector's depth error does (tau 0.1, z0 10 m: a match
 within 5 % of the depth, at least 0.5 m).
 """
 _EPILOG = """\
-exit status: 0 success, 2 bad command line or bad input (a missing folder or
-file, a malformed line: one line on stderr naming the file and line).
+exit status: 0 success, 1 bad input (a missing folder or file, a malformed
+line: one line on stderr naming the file and line), 2 bad command line.
 
 example:
   rtm3d-eval-tracking --gt kitti/training/label_02 --pred out/tracks \\
@@ -106,15 +106,13 @@ def _config(args: argparse.Namespace) -> TrackingEvalConfig:
 
 def _fail(message: str) -> int:
     print(f"{_PROG}: error: {message}", file=sys.stderr)
-    return 2
+    return 1
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """Run the evaluation; returns the process status (0, or 2 for a bad command line or input)."""
-    try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as stop:  # argparse has printed its one line (or the help)
-        return int(stop.code or 0)
+    """Run the evaluation; returns the process status (0, or 1 for bad input). A bad command line exits
+    with status 2 (argparse's one usage line), --help with 0, as every rtm3d command does."""
+    args = build_parser().parse_args(argv)
     progress = (not args.no_progress and sys.stderr.isatty()
                 and (args.sequences is None or len(args.sequences) > 4))
     try:
