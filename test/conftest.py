@@ -100,7 +100,8 @@ def make_tiny_checkpoint(path: Path, input_size=(320, 96), head_width: int = 16,
 #: The DDS test modules. Each gets its own block of ROS domain ids and the pid picks one inside it, so
 #: the modules of one session never share a domain and two sessions on one host rarely do (Fast DDS
 #: takes ids 0..232; 0, the default, is left to whoever else runs ROS here).
-DDS_MODULES = ("node", "lifecycle", "live_path", "pipeline_parity", "play", "play_loop", "km3d", "odom")
+DDS_MODULES = ("node", "lifecycle", "live_path", "pipeline_parity", "play", "play_loop", "km3d", "odom",
+               "tracking_bag")
 _DOMAIN_BLOCK = 232 // len(DDS_MODULES)
 
 
