@@ -206,6 +206,9 @@ def test_cli_prints_a_table_and_writes_every_figure_as_json(tmp_path, capsys):
     assert cli.main(["--gt", str(gt_dir), "--pred", str(pred_dir), "--json", str(out)]) == 0
     table = capsys.readouterr().out
     assert "HOTA" in table and "Cyclist" in table and "100.00" in table
+    # No Cyclist in the ground truth: the figures that divide by it read n/a, not 0 or -100 x FP.
+    cyclist = next(line for line in table.splitlines() if line.startswith("Cyclist")).split()
+    assert cyclist[1] == "n/a" and "n/a" not in next(line for line in table.splitlines() if line.startswith("Car"))
     data = json.loads(out.read_text())
     assert data["sequences"] == ["0000"] and data["similarity"]["name"] == "iou2d"
     car = data["classes"]["Car"]

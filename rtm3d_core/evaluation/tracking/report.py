@@ -34,12 +34,21 @@ def in_report_units(figures: Dict[str, float]) -> Dict[str, Union[int, float]]:
             for k, v in figures.items()}
 
 
+# Figures that divide by the ground truth: meaningless for a class with none (MOTA would read -100 x FP).
+_PER_GROUND_TRUTH = frozenset({"HOTA", "DetA", "AssA", "LocA", "MOTA", "MOTP", "IDSW_per_100_gt_tracks", "IDF1",
+                               "IDR"})
+
+
 def _row(name: str, counts: ClassCounts) -> str:
     figures = in_report_units(counts.figures())
     cells = []
     for header, key, fmt in _COLUMNS:
         value = figures[key]
-        cells.append(fmt.format(int(value) if "d" in fmt else float(value)).rjust(len(header)))
+        if key in _PER_GROUND_TRUTH and counts.gt_dets == 0:
+            text = "n/a"
+        else:
+            text = fmt.format(int(value) if "d" in fmt else float(value))
+        cells.append(text.rjust(max(len(header), len(fmt.format(0)))))
     return f"{name:<11}" + " ".join(cells)
 
 
