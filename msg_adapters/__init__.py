@@ -9,7 +9,7 @@ to topics. One concept per module:
 * :mod:`.tracks` -- Tracks -> ``vision_msgs`` Detection3DArray / ``rtm3d_msgs`` TrackedObject3DArray;
 * :mod:`.markers` -- Detections -> rviz ``MarkerArray``;
 * :mod:`.track_markers` -- Tracks -> rviz ``MarkerArray`` (labels, velocity arrows, trails);
-* :mod:`.odometry` -- ``nav_msgs/Odometry`` -> 4x4 pose;
+* :mod:`.odometry` -- ``nav_msgs/Odometry`` <-> 4x4 pose;
 * :mod:`.debug_image` -- the image with the boxes drawn on it.
 """
 from .camera_info import (
@@ -31,7 +31,7 @@ from .detections import (
 )
 from .image import SUPPORTED_ENCODINGS, ImageConversionError, bgr_to_image_msg, image_to_bgr
 from .markers import LINE_LIST_INDICES, detection_label, detections_to_marker_array
-from .odometry import OdometryError, OdometryPose, odometry_to_pose, quaternion_to_matrix
+from .odometry import OdometryError, OdometryPose, odometry_to_pose, pose_to_odometry, quaternion_to_matrix
 from .track_markers import track_label, tracks_to_marker_array
 from .tracks import track_twist, tracks_to_detection3d_array, tracks_to_tracked_objects, twist_covariance
 
@@ -57,6 +57,7 @@ __all__ = [
     "image_to_bgr",
     "make_debug_image",
     "odometry_to_pose",
+    "pose_to_odometry",
     "projection_to_camera_info",
     "quaternion_to_matrix",
     "optical_frame_offset",

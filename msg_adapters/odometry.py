@@ -1,9 +1,9 @@
-"""``nav_msgs/Odometry`` -> the 4x4 pose it carries, with its stamp and frames.
+"""``nav_msgs/Odometry`` <-> the 4x4 pose it carries, with its stamp and frames.
 
 An Odometry message's ``pose`` is the pose of ``child_frame_id`` (the moving body, e.g. base_link) in
 ``header.frame_id`` (the fixed frame, e.g. odom): the transform world_from_child, p_world = T p_child
 (REP 105). The pose's covariance and the twist are not needed to compensate the ego's motion and are
-not read.
+not read; :func:`pose_to_odometry` writes them (the twist in the child frame, REP 105) for bags of drives.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["OdometryError", "OdometryPose", "odometry_to_pose", "quaternion_to_matrix"]
+__all__ = ["OdometryError", "OdometryPose", "odometry_to_pose", "pose_to_odometry", "quaternion_to_matrix"]
 
 
 class OdometryError(ValueError):
@@ -53,3 +53,23 @@ def odometry_to_pose(msg) -> OdometryPose:
         raise OdometryError(f"position ({p.x}, {p.y}, {p.z}) is not finite")
     stamp = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
     return OdometryPose(stamp, T, str(msg.header.frame_id), str(msg.child_frame_id))
+
+
+def pose_to_odometry(pose: np.ndarray, linear: np.ndarray, angular: np.ndarray, header, child_frame_id: str):
+    """A nav_msgs/Odometry: ``pose`` (4x4 world_from_child, child in header.frame_id) and the twist
+    (``linear`` m/s, ``angular`` rad/s) in the child frame; covariances left zero."""
+    from nav_msgs.msg import Odometry
+    from scipy.spatial.transform import Rotation
+
+    msg = Odometry()
+    msg.header = header
+    msg.child_frame_id = child_frame_id
+    position = msg.pose.pose.position
+    position.x, position.y, position.z = (float(v) for v in pose[:3, 3])
+    orientation = msg.pose.pose.orientation
+    orientation.x, orientation.y, orientation.z, orientation.w = (float(v) for v in
+                                                                  Rotation.from_matrix(pose[:3, :3]).as_quat())
+    twist = msg.twist.twist
+    twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in linear)
+    twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in angular)
+    return msg

@@ -1,5 +1,7 @@
 """A drive's ego poses (``training/poses/SSSS.txt``) as ``nav_msgs/Odometry`` for rtm3d-make-bag.
 
+The message itself is msg_adapters.pose_to_odometry's.
+
 The poses file (rtm3d_core.synth.sequences) holds per frame the 3x4 world_from_camera of the rectified
 camera-0 frame (the labels' frame), world = that frame at frame 0. The images of the bag are image_02's,
 whose optical frame sits ``t = K^-1 p4`` (msg_adapters.optical_frame_offset of P2, ~6 cm) from camera 0,
@@ -26,7 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from rtm3d_core.kitti import KittiFormatError
 
-__all__ = ["ODOM_FRAME_ID", "body_twists", "odometry_message", "odometry_pose", "optical_frame_poses", "read_poses"]
+__all__ = ["ODOM_FRAME_ID", "body_twists", "optical_frame_poses", "read_poses"]
 
 #: header.frame_id of the odometry: the fixed frame (REP 105's name for a drifting continuous one).
 ODOM_FRAME_ID = "odom"
@@ -86,30 +88,3 @@ def body_twists(poses: np.ndarray, stamps_s: np.ndarray) -> Tuple[np.ndarray, np
         linear[k] = R[k].T @ (p[hi] - p[lo]) / dt
         angular[k] = steps[lo:hi].sum(axis=0) / dt
     return linear, angular
-
-
-def odometry_message(pose: np.ndarray, linear: np.ndarray, angular: np.ndarray, header, child_frame_id: str):
-    """A nav_msgs/Odometry: ``pose`` (4x4, child in header.frame_id) and the twist in the child frame."""
-    from nav_msgs.msg import Odometry
-
-    msg = Odometry()
-    msg.header = header
-    msg.child_frame_id = child_frame_id
-    position = msg.pose.pose.position
-    position.x, position.y, position.z = (float(v) for v in pose[:3, 3])
-    q = Rotation.from_matrix(pose[:3, :3]).as_quat()  # (x, y, z, w)
-    orientation = msg.pose.pose.orientation
-    orientation.x, orientation.y, orientation.z, orientation.w = (float(v) for v in q)
-    twist = msg.twist.twist
-    twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in linear)
-    twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in angular)
-    return msg
-
-
-def odometry_pose(msg) -> np.ndarray:
-    """The 4x4 pose of a nav_msgs/Odometry (child in header.frame_id), as :func:`odometry_message` wrote it."""
-    pose = np.eye(4)
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    pose[:3, 3] = (p.x, p.y, p.z)
-    pose[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    return pose

@@ -41,14 +41,14 @@ import numpy as np
 
 from std_msgs.msg import Header
 
-from msg_adapters import bgr_to_image_msg, projection_to_camera_info
+from msg_adapters import bgr_to_image_msg, pose_to_odometry, projection_to_camera_info
 from rtm3d_core.core.data_domain import MARKER
 from rtm3d_core.kitti import KittiFormatError, read_calib, read_split, read_tracking_calib
 from rtm3d_core.cli.signals import exit_status, interrupt_name, terminate_as_interrupt
 
 from .bags import (DEFAULT_QOS, KITTI_IDS_KEY, KITTI_SEQUENCE_FRAMES_KEY, KITTI_SEQUENCE_KEY, STORAGES, BagError,
                    BagWriter, ns_to_stamp, remove_bag)
-from .drive_odometry import ODOM_FRAME_ID, body_twists, odometry_message, optical_frame_poses, read_poses
+from .drive_odometry import ODOM_FRAME_ID, body_twists, optical_frame_poses, read_poses
 
 __all__ = ["DEFAULT_ODOM_TOPIC", "DEFAULT_START_NS", "IMAGE_EXTENSIONS", "KITTI_IDS_KEY", "MakeBagSummary",
            "build_parser", "main", "make_bag"]
@@ -329,7 +329,7 @@ def _write_frames(writer: BagWriter, plan: _Plan, image_topic: str, info_topic: 
             writer.write(info_topic, stamp_ns, info)
             if twists is not None:
                 header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=ODOM_FRAME_ID)
-                writer.write(odom_topic, stamp_ns, odometry_message(plan.poses[index], twists[0][index],
+                writer.write(odom_topic, stamp_ns, pose_to_odometry(plan.poses[index], twists[0][index],
                                                                     twists[1][index], header, frame_id))
             writer.write(image_topic, stamp_ns, image_msg)
 

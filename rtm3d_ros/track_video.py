@@ -187,14 +187,12 @@ class _DrawState:
         self.frames = 0
 
     def message(self, msg, image_topic: str, tracks: Dict[int, object]) -> Optional[np.ndarray]:
-        from msg_adapters import camera_info_to_projection, image_to_bgr, optical_frame_offset
+        from msg_adapters import camera_info_to_projection, image_to_bgr, odometry_to_pose, optical_frame_offset
         from rtm3d_core.inference.visualize import render_tracks, truth_boxes
-
-        from .drive_odometry import odometry_pose
 
         value = deserialize(msg.data, msg.msgtype)
         if msg.msgtype == ODOMETRY_TYPE:
-            self.pose = odometry_pose(value)
+            self.pose = odometry_to_pose(value).world_from_child
             return None
         if msg.topic != image_topic:
             self.P = camera_info_to_projection(value)
