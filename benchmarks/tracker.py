@@ -5,8 +5,10 @@
 Simulated cars on a 60 x 60 m patch ahead of the camera, each at constant velocity, detected every
 frame with noise drawn from the covariance they carry (sigma growing with depth), at 10 Hz. Prints the
 median milliseconds per frame (after the first min_hits frames, while every track is confirmed and
-matched), the target (<= 1 ms per frame on the 2-core dev machine), the CPU model (lscpu's Model name)
-and whether /proc/cpuinfo lists AMX.
+matched) without ego poses and with them (the node with odometry: a pose per frame, the camera turning
+slowly, so every detection and covariance is rotated into the tracking frame and back), the target
+(<= 1 ms per frame on the 2-core dev machine), the CPU model (lscpu's Model name) and whether
+/proc/cpuinfo lists AMX.
 """
 from __future__ import annotations
 
@@ -66,13 +68,24 @@ def simulate(rng: np.random.Generator, objects: int, frames: int, dt: float):
     return out
 
 
-def time_updates(frames, dt: float, min_hits: int) -> list:
+def ego_pose(k: int, dt: float) -> np.ndarray:
+    """World_from_camera of frame ``k``: the camera turning at 0.02 rad/s, nearly still so the simulated
+    cars (in the camera frame) stay where they are."""
+    a = 0.02 * k * dt
+    pose = np.eye(4)
+    pose[[0, 0, 2, 2], [0, 2, 0, 2]] = np.cos(a), np.sin(a), -np.sin(a), np.cos(a)
+    pose[2, 3] = 0.01 * k
+    return pose
+
+
+def time_updates(frames, dt: float, min_hits: int, posed: bool = False) -> list:
     """Seconds of each update after the first min_hits frames (one fresh tracker)."""
     tracker = Tracker()
     times = []
     for k, dets in enumerate(frames):
+        pose = ego_pose(k, dt) if posed else None
         start = time.perf_counter()
-        tracker.update(dets, k * dt)
+        tracker.update(dets, k * dt, ego_pose=pose)
         elapsed = time.perf_counter() - start
         if k >= min_hits:
             times.append(elapsed)
@@ -88,14 +101,16 @@ def main(argv=None) -> int:
     dt = 0.1
     frames = simulate(np.random.default_rng(0), args.objects, args.frames, dt)
     min_hits = Tracker().config.min_hits
-    medians = [statistics.median(time_updates(frames, dt, min_hits)) * 1e3 for _ in range(args.repeats)]
-    tracker = Tracker()
-    for k, dets in enumerate(frames):
-        tracks = tracker.update(dets, k * dt)
     print(f"CPU: {cpu_model()}")
-    print(f"{args.objects} objects, {args.frames} frames: {len(tracks)} tracks out in the last frame")
-    print(f"Tracker.update median {min(medians):.3f} ms per frame (runs: "
-          f"{', '.join(f'{m:.3f}' for m in medians)}); target <= {TARGET_MS:.1f} ms on the 2-core dev machine")
+    for posed in (False, True):
+        medians = [statistics.median(time_updates(frames, dt, min_hits, posed)) * 1e3 for _ in range(args.repeats)]
+        tracker = Tracker()
+        for k, dets in enumerate(frames):
+            tracks = tracker.update(dets, k * dt, ego_pose=ego_pose(k, dt) if posed else None)
+        print(f"{'with ego poses' if posed else 'without poses '}: {args.objects} objects, {args.frames} frames, "
+              f"{len(tracks)} tracks out in the last frame; Tracker.update median {min(medians):.3f} ms per frame "
+              f"(runs: {', '.join(f'{m:.3f}' for m in medians)}); target <= {TARGET_MS:.1f} ms on the 2-core "
+              "dev machine")
     return 0
 
 

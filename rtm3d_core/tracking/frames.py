@@ -55,9 +55,11 @@ def yaw_of(rotation: np.ndarray) -> float:
     return float(np.arctan2(rotation[0, 2], rotation[2, 2]))
 
 
-def tracking_from_camera(anchor: np.ndarray, ego_pose: np.ndarray) -> FrameTransform:
-    """The transform of this frame, given the anchor's pose (world from anchor) and the camera's."""
-    T = rigid_inverse(anchor) @ ego_pose
+def tracking_from_camera(anchor: np.ndarray, ego_pose: np.ndarray,
+                         anchor_inverse: Optional[np.ndarray] = None) -> FrameTransform:
+    """The transform of this frame, given the anchor's pose (world from anchor) and the camera's;
+    ``anchor_inverse`` (rigid_inverse(anchor)), when the caller keeps it, saves computing it per frame."""
+    T = (rigid_inverse(anchor) if anchor_inverse is None else anchor_inverse) @ ego_pose
     R = T[:3, :3].copy()
     return FrameTransform(rotation=R, translation=T[:3, 3].copy(), yaw=yaw_of(R), world_rotation=anchor[:3, :3].copy())
 

@@ -27,6 +27,8 @@ def against_motion(yaw: np.ndarray, velocity: np.ndarray, velocity_cov: np.ndarr
     length axis along (cos yaw, -sin yaw) in (x, z) (rtm3d_core.core.geometry.rotation_y_matrix)."""
     speed = np.hypot(velocity[:, 0], velocity[:, 1])
     u = velocity / np.maximum(speed, 1e-9)[:, None]
-    var_along = np.einsum("ni,nij,nj->n", u, velocity_cov, u)
+    ux, uz = u[:, 0], u[:, 1]  # u^T C u written out: einsum's set-up costs more than the 2x2 products
+    var_along = (ux * ux * velocity_cov[:, 0, 0] + uz * uz * velocity_cov[:, 1, 1]
+                 + ux * uz * (velocity_cov[:, 0, 1] + velocity_cov[:, 1, 0]))
     forward = velocity[:, 0] * np.cos(yaw) - velocity[:, 1] * np.sin(yaw)
     return (speed >= min_speed) & (speed > 3.0 * np.sqrt(np.maximum(var_along, 0.0))) & (forward < 0.0)

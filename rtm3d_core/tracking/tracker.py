@@ -20,7 +20,7 @@ from rtm3d_core.tracking import kalman, maneuver
 from rtm3d_core.tracking.association import Association, associate
 from rtm3d_core.tracking.bank import TrackBank
 from rtm3d_core.tracking.config import TrackerConfig
-from rtm3d_core.tracking.frames import FrameTransform, check_pose, tracking_from_camera
+from rtm3d_core.tracking.frames import FrameTransform, check_pose, rigid_inverse, tracking_from_camera
 from rtm3d_core.tracking.heading import against_motion, nearest_heading
 from rtm3d_core.tracking.measurement import Measurements, measure
 from rtm3d_core.tracking.track import Track, build_tracks
@@ -48,6 +48,7 @@ class ClassTable:
     yaw_rate_walk: np.ndarray
     speed_sigma: np.ndarray
     yaw_rate_sigma: np.ndarray
+    turns_around: np.ndarray  # bool: the class is in config.heading_from_motion_classes
 
 
 class Tracker:
@@ -55,7 +56,7 @@ class Tracker:
 
     def __init__(self, config: Optional[TrackerConfig] = None) -> None:
         self.config = config if config is not None else TrackerConfig()
-        self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+        self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool))
         self._next_id = 0
         self.stats = FrameStats(0, 0, 0, float("nan"), False)
         self.reset()
@@ -65,6 +66,7 @@ class Tracker:
         self._bank = TrackBank.empty()
         self._last_stamp: Optional[float] = None
         self._anchor: Optional[np.ndarray] = None
+        self._anchor_inverse: Optional[np.ndarray] = None
         self._posed: Optional[bool] = None
 
     def update(self, detections: Sequence[Detection], stamp_s: float,
@@ -111,8 +113,8 @@ class Tracker:
             return None
         pose = check_pose(ego_pose)
         if self._anchor is None:
-            self._anchor = pose
-        return tracking_from_camera(self._anchor, pose)
+            self._anchor, self._anchor_inverse = pose, rigid_inverse(pose)
+        return tracking_from_camera(self._anchor, pose, self._anchor_inverse)
 
     def _codes(self, names: Sequence[str]) -> np.ndarray:
         """Integer class codes of ``names``, adding unseen classes to the table."""
@@ -125,6 +127,7 @@ class Tracker:
             table.yaw_rate_walk = np.append(table.yaw_rate_walk, motion.yaw_rate_walk)
             table.speed_sigma = np.append(table.speed_sigma, motion.initial_speed_sigma)
             table.yaw_rate_sigma = np.append(table.yaw_rate_sigma, motion.initial_yaw_rate_sigma)
+            table.turns_around = np.append(table.turns_around, name in self.config.heading_from_motion_classes)
         codes = table.codes
         return np.array([codes[name] for name in names], dtype=np.int64)
 
@@ -180,8 +183,7 @@ class Tracker:
         cfg, b = self.config, self._bank
         if cfg.heading_from_motion_min_speed is None or len(b) == 0:
             return
-        codes = [self._classes.codes[c] for c in cfg.heading_from_motion_classes if c in self._classes.codes]
-        vehicle = np.isin(b.class_index, codes)
+        vehicle = self._classes.turns_around[b.class_index]  # a table lookup: np.isin costs 50 us a frame
         if not vehicle.any():
             return
         flip = vehicle & against_motion(b.state[:, kalman.YAW], b.state[:, kalman.VX:kalman.VZ + 1],
