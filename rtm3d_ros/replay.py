@@ -496,8 +496,8 @@ def replay(input_bag: Union[str, Path], output_bag: Union[str, Path], *, image_t
 
 def _check_tracking(settings: PipelineSettings, tracking_results) -> None:
     if tracking_results is not None and not settings.tracking:
-        raise ReplayError("--tracking-results needs the tracker: pass --tracking (or tracking: true in the "
-                          "parameters file)")
+        raise ReplayError("--tracking-results needs the tracker, which --no-tracking (or tracking: false in the "
+                          "parameters file) turned off")
 
 
 def _odometry_topic(bag: Path, topics: Dict[str, BagTopic], settings: PipelineSettings) -> Optional[BagTopic]:
@@ -569,15 +569,15 @@ a new bag with the detections, exactly as the rtm3d node would publish them:
   NS/detections     vision_msgs/msg/Detection3DArray   (empty array when nothing is found)
   NS/detections_2d  vision_msgs/msg/Detection2DArray
   NS/markers        visualization_msgs/msg/MarkerArray
-  NS/tracks         vision_msgs/msg/Detection3DArray, the confirmed tracks (only with --tracking;
-                    Detection3D.id = the track id, stable across frames)
+  NS/tracks         vision_msgs/msg/Detection3DArray, the confirmed tracks (tracking is on unless
+                    --no-tracking; Detection3D.id = the track id, stable across frames)
 
 NS is the image topic's namespace (/camera/image_raw -> /camera). Each output has the image's
 header and log time. The image topic (sensor_msgs/msg/Image or CompressedImage) and the
 CameraInfo topic are found automatically when the bag has one of each; each image uses the latest
 CameraInfo logged at or before it. Images that cannot be processed (before any CameraInfo,
 undecodable, size differing from the CameraInfo) produce no output message and are listed with
-their reason in the summary. With --tracking, the bag's odometry (--odom-topic, else its only
+their reason in the summary. With tracking, the bag's odometry (--odom-topic, else its only
 nav_msgs/msg/Odometry topic, e.g. rtm3d-make-bag's /odom of a drive) gives the tracker the camera's
 pose at each image, as the node's odom_topic does.
 """
@@ -586,7 +586,7 @@ _EPILOG = """\
 --kitti-out writes one KITTI prediction file per image (also empty ones, and for skipped images),
 named by the frame ids rtm3d-make-bag stored in the bag, else by image index (000000.txt, ...),
 ready for rtm3d-eval. --render writes PNGs: boxes on the image plus a bird's-eye view.
---tracking --tracking-results DIR writes DIR/SSSS.txt, KITTI's tracking results format (frame,
+--tracking-results DIR writes DIR/SSSS.txt, KITTI's tracking results format (frame,
 track id, type, -1, -1, alpha, bbox, dimensions, location, rotation_y, score per tracked box),
 frames numbered as rtm3d-make-bag --sequence recorded them.
 
@@ -617,7 +617,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--kitti-out", type=Path, metavar="DIR", help="also write KITTI prediction files here")
     parser.add_argument("--render", type=Path, metavar="DIR", help="also write pictures of the detections here")
     parser.add_argument("--tracking-results", type=Path, metavar="DIR",
-                        help="with --tracking: also write the KITTI tracking result file of the bag's drive here "
+                        help="with tracking (the default): also write the KITTI tracking result file of the bag's "
+                             "drive here "
                              "(DIR/SSSS.txt, SSSS as rtm3d-make-bag --sequence recorded it, else 0000)")
     parser.add_argument("--labels", type=Path, metavar="DIR",
                         help="KITTI label_2 folder of the bag's frames: --render draws the ground truth too")

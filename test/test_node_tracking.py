@@ -52,8 +52,10 @@ def _processor(P2) -> tuple:
     return proc, stub
 
 
-def test_tracking_is_off_by_default_and_publishes_nothing(P2):
+def test_tracking_is_on_by_default_and_turned_off_publishes_nothing(P2):
     proc, stub = _processor(P2)
+    assert proc.settings.tracking  # measured never to hurt on unseen drives (README, Figures: Tracking)
+    proc.update_settings(tracking=False)
     result = _frame(proc, stub, 0, [_car(0.0, 20.0)])
     assert result.tracks is None
     values = dict((v.key, v.value) for v in diagnostic_status(proc.stats.snapshot(), None, "n", "cpu").values)

@@ -107,21 +107,24 @@ def test_replay_outputs_match_the_detector(camera_bag, dataset, detector, tmp_pa
     assert bags.bag_storage(out) == storage == summary.storage  # default: the input's storage
     assert (summary.frames, summary.processed, summary.skipped) == (3, 3, [])
     assert summary.output_topics == {"detections_3d": "/camera/detections", "detections_2d": "/camera/detections_2d",
-                                     "markers": "/camera/markers"}
+                                     "markers": "/camera/markers", "tracks": "/camera/tracks"}  # tracking: default on
     topics = bags.list_topics(out)
     assert {n: (t.msgtype, t.count) for n, t in topics.items()} == {
         "/camera/detections": ("vision_msgs/msg/Detection3DArray", 3),
         "/camera/detections_2d": ("vision_msgs/msg/Detection2DArray", 3),
-        "/camera/markers": ("visualization_msgs/msg/MarkerArray", 3)}
+        "/camera/markers": ("visualization_msgs/msg/MarkerArray", 3),
+        "/camera/tracks": ("vision_msgs/msg/Detection3DArray", 3)}
     inputs = [(m, x) for m, x in _read(camera_bag) if isinstance(x, Image)]
     outputs = _read(out)
     total = 0
     for i, (m_in, image) in enumerate(inputs):
         stamp = DEFAULT_START_NS + i * 100_000_000
         at = [(m, x) for m, x in outputs if m.log_time == m_in.log_time]
-        assert m_in.log_time == stamp and len(at) == 3
-        by_type = {type(x): x for _, x in at}
-        d3, d2, markers = by_type[Detection3DArray], by_type[Detection2DArray], by_type[MarkerArray]
+        assert m_in.log_time == stamp and len(at) == 4  # 3D, 2D, markers, tracks
+        by_topic = {m.topic: x for m, x in at}
+        d3, d2, markers = by_topic["/camera/detections"], by_topic["/camera/detections_2d"], by_topic["/camera/markers"]
+        assert isinstance(d3, Detection3DArray) and isinstance(d2, Detection2DArray)
+        assert isinstance(markers, MarkerArray) and by_topic["/camera/tracks"].header == image.header
         for msg in (d3, d2):
             assert msg.header == image.header
         assert all(mk.header == image.header for mk in markers.markers)
@@ -462,15 +465,18 @@ def test_replay_without_tracking_writes_no_tracks(drive_bag, tmp_path, capsys):
     from doubles import TruthDetector
 
     drive, bag = drive_bag
-    summary = replay.replay(bag, tmp_path / "out", detector=TruthDetector(drive))
+    summary = replay.replay(bag, tmp_path / "out", detector=TruthDetector(drive),
+                            settings=PipelineSettings(tracking=False))
     assert "tracks" not in summary.output_topics and "/camera/tracks" not in bags.list_topics(tmp_path / "out")
     assert "tracking:" not in summary.format() and summary.odometry_topic == ""  # odometry is the tracker's
     with pytest.raises(replay.ReplayError, match="--odom-topic /nope is not in the bag"):
         replay.replay(bag, tmp_path / "out4", detector=TruthDetector(drive),
                       settings=PipelineSettings(tracking=True, odom_topic="/nope"))
-    with pytest.raises(replay.ReplayError, match="--tracking"):
-        replay.replay(bag, tmp_path / "out2", detector=TruthDetector(drive), tracking_results=tmp_path / "r")
+    with pytest.raises(replay.ReplayError, match="--no-tracking"):
+        replay.replay(bag, tmp_path / "out2", detector=TruthDetector(drive), tracking_results=tmp_path / "r",
+                      settings=PipelineSettings(tracking=False))
     assert not (tmp_path / "out2").exists() and not (tmp_path / "r").exists()
     # The command line: --tracking from the options (or the parameters file), the file named by the sequence.
-    assert replay.main([str(bag), "--out", str(tmp_path / "out3"), "--tracking-results", str(tmp_path / "r")]) == 1
-    assert "--tracking" in capsys.readouterr().err
+    assert replay.main([str(bag), "--out", str(tmp_path / "out3"), "--no-tracking", "--tracking-results",
+                        str(tmp_path / "r")]) == 1
+    assert "--no-tracking" in capsys.readouterr().err

@@ -131,12 +131,14 @@ SETTINGS: Tuple[Setting, ...] = (
             "rtm3d_core.inference.image_quality) gets an empty Detection3DArray instead of the network's guesses "
             "(black frames gave phantom cars); false = detect anyway. Flagged frames are reported in "
             "/diagnostics (WARN) either way.", dynamic=True),
-    Setting("tracking", False, "bool",
+    Setting("tracking", True, "bool",
             "Track the boxes over frames (rtm3d_core.tracking: a Kalman filter per object on the ground plane, "
             "each box weighted by its solver covariance, Mahalanobis association within a class, confirmed "
             "after 3 hits, dropped after 5 misses, reset when the stamps jump back or the camera changes) and "
-            "publish the confirmed tracks on 'tracks', Detection3D.id = the track id, stable across frames. "
-            "Off by default until measured on drives (issue 24).", dynamic=True, node_only=True),
+            "publish the confirmed tracks on 'tracks' (Detection3D.id = the track id, stable across frames) and "
+            "'tracked_objects' (with velocities); 'detections' stays per frame either way. On by default: on "
+            "unseen drives the tracks beat the per-frame boxes in every class (README, Figures: Tracking); "
+            "false saves about 5 ms a frame.", dynamic=True, node_only=True),
     Setting("odom_topic", "", "str",
             "With tracking: nav_msgs/Odometry of the ego (e.g. /odom) to compensate its motion: the tracker "
             "gets the camera's pose at each image's stamp (interpolated between the two nearest messages, "
