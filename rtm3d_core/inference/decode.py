@@ -358,7 +358,8 @@ def solve_decoded(objects: DecodedObjects, P: np.ndarray, transform: InputTransf
     # weighted by class against 3.4 cm by covariance (4.2 cm for the fixed plane).
     variance = _per_class(scfg.ground_free_sigma, objects.class_index, max(scfg.ground_free_sigma)) ** 2
     usable = free.converged if sigmas.ground is None else free.converged & sigmas.ground
-    ground = estimate_ground(free.location[:, 1], variance, scfg.ground_height, scfg.ground_image_sigma, usable)
+    ground = estimate_ground(free.location[:, 1], variance, scfg.ground_height, scfg.ground_image_sigma, usable,
+                             depth=free.location[:, 2])
     res = run(replace(scfg, ground_height=ground.height,
                       ground_sigma=float(np.hypot(scfg.ground_object_sigma, ground.sigma))))
     res.ground = ground

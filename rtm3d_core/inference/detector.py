@@ -25,6 +25,20 @@ the checkpoint's input size.
 of the view at twice the resolution, whose boxes replace or add to the first pass's beyond 25 m. The
 solver estimates each image's ground plane from its objects (rtm3d_core.solver.ground) when the checkpoint's
 calibration has the spreads it needs.
+
+Per frame, a caller that keeps state across frames may pass ``context=FrameContext(ground=...,
+far_field=...)`` (rtm3d_core.inference.frame_context): the ground plane's prior for this frame (a
+GroundFilter's prediction: rtm3d_core.solver.ground_filter) and whether the far-field pass runs (a
+FarFieldScheduler's decision: rtm3d_core.inference.far_field_schedule). Without one, every frame is
+processed on its own, as before. A stream's loop::
+
+    prior, view = detector.ground_prior(), detector.far_field_view((w, h), P)
+    ground, scheduler = GroundFilter(prior), FarFieldScheduler(FarFieldSchedule("tracks"), detector.far_field)
+    for k, (image, stamp, pose) in enumerate(frames):
+        decision = scheduler.decide(k, predict_boxes(tracks, dt, P), view)
+        dets, timing = detector.detect(image, P, context=FrameContext(ground.predict(stamp, pose), decision))
+        ground.update(detector.last_ground)
+        tracks = tracker.update(dets, stamp, pose)
 """
 from __future__ import annotations
 
@@ -40,11 +54,12 @@ import torch
 from rtm3d_core.inference.backends import NetworkRunner, OnnxRunner, TorchRunner, choose_backend
 from rtm3d_core.core.camera_normalization import CameraNormalization, camera_mismatch
 from rtm3d_core.deploy.checkpoint import CheckpointError, data_domain, describe_origin, load_checkpoint, resolve_device
-from rtm3d_core.core.config import DecodeConfig, RTM3DConfig
+from rtm3d_core.core.config import DecodeConfig, RTM3DConfig, SolverConfig
 from rtm3d_core.inference.decode import decode_objects, solve_decoded, to_detections
-from rtm3d_core.inference.far_field import (FarFieldConfig, far_field_solver, far_field_transform, merge_far_field,
-                                            needs_far_field, view_box)
-from rtm3d_core.solver.ground import GroundEstimate
+from rtm3d_core.inference.far_field import (FarFieldConfig, FarFieldDecision, far_field_solver, far_field_transform,
+                                            merge_far_field, needs_far_field, view_box)
+from rtm3d_core.inference.frame_context import FrameContext
+from rtm3d_core.solver.ground import GroundEstimate, GroundPrior
 from rtm3d_core.solver.solve import warm_up_solver
 from rtm3d_core.core.detection import Detection
 from rtm3d_core.core.encoding import IMAGE_MEAN, IMAGE_STD, DimensionStats
@@ -327,6 +342,37 @@ class Detector:
             return fixed + "; no per-image estimate (the checkpoint's calibration predates it: rtm3d-calibrate)"
         return fixed
 
+    def ground_prior(self) -> Optional[GroundPrior]:
+        """The configured ground plane as a prior, where a GroundFilter starts and resets: the
+        per-image estimate's prior (height, spread between images), else the fixed plane's; None
+        when the solver has no ground term."""
+        s = self.config.solver
+        if not s.uses_ground:
+            return None
+        spread = s.ground_image_sigma if s.ground_from_image else s.ground_sigma
+        return GroundPrior(float(s.ground_height), float(spread))
+
+    def solver_for(self, ground: Optional[GroundPrior]) -> SolverConfig:
+        """The solver settings of a frame whose ground prior is ``ground`` (None: the configured ones):
+        the per-image estimate's prior, or the fixed plane (its spread the objects' own plus the
+        prior's). Without a ground term there is nothing to replace."""
+        s = self.config.solver
+        if ground is None or not s.uses_ground:
+            return s
+        if s.ground_from_image:
+            return replace(s, ground_height=float(ground.height), ground_image_sigma=float(ground.sigma))
+        spread = float(np.hypot(s.ground_object_sigma, ground.sigma)) if s.ground_object_sigma > 0 else s.ground_sigma
+        return replace(s, ground_height=float(ground.height), ground_sigma=spread)
+
+    def far_field_view(self, image_size: Tuple[int, int], P: np.ndarray) -> Optional[np.ndarray]:
+        """(x1, y1, x2, y2) in the image's pixels that the far-field pass sees for this camera (None
+        when the pass is off): where a FarFieldScheduler looks for tracks."""
+        if not self.far_field.enabled:
+            return None
+        P = np.asarray(P, dtype=np.float64)
+        base = self.input_transform(tuple(image_size), P)
+        return view_box(far_field_transform(base, P[:2, 2] / P[2, 2], self.far_field.zoom))
+
     # ----------------------------------------------------------------- inference
     def preprocess(self, image_bgr: np.ndarray, P: Optional[np.ndarray] = None,
                    transform: Optional[InputTransform] = None) -> Tuple[torch.Tensor, InputTransform]:
@@ -347,17 +393,23 @@ class Detector:
         return self.precision.prepare_input(x.permute(2, 0, 1)[None]), transform
 
     @torch.inference_mode()
-    def detect(self, image_bgr: np.ndarray, P: np.ndarray,
-               decode: Optional[DecodeConfig] = None) -> Tuple[List[Detection], Dict[str, float]]:
+    def detect(self, image_bgr: np.ndarray, P: np.ndarray, decode: Optional[DecodeConfig] = None,
+               context: Optional[FrameContext] = None) -> Tuple[List[Detection], Dict[str, float]]:
         """(detections, timings in ms: preprocess, network, decode, each over both passes when the
         far-field pass ran, and far_field: the second pass's share of them, 0 when it did not run)
         for one image; ``decode`` (thresholds, top-K, max_detections, classes) replaces the
-        checkpoint's decode settings for this call. The image's ground estimate (rtm3d_core.solver.ground)
-        is ``last_ground`` afterwards."""
+        checkpoint's decode settings for this call; ``context`` (FrameContext) carries this frame's
+        ground prior and far-field decision (None: the configured prior, the pass when the first
+        found a far candidate). The image's ground estimate (rtm3d_core.solver.ground) is
+        ``last_ground`` afterwards: what a GroundFilter's ``update`` takes."""
         P = np.asarray(P, dtype=np.float64)
         if P.shape != (3, 4) or not np.isfinite(P).all():
             raise ValueError(f"P must be a finite 3x4 projection matrix, got shape {P.shape}")
+        if context is not None and not isinstance(context, FrameContext):
+            raise TypeError(f"context must be a FrameContext or None, got {type(context).__name__}")
+        ctx = context if context is not None else FrameContext()
         dcfg = decode if decode is not None else self.config.decode
+        scfg = self.solver_for(ctx.ground)
         t0 = time.perf_counter()
         image_bgr, gain = normalize_exposure(image_bgr, self.exposure)
         x, transform = self.preprocess(image_bgr, P)
@@ -365,33 +417,44 @@ class Detector:
         outputs = self.runner(x)
         check_finite_outputs(outputs)
         t2 = time.perf_counter()
-        dets, ground = self.decode_outputs(outputs, P, transform, dcfg, self.config.solver)
+        dets, ground = self.decode_outputs(outputs, P, transform, dcfg, scfg)
         t3 = time.perf_counter()
         timing = {"preprocess": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "decode": (t3 - t2) * 1e3,
                   "far_field": 0.0, "exposure_gain": gain}
         far = self.far_field
-        if far.enabled:
+        if far.enabled and ctx.far_field is not FarFieldDecision.SKIP:
             zoomed = far_field_transform(transform, P[:2, 2] / P[2, 2], far.zoom)
             box = view_box(zoomed)
-            if needs_far_field(dets, box, far):
-                x, _ = self.preprocess(image_bgr, P, zoomed)
-                t4 = time.perf_counter()
-                outputs = self.runner(x)
-                check_finite_outputs(outputs)
-                t5 = time.perf_counter()
-                second, _ = self.decode_outputs(outputs, P, zoomed, dcfg,
-                                                far_field_solver(self.config.solver, ground), depth_scale=far.zoom)
-                # Best first and at most max_detections, as one pass returns them.
-                merged = merge_far_field(dets, second, box, far)
-                dets = sorted(merged, key=lambda d: -d.score)[:dcfg.max_detections]
-                t6 = time.perf_counter()
-                timing["preprocess"] += (t4 - t3) * 1e3
-                timing["network"] += (t5 - t4) * 1e3
-                timing["decode"] += (t6 - t5) * 1e3
-                timing["far_field"] = (t6 - t3) * 1e3
+            if ctx.far_field is FarFieldDecision.RUN or needs_far_field(dets, box, far):
+                dets = self._far_field_pass(image_bgr, P, zoomed, dets, (ground, scfg, dcfg), timing)
         self.last_timing = timing
         self.last_ground = ground
         return dets, timing
+
+    def _far_field_pass(self, image_bgr: np.ndarray, P: np.ndarray, zoomed: InputTransform, near: List[Detection],
+                        solve: Tuple[Optional[GroundEstimate], SolverConfig, DecodeConfig],
+                        timing: Dict[str, float]) -> List[Detection]:
+        """The second pass on the ``zoomed`` view merged into the first pass's ``near`` boxes, solved on
+        the first pass's ground estimate (``solve``: it, the frame's solver and decode settings); its
+        times are added to ``timing``."""
+        ground, scfg, dcfg = solve
+        t3 = time.perf_counter()
+        x, _ = self.preprocess(image_bgr, P, zoomed)
+        t4 = time.perf_counter()
+        outputs = self.runner(x)
+        check_finite_outputs(outputs)
+        t5 = time.perf_counter()
+        second, _ = self.decode_outputs(outputs, P, zoomed, dcfg, far_field_solver(scfg, ground),
+                                        depth_scale=self.far_field.zoom)
+        # Best first and at most max_detections, as one pass returns them.
+        merged = merge_far_field(near, second, view_box(zoomed), self.far_field)
+        dets = sorted(merged, key=lambda d: -d.score)[:dcfg.max_detections]
+        t6 = time.perf_counter()
+        timing["preprocess"] += (t4 - t3) * 1e3
+        timing["network"] += (t5 - t4) * 1e3
+        timing["decode"] += (t6 - t5) * 1e3
+        timing["far_field"] = (t6 - t3) * 1e3
+        return dets
 
     def decode_outputs(self, outputs, P: np.ndarray, transform: InputTransform, dcfg: DecodeConfig, scfg,
                        depth_scale: float = 1.0) -> Tuple[List[Detection], Optional[GroundEstimate]]:

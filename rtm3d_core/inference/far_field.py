@@ -25,11 +25,17 @@ and 68.8 / 29.4 / 43.1; with it (every class, beyond 25 m) 72.1 / 30.9 / 55.7 an
 cyclists only: the same for them, cars 1-4 lower. The second pass ran on 87 % of those frames (60 %
 for pedestrians and cyclists only): the network's cost per frame nearly doubles; ``zoom`` 0 is one
 pass.
+
+Whether a frame gets the second pass may also be decided by the caller, per call
+(:class:`FarFieldDecision` in ``rtm3d_core.inference.frame_context.FrameContext``): AUTO is the rule
+above, RUN runs it whatever the first pass found, SKIP leaves it out. Who decides across frames:
+rtm3d_core.inference.far_field_schedule.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import List, Optional, Sequence, Tuple
+from enum import Enum
+from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -38,8 +44,8 @@ from rtm3d_core.core.detection import Detection
 from rtm3d_core.solver.ground import GroundEstimate
 from rtm3d_core.core.preprocess import InputTransform
 
-__all__ = ["FarFieldConfig", "far_field_transform", "view_box", "needs_far_field", "merge_far_field",
-           "far_field_solver", "MATCH_IOU", "SKIP_FRACTION"]
+__all__ = ["FarFieldConfig", "FarFieldDecision", "far_field_transform", "view_box", "needs_far_field",
+           "merge_far_field", "far_field_solver", "MATCH_IOU", "SKIP_FRACTION"]
 
 #: Two detections of one class whose 2D boxes overlap more than this are the same object.
 MATCH_IOU = 0.5
@@ -73,6 +79,23 @@ class FarFieldConfig:
             return "far-field pass off"
         return (f"far-field pass: the view's centre at {self.zoom:g}x for {', '.join(self.classes)} "
                 f"beyond {self.min_depth:g} m")
+
+
+class FarFieldDecision(str, Enum):
+    """Whether one frame gets the far-field pass (when the pass is on at all)."""
+
+    AUTO = "auto"  # when the first pass found a far candidate in the view (needs_far_field)
+    RUN = "run"  # whatever the first pass found (a track expects a far object; a periodic look)
+    SKIP = "skip"  # one pass
+
+    @classmethod
+    def parse(cls, value: Union[str, "FarFieldDecision"]) -> "FarFieldDecision":
+        """ConfigError naming the choices for anything else."""
+        try:
+            return cls(value.value if isinstance(value, cls) else str(value).lower())
+        except ValueError:
+            raise ConfigError(f"far-field decision must be one of {', '.join(m.value for m in cls)}, "
+                              f"got {value!r}") from None
 
 
 def far_field_transform(base: InputTransform, principal_point: Sequence[float], zoom: float) -> InputTransform:
