@@ -42,7 +42,8 @@ __all__ = [
     "KITTI_SEQUENCE_KEY", "STORAGES", "bag_custom_data",
     "bag_storage",
     "deserialize", "list_topics", "message_class", "ns_to_stamp", "open_bag", "read_messages", "remove_bag",
-    "serialize", "stamp_to_ns", "topics_of_type", "typestore", "vision_msgs_definition_dir",
+    "rtm3d_msgs_definition_dir", "serialize", "stamp_to_ns", "topics_of_type", "typestore",
+    "vision_msgs_definition_dir",
 ]
 
 #: Storage plugins ``ros2 bag`` ships with in Jazzy (``-s sqlite3|mcap``), in its spelling.
@@ -83,15 +84,32 @@ def vision_msgs_definition_dir() -> Optional[Path]:
     return next((c for c in candidates if any(c.glob("*.msg"))), None)
 
 
+def rtm3d_msgs_definition_dir() -> Optional[Path]:
+    """Folder of ``rtm3d_msgs/msg/*.msg`` (the tracks with velocities): this repository's
+    interfaces/rtm3d_msgs, else a ROS install's share."""
+    folder = _REPO / "interfaces" / "rtm3d_msgs" / "msg"
+    if any(folder.glob("*.msg")):
+        return folder
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        folder = Path(get_package_share_directory("rtm3d_msgs")) / "msg"
+    except Exception:  # noqa: BLE001 -- no ament index or no rtm3d_msgs in it
+        return None
+    return folder if any(folder.glob("*.msg")) else None
+
+
 @functools.lru_cache(maxsize=1)
 def typestore() -> Typestore:
-    """rosbags' Jazzy typestore plus ``vision_msgs`` (built once; registering parses ~16 files)."""
+    """rosbags' Jazzy typestore plus ``vision_msgs`` and ``rtm3d_msgs`` (built once; registering parses
+    ~18 files). vision_msgs first: rtm3d_msgs is made of its types."""
     store = get_typestore(Stores.ROS2_JAZZY)
-    folder = vision_msgs_definition_dir()
-    if folder is not None:
+    for package, folder in (("vision_msgs", vision_msgs_definition_dir()), ("rtm3d_msgs", rtm3d_msgs_definition_dir())):
+        if folder is None:
+            continue
         types: Dict[str, object] = {}
         for path in sorted(folder.glob("*.msg")):
-            types.update(get_types_from_msg(path.read_text(), f"vision_msgs/msg/{path.stem}"))
+            types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
         store.register(types)
     return store
 

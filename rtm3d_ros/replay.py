@@ -15,6 +15,7 @@ Outputs, next to the image topic's namespace ``NS`` (``/camera/image_raw`` -> ``
 * ``NS/detections``     vision_msgs/msg/Detection3DArray (empty array when nothing was found)
 * ``NS/detections_2d``  vision_msgs/msg/Detection2DArray
 * ``NS/markers``        visualization_msgs/msg/MarkerArray (rviz boxes + labels)
+* ``NS/tracked_objects`` rtm3d_msgs/msg/TrackedObject3DArray: the same tracks with their velocities;
 * ``NS/tracks``         vision_msgs/msg/Detection3DArray of the confirmed tracks, Detection3D.id = the
   track id (only with the node's setting ``tracking`` on, as the node publishes it)
 
@@ -74,7 +75,9 @@ OUTPUT_TOPICS: Dict[str, Tuple[str, str]] = {
     "detections_2d": ("detections_2d", "vision_msgs/msg/Detection2DArray"),
     "markers": ("markers", "visualization_msgs/msg/MarkerArray"),
     "tracks": ("tracks", "vision_msgs/msg/Detection3DArray"),  # only with tracking on
+    "tracked_objects": ("tracked_objects", "rtm3d_msgs/msg/TrackedObject3DArray"),  # only with tracking on
 }
+TRACKING_ROLES = ("tracks", "tracked_objects")
 # Reasons a frame can be skipped (the FrameProcessor's SkipReason values, plus our own for CDR).
 UNDECODABLE = "bad_image"
 
@@ -170,9 +173,11 @@ def output_namespace(image_topic: str) -> str:
 
 
 def output_topics(namespace: str, tracking: bool = False) -> Dict[str, str]:
-    """role -> topic of the outputs under ``namespace``; ``tracks`` only with ``tracking``."""
+    """role -> topic of the outputs under ``namespace``; ``tracks`` and ``tracked_objects`` only with
+    ``tracking``."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    return {role: f"{ns}/{name}" for role, (name, _) in OUTPUT_TOPICS.items() if tracking or role != "tracks"}
+    return {role: f"{ns}/{name}" for role, (name, _) in OUTPUT_TOPICS.items()
+            if tracking or role not in TRACKING_ROLES}
 
 
 def _listing(topics: Sequence[BagTopic]) -> str:
@@ -375,8 +380,10 @@ class _FrameSink:
             self.frame(msg)
 
     def tracks(self, index: int, log_time: int, result) -> None:
-        """The frame's tracks array into the bag, its rows into the tracking results."""
+        """The frame's tracks (both arrays) into the bag, their rows into the tracking results."""
         self.writer.write(self.outputs["tracks"], log_time, result.tracks)
+        if result.tracked_objects is not None:
+            self.writer.write(self.outputs["tracked_objects"], log_time, result.tracked_objects)
         self.summary.track_boxes += len(result.tracks.detections)
         self.track_ids.update(d.id for d in result.tracks.detections)
         self.summary.track_ids = len(self.track_ids)
@@ -571,6 +578,7 @@ a new bag with the detections, exactly as the rtm3d node would publish them:
   NS/markers        visualization_msgs/msg/MarkerArray
   NS/tracks         vision_msgs/msg/Detection3DArray, the confirmed tracks (tracking is on unless
                     --no-tracking; Detection3D.id = the track id, stable across frames)
+  NS/tracked_objects rtm3d_msgs/msg/TrackedObject3DArray, the same tracks with velocities
 
 NS is the image topic's namespace (/camera/image_raw -> /camera). Each output has the image's
 header and log time. The image topic (sensor_msgs/msg/Image or CompressedImage) and the

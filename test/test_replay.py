@@ -20,6 +20,7 @@ import pytest
 pytest.importorskip("rosbags")
 pytest.importorskip("rclpy")
 
+from rtm3d_msgs.msg import TrackedObject3DArray
 from sensor_msgs.msg import Image
 from visualization_msgs.msg import MarkerArray
 from vision_msgs.msg import Detection2DArray, Detection3DArray
@@ -107,24 +108,27 @@ def test_replay_outputs_match_the_detector(camera_bag, dataset, detector, tmp_pa
     assert bags.bag_storage(out) == storage == summary.storage  # default: the input's storage
     assert (summary.frames, summary.processed, summary.skipped) == (3, 3, [])
     assert summary.output_topics == {"detections_3d": "/camera/detections", "detections_2d": "/camera/detections_2d",
-                                     "markers": "/camera/markers", "tracks": "/camera/tracks"}  # tracking: default on
+                                     "markers": "/camera/markers", "tracks": "/camera/tracks",  # tracking: default on
+                                     "tracked_objects": "/camera/tracked_objects"}
     topics = bags.list_topics(out)
     assert {n: (t.msgtype, t.count) for n, t in topics.items()} == {
         "/camera/detections": ("vision_msgs/msg/Detection3DArray", 3),
         "/camera/detections_2d": ("vision_msgs/msg/Detection2DArray", 3),
         "/camera/markers": ("visualization_msgs/msg/MarkerArray", 3),
-        "/camera/tracks": ("vision_msgs/msg/Detection3DArray", 3)}
+        "/camera/tracks": ("vision_msgs/msg/Detection3DArray", 3),
+        "/camera/tracked_objects": ("rtm3d_msgs/msg/TrackedObject3DArray", 3)}
     inputs = [(m, x) for m, x in _read(camera_bag) if isinstance(x, Image)]
     outputs = _read(out)
     total = 0
     for i, (m_in, image) in enumerate(inputs):
         stamp = DEFAULT_START_NS + i * 100_000_000
         at = [(m, x) for m, x in outputs if m.log_time == m_in.log_time]
-        assert m_in.log_time == stamp and len(at) == 4  # 3D, 2D, markers, tracks
+        assert m_in.log_time == stamp and len(at) == 5  # 3D, 2D, markers, tracks, tracked objects
         by_topic = {m.topic: x for m, x in at}
         d3, d2, markers = by_topic["/camera/detections"], by_topic["/camera/detections_2d"], by_topic["/camera/markers"]
         assert isinstance(d3, Detection3DArray) and isinstance(d2, Detection2DArray)
         assert isinstance(markers, MarkerArray) and by_topic["/camera/tracks"].header == image.header
+        assert by_topic["/camera/tracked_objects"].header == image.header
         for msg in (d3, d2):
             assert msg.header == image.header
         assert all(mk.header == image.header for mk in markers.markers)
@@ -372,7 +376,8 @@ def test_sigterm_and_sighup_leave_a_valid_bag_like_sigint(storage, signum, check
     topics = bags.list_topics(out)  # metadata.yaml written: rosbags opens it
     written = topics["/cam/detections"].count
     assert 0 < written < n and topics["/cam/markers"].count == written
-    assert all(isinstance(x, (Detection3DArray, Detection2DArray, MarkerArray)) for _, x in _read(out))
+    written_types = (Detection3DArray, Detection2DArray, MarkerArray, TrackedObject3DArray)
+    assert all(isinstance(x, written_types) for _, x in _read(out))
     assert not [p.name for p in out.iterdir() if p.name.endswith(("-journal", "-wal"))]
     assert len(list(kitti.iterdir())) >= written
     assert f"processed {written} frames" in stdout
