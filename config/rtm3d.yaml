@@ -24,6 +24,13 @@
     # their depth error halves, the network time nearly doubles; 0 = one pass (read-only).
     far_field_zoom: 2.0
     far_field_depth: 25.0
+    # Which frames get it: every (each with a far candidate), every_k (every far_field_every-th frame),
+    # tracks (where the tracks expect a far object; needs tracking) (read-only).
+    far_field_schedule: "every"
+    far_field_every: 2
+    # Filter the ground plane over frames (moved with the ego motion when odom_topic gives it); needs
+    # ground_per_image (read-only).
+    ground_filter: false
     # focal = resample each image to the focal length the model was trained at, with the training
     # camera's rows (the width follows from the camera, at most max_input_size [w, h]); focal_full =
     # the same, every row kept (up to max_input_size); off = fit into the model's input size as in

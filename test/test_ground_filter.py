@@ -140,6 +140,8 @@ def test_bad_input_is_a_clear_error():
         GroundFilterConfig(max_gap=0.0)
     with pytest.raises(TypeError, match="GroundPrior"):
         FrameContext(ground=1.65)
+    with pytest.raises(TypeError, match="nothing to filter"):
+        GroundFilter(None)
 
 
 def _calibrated(det: Detector) -> Detector:

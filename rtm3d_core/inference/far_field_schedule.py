@@ -43,7 +43,7 @@ class FarFieldSchedule:
     """The policy (module docstring); ``every`` is its k (``every_k`` and ``tracks``)."""
 
     policy: str = "every"
-    every: int = 3
+    every: int = 2
     near_pass: bool = True  # tracks: a first-pass far candidate still triggers the pass (AUTO)
 
     def __post_init__(self) -> None:

@@ -21,6 +21,8 @@ from typing import Any, Dict, Iterable, Mapping, Optional, Sequence, Tuple, Unio
 from rtm3d_core.core.camera_normalization import MODES_HELP, CameraNormalization
 from rtm3d_core.core.config import RUNTIME_BACKENDS
 from rtm3d_core.inference.far_field import FarFieldConfig
+from rtm3d_core.inference.far_field_schedule import POLICIES as SCHEDULE_POLICIES
+from rtm3d_core.inference.far_field_schedule import FarFieldSchedule
 from rtm3d_core.core.precision import PRECISIONS
 
 __all__ = [
@@ -75,6 +77,7 @@ class Setting:
 
 
 _FAR = FarFieldConfig()
+_SCHEDULE = FarFieldSchedule()
 _THRESHOLD = ("; -1 (default) = the checkpoint's own (the paper's {paper} for the shipped models); "
               "a value in [0, 1] overrides it")
 
@@ -109,6 +112,23 @@ SETTINGS: Tuple[Setting, ...] = (
             "nearly doubles when far objects are in view); 0 = one pass.", float_range=(0.0, 4.0)),
     Setting("far_field_depth", _FAR.min_depth, "float",
             "Objects beyond this camera depth (m) come from the far-field pass.", float_range=(0.0, 200.0)),
+    Setting("far_field_schedule", _SCHEDULE.policy, "str",
+            "Which frames get the far-field pass (rtm3d_core.inference.far_field_schedule): every = each frame "
+            "with a far candidate in view; every_k = only every far_field_every-th frame, the others one pass "
+            "(k = 2: the network's time 1.5x one pass instead of 2x, Car AP_BEV 2-3 points lower on unseen "
+            "drives); tracks = when a confirmed track is predicted in the far-field view beyond "
+            "far_field_depth, every far_field_every-th frame at least and when the first pass finds a far "
+            "candidate (needs tracking; on the drives measured it ran on every frame, as every).",
+            choices=SCHEDULE_POLICIES),
+    Setting("far_field_every", _SCHEDULE.every, "int",
+            "The k of far_field_schedule every_k and tracks.", int_range=(1, 100)),
+    Setting("ground_filter", False, "bool",
+            "Filter the ground plane over frames (rtm3d_core.solver.ground_filter: a Kalman filter of the "
+            "camera's height and pitch against the road, fed by each image's estimate, moved with the ego "
+            "motion when odom_topic gives it, reset when the stamps jump): each image's estimate starts from "
+            "the frames before instead of camera_height. Needs ground_per_image. Off by default: without "
+            "odometry it gains under 1 point of Car AP_BEV on unseen drives; with exact ego poses 6 points "
+            "(benchmarks/temporal.py); odometry whose pitch drifts 0.05 degrees a frame makes it worse."),
     Setting("camera_normalization", CameraNormalization.FOCAL.value, "str", MODES_HELP + ".",
             choices=CameraNormalization.names()),
     Setting("max_input_size", list(DEFAULT_MAX_INPUT_SIZE), "int_array",
@@ -250,6 +270,9 @@ class PipelineSettings:
     ground_per_image: bool = default("ground_per_image")
     far_field_zoom: float = default("far_field_zoom")
     far_field_depth: float = default("far_field_depth")
+    far_field_schedule: str = default("far_field_schedule")
+    far_field_every: int = default("far_field_every")
+    ground_filter: bool = default("ground_filter")
     camera_normalization: str = default("camera_normalization")
     max_input_size: Tuple[int, int] = default("max_input_size")
     score_threshold: float = default("score_threshold")
@@ -293,6 +316,11 @@ class PipelineSettings:
     @property
     def far_field(self) -> FarFieldConfig:
         return FarFieldConfig(zoom=float(self.far_field_zoom), min_depth=float(self.far_field_depth))
+
+    @property
+    def far_field_scheduling(self) -> FarFieldSchedule:
+        """The FarFieldScheduler's policy (rtm3d_core.inference.far_field_schedule)."""
+        return FarFieldSchedule(str(self.far_field_schedule), int(self.far_field_every))
 
 
 def _coerce(spec: Setting, value: Any) -> Any:

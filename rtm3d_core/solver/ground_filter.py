@@ -80,7 +80,11 @@ class GroundFilter:
     detection, ``update`` with its estimate after (module docstring). Not thread-safe: one stream."""
 
     def __init__(self, prior: GroundPrior, config: Optional[GroundFilterConfig] = None) -> None:
-        """``prior``: the calibrated plane (``Detector.ground_prior()``), where a reset starts."""
+        """``prior``: the calibrated plane (``Detector.ground_prior()``; a solver without a ground term
+        has none, and nothing to filter), where a reset starts."""
+        if not isinstance(prior, GroundPrior):
+            raise TypeError(f"GroundFilter needs the calibrated GroundPrior, got {type(prior).__name__} "
+                            f"(a detector without a ground term has nothing to filter)")
         self.config = config or GroundFilterConfig()
         self.prior = prior
         self.resets = 0  # resets after the first frame (time jumps)
