@@ -49,6 +49,7 @@ from rtm3d_core.inference.pipeline import DetectorInterface, frame_decode
 from rtm3d_core.core.detection import Detection
 from rtm3d_core.inference.image_quality import ImageQuality
 from rtm3d_core.inference.image_quality import assess as assess_image
+from rtm3d_core.inference.stream_context import StreamContext
 from rtm3d_core.tracking import Track, Tracker, TrackerConfig
 
 from .diagnostics import FrameStats
@@ -181,6 +182,9 @@ class FrameProcessor:
         # The ego's odometry (on_odometry), made at the first message; the tracker's poses come from it.
         self._ego: Optional[EgoMotion] = None
         self._ego_epoch = 0  # the odometry epoch the tracker's tracks belong to
+        # The ground filter and far-field schedule of the stream (settings ground_filter, far_field_schedule:
+        # fixed at start-up), made at the first frame that needs them and dropped with the camera.
+        self._stream: Optional[StreamContext] = None
 
     # ----------------------------------------------------------------- settings
     @property
@@ -238,6 +242,7 @@ class FrameProcessor:
         with self._lock:
             if self._P is not None and (self._size != size or not np.allclose(self._P, P)):
                 self._tracker = None  # another camera: its tracks are not this one's
+                self._stream = None  # nor its ground plane
             self._P, self._size = P, size
         self.stats.set_camera_info_warning("; ".join(w.message for w in warnings))
         return CameraInfoCheck(warnings=warnings)
@@ -299,8 +304,9 @@ class FrameProcessor:
         if not quality.ok:
             self.stats.bad_image(quality.message, suppress)
         t1 = time.perf_counter()
+        stream = None if suppress else self._stream_context(s)
         try:
-            dets, det_timing = ([], {}) if suppress else self.detector.detect(bgr, P, decode=self.decode_settings(s))
+            dets, det_timing = ([], {}) if suppress else self._detect(bgr, P, size, image_msg.header, s, stream)
         except Exception as exc:  # noqa: BLE001 -- a failing frame (e.g. CUDA OOM) must not kill the node
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
@@ -309,6 +315,8 @@ class FrameProcessor:
         if isinstance(messages, Skip):
             return messages
         d3, d2, marker_array, tracks, message_times = messages
+        if stream is not None:
+            stream.after(tracks[1] or ())
         t3 = time.perf_counter()
         debug = None
         if debug_image:
@@ -328,6 +336,28 @@ class FrameProcessor:
             "total": (t4 - t0) * 1e3,
         }
         return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality, *tracks)
+
+    def _detect(self, bgr: np.ndarray, P: np.ndarray, size: Tuple[int, int], header, s: NodeSettings,
+                stream: Optional[StreamContext]) -> Tuple[List[Detection], Dict[str, float]]:
+        """The detector on one image, with the stream's context (ground prior, far-field decision) if any."""
+        if stream is None:
+            return self.detector.detect(bgr, P, decode=self.decode_settings(s))
+        context = stream.before(_stamp_s(header), P, size, self._pose_at(header))
+        return self.detector.detect(bgr, P, decode=self.decode_settings(s), context=context)
+
+    def _stream_context(self, s: NodeSettings) -> Optional[StreamContext]:
+        """The stream's ground filter and far-field schedule, None when the settings use neither."""
+        if not s.ground_filter and s.far_field_schedule == "every":
+            return None
+        if self._stream is None:
+            self._stream = StreamContext(self.detector, s.ground_filter, s.far_field_scheduling)
+        return self._stream
+
+    def _pose_at(self, header) -> Optional[np.ndarray]:
+        """The camera's pose at the image's stamp from the odometry (None without any)."""
+        with self._lock:
+            ego = self._ego
+        return None if ego is None else ego.pose_at(_stamp_s(header), header.frame_id).pose
 
     def _convert(self, image_msg: Union[Image, CompressedImage], size: Tuple[int, int]) -> Union[np.ndarray, Skip]:
         """The image as BGR, or the Skip saying why it cannot be used."""
@@ -375,7 +405,7 @@ class FrameProcessor:
             return None, None, None, None
         if self._tracker is None or self._tracker.config.trail_length != s.track_trail_length:
             self._tracker = Tracker(TrackerConfig(trail_length=s.track_trail_length))
-        stamp = float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+        stamp = _stamp_s(header)
         ego, restarted = self._ego_pose(stamp, header.frame_id, s)
         tracks = self._tracker.update(detections, stamp, ego_pose=ego.pose)
         step = self._tracker.stats
@@ -401,3 +431,7 @@ class FrameProcessor:
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:
         return (f"image is {int(width)}x{int(height)} but the CameraInfo describes {size[0]}x{size[1]} "
                 f"(after ROI/binning); is the image remapped to the right camera?")
+
+
+def _stamp_s(header) -> float:
+    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
