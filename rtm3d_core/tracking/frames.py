@@ -36,7 +36,9 @@ def check_pose(pose: np.ndarray) -> np.ndarray:
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f"ego_pose must be a finite 4x4 transform, got shape {T.shape}")
     R = T[:3, :3]
-    if np.abs(R @ R.T - np.eye(3)).max() > 1e-3 or np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > 1e-9:
+    D = R @ R.T
+    D.flat[::4] -= 1.0  # R R^T - I in place: np.eye and a subtraction cost as much as the product
+    if np.abs(D).max() > 1e-3 or T[3, 3] != 1.0 or T[3, :3].any():
         raise ValueError("ego_pose's rotation block is not orthonormal (or its last row is not 0 0 0 1)")
     return T
 
@@ -64,6 +66,14 @@ def tracking_from_camera(anchor: np.ndarray, ego_pose: np.ndarray,
     return FrameTransform(rotation=R, translation=T[:3, 3].copy(), yaw=yaw_of(R), world_rotation=anchor[:3, :3].copy())
 
 
+def congruence(J: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """J C J^T for a stack of [M, d, d] covariances: two 2D products (a broadcast matmul over the stack
+    costs half as much again)."""
+    m, d = len(covariance), J.shape[0]
+    CJt = (covariance.reshape(-1, d) @ J.T).reshape(m, d, d)
+    return (J @ CJt.transpose(1, 0, 2).reshape(d, -1)).reshape(d, m, d).transpose(1, 0, 2)
+
+
 def pose_jacobian(rotation: np.ndarray) -> np.ndarray:
     """The 4x4 map of (x, y, z, yaw) differentials under a frame change: the position rotates, the yaw
     only shifts by a constant."""
@@ -80,7 +90,7 @@ def to_tracking(transform: Optional[FrameTransform], position: np.ndarray, yaw: 
         return position, yaw, covariance
     J = pose_jacobian(transform.rotation)
     return (position @ transform.rotation.T + transform.translation, yaw + transform.yaw,
-            J @ covariance @ J.T)
+            congruence(J, covariance))
 
 
 def to_camera(transform: Optional[FrameTransform], position: np.ndarray, yaw: np.ndarray,
@@ -90,4 +100,4 @@ def to_camera(transform: Optional[FrameTransform], position: np.ndarray, yaw: np
         return position, yaw, covariance
     Rt = transform.rotation.T
     J = pose_jacobian(Rt)
-    return (position - transform.translation) @ Rt.T, yaw - transform.yaw, J @ covariance @ J.T
+    return (position - transform.translation) @ Rt.T, yaw - transform.yaw, congruence(J, covariance)

@@ -26,6 +26,9 @@ def against_motion(yaw: np.ndarray, velocity: np.ndarray, velocity_cov: np.ndarr
     ``velocity`` [N, 2] (vx, vz), ``velocity_cov`` [N, 2, 2]. A box with rotation_y = yaw has its
     length axis along (cos yaw, -sin yaw) in (x, z) (rtm3d_core.core.geometry.rotation_y_matrix)."""
     speed = np.hypot(velocity[:, 0], velocity[:, 1])
+    fast = speed >= min_speed
+    if not fast.any():  # the common case of a slow scene: nothing can be turned
+        return fast
     u = velocity / np.maximum(speed, 1e-9)[:, None]
     ux, uz = u[:, 0], u[:, 1]  # u^T C u written out: einsum's set-up costs more than the 2x2 products
     var_along = (ux * ux * velocity_cov[:, 0, 0] + uz * uz * velocity_cov[:, 1, 1]

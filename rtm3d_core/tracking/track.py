@@ -11,7 +11,7 @@ from rtm3d_core.core.detection import Detection
 from rtm3d_core.core.geometry import wrap_angle
 from rtm3d_core.tracking import kalman
 from rtm3d_core.tracking.bank import TrackBank
-from rtm3d_core.tracking.frames import FrameTransform, to_camera
+from rtm3d_core.tracking.frames import FrameTransform, congruence, to_camera
 
 
 @dataclass
@@ -70,7 +70,7 @@ def velocities(bank: TrackBank, transform: Optional[FrameTransform]):
         return v, vcov, None
     Rt = transform.rotation.T
     R2 = Rt[[0, 2]][:, [0, 2]]  # (vx, vz) -> camera (vx, vz): vy is 0 in the tracking frame
-    return v @ Rt.T, R2 @ vcov @ R2.T, v @ transform.world_rotation.T
+    return v @ Rt.T, congruence(R2, vcov), v @ transform.world_rotation.T
 
 
 def trails(bank: TrackBank, transform: Optional[FrameTransform]) -> List[Optional[np.ndarray]]:
