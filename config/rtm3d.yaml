@@ -56,7 +56,7 @@
     # Track the boxes over frames and publish the confirmed tracks on 'tracks' (Detection3D.id = track id)
     # and, with their velocities, on 'tracked_objects' (rtm3d_msgs/TrackedObject3DArray); rviz markers of
     # them (labels, velocity arrows, trails) on 'track_markers' while someone subscribes. 'detections' stays
-    # per frame either way; false saves about 5 ms a frame.
+    # per frame either way; false saves a few ms a frame (tracker 1.4 ms, each track array ~3 ms at 30 tracks).
     tracking: true
     # With tracking: the ego's nav_msgs/Odometry (e.g. "/odom") for velocities over ground; "" = none,
     # velocities relative to the camera (read-only).

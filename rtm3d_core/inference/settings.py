@@ -158,7 +158,8 @@ SETTINGS: Tuple[Setting, ...] = (
             "publish the confirmed tracks on 'tracks' (Detection3D.id = the track id, stable across frames) and "
             "'tracked_objects' (with velocities); 'detections' stays per frame either way. On by default: on "
             "unseen drives the tracks beat the per-frame boxes in every class (README, Figures: Tracking); "
-            "false saves about 5 ms a frame.", dynamic=True, node_only=True),
+            "false saves a few ms a frame (the tracker 1.4 ms, each track array about 3 ms at 30 tracks).",
+            dynamic=True, node_only=True),
     Setting("odom_topic", "", "str",
             "With tracking: nav_msgs/Odometry of the ego (e.g. /odom) to compensate its motion: the tracker "
             "gets the camera's pose at each image's stamp (interpolated between the two nearest messages, "
