@@ -180,10 +180,15 @@ def test_rviz_config_is_valid_yaml_with_markers_image_and_grid():
     doc = yaml.safe_load((REPO / "config" / "rtm3d.rviz").read_text())
     manager = doc["Visualization Manager"]
     assert manager["Global Options"]["Fixed Frame"] == "camera_optical_frame"
-    displays = {d["Class"]: d for d in manager["Displays"]}
-    assert displays["rviz_default_plugins/MarkerArray"]["Topic"]["Value"] == "/rtm3d/markers"
-    assert displays["rviz_default_plugins/Image"]["Topic"]["Value"] == "/rtm3d/debug_image"
-    assert "rviz_default_plugins/Grid" in displays
+    topics = {}  # class -> the topics its displays show (two MarkerArray displays: boxes and tracks)
+    for d in manager["Displays"]:
+        topics.setdefault(d["Class"], []).append(d.get("Topic", {}).get("Value"))
+    assert sorted(topics["rviz_default_plugins/MarkerArray"]) == ["/rtm3d/markers", "/rtm3d/track_markers"]
+    assert topics["rviz_default_plugins/Image"] == ["/rtm3d/debug_image"]
+    assert "rviz_default_plugins/Grid" in topics
+    # Every topic shown is one the node publishes (its relative names, in the launch file's namespace).
+    node_topics = {"markers", "track_markers", "debug_image"}
+    assert {t.rsplit("/", 1)[1] for ts in topics.values() for t in ts if t} <= node_topics
 
 
 def test_every_command_line_tool_lives_in_cli_or_the_node_package_and_explains_itself(capsys):
