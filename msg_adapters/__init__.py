@@ -21,7 +21,7 @@ from .camera_info import (
     optical_frame_offset,
     projection_to_camera_info,
 )
-from .common import bgr_to_rgba, copy_header, seconds_to_duration
+from .common import bgr_to_rgba, copy_header, seconds_to_duration, stamp_to_seconds
 from .debug_image import make_debug_image
 from .detections import (
     detection_pose,
@@ -63,6 +63,7 @@ __all__ = [
     "optical_frame_offset",
     "rotation_y_to_quaternion",
     "seconds_to_duration",
+    "stamp_to_seconds",
     "track_label",
     "track_twist",
     "tracks_to_detection3d_array",

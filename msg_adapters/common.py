@@ -12,7 +12,7 @@ from typing import Optional, Tuple
 from builtin_interfaces.msg import Duration, Time
 from std_msgs.msg import ColorRGBA, Header
 
-__all__ = ["copy_header", "seconds_to_duration", "bgr_to_rgba"]
+__all__ = ["copy_header", "seconds_to_duration", "stamp_to_seconds", "bgr_to_rgba"]
 
 
 def copy_header(header: Optional[Header], frame_id: Optional[str] = None) -> Header:
@@ -24,6 +24,11 @@ def copy_header(header: Optional[Header], frame_id: Optional[str] = None) -> Hea
     if frame_id is not None:
         out.frame_id = frame_id
     return out
+
+
+def stamp_to_seconds(stamp: Time) -> float:
+    """A ``builtin_interfaces/Time`` (a header's stamp) in seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
 
 def seconds_to_duration(seconds: float) -> Duration:

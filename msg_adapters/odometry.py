@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .common import stamp_to_seconds
+
 __all__ = ["OdometryError", "OdometryPose", "odometry_to_pose", "pose_to_odometry", "quaternion_to_matrix"]
 
 
@@ -51,8 +53,7 @@ def odometry_to_pose(msg) -> OdometryPose:
     T[:3, 3] = (p.x, p.y, p.z)
     if not np.isfinite(T).all():
         raise OdometryError(f"position ({p.x}, {p.y}, {p.z}) is not finite")
-    stamp = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
-    return OdometryPose(stamp, T, str(msg.header.frame_id), str(msg.child_frame_id))
+    return OdometryPose(stamp_to_seconds(msg.header.stamp), T, str(msg.header.frame_id), str(msg.child_frame_id))
 
 
 def pose_to_odometry(pose: np.ndarray, linear: np.ndarray, angular: np.ndarray, header, child_frame_id: str):

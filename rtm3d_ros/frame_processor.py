@@ -30,6 +30,7 @@ from msg_adapters import (
     ImageConversionError,
     OdometryError,
     bgr_to_image_msg,
+    stamp_to_seconds,
     camera_info_size,
     camera_info_to_projection,
     camera_info_warnings,
@@ -305,13 +306,15 @@ class FrameProcessor:
             self.stats.bad_image(quality.message, suppress)
         t1 = time.perf_counter()
         stream = None if suppress else self._stream_context(s)
+        ego = self._pose_at(image_msg.header)  # once: the stream's context and the tracker see the same pose
         try:
-            dets, det_timing = ([], {}) if suppress else self._detect(bgr, P, size, image_msg.header, s, stream)
+            dets, det_timing = ([], {}) if suppress else self._detect(bgr, P, size, image_msg.header, s, stream,
+                                                                       ego.pose)
         except Exception as exc:  # noqa: BLE001 -- a failing frame (e.g. CUDA OOM) must not kill the node
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
         t2 = time.perf_counter()
-        messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers, track_markers)
+        messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers, track_markers, ego)
         if isinstance(messages, Skip):
             return messages
         d3, d2, marker_array, tracks, message_times = messages
@@ -338,11 +341,12 @@ class FrameProcessor:
         return FrameResult(d3, d2, marker_array, debug, list(dets), timings, quality, *tracks)
 
     def _detect(self, bgr: np.ndarray, P: np.ndarray, size: Tuple[int, int], header, s: NodeSettings,
-                stream: Optional[StreamContext]) -> Tuple[List[Detection], Dict[str, float]]:
+                stream: Optional[StreamContext],
+                pose: Optional[np.ndarray]) -> Tuple[List[Detection], Dict[str, float]]:
         """The detector on one image, with the stream's context (ground prior, far-field decision) if any."""
         if stream is None:
             return self.detector.detect(bgr, P, decode=self.decode_settings(s))
-        context = stream.before(_stamp_s(header), P, size, self._pose_at(header))
+        context = stream.before(stamp_to_seconds(header.stamp), P, size, pose)
         return self.detector.detect(bgr, P, decode=self.decode_settings(s), context=context)
 
     def _stream_context(self, s: NodeSettings) -> Optional[StreamContext]:
@@ -353,11 +357,13 @@ class FrameProcessor:
             self._stream = StreamContext(self.detector, s.ground_filter, s.far_field_scheduling)
         return self._stream
 
-    def _pose_at(self, header) -> Optional[np.ndarray]:
-        """The camera's pose at the image's stamp from the odometry (None without any)."""
+    def _pose_at(self, header) -> EgoPose:
+        """The camera's pose at the image's stamp from the odometry (pose None without any)."""
         with self._lock:
             ego = self._ego
-        return None if ego is None else ego.pose_at(_stamp_s(header), header.frame_id).pose
+        if ego is None:
+            return EgoPose(None, EgoStatus.NONE, None)
+        return ego.pose_at(stamp_to_seconds(header.stamp), header.frame_id)
 
     def _convert(self, image_msg: Union[Image, CompressedImage], size: Tuple[int, int]) -> Union[np.ndarray, Skip]:
         """The image as BGR, or the Skip saying why it cannot be used."""
@@ -373,7 +379,7 @@ class FrameProcessor:
         return bgr
 
     def _messages(self, header, P: np.ndarray, dets: List[Detection], s: NodeSettings, detections_2d: bool,
-                  markers: bool, track_markers: bool = False):
+                  markers: bool, track_markers: bool, ego: EgoPose):
         """(Detection3DArray, Detection2DArray or None, MarkerArray or None, their times in ms), or a Skip."""
         t0 = time.perf_counter()
         # The boxes are in the frame P projects from (a stereo right camera's P: the left camera's);
@@ -389,14 +395,14 @@ class FrameProcessor:
             if markers:
                 marker_array = detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime)
             t_markers = time.perf_counter()
-            tracks = self._track(in_frame, header, s, track_markers)
+            tracks = self._track(in_frame, header, s, track_markers, ego)
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
             return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()
         return d3, d2, marker_array, tracks, {"messages_3d": (t_3d - t0) * 1e3, "messages_2d": (t_2d - t_3d) * 1e3,
                                               "markers": (t_markers - t_2d) * 1e3, "tracking": (t3 - t_markers) * 1e3}
 
-    def _track(self, detections: List[Detection], header, s: NodeSettings, track_markers: bool = False):
+    def _track(self, detections: List[Detection], header, s: NodeSettings, track_markers: bool, ego: EgoPose):
         """The tracks after this frame's boxes (in the image's optical frame): the Detection3DArray, the
         Track list, the TrackedObject3DArray and (``track_markers``) their MarkerArray; all None with
         tracking off. With odometry (on_odometry) the tracker gets the camera's pose at the image's stamp."""
@@ -405,33 +411,27 @@ class FrameProcessor:
             return None, None, None, None
         if self._tracker is None or self._tracker.config.trail_length != s.track_trail_length:
             self._tracker = Tracker(TrackerConfig(trail_length=s.track_trail_length))
-        stamp = _stamp_s(header)
-        ego, restarted = self._ego_pose(stamp, header.frame_id, s)
-        tracks = self._tracker.update(detections, stamp, ego_pose=ego.pose)
+        restarted = self._follow_odometry(ego, s)
+        tracks = self._tracker.update(detections, stamp_to_seconds(header.stamp), ego_pose=ego.pose)
         step = self._tracker.stats
         self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset or restarted)
         marker_array = tracks_to_marker_array(tracks, header, lifetime_s=s.marker_lifetime) if track_markers else None
         return (tracks_to_detection3d_array(tracks, header), tracks,
                 tracks_to_tracked_objects(tracks, header, velocity_over_ground=ego.pose is not None), marker_array)
 
-    def _ego_pose(self, stamp: float, frame_id: str, s: NodeSettings) -> Tuple[EgoPose, bool]:
-        """The camera's pose at ``stamp`` from the odometry (pose None without), and whether the tracks were
-        restarted because the odometry's world changed (EgoMotion.epoch: another frame, a looped bag)."""
+    def _follow_odometry(self, pose: EgoPose, s: NodeSettings) -> bool:
+        """Report this frame's ego pose and restart the tracks when the odometry's world changed
+        (EgoMotion.epoch: another frame, a looped bag); whether they were restarted."""
         with self._lock:
             ego = self._ego
-        pose = EgoPose(None, EgoStatus.NONE, None) if ego is None else ego.pose_at(stamp, frame_id)
         restarted = ego is not None and ego.epoch != self._ego_epoch
         if restarted:
             self._tracker.reset()
             self._ego_epoch = ego.epoch
         self.stats.ego_motion(*describe_ego(pose, ego is not None, s.odom_topic), pose.gap_s)
-        return pose, restarted
+        return restarted
 
     @staticmethod
     def _mismatch(width: int, height: int, size: Tuple[int, int]) -> str:
         return (f"image is {int(width)}x{int(height)} but the CameraInfo describes {size[0]}x{size[1]} "
                 f"(after ROI/binning); is the image remapped to the right camera?")
-
-
-def _stamp_s(header) -> float:
-    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
