@@ -34,4 +34,4 @@ def against_motion(yaw: np.ndarray, velocity: np.ndarray, velocity_cov: np.ndarr
     var_along = (ux * ux * velocity_cov[:, 0, 0] + uz * uz * velocity_cov[:, 1, 1]
                  + ux * uz * (velocity_cov[:, 0, 1] + velocity_cov[:, 1, 0]))
     forward = velocity[:, 0] * np.cos(yaw) - velocity[:, 1] * np.sin(yaw)
-    return (speed >= min_speed) & (speed > 3.0 * np.sqrt(np.maximum(var_along, 0.0))) & (forward < 0.0)
+    return fast & (speed > 3.0 * np.sqrt(np.maximum(var_along, 0.0))) & (forward < 0.0)
