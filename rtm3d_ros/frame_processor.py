@@ -350,12 +350,11 @@ class FrameProcessor:
         return self.detector.detect(bgr, P, decode=self.decode_settings(s), context=context)
 
     def _stream_context(self, s: NodeSettings) -> Optional[StreamContext]:
-        """The stream's ground filter and far-field schedule, None when the settings use neither."""
-        if not s.ground_filter and s.far_field_schedule == "every":
-            return None
+        """The stream's ground filter and far-field schedule, None when the settings use neither (made
+        with both off, it asks nothing of the detector)."""
         if self._stream is None:
             self._stream = StreamContext(self.detector, s.ground_filter, s.far_field_scheduling)
-        return self._stream
+        return self._stream if self._stream.needed else None
 
     def _pose_at(self, header) -> EgoPose:
         """The camera's pose at the image's stamp from the odometry (pose None without any)."""

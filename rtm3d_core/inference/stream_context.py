@@ -15,7 +15,6 @@ going back or jumping more than ``max_gap_s`` restarts both (as the tracker does
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Optional, Sequence, Tuple
 
 import numpy as np
@@ -80,13 +79,3 @@ class StreamContext:
             self.ground.update(self.detector.last_ground)
         self._tracks = tuple(tracks)
         self._index += 1
-
-    def describe(self) -> str:
-        """One phrase for /diagnostics."""
-        parts = []
-        if self.ground is not None:
-            h = self.ground.height
-            parts.append(f"ground filtered over frames ({h:.2f} m)" if math.isfinite(h) else "ground filtered")
-        if self.scheduler is not None:
-            parts.append(self.scheduler.schedule.describe())
-        return "; ".join(parts) or "none"
