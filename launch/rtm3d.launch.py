@@ -20,13 +20,18 @@ Managed node: ``lifecycle:=true`` starts ``rtm3d_lifecycle_node`` instead (same 
 topics; it waits unconfigured for a lifecycle manager, e.g. nav2_lifecycle_manager with
 ``node_names: [<namespace>/rtm3d]``, or ``ros2 lifecycle set``); add ``autostart:=true`` for it to
 configure and activate by itself.
+
+Ego motion: ``odom:=/odom`` subscribes the tracker to that nav_msgs/Odometry (the node's
+``odom_topic``), for velocities over ground; left empty, the parameters file's ``odom_topic`` holds
+(none by default). The camera's mount on the odometry's child frame (``camera_mount``) stays in the
+parameters file.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
-from launch.conditions import IfCondition
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import IfElseSubstitution, LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
 
@@ -49,6 +54,9 @@ def generate_launch_description() -> LaunchDescription:
                                           "through lifecycle_msgs) instead of rtm3d_node"),
         DeclareLaunchArgument("autostart", default_value="false",
                               description="with lifecycle:=true: configure and activate without a manager"),
+        DeclareLaunchArgument("odom", default_value="",
+                              description="nav_msgs/Odometry topic of the ego for the tracker (sets odom_topic; "
+                                          "'' keeps the parameters file's)"),
         DeclareLaunchArgument("fastdds_profile", default_value=default_profile,
                               description="Fast DDS XML profile for the node ('' for none); the default "
                                           "carries full-size images over shared memory"),
@@ -57,21 +65,30 @@ def generate_launch_description() -> LaunchDescription:
     use_profile = IfCondition(NotEqualsSubstitution(profile, ""))
     # Both names: Fast DDS 2.x (Jazzy) reads the first, 3.x the second.
     set_profile = [SetEnvironmentVariable(name, profile, condition=use_profile) for name in PROFILE_ENV_VARS]
-    node = Node(
-        package="rtm3d_ros",
-        executable=IfElseSubstitution(LaunchConfiguration("lifecycle"), if_value="rtm3d_lifecycle_node",
-                                      else_value="rtm3d_node"),
-        name="rtm3d",
-        namespace=LaunchConfiguration("namespace"),
-        # autostart is rtm3d_lifecycle_node's; rtm3d_node does not declare it and ignores it.
-        parameters=[LaunchConfiguration("params_file"), {"autostart": LaunchConfiguration("autostart")}],
-        remappings=[
-            ("image", LaunchConfiguration("image")),
-            ("camera_info", LaunchConfiguration("camera_info")),
-        ],
-        arguments=["--ros-args", "--log-level", LaunchConfiguration("log_level")],
-        output="screen",
-        emulate_tty=True,
-    )
+    odom = LaunchConfiguration("odom")
+    odom_given = NotEqualsSubstitution(odom, "")
+
+    def rtm3d_node(overrides: dict, condition) -> Node:
+        return Node(
+            package="rtm3d_ros",
+            executable=IfElseSubstitution(LaunchConfiguration("lifecycle"), if_value="rtm3d_lifecycle_node",
+                                          else_value="rtm3d_node"),
+            name="rtm3d",
+            namespace=LaunchConfiguration("namespace"),
+            # autostart is rtm3d_lifecycle_node's; rtm3d_node does not declare it and ignores it.
+            parameters=[LaunchConfiguration("params_file"),
+                        {"autostart": LaunchConfiguration("autostart"), **overrides}],
+            remappings=[
+                ("image", LaunchConfiguration("image")),
+                ("camera_info", LaunchConfiguration("camera_info")),
+            ],
+            arguments=["--ros-args", "--log-level", LaunchConfiguration("log_level")],
+            output="screen",
+            emulate_tty=True,
+            condition=condition,
+        )
+
+    # One of the two starts: an empty odom:= must not override the parameters file's odom_topic.
+    nodes = [rtm3d_node({}, UnlessCondition(odom_given)), rtm3d_node({"odom_topic": odom}, IfCondition(odom_given))]
     # A scoped group: the variables reach this node, not whatever a parent launch file starts next.
-    return LaunchDescription(args + [GroupAction(set_profile + [node], scoped=True)])
+    return LaunchDescription(args + [GroupAction(set_profile + nodes, scoped=True)])

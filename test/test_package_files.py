@@ -96,12 +96,13 @@ def _run_launch_file(monkeypatch, environ: Dict[str, str]):
 
     kinds = {}
     for name in ("LaunchDescription", "DeclareLaunchArgument", "GroupAction", "SetEnvironmentVariable",
-                 "IfCondition", "LaunchConfiguration", "NotEqualsSubstitution", "IfElseSubstitution", "Node"):
+                 "IfCondition", "UnlessCondition", "LaunchConfiguration", "NotEqualsSubstitution",
+                 "IfElseSubstitution", "Node"):
         kinds[name] = type(name, (Recorded,), {})
     modules = {
         "launch": ["LaunchDescription"], "launch.actions": ["DeclareLaunchArgument", "GroupAction",
                                                             "SetEnvironmentVariable"],
-        "launch.conditions": ["IfCondition"],
+        "launch.conditions": ["IfCondition", "UnlessCondition"],
         "launch.substitutions": ["LaunchConfiguration", "NotEqualsSubstitution", "IfElseSubstitution"],
         "launch_ros": [], "launch_ros.actions": ["Node"],
     }
@@ -159,6 +160,27 @@ def test_launch_file_selects_the_lifecycle_node(monkeypatch):
     assert '("rtm3d_lifecycle_node", "rtm3d_ros.lifecycle_node:main")' in setup_text
     assert '("rtm3d_node", "rtm3d_ros.node:main")' in setup_text
 
+
+def test_launch_file_odom_argument_overrides_odom_topic_only_when_given(monkeypatch):
+    declared, [group] = _run_launch_file(monkeypatch, {})
+    assert declared["odom"] == ""
+    nodes = [a for a in group.args[0] if type(a).__name__ == "Node"]
+    assert len(nodes) == 2  # exactly one of them starts: their conditions are each other's negation
+    (plain,) = [n for n in nodes if type(n.kwargs["condition"]).__name__ == "UnlessCondition"]
+    (with_odom,) = [n for n in nodes if type(n.kwargs["condition"]).__name__ == "IfCondition"]
+    assert plain.kwargs["condition"].args[0] is with_odom.kwargs["condition"].args[0]
+    given = with_odom.kwargs["condition"].args[0]
+    assert type(given).__name__ == "NotEqualsSubstitution" and given.args[0].args == ("odom",) and given.args[1] == ""
+    assert "odom_topic" not in plain.kwargs["parameters"][-1]  # the parameters file's value holds
+    assert with_odom.kwargs["parameters"][-1]["odom_topic"].args == ("odom",)
+    # otherwise the same node
+    assert all(plain.kwargs[key] == with_odom.kwargs[key] for key in ("package", "name", "output"))
+    assert ([(name, target.args) for name, target in plain.kwargs["remappings"]]
+            == [(name, target.args) for name, target in with_odom.kwargs["remappings"]])
+    assert 'odom_topic: ""' in (REPO / "config" / "rtm3d.yaml").read_text()
+
+
+def test_launch_file_fastdds_profile_is_valid():
     import xml.etree.ElementTree as ET
 
     root = ET.parse(REPO / "config" / "fastdds_large_images.xml").getroot()
