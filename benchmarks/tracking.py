@@ -16,6 +16,8 @@ with the ego poses and without them, and prints, per-frame boxes against tracked
 * the tracking metrics of the tracks (rtm3d-eval-tracking's evaluator): Car and Pedestrian HOTA, MOTA, IDF1 and
   ID switches per 100 ground-truth tracks within 50 m, with the ground-plane similarity (centre within 5 % of
   the depth); targets: Car IDF1 >= 80, MOTA >= 70 (with poses);
+* how well the tracks' reported covariances fit their errors (median NEES, 2 dof: 1.39 when they fit; the share
+  of errors inside the 86 % and 95 % ellipses) for the cars' positions and velocities within 40 m;
 * the tracker's time per frame (median).
 
 ``--oracle-noise S`` replaces the Detector by the labelled cars with white depth noise of S m at 30 m
@@ -170,7 +172,7 @@ def print_tracking_metrics(metrics: Dict[str, Dict[str, Dict[str, float]]]) -> N
 def _score_sequence(labelled, outputs, stats: Dict[str, list]) -> None:
     """Centre errors of far cars (both per-frame and tracked find them) and velocity errors."""
     world_v, camera_v = _gt_velocities(labelled)
-    for k, ((cars, _), (boxes, tracks)) in enumerate(zip(labelled, outputs)):
+    for k, ((cars, pose), (boxes, tracks)) in enumerate(zip(labelled, outputs)):
         pairs = {kind: _assign(cars, boxes[kind]) for kind in boxes}
         for tid, loc in cars.items():
             target = _centre(loc)
@@ -178,13 +180,44 @@ def _score_sequence(labelled, outputs, stats: Dict[str, list]) -> None:
             if loc[2] > 20.0 and i is not None and j is not None:
                 stats["err_frame"].append(float(np.linalg.norm(_centre(boxes["per-frame"][i].location) - target)))
                 stats["err_track"].append(float(np.linalg.norm(_centre(boxes["tracked"][j].location) - target)))
-            if loc[2] > 40.0 or (k, tid) not in world_v:
+            if loc[2] > 40.0:
+                continue
+            if j is not None and tracks["tracked"][j].age >= 10:
+                box = tracks["tracked"][j].box
+                xz_covariance = box.covariance[np.ix_([0, 2], [0, 2])]
+                stats["nees_position"].append(_nees(_centre(box.location) - target, xz_covariance))
+            if (k, tid) not in world_v:
                 continue
             for kind, truth, key in (("tracked", world_v, "v_world"), ("tracked_no_pose", camera_v, "v_rel")):
                 m = pairs[kind].get(tid)
                 if m is not None and tracks[kind][m].age >= 10:
-                    v = tracks[kind][m].velocity_world if kind == "tracked" else tracks[kind][m].velocity
-                    stats[key].append(float(np.sum((_centre(v) - truth[(k, tid)]) ** 2)))
+                    track = tracks[kind][m]
+                    v = track.velocity_world if kind == "tracked" else track.velocity
+                    error = _centre(v) - truth[(k, tid)]
+                    stats[key].append(float(np.sum(error ** 2)))
+                    if kind == "tracked":  # world axes -> the camera's, those of velocity_covariance
+                        error = _centre(pose[:, :3].T @ np.array([error[0], 0.0, error[1]]))
+                    stats["nees_" + key].append(_nees(error, track.velocity_covariance))
+
+
+def _nees(error: np.ndarray, covariance: np.ndarray) -> float:
+    """The squared Mahalanobis length of a 2D error under its reported covariance (chi-square, 2 degrees of
+    freedom, when the covariance is right)."""
+    return float(error @ np.linalg.solve(covariance, error))
+
+
+def print_consistency(stats: Dict[str, list]) -> None:
+    """How well the tracks' reported covariances (TrackerConfig.reported_*_variance_scale) fit their errors."""
+    quantiles = (0.8647, 0.95)  # the 2-sigma and 95 % ellipses of 2 dof
+    limits = [-2.0 * np.log(1.0 - q) for q in quantiles]  # chi-square 2 dof quantiles
+    for key, label in (("nees_position", "position (x, z), with poses"), ("nees_v_world", "velocity with poses"),
+                       ("nees_v_rel", "velocity without poses")):
+        r = np.asarray(stats[key])
+        if not len(r):
+            continue
+        inside = " / ".join(f"{100 * np.mean(r <= lim):.0f} %" for lim in limits)
+        print(f"Car {label}: median NEES {np.median(r):.2f} (1.39 when the covariance fits), inside the "
+              f"86 % / 95 % ellipses {inside} ({len(r)} samples, within 40 m, tracks >= 10 frames old)")
 
 
 def main() -> int:
@@ -198,7 +231,8 @@ def main() -> int:
     args = p.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detector = Detector.from_checkpoint(args.checkpoint)
-    stats: Dict[str, list] = {k: [] for k in ("err_frame", "err_track", "v_world", "v_rel", "tracker_ms")}
+    stats: Dict[str, list] = {k: [] for k in ("err_frame", "err_track", "v_world", "v_rel", "tracker_ms",
+                                                      "nees_position", "nees_v_world", "nees_v_rel")}
     with tempfile.TemporaryDirectory() as tmp:
         gt = Path(tmp) / "gt"
         preds = {k: Path(tmp) / k for k in ("per-frame", "tracked", "tracked_no_pose")}
@@ -222,6 +256,7 @@ def main() -> int:
         rmse = float(np.sqrt(np.mean(v))) if v else float("nan")
         print(f"Car velocity RMSE {label}, within 40 m, tracks >= 10 frames old: {rmse:.2f} m/s ({len(v)} samples)"
               + ("; target <= 1.0" if key == "v_world" else ""))
+    print_consistency(stats)
     print_tracking_metrics(metrics)
     print(f"tracker: median {statistics.median(stats['tracker_ms']):.2f} ms a frame")
     return 0

@@ -14,8 +14,8 @@ Conventions (they go into the README):
   - ``velocity.twist.linear`` = ``Track.velocity`` (m/s along the optical frame's axes): over ground
     when the array's ``velocity_over_ground`` is true (the tracker had ego poses), else relative to the
     camera; ``angular.y`` = the yaw rate (rad/s about the optical y axis, d rotation_y / dt).
-  - ``velocity.covariance`` (6x6 row-major over vx, vy, vz, wx, wy, wz): the filter's (vx, vz) block
-    (``Track.velocity_covariance``) in rows/columns 0 and 2 and the yaw rate's variance at [4, 4]; the
+  - ``velocity.covariance`` (6x6 row-major over vx, vy, vz, wx, wy, wz): the track's reported (vx, vz)
+    block (``Track.velocity_covariance``) in rows/columns 0 and 2 and the yaw rate's variance at [4, 4]; the
     filter does not estimate vy, wx or wz: their variance is ``UNESTIMATED_VARIANCE`` (1e6, "unknown",
     as for the pose's unestimated rotations; REP 105 uses no -1 flag for twists) with no correlations.
   - ``age``, ``hits``, ``misses``, ``coasting``, ``existence_score`` = the Track's (age in frames,

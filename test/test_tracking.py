@@ -329,3 +329,42 @@ def test_trails_hold_the_last_filtered_centres_in_the_current_camera_frame():
     assert np.isfinite(again[0].yaw_rate_variance) and again[0].yaw_rate_variance > 0.0
     with pytest.raises(ValueError, match="trail_length"):
         TrackerConfig(trail_length=-1)
+
+
+def test_reported_covariances_are_the_filters_times_the_configured_factors():
+    """TrackerConfig.reported_*_variance_scale widen what the tracks report (box x and z, velocity), not
+    the filter: the same detections give the same boxes and velocities with the factors at 1, and with
+    white detection noise (the filter's model) the factor-1 covariances are the consistent ones."""
+    plain = TrackerConfig(reported_position_variance_scale=1.0, reported_velocity_variance_scale=1.0)
+    default = TrackerConfig()
+    assert default.reported_position_variance_scale > 1.0 and default.reported_velocity_variance_scale > 1.0
+    ellipse_86 = -2.0 * np.log(1.0 - 0.8647)  # chi-square 2 dof
+    inside = {"own": [], "scaled": []}
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        trackers = {"own": Tracker(plain), "scaled": Tracker(default)}
+        for k in range(30):
+            truth = np.array([-4.0, 25.0]) + np.array([2.0, -3.0]) * DT * k
+            det = noisy(rng, *truth, sigma=(0.15, 0.05, 0.6, 0.05))
+            pose = np.eye(4)
+            pose[0, 3] = 0.3 * k  # the ego drifting sideways: the posed path rotates nothing but moves
+            out = {name: t.update([det], k * DT, ego_pose=pose) for name, t in trackers.items()}
+            if k < 10:
+                continue
+            (own,), (scaled,) = out["own"], out["scaled"]
+            np.testing.assert_allclose(scaled.box.location, own.box.location)
+            np.testing.assert_allclose(scaled.velocity, own.velocity)
+            s_p, s_v = default.reported_position_variance_scale, default.reported_velocity_variance_scale
+            d = np.sqrt([s_p, 1.0, s_p, 1.0])
+            np.testing.assert_allclose(scaled.box.covariance, own.box.covariance * np.outer(d, d), rtol=1e-12)
+            np.testing.assert_allclose(scaled.velocity_covariance, own.velocity_covariance * s_v, rtol=1e-12)
+            assert np.all(np.linalg.eigvalsh(scaled.box.covariance) > 0.0)
+            for name, track in (("own", own), ("scaled", scaled)):
+                e = track.box.location[[0, 2]] - truth
+                cov = track.box.covariance[np.ix_([0, 2], [0, 2])]
+                inside[name].append(float(e @ np.linalg.solve(cov, e)) <= ellipse_86)
+    # White noise: the filter's own ellipse holds about 86 % of the errors; the widened one far more.
+    assert 0.75 < np.mean(inside["own"]) < 0.95
+    assert np.mean(inside["scaled"]) > np.mean(inside["own"]) + 0.05
+    with pytest.raises(ValueError, match="variance scales"):
+        TrackerConfig(reported_velocity_variance_scale=0.0)

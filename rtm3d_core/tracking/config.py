@@ -76,6 +76,18 @@ class TrackerConfig:
     trail_length: int = 0
     # A stamp earlier than the previous one, or later by more than this, resets every track.
     time_jump_reset_s: float = 1.0
+    # What the tracks report is less certain than the filter believes: the filter assumes white detection
+    # noise, but a monocular model's depth errors persist over frames (the shipped model's, cars: lag-1
+    # autocorrelation 0.4-0.6 at every range), so averaging frames shrinks the filter's covariance faster
+    # than the error. The reported covariances (Track.box.covariance's x and z rows and columns,
+    # Track.velocity_covariance) are the filter's times these factors (variance units); the filter itself is
+    # unchanged (inflating its measurement noise instead made the boxes and velocities worse). Measured with
+    # the shipped model on tuning drives (seed 9300, 4 x 100 frames; cars within 40 m, tracks >= 10 frames):
+    # the median normalised error (NEES, 2 dof, ideal 1.39) was 6.4 for the position and 2.3 / 2.9 for the
+    # velocity with / without ego poses, i.e. factors 4.6 and 1.7 / 2.1 (benchmarks/tracking.py prints
+    # the coverage for a model of yours). 1.0: the filter's own covariances.
+    reported_position_variance_scale: float = 4.5
+    reported_velocity_variance_scale: float = 2.0
     # Floors on a detection's standard deviations (the solver's covariance can be over-confident): the
     # covariance is scaled per axis to at least these, keeping its correlations.
     position_sigma_floor: float = 0.1  # m, each of x, y, z
@@ -110,6 +122,8 @@ class TrackerConfig:
             (self.position_sigma_floor <= 0.0 or self.yaw_sigma_floor <= 0.0, "the noise floors must be > 0"),
             (self.time_jump_reset_s <= 0.0, "time_jump_reset_s must be > 0"),
             (self.trail_length < 0, "trail_length must be >= 0"),
+            (not (self.reported_position_variance_scale > 0.0 and self.reported_velocity_variance_scale > 0.0),
+             "the reported variance scales must be > 0"),
         ) if bad]
         if problems:
             raise ValueError("TrackerConfig: " + "; ".join(problems))

@@ -2,6 +2,7 @@
 the track's bookkeeping."""
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import List, Optional, Sequence
 
@@ -87,17 +88,34 @@ def trails(bank: TrackBank, transform: Optional[FrameTransform]) -> List[Optiona
     return [points[i, s:] for i, s in enumerate((length - bank.trail_count).tolist())]
 
 
-def build_tracks(bank: TrackBank, class_names: Sequence[str], transform: Optional[FrameTransform]) -> List[Track]:
+@functools.lru_cache(maxsize=8)
+def _axis_scale(variance_scale: float) -> np.ndarray:
+    """[4, 4] elementwise factor on an (x, y, z, yaw) covariance: D C D with D = sqrt(variance_scale) on x
+    and z, 1 on y and yaw (cached: only ever read)."""
+    d = np.array([np.sqrt(variance_scale), 1.0, np.sqrt(variance_scale), 1.0])
+    return d[:, None] * d[None, :]
+
+
+def build_tracks(bank: TrackBank, class_names: Sequence[str], transform: Optional[FrameTransform],
+                 position_variance_scale: float = 1.0, velocity_variance_scale: float = 1.0) -> List[Track]:
     """The output of the tracks in ``bank`` (all of them), in the current camera frame. Every array
-    handed out is a row of an array made here, so a caller may modify it without touching the tracker."""
+    handed out is a row of an array made here, so a caller may modify it without touching the tracker.
+
+    The reported covariances are the filter's with the x and z variances of the box times
+    ``position_variance_scale`` (their rows and columns times its square root: the correlations stay) and
+    the velocity's times ``velocity_variance_scale`` (TrackerConfig.reported_position_variance_scale)."""
     n = len(bank)
     if n == 0:
         return []
     position = np.stack([bank.state[:, kalman.X], bank.height, bank.state[:, kalman.Z]], axis=1)
     position, yaw, cov = to_camera(transform, position, bank.state[:, kalman.YAW], state_covariances(bank))
+    if position_variance_scale != 1.0:
+        cov *= _axis_scale(position_variance_scale)
     yaw = wrap_angle(yaw)
     alpha = wrap_angle(yaw - np.arctan2(position[:, 0], position[:, 2]))  # geometry.rotation_y_to_alpha
     v, vcov, v_world = velocities(bank, transform)
+    if velocity_variance_scale != 1.0:
+        vcov *= velocity_variance_scale
     score = bank.score * bank.hits / (bank.age + 1.0)
     box2d = bank.box2d.copy()
     box2d[~bank.updated] = np.nan

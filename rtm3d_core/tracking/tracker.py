@@ -232,4 +232,6 @@ class Tracker:
         """The confirmed tracks to report this frame."""
         b = self._bank
         shown = b.confirmed & (b.updated | self.config.output_coasting)
-        return build_tracks(b if shown.all() else b.select(shown), self._classes.names, transform)
+        cfg = self.config
+        return build_tracks(b if shown.all() else b.select(shown), self._classes.names, transform,
+                            cfg.reported_position_variance_scale, cfg.reported_velocity_variance_scale)
