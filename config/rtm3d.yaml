@@ -68,6 +68,10 @@
     camera_mount: [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, -1.5707963267948966]
     # Points in each track's trail on track_markers (its last filtered centres); 0 = no trails (read-only).
     track_trail_length: 20
+    # The x, z variances of a track's box and its velocity variance are the filter's times these: the filter
+    # takes detection errors for white, a monocular model's persist over frames (README, Tracking) (read-only).
+    track_position_variance_scale: 4.5
+    track_velocity_variance_scale: 2.0
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
     # rtm3d_lifecycle_node only: configure + activate by itself (default: wait for ChangeState calls).

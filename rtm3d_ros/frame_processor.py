@@ -408,8 +408,11 @@ class FrameProcessor:
         if not s.tracking:
             self._tracker = None
             return None, None, None, None
-        if self._tracker is None or self._tracker.config.trail_length != s.track_trail_length:
-            self._tracker = Tracker(TrackerConfig(trail_length=s.track_trail_length))
+        wanted = TrackerConfig(trail_length=s.track_trail_length,
+                               reported_position_variance_scale=s.track_position_variance_scale,
+                               reported_velocity_variance_scale=s.track_velocity_variance_scale)
+        if self._tracker is None or self._tracker.config != wanted:
+            self._tracker = Tracker(wanted)
         restarted = self._follow_odometry(ego, s)
         tracks = self._tracker.update(detections, stamp_to_seconds(header.stamp), ego_pose=ego.pose)
         step = self._tracker.stats

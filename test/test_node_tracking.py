@@ -189,3 +189,24 @@ def test_odometry_that_stops_is_reported_and_a_bad_message_is_counted(P2):
     bad.pose.pose.orientation.w = 0.0
     assert "quaternion" in proc.on_odometry(bad)
     assert proc.stats.snapshot().odometry_rejected == 1
+
+
+def test_the_reported_covariance_scales_reach_the_tracks(P2):
+    """track_position_variance_scale / track_velocity_variance_scale widen the covariances the tracks
+    publish (tracks' pose covariance, tracked_objects' twist covariance), not the boxes."""
+    results = {}
+    for name, scales in (("own", (1.0, 1.0)), ("scaled", (4.0, 9.0))):
+        proc, stub = _processor(P2)
+        proc.update_settings(track_position_variance_scale=scales[0], track_velocity_variance_scale=scales[1])
+        for k in range(6):
+            result = _frame(proc, stub, k, [_car(-2.0 + 0.1 * k, 20.0 - 0.2 * k)])
+        results[name] = result
+    own, scaled = results["own"], results["scaled"]
+    (a,), (b,) = own.tracks.detections, scaled.tracks.detections
+    assert a.results[0].pose.pose.position == b.results[0].pose.pose.position
+    pose_a, pose_b = np.reshape(a.results[0].pose.covariance, (6, 6)), np.reshape(b.results[0].pose.covariance, (6, 6))
+    np.testing.assert_allclose(pose_b[[0, 2], [0, 2]], 4.0 * pose_a[[0, 2], [0, 2]], rtol=1e-9)
+    assert pose_b[1, 1] == pose_a[1, 1]  # the height is not widened
+    (ta,), (tb,) = own.tracked_objects.objects, scaled.tracked_objects.objects
+    twist_a, twist_b = np.reshape(ta.velocity.covariance, (6, 6)), np.reshape(tb.velocity.covariance, (6, 6))
+    np.testing.assert_allclose(twist_b[np.ix_([0, 2], [0, 2])], 9.0 * twist_a[np.ix_([0, 2], [0, 2])], rtol=1e-9)

@@ -23,6 +23,7 @@ from rtm3d_core.core.config import RUNTIME_BACKENDS
 from rtm3d_core.inference.far_field import FarFieldConfig
 from rtm3d_core.inference.far_field_schedule import POLICIES as SCHEDULE_POLICIES
 from rtm3d_core.inference.far_field_schedule import FarFieldSchedule
+from rtm3d_core.tracking.config import TrackerConfig
 from rtm3d_core.core.precision import PRECISIONS
 
 __all__ = [
@@ -77,6 +78,7 @@ class Setting:
 
 
 _FAR = FarFieldConfig()
+_TRACKER = TrackerConfig()
 _SCHEDULE = FarFieldSchedule()
 _THRESHOLD = ("; -1 (default) = the checkpoint's own (the paper's {paper} for the shipped models); "
               "a value in [0, 1] overrides it")
@@ -176,6 +178,15 @@ SETTINGS: Tuple[Setting, ...] = (
     Setting("track_trail_length", 20, "int",
             "With tracking: each track's trail on track_markers is a line through its last this many filtered "
             "centres; 0 = no trails.", int_range=(0, MAX_TRAIL_LENGTH), node_only=True),
+    Setting("track_position_variance_scale", _TRACKER.reported_position_variance_scale, "float",
+            "With tracking: the x and z variances of a track's box on 'tracks' / 'tracked_objects' are the filter's "
+            "times this (its rows and columns times the square root). The filter assumes white detection noise "
+            "but a monocular model's depth errors persist over frames, so its own covariance is too sure; the "
+            "default is measured for the shipped model (README, Tracking); benchmarks/tracking.py measures "
+            "another's. 1 = the filter's own.", float_range=(0.01, 1000.0), node_only=True),
+    Setting("track_velocity_variance_scale", _TRACKER.reported_velocity_variance_scale, "float",
+            "With tracking: the velocity covariance on 'tracked_objects' is the filter's times this (as "
+            "track_position_variance_scale). 1 = the filter's own.", float_range=(0.01, 1000.0), node_only=True),
     Setting("exposure_normalization", True, "bool",
             "A frame whose brightness or contrast is outside the training images' range (half exposure, "
             "low sun, fog) is mapped back to their median brightness and contrast before the network runs "
@@ -286,6 +297,8 @@ class PipelineSettings:
     odom_topic: str = default("odom_topic")
     camera_mount: Tuple[float, ...] = default("camera_mount")
     track_trail_length: int = default("track_trail_length")
+    track_position_variance_scale: float = default("track_position_variance_scale")
+    track_velocity_variance_scale: float = default("track_velocity_variance_scale")
     compressed: bool = default("compressed")
     marker_lifetime: float = default("marker_lifetime")
     publish_debug_image: bool = default("publish_debug_image")
