@@ -71,32 +71,29 @@ class BagError(Exception):
 
 
 # ------------------------------------------------------------------------------ types
-def vision_msgs_definition_dir() -> Optional[Path]:
-    """Folder of ``vision_msgs/msg/*.msg``: the copy in this repository, else a ROS install's share."""
-    candidates = [_REPO / "interfaces" / "vision_msgs" / "msg"]
-    if not any(candidates[0].glob("*.msg")):  # an installed package without the repository around it
-        try:
-            from ament_index_python.packages import get_package_share_directory
-
-            candidates.append(Path(get_package_share_directory("vision_msgs")) / "msg")
-        except Exception:  # noqa: BLE001 -- no ament index (no AMENT_PREFIX_PATH) or no vision_msgs in it
-            pass
-    return next((c for c in candidates if any(c.glob("*.msg"))), None)
-
-
-def rtm3d_msgs_definition_dir() -> Optional[Path]:
-    """Folder of ``rtm3d_msgs/msg/*.msg`` (the tracks with velocities): this repository's
-    interfaces/rtm3d_msgs, else a ROS install's share."""
-    folder = _REPO / "interfaces" / "rtm3d_msgs" / "msg"
+def _msg_definition_dir(package: str) -> Optional[Path]:
+    """Folder of ``package/msg/*.msg``: the copy in this repository's interfaces/, else a ROS install's
+    share (an installed package without the repository around it)."""
+    folder = _REPO / "interfaces" / package / "msg"
     if any(folder.glob("*.msg")):
         return folder
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        folder = Path(get_package_share_directory("rtm3d_msgs")) / "msg"
-    except Exception:  # noqa: BLE001 -- no ament index or no rtm3d_msgs in it
+        folder = Path(get_package_share_directory(package)) / "msg"
+    except Exception:  # noqa: BLE001 -- no ament index (no AMENT_PREFIX_PATH) or no such package in it
         return None
     return folder if any(folder.glob("*.msg")) else None
+
+
+def vision_msgs_definition_dir() -> Optional[Path]:
+    """Folder of ``vision_msgs/msg/*.msg``."""
+    return _msg_definition_dir("vision_msgs")
+
+
+def rtm3d_msgs_definition_dir() -> Optional[Path]:
+    """Folder of ``rtm3d_msgs/msg/*.msg`` (the tracks with velocities)."""
+    return _msg_definition_dir("rtm3d_msgs")
 
 
 @functools.lru_cache(maxsize=1)

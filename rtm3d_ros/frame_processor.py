@@ -408,11 +408,12 @@ class FrameProcessor:
         if not s.tracking:
             self._tracker = None
             return None, None, None, None
-        wanted = TrackerConfig(trail_length=s.track_trail_length,
-                               reported_position_variance_scale=s.track_position_variance_scale,
-                               reported_velocity_variance_scale=s.track_velocity_variance_scale)
-        if self._tracker is None or self._tracker.config != wanted:
-            self._tracker = Tracker(wanted)
+        wanted = {"trail_length": s.track_trail_length,
+                  "reported_position_variance_scale": s.track_position_variance_scale,
+                  "reported_velocity_variance_scale": s.track_velocity_variance_scale}
+        # Compared field by field: a TrackerConfig built every frame only to compare it would cost more.
+        if self._tracker is None or any(getattr(self._tracker.config, k) != v for k, v in wanted.items()):
+            self._tracker = Tracker(TrackerConfig(**wanted))
         restarted = self._follow_odometry(ego, s)
         tracks = self._tracker.update(detections, stamp_to_seconds(header.stamp), ego_pose=ego.pose)
         step = self._tracker.stats

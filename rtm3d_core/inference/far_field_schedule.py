@@ -52,14 +52,6 @@ class FarFieldSchedule:
         if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
             raise ConfigError(f"far-field schedule's k must be an integer >= 1, got {self.every!r}")
 
-    def describe(self) -> str:
-        if self.policy == "every":
-            return "far-field pass on every frame with a far candidate"
-        if self.policy == "every_k":
-            return f"far-field pass on every {self.every}th frame with a far candidate"
-        return (f"far-field pass where the tracks expect a far object, every {self.every}th frame at least"
-                + (", and for a far candidate of the first pass" if self.near_pass else ""))
-
 
 class FarFieldScheduler:
     """Each frame's far-field decision under a :class:`FarFieldSchedule`; ``counts`` tallies them."""
@@ -107,15 +99,15 @@ def predict_boxes(tracks: Sequence[TrackLike], dt: float, P: np.ndarray,
     box moved by its velocity, then by ``next_from_current`` (4x4, the next camera's pose inverse
     times this one's: with a tracker fed ego poses, whose velocities are absolute), its 2D box
     projected again with ``P`` (a coasting track has none)."""
+    T = None if next_from_current is None else np.asarray(next_from_current, dtype=np.float64)
+    turn = 0.0 if T is None else float(np.arctan2(T[0, 2], T[0, 0]))  # R_y(a) R_y(ry) = R_y(a + ry)
     out: List[Detection] = []
     for track in tracks:
         box = track.box
         loc = np.asarray(box.location, dtype=np.float64) + float(dt) * np.asarray(track.velocity, dtype=np.float64)
-        ry = float(box.rotation_y)
-        if next_from_current is not None:
-            T = np.asarray(next_from_current, dtype=np.float64)
+        ry = float(box.rotation_y) + turn
+        if T is not None:
             loc = T[:3, :3] @ loc + T[:3, 3]
-            ry += float(np.arctan2(T[0, 2], T[0, 0]))  # R_y(a) R_y(ry) = R_y(a + ry)
         box2d = projected_box2d(P, loc[None], np.asarray(box.dimensions, dtype=np.float64)[None], ry)[0]
         out.append(dataclasses.replace(box, location=loc, rotation_y=ry, box2d=box2d))
     return out

@@ -61,9 +61,6 @@ class GroundPrior:
             raise ValueError(f"a ground prior needs a finite height and a sigma > 0, got {self.height!r} "
                              f"+- {self.sigma!r}")
 
-    def describe(self) -> str:
-        return f"ground prior {self.height:.3f} m +- {self.sigma:.3f}"
-
 
 @dataclass(frozen=True)
 class GroundEstimate:
