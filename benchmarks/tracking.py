@@ -18,7 +18,8 @@ with the ego poses and without them, and prints, per-frame boxes against tracked
   the depth); targets: Car IDF1 >= 80, MOTA >= 70 (with poses);
 * how well the tracks' reported covariances fit their errors (median NEES, 2 dof: 1.39 when they fit; the share
   of errors inside the 86 % and 95 % ellipses) for the cars' positions and velocities within 40 m;
-* the tracker's time per frame (median).
+* the tracker's time per frame (median), including the flow of the cars' boxes between frames (the
+  images go to the tracker: TrackerConfig.flow_classes; ``--no-flow``: the boxes alone).
 
 ``--oracle-noise S`` replaces the Detector by the labelled cars with white depth noise of S m at 30 m
 (scaled with the depth) and the matching covariance: the tracking chain (tracker, poses, this script's
@@ -105,9 +106,11 @@ def oracle_boxes(objects, noise: float, rng: np.random.Generator) -> List[Detect
 
 
 def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames: int, gt_dir: Path,
-                 pred_dirs: Dict[str, Path], stats: Dict[str, list], oracle_noise: Optional[float] = None) -> None:
+                 pred_dirs: Dict[str, Path], stats: Dict[str, list], oracle_noise: Optional[float] = None,
+                 flow: bool = True) -> None:
     """Detect and track one drive; predictions per frame into ``pred_dirs``, errors into ``stats``, the
-    drive's tracking labels and tracking results into ``gt_dir.parent / 'tracking'``."""
+    drive's tracking labels and tracking results into ``gt_dir.parent / 'tracking'``. With ``flow``
+    the trackers get the images too (TrackerConfig.flow_classes)."""
     trackers = {"tracked": Tracker(TrackerConfig()), "tracked_no_pose": Tracker(TrackerConfig())}
     rows, results = [], {kind: [] for kind in trackers}  # KITTI tracking labels; (frame, tracks) per kind
     labelled = []  # per frame: ({track id: bottom-centre location}, pose 3x4) of the labelled Cars
@@ -121,10 +124,14 @@ def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames:
         else:
             dets = oracle_boxes(frame.objects, oracle_noise, np.random.default_rng([seed, sequence, k]))
         pose = np.vstack([frame.pose, [0.0, 0.0, 0.0, 1.0]])
+        image = frame.image_left if flow else None
         t0 = time.perf_counter()
-        tracks = {"tracked": trackers["tracked"].update(dets, k / FPS, ego_pose=pose)}
+        tracks = {"tracked": trackers["tracked"].update(dets, k / FPS, ego_pose=pose, image=image,
+                                                         camera_matrix=frame.calib.P2)}
         stats["tracker_ms"].append((time.perf_counter() - t0) * 1e3)
-        tracks["tracked_no_pose"] = trackers["tracked_no_pose"].update(dets, k / FPS)
+        stats["flow_updates"].append(trackers["tracked"].stats.flow_updates)
+        tracks["tracked_no_pose"] = trackers["tracked_no_pose"].update(dets, k / FPS, image=image,
+                                                                       camera_matrix=frame.calib.P2)
         boxes = {"per-frame": dets, **{kind: [t.box for t in ts] for kind, ts in tracks.items()}}
         for kind, bs in boxes.items():  # a track's box carries the track's score
             write_label(pred_dirs[kind] / f"{name}.txt", detections_to_kitti(bs))
@@ -228,23 +235,27 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=9100, help="drives' seed (default 9100: used by nothing else)")
     p.add_argument("--oracle-noise", type=float, default=None, metavar="S",
                    help="track the labelled cars (depth noise S m at 30 m) instead of the model's boxes")
+    p.add_argument("--no-flow", action="store_true",
+                   help="track the boxes alone (no images for the flow of the cars' boxes between frames)")
     args = p.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detector = Detector.from_checkpoint(args.checkpoint)
     stats: Dict[str, list] = {k: [] for k in ("err_frame", "err_track", "v_world", "v_rel", "tracker_ms",
-                                                      "nees_position", "nees_v_world", "nees_v_rel")}
+                                              "flow_updates", "nees_position", "nees_v_world", "nees_v_rel")}
     with tempfile.TemporaryDirectory() as tmp:
         gt = Path(tmp) / "gt"
         preds = {k: Path(tmp) / k for k in ("per-frame", "tracked", "tracked_no_pose")}
         for d in [gt, *preds.values()]:
             d.mkdir()
         for s in range(args.sequences):
-            run_sequence(detector, args.seed, s, args.frames, gt, preds, stats, args.oracle_noise)
+            run_sequence(detector, args.seed, s, args.frames, gt, preds, stats, args.oracle_noise,
+                         not args.no_flow)
         ap = {k: evaluate(gt, d) for k, d in preds.items()}
         metrics = tracking_metrics(Path(tmp) / "tracking")
     print(f"\n{args.checkpoint}: {args.sequences} drives x {args.frames} frames (seed {args.seed}, 10 fps), "
           + (f"oracle boxes, depth noise {args.oracle_noise:g} m at 30 m" if args.oracle_noise is not None
-             else detector.backend_description))
+             else detector.backend_description)
+          + ("; boxes alone" if args.no_flow else "; with the flow of the cars' boxes (images)"))
     e_f, e_t = np.median(stats["err_frame"]), np.median(stats["err_track"])
     print(f"cars beyond 20 m found by both ({len(stats['err_frame'])}): median ground-plane centre error "
           f"per-frame {e_f:.2f} m, tracked {e_t:.2f} m ({100 * (1 - e_t / e_f):+.1f} % lower; target >= 20 %)")
@@ -258,7 +269,10 @@ def main() -> int:
               + ("; target <= 1.0" if key == "v_world" else ""))
     print_consistency(stats)
     print_tracking_metrics(metrics)
-    print(f"tracker: median {statistics.median(stats['tracker_ms']):.2f} ms a frame")
+    print(f"tracker: median {statistics.median(stats['tracker_ms']):.2f} ms a frame"
+          + ("" if args.no_flow else
+             f" with the box flow (median {statistics.median(stats['flow_updates']):.0f} cars a frame "
+             "updated by it; benchmarks/tracker.py times the tracker alone)"))
     return 0
 
 

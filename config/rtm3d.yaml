@@ -72,6 +72,10 @@
     # takes detection errors for white, a monocular model's persist over frames (README, Tracking) (read-only).
     track_position_variance_scale: 4.5
     track_velocity_variance_scale: 2.0
+    # Cars are also updated with how far their box moved between frames, fitted to the optical flow of its
+    # pixels: a range-rate cue independent of the network's depth (README, Tracking); false = the boxes
+    # alone (read-only).
+    track_flow: true
     # Subscribe to <image>/compressed (CompressedImage) instead of <image> (read-only).
     compressed: false
     # rtm3d_lifecycle_node only: configure + activate by itself (default: wait for ChangeState calls).

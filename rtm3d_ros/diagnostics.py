@@ -48,6 +48,8 @@ class StatsSnapshot:
     odometry_gap_s: Optional[float] = None  # last frame's image stamp minus the nearest odometry stamp
     odometry_received: int = 0
     odometry_rejected: int = 0
+    flow_updates: int = 0  # track updates from the flow of their boxes (track_flow), over the node's life
+    flow_tried: int = 0  # ... and the measurements tried (a car matched now and at its key frame)
 
 
 class FrameStats:
@@ -70,6 +72,7 @@ class FrameStats:
         self.image_problem = ""
         self.tracks: Optional[int] = None
         self.tracks_born = self.tracks_ended = self.tracker_resets = 0
+        self.flow_updates = self.flow_tried = 0
         self._association: Deque[float] = deque(maxlen=window)
         self.ego_state = self.ego_problem = ""
         self.odometry_gap_s: Optional[float] = None
@@ -113,9 +116,13 @@ class FrameStats:
                 self._ground.append(ground_height_m)
             self.far_field_frames += bool(far_field)
 
-    def tracking(self, tracks: int, born: int, ended: int, association_cost: float, reset: bool) -> None:
-        """What the tracker did with a frame: its confirmed tracks, births, deaths, mean association cost."""
+    def tracking(self, tracks: int, born: int, ended: int, association_cost: float, reset: bool,
+                 flow_updates: int = 0, flow_tried: int = 0) -> None:
+        """What the tracker did with a frame: its confirmed tracks, births, deaths, mean association cost,
+        and the box-flow measurements it used / tried."""
         with self._lock:
+            self.flow_updates += int(flow_updates)
+            self.flow_tried += int(flow_tried)
             self.tracks = int(tracks)
             self.tracks_born += int(born)
             self.tracks_ended += int(ended)
@@ -143,7 +150,7 @@ class FrameStats:
                 self.bad_images, self.suppressed, self.image_problem, self.tracks, self.tracks_born,
                 self.tracks_ended, self.tracker_resets, med(self._association), self.ego_state,
                 self.ego_problem if self.tracks is not None else "", self.odometry_gap_s, self.odometry_received,
-                self.odometry_rejected,
+                self.odometry_rejected, self.flow_updates, self.flow_tried,
             )
 
 
@@ -237,6 +244,7 @@ def _values(now: StatsSnapshot, dt: float, processed: int,
         values += [("live tracks", str(now.tracks)), ("tracks born", str(now.tracks_born)),
                    ("tracks ended", str(now.tracks_ended)), ("tracker resets", str(now.tracker_resets)),
                    ("association cost (mean squared Mahalanobis, median)", _fmt(now.association_cost, 2)),
+                   ("box-flow updates / measurements tried", f"{now.flow_updates} / {now.flow_tried}"),
                    ("ego motion", now.ego_motion or "n/a"),
                    ("odometry gap at the last image (s, image stamp - nearest odometry)", _fmt(now.odometry_gap_s, 3)),
                    ("odometry messages received", str(now.odometry_received)),

@@ -314,7 +314,7 @@ class FrameProcessor:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             return self._skip(SkipReason.DETECTOR_ERROR, f"detector failed: {type(exc).__name__}: {first}")
         t2 = time.perf_counter()
-        messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers, track_markers, ego)
+        messages = self._messages(image_msg.header, P, dets, s, detections_2d, markers, track_markers, ego, bgr)
         if isinstance(messages, Skip):
             return messages
         d3, d2, marker_array, tracks, message_times = messages
@@ -378,7 +378,7 @@ class FrameProcessor:
         return bgr
 
     def _messages(self, header, P: np.ndarray, dets: List[Detection], s: NodeSettings, detections_2d: bool,
-                  markers: bool, track_markers: bool, ego: EgoPose):
+                  markers: bool, track_markers: bool, ego: EgoPose, bgr: np.ndarray):
         """(Detection3DArray, Detection2DArray or None, MarkerArray or None, their times in ms), or a Skip."""
         t0 = time.perf_counter()
         # The boxes are in the frame P projects from (a stereo right camera's P: the left camera's);
@@ -394,30 +394,37 @@ class FrameProcessor:
             if markers:
                 marker_array = detections_to_marker_array(in_frame, header, lifetime_s=s.marker_lifetime)
             t_markers = time.perf_counter()
-            tracks = self._track(in_frame, header, s, track_markers, ego)
+            # The boxes were moved into the optical frame: there P's own offset is zero.
+            camera = np.column_stack([P[:, :3], np.zeros(3)]) if np.any(offset) else P
+            tracks = self._track(in_frame, header, s, track_markers, ego, bgr, camera)
         except Exception as exc:  # noqa: BLE001 -- e.g. a non-finite box from an untrained model
             return self._skip(SkipReason.DETECTOR_ERROR, f"cannot build messages: {type(exc).__name__}: {exc}")
         t3 = time.perf_counter()
         return d3, d2, marker_array, tracks, {"messages_3d": (t_3d - t0) * 1e3, "messages_2d": (t_2d - t_3d) * 1e3,
                                               "markers": (t_markers - t_2d) * 1e3, "tracking": (t3 - t_markers) * 1e3}
 
-    def _track(self, detections: List[Detection], header, s: NodeSettings, track_markers: bool, ego: EgoPose):
+    def _track(self, detections: List[Detection], header, s: NodeSettings, track_markers: bool, ego: EgoPose,
+               bgr: np.ndarray, camera: np.ndarray):
         """The tracks after this frame's boxes (in the image's optical frame): the Detection3DArray, the
         Track list, the TrackedObject3DArray and (``track_markers``) their MarkerArray; all None with
-        tracking off. With odometry (on_odometry) the tracker gets the camera's pose at the image's stamp."""
+        tracking off. With odometry (on_odometry) the tracker gets the camera's pose at the image's stamp; with
+        track_flow, the image and the camera matrix of the boxes (the flow of the cars' boxes between frames)."""
         if not s.tracking:
             self._tracker = None
             return None, None, None, None
         wanted = {"trail_length": s.track_trail_length,
                   "reported_position_variance_scale": s.track_position_variance_scale,
-                  "reported_velocity_variance_scale": s.track_velocity_variance_scale}
+                  "reported_velocity_variance_scale": s.track_velocity_variance_scale,
+                  "flow_classes": TrackerConfig.flow_classes if s.track_flow else ()}
         # Compared field by field: a TrackerConfig built every frame only to compare it would cost more.
         if self._tracker is None or any(getattr(self._tracker.config, k) != v for k, v in wanted.items()):
             self._tracker = Tracker(TrackerConfig(**wanted))
         restarted = self._follow_odometry(ego, s)
-        tracks = self._tracker.update(detections, stamp_to_seconds(header.stamp), ego_pose=ego.pose)
+        tracks = self._tracker.update(detections, stamp_to_seconds(header.stamp), ego_pose=ego.pose,
+                                      image=bgr if s.track_flow else None, camera_matrix=camera)
         step = self._tracker.stats
-        self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset or restarted)
+        self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset or restarted,
+                            step.flow_updates, step.flow_tried)
         marker_array = tracks_to_marker_array(tracks, header, lifetime_s=s.marker_lifetime) if track_markers else None
         return (tracks_to_detection3d_array(tracks, header), tracks,
                 tracks_to_tracked_objects(tracks, header, velocity_over_ground=ego.pose is not None), marker_array)

@@ -210,3 +210,41 @@ def test_the_reported_covariance_scales_reach_the_tracks(P2):
     (ta,), (tb,) = own.tracked_objects.objects, scaled.tracked_objects.objects
     twist_a, twist_b = np.reshape(ta.velocity.covariance, (6, 6)), np.reshape(tb.velocity.covariance, (6, 6))
     np.testing.assert_allclose(twist_b[np.ix_([0, 2], [0, 2])], 9.0 * twist_a[np.ix_([0, 2], [0, 2])], rtol=1e-9)
+
+
+def test_track_flow_updates_cars_from_the_images_and_can_be_turned_off():
+    """A car rendered closing at 12 m/s (rendered_car: its image is the truth; its textured face drawn
+    0.5 m behind its box's face, where BoxFlowConfig.behind_face_m puts a car's corners), detected with a
+    slowly drifting depth error: with track_flow the tracker takes its box flow (the diagnostics count
+    the updates) and its relative velocity is nearer the truth than with the boxes alone (8 drives)."""
+    from rendered_car import AWAY, CAR, H as RH, P as RP, W as RW, render
+
+    errors, counts = {True: [], False: []}, {True: 0, False: 0}
+    for seed in range(8):
+        for flow in (True, False):
+            stub = doubles.StubDetector()
+            proc = FrameProcessor(stub)
+            assert proc.on_camera_info(projection_to_camera_info(RP, RW, RH, Header())) is None
+            # The rendered frame is a flat gray field but for the car: the image-quality monitor would blank it.
+            proc.update_settings(track_flow=flow, suppress_bad_images=False)
+            rng, bias = np.random.default_rng(seed), 0.0
+            for k in range(20):
+                z = 40.0 - 1.2 * k
+                image, box2d = render(1.0, z + 0.5, rng)
+                bias = 0.8 * bias + 0.6 * rng.normal(0.0, 0.04 * z)
+                stub.detections = [Detection(class_name="Car", score=0.9, box2d=box2d,
+                                             location=np.array([1.0, 1.6, z + bias]), dimensions=np.array(CAR),
+                                             rotation_y=AWAY, alpha=0.0,
+                                             covariance=np.diag([0.1, 0.05, 0.04 * z, 0.05]) ** 2)]
+                sec, frac = divmod(k / 10.0, 1.0)
+                hdr = Header(stamp=Time(sec=int(100 + sec), nanosec=int(round(frac * 1e9))), frame_id="cam")
+                result = proc.process(bgr_to_image_msg(np.dstack([image] * 3), hdr))
+                assert isinstance(result, FrameResult), result
+                if k >= 10 and result.tracked_objects.objects:
+                    (obj,) = result.tracked_objects.objects
+                    errors[flow].append(abs(obj.velocity.twist.linear.z + 12.0))
+            values = dict((v.key, v.value) for v in diagnostic_status(proc.stats.snapshot(), None, "n", "cpu").values)
+            counts[flow] += int(values["box-flow updates / measurements tried"].split(" / ")[0])
+    assert counts[True] >= 8 * 15 and counts[False] == 0, counts
+    assert len(errors[True]) >= 70 and len(errors[False]) >= 70
+    assert np.mean(errors[True]) < 0.7 * np.mean(errors[False]), (np.mean(errors[True]), np.mean(errors[False]))

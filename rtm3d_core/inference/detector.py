@@ -38,7 +38,7 @@ processed on its own, as before. A stream's loop::
         decision = scheduler.decide(k, predict_boxes(tracks, dt, P), view)
         dets, timing = detector.detect(image, P, context=FrameContext(ground.predict(stamp, pose), decision))
         ground.update(detector.last_ground)
-        tracks = tracker.update(dets, stamp, pose)
+        tracks = tracker.update(dets, stamp, pose, image=image, camera_matrix=P)
 """
 from __future__ import annotations
 

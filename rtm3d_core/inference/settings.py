@@ -187,6 +187,11 @@ SETTINGS: Tuple[Setting, ...] = (
     Setting("track_velocity_variance_scale", _TRACKER.reported_velocity_variance_scale, "float",
             "With tracking: the velocity covariance on 'tracked_objects' is the filter's times this (as "
             "track_position_variance_scale). 1 = the filter's own.", float_range=(0.01, 1000.0), node_only=True),
+    Setting("track_flow", True, "bool",
+            "With tracking: cars matched in consecutive frames are also updated with how far their 3D box moved "
+            "between the two images, fitted to the optical flow of its own pixels (rtm3d_core.tracking.box_flow): "
+            "a measurement of the range rate that does not come from the network's depth, about 1 ms a car on "
+            "this project's 2-core CPU. false = the boxes alone.", node_only=True),
     Setting("exposure_normalization", True, "bool",
             "A frame whose brightness or contrast is outside the training images' range (half exposure, "
             "low sun, fog) is mapped back to their median brightness and contrast before the network runs "
@@ -299,6 +304,7 @@ class PipelineSettings:
     track_trail_length: int = default("track_trail_length")
     track_position_variance_scale: float = default("track_position_variance_scale")
     track_velocity_variance_scale: float = default("track_velocity_variance_scale")
+    track_flow: bool = default("track_flow")
     compressed: bool = default("compressed")
     marker_lifetime: float = default("marker_lifetime")
     publish_debug_image: bool = default("publish_debug_image")

@@ -4,11 +4,14 @@ assignment, the pi heading ambiguity, and ego-motion compensation from ego poses
 
     tracker = Tracker(TrackerConfig())
     tracks = tracker.update(detections, stamp_s, ego_pose=None)  # List[Track], camera frame
+    # with the image and the 3x4 P of the detections: the cars' box flow too (box_flow.py)
+    tracks = tracker.update(detections, stamp_s, ego_pose=None, image=bgr, camera_matrix=P)
 
 Modules: ``config`` (TrackerConfig), ``kalman`` (the filters), ``maneuver`` (process noise that follows
 a lagging filter), ``association`` (gating and assignment), ``heading`` (the yaw flip), ``frames``
-(tracking frame and ego motion), ``measurement`` (detections as arrays with their noise), ``bank`` (the
-live tracks' stacked state), ``track`` (the output type), ``tracker`` (Tracker).
+(tracking frame and ego motion), ``measurement`` (detections as arrays with their noise), ``box_flow``
+(how far a box moved between two images, from the flow of its pixels), ``bank`` (the live tracks'
+stacked state), ``track`` (the output type), ``tracker`` (Tracker).
 """
 from rtm3d_core.tracking.config import MotionNoise, TrackerConfig
 from rtm3d_core.tracking.track import Track

@@ -36,6 +36,12 @@ class TrackBank:
     # frame, oldest first; the last trail_count [N] rows of each are filled.
     trail: np.ndarray
     trail_count: np.ndarray
+    # The frame number (the tracker's) of the track's key frame for the box flow (box_flow.py), -1 none, and
+    # its 2D box and filtered 3D box (x, y, z bottom-face centre, h, w, l, rotation_y) in that frame's camera.
+    key_frame: np.ndarray  # [N] int64
+    key_box: np.ndarray  # [N, 4]
+    key_box3d: np.ndarray  # [N, 7]
+    key_detection: np.ndarray  # [N] int64: the track's own detection in that frame (not an occluder), -1 none
 
     @classmethod
     def empty(cls) -> "TrackBank":
@@ -51,7 +57,9 @@ class TrackBank:
                    dimensions=floats(3), box2d=floats(4), velocity_walk=floats(), yaw_rate_walk=floats(),
                    noise_scale=floats(), innovation_mean=floats(2),
                    hits=ints(), streak=ints(), misses=ints(), age=ints(), confirmed=np.zeros(0, bool),
-                   updated=np.zeros(0, bool), score=floats(), trail=floats(0, 3), trail_count=ints())
+                   updated=np.zeros(0, bool), score=floats(), trail=floats(0, 3), trail_count=ints(),
+                   key_frame=ints(), key_box=floats(4), key_box3d=floats(7),
+                   key_detection=ints())
 
     def __len__(self) -> int:
         return len(self.ids)

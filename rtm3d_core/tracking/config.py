@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Dict, Optional, Tuple
 
+from rtm3d_core.tracking.box_flow import BoxFlowConfig
+
 
 @dataclass(frozen=True)
 class MotionNoise:
@@ -111,6 +113,25 @@ class TrackerConfig:
     heading_from_motion_min_speed: Optional[float] = 2.0
     heading_from_motion_classes: Tuple[str, ...] = ("Car", "Cyclist")
 
+    # The flow of the boxes (rtm3d_core.tracking.box_flow): tracks of these classes matched in this frame and
+    # in their key frame are also updated with how far their box moved between the two images, when
+    # Tracker.update is given them: a measurement of the velocity that does not come from the network's
+    # depth. () or no images: off. Pedestrians are not rigid.
+    flow_classes: Tuple[str, ...] = ("Car",)
+    flow: BoxFlowConfig = field(default_factory=BoxFlowConfig)
+    # Factor on the fitted translation's standard deviation (the fit's own is too sure: neighbouring
+    # corners' flow errors are not independent; with 1.5-2 the labelled boxes' flow errors on the tuning
+    # drives have a median NEES near the ideal), and the gate on its squared normalised innovation: 5 sigma,
+    # not a chi-square quantile, because the filter's own velocity covariance is too sure (the reported
+    # one is widened, reported_velocity_variance_scale) and a tighter gate refused the corrections of
+    # tracks whose velocity was wrong. Chosen on two tuning seeds (9300, 9500) from 1.5 / 2 / 3 and 9 / 25.
+    flow_sigma_scale: float = 1.5
+    flow_gate_sq: float = 25.0
+    # Frames between the two images of a measurement; a track missed meanwhile may take this many frames
+    # more, beyond which it starts a new key frame.
+    flow_baseline_frames: int = 1
+    flow_max_gap_frames: int = 2
+
     def __post_init__(self) -> None:
         problems = [text for bad, text in (
             (self.min_hits < 1, "min_hits must be >= 1"),
@@ -124,6 +145,10 @@ class TrackerConfig:
             (self.trail_length < 0, "trail_length must be >= 0"),
             (not (self.reported_position_variance_scale > 0.0 and self.reported_velocity_variance_scale > 0.0),
              "the reported variance scales must be > 0"),
+            (not (self.flow_sigma_scale > 0.0 and self.flow_gate_sq > 0.0),
+             "flow_sigma_scale and flow_gate_sq must be > 0"),
+            (self.flow_baseline_frames < 1 or self.flow_max_gap_frames < 0,
+             "need flow_baseline_frames >= 1 and flow_max_gap_frames >= 0"),
         ) if bad]
         if problems:
             raise ValueError("TrackerConfig: " + "; ".join(problems))

@@ -103,3 +103,15 @@ def update_height(height: np.ndarray, variance: np.ndarray, measured: np.ndarray
     """Scalar Kalman update of the bottom-face heights [K] by measurements [K] of variance [K]."""
     gain = variance / (variance + noise)
     return height + gain * (measured - height), (1.0 - gain) * variance
+
+
+def update_linear(state: np.ndarray, cov: np.ndarray, H: np.ndarray, innovation: np.ndarray, noise: np.ndarray):
+    """Posterior states [K, 6] and covariances given linear measurements with Jacobians H [K, m, 6],
+    innovations [K, m] and noise covariances [K, m, m] (of quantities that do not wrap: not the yaw)."""
+    PHt = cov @ H.transpose(0, 2, 1)  # [K, 6, m]
+    S = H @ PHt + noise
+    K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # P H^T S^-1 (S symmetric)
+    state = state + (K @ innovation[:, :, None])[:, :, 0]
+    state[:, YAW] = wrap_angle(state[:, YAW])
+    cov = cov - K @ PHt.transpose(0, 2, 1)
+    return state, 0.5 * (cov + cov.transpose(0, 2, 1))

@@ -4,14 +4,16 @@ assignment, track birth after ``min_hits`` consecutive hits and death after ``ma
 One :meth:`Tracker.update` per frame, with the frame's detections and stamp (and, for ego-motion
 compensation, the ego pose). The order inside a frame: predict every track to the stamp, associate,
 update the matched tracks, delete the dead, start tentative tracks from the unmatched detections,
-confirm, output.
+confirm, output. Given the frame's image too, the tracks matched in this frame and the last one are
+then updated with their box's motion between the two frames measured from the images' flow (box_flow.py).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
+import cv2
 import numpy as np
 
 from rtm3d_core.core.detection import Detection
@@ -23,6 +25,7 @@ from rtm3d_core.tracking.config import TrackerConfig
 from rtm3d_core.tracking.frames import FrameTransform, check_pose, rigid_inverse, tracking_from_camera
 from rtm3d_core.tracking.heading import against_motion, nearest_heading
 from rtm3d_core.tracking.measurement import Measurements, measure
+from rtm3d_core.tracking.box_flow import measure_box_flow, to_gray
 from rtm3d_core.tracking.track import Track, build_tracks
 
 
@@ -36,6 +39,31 @@ class FrameStats:
     # Mean squared Mahalanobis distance of the matched pairs (association.Association.mean_cost).
     mean_association_cost: float
     reset: bool  # the tracks were reset before this frame (time jump, pose given or not)
+    # Tracks updated with their box's flow / of those tried (matched now and at their key frame, class listed).
+    flow_updates: int = 0
+    flow_tried: int = 0
+
+
+@dataclass(frozen=True)
+class KeyFrame:
+    """A frame some track measures its box's flow from: gray image, the detections' camera matrix, the
+    camera's rotation and position in the tracking frame (tracking_from_camera), stamp."""
+
+    image: np.ndarray
+    camera_matrix: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    stamp: float
+    boxes: np.ndarray  # [M, 7] the frame's detections in its camera frame (x, y, z, h, w, l, rotation_y)
+
+
+def camera_boxes(meas: Measurements, transform: Optional[FrameTransform]) -> np.ndarray:
+    """[M, 7] the detections' boxes in the camera frame: x, y, z (bottom-face centre), h, w, l, rotation_y."""
+    position, yaw = meas.position, meas.yaw
+    if transform is not None:
+        position = (position - transform.translation) @ transform.rotation
+        yaw = yaw - transform.yaw
+    return np.column_stack([position, meas.dimensions, yaw])
 
 
 @dataclass
@@ -49,6 +77,7 @@ class ClassTable:
     speed_sigma: np.ndarray
     yaw_rate_sigma: np.ndarray
     turns_around: np.ndarray  # bool: the class is in config.heading_from_motion_classes
+    flow: np.ndarray  # bool: the class is in config.flow_classes
 
 
 class Tracker:
@@ -56,7 +85,8 @@ class Tracker:
 
     def __init__(self, config: Optional[TrackerConfig] = None) -> None:
         self.config = config if config is not None else TrackerConfig()
-        self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool))
+        self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
+                                   np.zeros(0, bool))
         self._next_id = 0
         self.stats = FrameStats(0, 0, 0, float("nan"), False)
         self.reset()
@@ -68,11 +98,17 @@ class Tracker:
         self._anchor: Optional[np.ndarray] = None
         self._anchor_inverse: Optional[np.ndarray] = None
         self._posed: Optional[bool] = None
+        # The frames still some track's key frame (box_flow.py), by frame number.
+        self._frames: Dict[int, KeyFrame] = {}
+        self._frame_index = 0
 
     def update(self, detections: Sequence[Detection], stamp_s: float,
-               ego_pose: Optional[np.ndarray] = None) -> List[Track]:
+               ego_pose: Optional[np.ndarray] = None, image: Optional[np.ndarray] = None,
+               camera_matrix: Optional[np.ndarray] = None) -> List[Track]:
         """Track one frame: its detections (camera frame), its stamp in seconds and, optionally, the
-        ego pose (4x4 world-from-camera transform of this frame). Returns the confirmed tracks updated
+        ego pose (4x4 world-from-camera transform of this frame) and the image the detections' 2D boxes
+        are in (BGR or gray) with the 3x4 camera matrix that projects their 3D boxes into it, for the
+        flow of the boxes of config.flow_classes between frames. Returns the confirmed tracks updated
         this frame (and the coasting ones with ``config.output_coasting``), in the camera frame."""
         stamp_s = float(stamp_s)
         if not math.isfinite(stamp_s):
@@ -86,14 +122,20 @@ class Tracker:
         self._predict(dt)
         assoc = self._associate(meas, codes)
         self._correct(meas, assoc)
+        matched = np.full(len(self._bank), -1, np.int64)
+        matched[assoc.matches[:, 0]] = assoc.matches[:, 1]
+        flow_counts = self._correct_flow(image, camera_matrix, transform, stamp_s, meas, matched)
         if transform is not None:
             self._turn_around()
         deleted = self._prune()
-        self._spawn(meas, codes, assoc.unmatched_detections)
+        born = self._spawn(meas, codes, assoc.unmatched_detections)
+        if self._frames and len(born):  # this frame is the newborn tracks' first key frame
+            flow = self._classes.flow[self._bank.class_index[born]]
+            self._set_key_frames(born[flow], self._frame_index, transform, assoc.unmatched_detections[flow])
         self._record_trail()
         self._bank.confirmed |= self._bank.streak >= self.config.min_hits
         self.stats = FrameStats(len(assoc.matches), len(assoc.unmatched_detections), deleted, assoc.mean_cost,
-                                was_reset)
+                                was_reset, *flow_counts)
         return self._output(transform)
 
     def _reset_on_jump(self, stamp_s: float, posed: bool) -> bool:
@@ -128,6 +170,7 @@ class Tracker:
             table.speed_sigma = np.append(table.speed_sigma, motion.initial_speed_sigma)
             table.yaw_rate_sigma = np.append(table.yaw_rate_sigma, motion.initial_yaw_rate_sigma)
             table.turns_around = np.append(table.turns_around, name in self.config.heading_from_motion_classes)
+            table.flow = np.append(table.flow, name in self.config.flow_classes)
         codes = table.codes
         return np.array([codes[name] for name in names], dtype=np.int64)
 
@@ -178,6 +221,102 @@ class Tracker:
         b.misses[missed] += 1
         b.streak[missed] = 0
 
+    def _correct_flow(self, image: Optional[np.ndarray], camera_matrix: Optional[np.ndarray],
+                      transform: Optional[FrameTransform], stamp_s: float, meas: Measurements,
+                      matched: np.ndarray) -> Tuple[int, int]:
+        """Update each track of a listed class matched in this frame with its box's motion since its key
+        frame, measured from the images' flow (box_flow.py), once config.flow_baseline_frames have passed;
+        this frame becomes the key frame of the tracks so measured and of those matched without one.
+        ``matched`` [N]: each track's detection this frame (-1 none). Returns (updated, tried)."""
+        cfg, b = self.config, self._bank
+        if image is None or not cfg.flow_classes:
+            self._frames.clear()
+            b.key_frame[:] = -1
+            return 0, 0
+        if camera_matrix is None:
+            raise ValueError("Tracker.update: an image needs its camera_matrix (the 3x4 P of its detections)")
+        gray = to_gray(image)
+        P = np.asarray(camera_matrix, dtype=np.float64).reshape(3, 4)
+        if self._frames:
+            last = self._frames[max(self._frames)]
+            if last.image.shape != gray.shape or not np.allclose(last.camera_matrix, P):
+                self._frames.clear()  # another camera: no key frame fits
+                b.key_frame[:] = -1
+        self._frame_index += 1
+        now = self._frame_index
+        rotation = np.eye(3) if transform is None else transform.rotation
+        translation = np.zeros(3) if transform is None else transform.translation
+        self._frames[now] = KeyFrame(gray, P, rotation, translation, stamp_s, camera_boxes(meas, transform))
+        listed = self._classes.flow[b.class_index]
+        since = now - b.key_frame
+        b.key_frame[(b.key_frame >= 0) & (since > cfg.flow_baseline_frames + cfg.flow_max_gap_frames)] = -1
+        due = np.flatnonzero(b.updated & listed & (b.key_frame >= 0) & (since >= cfg.flow_baseline_frames))
+        updated = self._measure_flow(due, self._frames[now]) if len(due) else 0
+        # This frame is the new key frame of the tracks just measured and of those matched without one.
+        restart = np.flatnonzero(b.updated & listed & ((b.key_frame < 0) | (since >= cfg.flow_baseline_frames)))
+        self._set_key_frames(restart, now, transform, matched[restart])
+        referenced = set(b.key_frame.tolist())
+        for index in [i for i in self._frames if i != now and i not in referenced]:
+            del self._frames[index]
+        return updated, len(due)
+
+    def _set_key_frames(self, rows: np.ndarray, frame: int, transform: Optional[FrameTransform],
+                        detections: np.ndarray) -> None:
+        """Frame ``frame`` becomes the key frame of the tracks at ``rows``: their 2D boxes, their filtered 3D
+        boxes in its camera frame and which of its detections [rows] is theirs (not an occluder)."""
+        b = self._bank
+        if len(rows) == 0:
+            return
+        position = np.stack([b.state[rows, kalman.X], b.height[rows], b.state[rows, kalman.Z]], axis=1)
+        yaw = b.state[rows, kalman.YAW]
+        if transform is not None:
+            position = (position - transform.translation) @ transform.rotation
+            yaw = yaw - transform.yaw
+        b.key_frame[rows] = frame
+        b.key_box[rows] = b.box2d[rows]
+        b.key_box3d[rows] = np.column_stack([position, b.dimensions[rows], yaw])
+        b.key_detection[rows] = detections
+
+    def _measure_flow(self, rows: np.ndarray, now: KeyFrame) -> int:
+        """Measure the box motion of the tracks at ``rows`` since their key frames and update them with the
+        measurements inside the gate; how many."""
+        cfg, b = self.config, self._bank
+        keys = [self._frames[int(k)] for k in b.key_frame[rows]]
+        measured = []
+        for key, i in zip(keys, rows):
+            box = b.key_box3d[i]
+            others = np.delete(key.boxes, b.key_detection[i], axis=0) if b.key_detection[i] >= 0 else key.boxes
+            try:
+                measured.append(measure_box_flow(key.image, now.image, now.camera_matrix, b.key_box[i], b.box2d[i],
+                                                 box[:3], box[3:6], float(box[6]), now.rotation.T @ key.rotation,
+                                                 others, cfg.flow))
+            except (cv2.error, np.linalg.LinAlgError, ValueError):
+                # One car's flow is a refinement: a degenerate patch must not cost the frame its tracks.
+                measured.append(None)
+        found = [j for j, m in enumerate(measured) if m is not None]
+        if not found:
+            return 0
+        rows, keys = rows[found], [keys[j] for j in found]
+        # The box moved by t = R_now^T (v dt + t_key - t_now) in this camera's axes (the filter's constant
+        # velocity): linear in the velocity. Only its depth component is used: across the ray the detections
+        # already know the motion well, and the flow's lateral part made the tuning drives' velocities worse
+        # (its errors are those of the object's own turning and of the silhouette).
+        t = np.array([measured[j].translation[2] for j in found])
+        variance = cfg.flow_sigma_scale ** 2 * np.array([measured[j].covariance[2, 2] for j in found])
+        dt = now.stamp - np.array([k.stamp for k in keys])
+        ego = np.array([now.rotation[:, 2] @ (k.translation - now.translation) for k in keys])
+        H = np.zeros((len(rows), 1, kalman.STATE_SIZE))
+        H[:, 0, kalman.VX] = dt * now.rotation[0, 2]  # row 2 of R_now^T, ground-plane components (vy = 0)
+        H[:, 0, kalman.VZ] = dt * now.rotation[2, 2]
+        state, cov = b.state[rows], b.cov[rows]
+        innovation = (t - ego - np.einsum("kj,kj->k", H[:, 0], state))[:, None]
+        S = np.einsum("kj,kij,ki->k", H[:, 0], cov, H[:, 0]) + variance
+        ok = innovation[:, 0] ** 2 <= cfg.flow_gate_sq * S
+        if ok.any():
+            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_linear(state[ok], cov[ok], H[ok], innovation[ok],
+                                                                      variance[ok, None, None])
+        return int(ok.sum())
+
     def _turn_around(self) -> None:
         """Turn the heading of vehicles clearly moving backwards (heading.py, rule 2)."""
         cfg, b = self.config, self._bank
@@ -200,10 +339,10 @@ class Tracker:
         self._bank = b.select(keep)
         return int((~keep).sum())
 
-    def _spawn(self, meas: Measurements, codes: np.ndarray, index: np.ndarray) -> None:
-        """Start a tentative track from each detection at ``index``."""
+    def _spawn(self, meas: Measurements, codes: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """Start a tentative track from each detection at ``index``; their rows in the bank."""
         if len(index) == 0:
-            return
+            return np.zeros(0, np.int64)
         c, table, k = codes[index], self._classes, len(index)
         state, cov = kalman.initial(meas.ground[index], meas.ground_noise[index], table.speed_sigma[c],
                                     table.yaw_rate_sigma[c])
@@ -215,9 +354,12 @@ class Tracker:
             yaw_rate_walk=table.yaw_rate_walk[c], noise_scale=np.ones(k), innovation_mean=np.zeros((k, 2)),
             hits=ones, streak=ones.copy(), misses=zeros, age=zeros.copy(), confirmed=np.zeros(k, bool),
             updated=np.ones(k, bool), score=meas.score[index],
-            trail=np.zeros((k, self.config.trail_length, 3)), trail_count=zeros.copy())
+            trail=np.zeros((k, self.config.trail_length, 3)), trail_count=zeros.copy(),
+            key_frame=np.full(k, -1, np.int64), key_box=np.zeros((k, 4)), key_box3d=np.zeros((k, 7)),
+            key_detection=np.full(k, -1, np.int64))
         self._next_id += k
         self._bank = self._bank.extend(born)
+        return np.arange(len(self._bank) - k, len(self._bank))
 
     def _record_trail(self) -> None:
         """Append every track's filtered bottom-face centre (tracking frame) to its trail (config.trail_length)."""
