@@ -188,7 +188,7 @@ def run_stream(detector: Detector, runner: CachedRunner, frames: Sequence[Frame]
         dets, timing = detector.detect(f.image, f.P, context=FrameContext(prior, decision))
         if gf is not None:
             gf.update(detector.last_ground)
-        tracks = tracker.update(dets, stamp, ego_pose=f.pose)
+        tracks = tracker.update(dets, stamp, ego_pose=f.pose, image=f.image, camera_matrix=f.P)  # as the node does
         previous = f.pose
         out.append(FrameOutput(dets, [t.box for t in tracks], runner.used_ms, timing["far_field"] > 0,
                                detector.last_ground, prior, gf.pitch if gf is not None else float("nan")))

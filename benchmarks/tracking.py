@@ -265,7 +265,9 @@ def main() -> int:
     for key, label in (("v_world", "with ego poses (absolute)"), ("v_rel", "without poses (relative)")):
         v = stats[key]
         rmse = float(np.sqrt(np.mean(v))) if v else float("nan")
-        print(f"Car velocity RMSE {label}, within 40 m, tracks >= 10 frames old: {rmse:.2f} m/s ({len(v)} samples)"
+        norm = np.sqrt(v) if v else np.full(1, np.nan)
+        print(f"Car velocity RMSE {label}, within 40 m, tracks >= 10 frames old: {rmse:.2f} m/s ({len(v)} samples; "
+              f"median {np.median(norm):.2f}, 90th percentile {np.percentile(norm, 90):.2f})"
               + ("; target <= 1.0" if key == "v_world" else ""))
     print_consistency(stats)
     print_tracking_metrics(metrics)

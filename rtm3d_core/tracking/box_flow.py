@@ -226,12 +226,28 @@ def visible_on_box(P: np.ndarray, pixels: np.ndarray, location: np.ndarray, dime
         return points, visible
     centre = camera_centre(P)
     depth = np.where(visible, np.linalg.norm(points - centre, axis=1), np.inf)
-    for other in np.asarray(occluders, np.float64).reshape(-1, 7):
+    for other in _possible_occluders(P, pixels[visible], np.asarray(occluders, np.float64).reshape(-1, 7),
+                                     float(depth[visible].max())):
         hit = ray_box_depths(P, pixels, other[:3], other[3:6], float(other[6]))
         nearer = np.isfinite(hit).all(axis=1)
         nearer[nearer] = np.linalg.norm(hit[nearer] - centre, axis=1) < depth[nearer] - OCCLUSION_MARGIN_M
         visible &= ~nearer
     return points, visible
+
+
+def _possible_occluders(P: np.ndarray, pixels: np.ndarray, boxes: np.ndarray, farthest: float) -> np.ndarray:
+    """The rows of ``boxes`` [M, 7] whose projection overlaps the pixels' bounding box and whose nearest
+    corner is nearer than ``farthest`` (the others cannot hide any of the pixels): ray-casting every box of
+    a busy frame against every corner costs milliseconds a car, this a few tens of microseconds."""
+    corners = box_keypoints(boxes[:, :3], boxes[:, 3:6], boxes[:, 6])[:, :8]  # [M, 8, 3]
+    uv, depth = project_points(P, corners)
+    in_front = (depth > 0.1).all(axis=1)  # a box reaching behind the camera: keep it, to be safe
+    lo, hi = pixels.min(axis=0), pixels.max(axis=0)
+    with np.errstate(invalid="ignore"):
+        overlaps = (uv[..., 0].max(axis=1) >= lo[0]) & (uv[..., 0].min(axis=1) <= hi[0]) \
+            & (uv[..., 1].max(axis=1) >= lo[1]) & (uv[..., 1].min(axis=1) <= hi[1])
+    near = np.linalg.norm(corners - camera_centre(P), axis=2).min(axis=1) < farthest
+    return boxes[near & (overlaps | ~in_front)]
 
 
 def flow_corners(patch: Patch, corners: np.ndarray, config: BoxFlowConfig):
