@@ -190,8 +190,8 @@ SETTINGS: Tuple[Setting, ...] = (
     Setting("track_flow", True, "bool",
             "With tracking: cars matched in consecutive frames are also updated with how far their 3D box moved "
             "between the two images, fitted to the optical flow of its own pixels (rtm3d_core.tracking.box_flow): "
-            "a measurement of the range rate that does not come from the network's depth, about 1 ms a car on "
-            "this project's 2-core CPU. false = the boxes alone.", node_only=True),
+            "a measurement of the range rate that does not come from the network's depth, about 1.5 ms a car on "
+            "this project's 2-core CPU (benchmarks/box_flow.py). false = the boxes alone.", node_only=True),
     Setting("exposure_normalization", True, "bool",
             "A frame whose brightness or contrast is outside the training images' range (half exposure, "
             "low sun, fog) is mapped back to their median brightness and contrast before the network runs "
