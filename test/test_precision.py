@@ -29,6 +29,17 @@ def test_auto_follows_the_cpu_capability():
     assert resolve_precision("FP32", "cpu").name == "fp32"
 
 
+@pytest.mark.parametrize("amx, avx512_bf16", [(False, False), (True, False), (False, True)])
+def test_native_bf16_means_amx_or_avx512_bf16_not_any_avx512(monkeypatch, amx, avx512_bf16):
+    """oneDNN's own probe says yes on every AVX-512 CPU, where bf16 is converted, not computed (an Xeon with
+    AVX-512F alone ran the shipped model 2.8x slower in bf16): only the two features count."""
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    expected = (amx or avx512_bf16) and torch.backends.mkldnn.is_available()
+    assert cpu_has_native_bf16() == expected
+    assert resolve_precision("auto", "cpu").name == ("bf16" if expected else "fp32")
+
+
 def test_bad_precisions_are_typed_errors():
     with pytest.raises(PrecisionError, match="unknown precision 'half'"):
         resolve_precision("half", "cpu")

@@ -7,10 +7,11 @@ depth, multi-bin angles), the solver and the training losses always see fp32. We
 (master weights in training; checkpoints on disk are fp32 whatever trained them).
 
 ``auto`` picks
-  * on CPU: bf16 when oneDNN can run bf16 natively on this CPU - ``torch.ops.mkldnn._is_mkldnn_bf16_supported()``,
-    true with AVX512-BF16 or AMX (``torch.cpu._is_avx512_bf16_supported()`` /
-    ``torch.cpu._is_amx_tile_supported()``) - else fp32. Without native support bf16 is emulated and
-    slower than fp32, so ``auto`` never chooses it there.
+  * on CPU: bf16 when the CPU computes bf16 natively - AVX512-BF16 or AMX (``torch.cpu._is_avx512_bf16_supported()``
+    / ``torch.cpu._is_amx_tile_supported()``) - else fp32. Without them bf16 is emulated and slower than fp32,
+    so ``auto`` never chooses it there. Not ``torch.ops.mkldnn._is_mkldnn_bf16_supported()``: that is true
+    on any AVX-512 CPU, where oneDNN runs bf16 by conversion (measured on an Intel Xeon with AVX-512F and
+    neither feature, the shipped model at KITTI size: 1180 ms a frame in bf16 against 415 in fp32).
   * on CUDA: bf16 where the GPU supports it (``torch.cuda.is_bf16_supported()``, Ampere and newer), else fp16.
 
 channels_last (NHWC) memory layout goes with bf16 on CPU: oneDNN's AMX kernels only take bf16 in
@@ -35,15 +36,14 @@ class PrecisionError(ValueError):
 
 
 def cpu_has_native_bf16() -> bool:
-    """True when oneDNN runs bf16 convolutions natively here (AVX512-BF16 or AMX)."""
+    """True when this CPU computes bf16 natively (AVX512-BF16 or AMX) and oneDNN is there to use it."""
     try:
-        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        return bool(torch.backends.mkldnn.is_available() and _cpu_bf16_feature_names())
     except (AttributeError, RuntimeError):
         return False
 
 
-def cpu_bf16_features() -> str:
-    """The CPU's bf16-relevant features as torch reports them, for logs (e.g. 'amx+avx512_bf16')."""
+def _cpu_bf16_feature_names() -> list:
     names = []
     for name, probe in (("amx", "_is_amx_tile_supported"), ("avx512_bf16", "_is_avx512_bf16_supported")):
         fn = getattr(torch.cpu, probe, None)
@@ -52,7 +52,12 @@ def cpu_bf16_features() -> str:
                 names.append(name)
         except RuntimeError:
             pass
-    return "+".join(names) or "none"
+    return names
+
+
+def cpu_bf16_features() -> str:
+    """The CPU's bf16-relevant features as torch reports them, for logs (e.g. 'amx+avx512_bf16')."""
+    return "+".join(_cpu_bf16_feature_names()) or "none"
 
 
 @dataclass(frozen=True)
