@@ -12,7 +12,7 @@ import pytest
 
 from rtm3d_core.core.detection import Detection
 from rtm3d_core.core.geometry import rotation_y_matrix, wrap_angle
-from rtm3d_core.tracking import Track, Tracker, TrackerConfig
+from rtm3d_core.tracking import Track, Tracker, TrackerConfig, kalman
 from rtm3d_core.tracking.measurement import detection_covariances
 
 DT = 0.1
@@ -334,9 +334,11 @@ def test_trails_hold_the_last_filtered_centres_in_the_current_camera_frame():
 def test_reported_covariances_are_the_filters_times_the_configured_factors():
     """TrackerConfig.reported_*_variance_scale widen what the tracks report (box x and z, velocity), not
     the filter: the same detections give the same boxes and velocities with the factors at 1, and with
-    white detection noise (the filter's model) the factor-1 covariances are the consistent ones."""
-    plain = TrackerConfig(reported_position_variance_scale=1.0, reported_velocity_variance_scale=1.0)
-    default = TrackerConfig()
+    white detection noise (the model of the filter without its depth bias state) the factor-1 covariances
+    are the consistent ones."""
+    plain = TrackerConfig(reported_position_variance_scale=1.0, reported_velocity_variance_scale=1.0,
+                          depth_bias_share=0.0)
+    default = TrackerConfig(depth_bias_share=0.0)
     assert default.reported_position_variance_scale > 1.0 and default.reported_velocity_variance_scale > 1.0
     ellipse_86 = -2.0 * np.log(1.0 - 0.8647)  # chi-square 2 dof
     inside = {"own": [], "scaled": []}
@@ -368,3 +370,66 @@ def test_reported_covariances_are_the_filters_times_the_configured_factors():
     assert np.mean(inside["scaled"]) > np.mean(inside["own"]) + 0.05
     with pytest.raises(ValueError, match="variance scales"):
         TrackerConfig(reported_velocity_variance_scale=0.0)
+
+
+
+def _persistent_depth_error_run(config: TrackerConfig, seed: int, frames: int = 60, share: float = 0.7,
+                                time_s: float = 0.2, sigma: float = 1.5):
+    """A car closing at 5 m/s from 40 m whose detections' depth error is what the bias state models: a share of
+    its variance an AR(1) process of time constant ``time_s``, the rest white. (velocity error, its NEES
+    under the filter's own velocity covariance) at the end; NaN when the track did not last."""
+    rng, tracker = np.random.default_rng(seed), Tracker(config)
+    velocity, decay = np.array([0.0, -5.0]), np.exp(-DT / time_s)
+    bias = rng.normal(0.0, np.sqrt(share) * sigma)
+    covariance = np.diag(np.square([0.1, 0.05, sigma, 0.05]))
+    for k in range(frames):
+        truth = np.array([3.0, 40.0]) + velocity * DT * k
+        ray = truth / np.linalg.norm(truth)
+        bias = decay * bias + np.sqrt(1.0 - decay ** 2) * np.sqrt(share) * sigma * rng.normal()
+        xz = truth + (bias + np.sqrt(1.0 - share) * sigma * rng.normal()) * ray
+        tracks = tracker.update([detection(*xz, 0.0, covariance=covariance)], k * DT)
+    if len(tracks) != 1 or tracks[0].id != 0:
+        return np.nan, np.nan
+    error = tracks[0].velocity[[0, 2]] - velocity
+    return float(np.hypot(*error)), float(error @ np.linalg.solve(tracks[0].velocity_covariance, error))
+
+
+def test_a_persistent_depth_error_is_told_from_motion_by_the_depth_bias_state():
+    """Detections whose depth error persists over frames as the default bias model says (share 0.7, 0.2 s): the
+    white-noise filter (depth_bias_share 0) reads part of it as motion and is surer of its velocity than it
+    should be; with the bias in the state the velocity error over 60 drives is no larger and its covariance
+    fits it better (median NEES of 2 dof nearer 1.39). Manoeuvre adaptation off, to see the filter alone."""
+    white = dataclasses.replace(TrackerConfig(), depth_bias_share=0.0, reported_velocity_variance_scale=1.0,
+                                max_noise_scale=1.0)
+    biased = dataclasses.replace(white, depth_bias_share=TrackerConfig().depth_bias_share,
+                                 depth_bias_time_s=TrackerConfig().depth_bias_time_s)
+    runs = {name: np.array([_persistent_depth_error_run(cfg, seed) for seed in range(60)])
+            for name, cfg in (("white", white), ("biased", biased))}
+    for r in runs.values():
+        assert np.isfinite(r[:, 0]).sum() >= 45  # a lone car at 40-10 m keeps its track
+    rmse = {name: np.sqrt(np.nanmean(r[:, 0] ** 2)) for name, r in runs.items()}
+    nees = {name: np.nanmedian(r[:, 1]) for name, r in runs.items()}
+    assert rmse["biased"] <= rmse["white"], rmse
+    assert nees["white"] > 2.2 and abs(np.log(nees["biased"] / 1.39)) < abs(np.log(nees["white"] / 1.39)), nees
+
+def test_without_a_depth_bias_share_the_bias_state_stays_zero():
+    """depth_bias_share 0 is the white-noise filter: the bias and its variance stay 0."""
+    rng, tracker = np.random.default_rng(3), Tracker(TrackerConfig(depth_bias_share=0.0))
+    for k in range(15):
+        tracker.update([noisy(rng, 1.0, 20.0 + 0.5 * k)], k * DT)
+    assert np.all(tracker._bank.state[:, kalman.BIAS] == 0.0) and np.all(tracker._bank.cov[:, kalman.BIAS] == 0.0)
+
+
+def test_low_scoring_detections_update_tracks_but_start_none():
+    """birth_min_score: a Car below it never starts a track, yet keeps an existing one alive and moving;
+    classes not listed start from any score."""
+    tracker = Tracker(TrackerConfig(birth_min_score={"Car": 0.15}))
+    for k in range(5):
+        tracks = tracker.update([detection(-3.0, 20.0, score=0.05), detection(3.0, 20.0, cls="Cyclist", score=0.05)],
+                                k * DT)
+    assert [t.class_name for t in tracks] == ["Cyclist"] and len(tracker._bank) == 1
+    tracker.reset()
+    for k in range(5):
+        tracks = tracker.update([detection(0.0, 20.0 + 0.5 * k, score=0.9 if k == 0 else 0.05)], k * DT)
+    (track,) = tracks
+    assert track.hits == 5 and track.velocity[2] > 2.0

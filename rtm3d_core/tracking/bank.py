@@ -23,6 +23,7 @@ class TrackBank:
     box2d: np.ndarray  # [N, 4] of the last matched detection
     velocity_walk: np.ndarray  # [N] the class's motion noise, copied at birth
     yaw_rate_walk: np.ndarray  # [N]
+    bias_var: np.ndarray  # [N] stationary variance of the depth bias: its last detection's (kalman.py)
     noise_scale: np.ndarray  # [N] >= 1, multiplies the ground-plane process noise (maneuvers, config.py)
     innovation_mean: np.ndarray  # [N, 2] averaged whitened ground-plane innovation (maneuver.py)
     hits: np.ndarray  # [N] int64, matched frames in all
@@ -55,7 +56,7 @@ class TrackBank:
         return cls(ids=ints(), class_index=ints(), state=floats(kalman.STATE_SIZE),
                    cov=floats(kalman.STATE_SIZE, kalman.STATE_SIZE), height=floats(), height_var=floats(),
                    dimensions=floats(3), box2d=floats(4), velocity_walk=floats(), yaw_rate_walk=floats(),
-                   noise_scale=floats(), innovation_mean=floats(2),
+                   bias_var=floats(), noise_scale=floats(), innovation_mean=floats(2),
                    hits=ints(), streak=ints(), misses=ints(), age=ints(), confirmed=np.zeros(0, bool),
                    updated=np.zeros(0, bool), score=floats(), trail=floats(0, 3), trail_count=ints(),
                    key_frame=ints(), key_box=floats(4), key_box3d=floats(7),

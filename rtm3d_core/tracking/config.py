@@ -64,6 +64,15 @@ class TrackerConfig:
     # still free detection of its class this far (chi-square 2 dof at 1 - 1e-8, 6 sigma) - its model
     # has lagged behind a maneuver; a new object's detection is rarely that close to a lost track.
     recapture_gate_mahalanobis_sq: float = 36.8
+    # Only a detection scoring at least this (per class; a class not listed: any) starts a track; any
+    # detection may update one (ByteTrack's two thresholds, in one association). The detector's score is the
+    # centre's times the fit's quality and depth certainty (decode.py), so far and doubtful boxes score
+    # 0.04-0.2: among them false cars beside real ones, whose tracks lived on low-score boxes, took the real
+    # car's detection when its own track lagged, and held the largest velocity errors. Car 0.15, chosen
+    # on the tuning drives (seeds 9300, 9500, 9700) from 0.1-0.3: velocity RMSE 1.06 / 0.93 / 1.21 ->
+    # 0.86 / 0.72 / 0.97 m/s, tracked Car AP_BEV unchanged (+0.2 / +0.2 / +0.3); for every class it cost
+    # Cyclists 6.7 points on seed 9500, so Cyclists and Pedestrians start from any detection.
+    birth_min_score: Dict[str, float] = field(default_factory=lambda: {"Car": 0.15})
     # A track is output once it has been matched in this many consecutive frames.
     min_hits: int = 3
     # A confirmed track survives this many consecutive missed frames and is deleted at the next miss;
@@ -90,6 +99,15 @@ class TrackerConfig:
     # the coverage for a model of yours). 1.0: the filter's own covariances.
     reported_position_variance_scale: float = 4.5
     reported_velocity_variance_scale: float = 2.0
+    # The persistent part of the detections' depth error (kalman.py): this share of each detection's variance
+    # along its viewing ray is a bias the state estimates, decaying with this time constant; the rest is
+    # white. 0: the white-noise filter. The lag-1 autocorrelation it implies at 10 fps, share *
+    # exp(-0.1 s / time) = 0.42, is at the low end of the shipped model's cars' (0.4-0.6 at every range).
+    # Chosen on the tuning drives (seeds 9300, 9500, with the box flow) from shares 0.3-0.7 and times
+    # 0.1-3 s: longer times lost tracks and centre accuracy; 0.7 / 0.2 s took the velocity RMSE from 1.11 /
+    # 1.02 to 1.06 / 0.93 m/s (README, Figures, Tracking).
+    depth_bias_share: float = 0.7
+    depth_bias_time_s: float = 0.2
     # Floors on a detection's standard deviations (the solver's covariance can be over-confident): the
     # covariance is scaled per axis to at least these, keeping its correlations.
     position_sigma_floor: float = 0.1  # m, each of x, y, z
@@ -147,6 +165,8 @@ class TrackerConfig:
              "the reported variance scales must be > 0"),
             (not (self.flow_sigma_scale > 0.0 and self.flow_gate_sq > 0.0),
              "flow_sigma_scale and flow_gate_sq must be > 0"),
+            (not 0.0 <= self.depth_bias_share < 1.0 or not self.depth_bias_time_s > 0.0,
+             "need 0 <= depth_bias_share < 1 and depth_bias_time_s > 0"),
             (self.flow_baseline_frames < 1 or self.flow_max_gap_frames < 0,
              "need flow_baseline_frames >= 1 and flow_max_gap_frames >= 0"),
         ) if bad]

@@ -6,6 +6,14 @@ acceleration. It measures (x, z, yaw). The yaw lives in the same state as the po
 monocular box's yaw error is correlated with its position error (the solver's covariance has those
 cross terms), and they are kept.
 
+The depth bias: a monocular box's depth error persists from frame to frame (the shipped model's cars:
+lag-1 autocorrelation 0.4-0.6 at every range), which a filter assuming white detection noise reads as
+motion. So the state also holds b, the detections' present error along their viewing ray (metres), a
+first-order Gauss-Markov process (b' = a b + w, a = exp(-dt / tau)) whose stationary variance is a
+share of each detection's depth variance; a detection measures (x, z) + b u, u its unit ray direction
+on the ground plane, with the rest of its depth variance as white noise. Its share 0 (the state's
+variance 0): the white-noise filter.
+
 Height filter: the bottom-face height y as a scalar random walk, apart from the ground plane (a
 track's height says nothing of its motion on the road).
 """
@@ -15,21 +23,22 @@ import numpy as np
 
 from rtm3d_core.core.geometry import wrap_angle
 
-STATE_SIZE = 6
-X, Z, VX, VZ, YAW, YAW_RATE = range(STATE_SIZE)
+STATE_SIZE = 7
+X, Z, VX, VZ, YAW, YAW_RATE, BIAS = range(STATE_SIZE)
 # State indices of the measured quantities (x, z, yaw), in measurement order.
 MEASURED = np.array([X, Z, YAW])
 
 
-def transition(dt: float) -> np.ndarray:
-    """F [6, 6]: position += velocity dt, yaw += yaw_rate dt."""
+def transition(dt: float, bias_decay: float = 1.0) -> np.ndarray:
+    """F [7, 7]: position += velocity dt, yaw += yaw_rate dt, depth bias *= bias_decay."""
     F = np.eye(STATE_SIZE)
     F[X, VX] = F[Z, VZ] = F[YAW, YAW_RATE] = dt
+    F[BIAS, BIAS] = bias_decay
     return F
 
 
 def unit_process_noise(dt: float):
-    """(Q of the ground plane, Q of the yaw) [6, 6] for a unit walk: [[dt^3 / 3, dt^2 / 2],
+    """(Q of the ground plane, Q of the yaw) [7, 7] for a unit walk: [[dt^3 / 3, dt^2 / 2],
     [dt^2 / 2, dt]] over each (value, rate) pair, the discretised continuous white noise on the rate's
     derivative. Continuous, not per-step, noise: stamps are not evenly spaced, and two steps of dt / 2
     must add up to one of dt."""
@@ -41,40 +50,74 @@ def unit_process_noise(dt: float):
     return ground, yaw
 
 
-def process_noise(dt: float, velocity_walk: np.ndarray, yaw_rate_walk: np.ndarray) -> np.ndarray:
-    """Q [N, 6, 6] for the walks [N] of the velocity (m/s per sqrt(s)) and the yaw rate (rad/s per
-    sqrt(s)): the change of each over one second."""
+def process_noise(dt: float, velocity_walk: np.ndarray, yaw_rate_walk: np.ndarray,
+                  bias_var: np.ndarray, bias_decay: float) -> np.ndarray:
+    """Q [N, 7, 7] for the walks [N] of the velocity (m/s per sqrt(s)) and the yaw rate (rad/s per
+    sqrt(s)): the change of each over one second; and for the depth biases of stationary variances
+    bias_var [N]: (1 - a^2) of it, which keeps their variance where it is."""
     ground, yaw = unit_process_noise(dt)
-    return (np.square(velocity_walk)[:, None, None] * ground
-            + np.square(yaw_rate_walk)[:, None, None] * yaw)
+    Q = (np.square(velocity_walk)[:, None, None] * ground
+         + np.square(yaw_rate_walk)[:, None, None] * yaw)
+    Q[:, BIAS, BIAS] = (1.0 - bias_decay ** 2) * bias_var
+    return Q
+
+
+def decay(dt: float, bias_time_s: float) -> float:
+    """a = exp(-dt / tau) of the depth bias over ``dt`` seconds."""
+    return float(np.exp(-abs(dt) / bias_time_s))
 
 
 def predict(state: np.ndarray, cov: np.ndarray, dt: float, velocity_walk: np.ndarray,
-            yaw_rate_walk: np.ndarray):
-    """States [N, 6] and covariances [N, 6, 6] ``dt`` seconds later."""
+            yaw_rate_walk: np.ndarray, bias_var: np.ndarray, bias_time_s: float):
+    """States [N, 7] and covariances [N, 7, 7] ``dt`` seconds later."""
     if len(state) == 0 or dt == 0.0:
         return state, cov
-    F = transition(dt)
+    a = decay(dt, bias_time_s)
+    F = transition(dt, a)
     state = state @ F.T
     state[:, YAW] = wrap_angle(state[:, YAW])
-    return state, F @ cov @ F.T + process_noise(dt, velocity_walk, yaw_rate_walk)
+    return state, F @ cov @ F.T + process_noise(dt, velocity_walk, yaw_rate_walk, bias_var, a)
 
 
-def initial(measured: np.ndarray, noise: np.ndarray, speed_sigma: np.ndarray, yaw_rate_sigma: np.ndarray):
-    """States and covariances of tracks born from measurements (x, z, yaw) [M, 3] with noise [M, 3, 3]:
-    at rest, with the given uncertainty of the velocity and yaw rate."""
+def measurement_matrix(ray: np.ndarray) -> np.ndarray:
+    """H [K, 3, 7] of the measurements (x, z, yaw) of detections whose unit ground-plane ray directions
+    are ``ray`` [K, 2]: position plus the depth bias along the ray, and the yaw."""
+    H = np.zeros((len(ray), 3, STATE_SIZE))
+    H[:, 0, X] = H[:, 1, Z] = H[:, 2, YAW] = 1.0
+    H[:, 0, BIAS], H[:, 1, BIAS] = ray[:, 0], ray[:, 1]
+    return H
+
+
+def predicted_position(state: np.ndarray, cov: np.ndarray, ray: np.ndarray):
+    """(x, z) [N, 2] a detection along ``ray`` [N, 2] is expected at, and its covariance [N, 2, 2]."""
+    H = measurement_matrix(ray)[:, :2]
+    xz = state[:, [X, Z]] + state[:, BIAS, None] * ray
+    return xz, H @ cov @ H.transpose(0, 2, 1)
+
+
+def initial(measured: np.ndarray, noise: np.ndarray, speed_sigma: np.ndarray, yaw_rate_sigma: np.ndarray,
+            ray: np.ndarray, bias_var: np.ndarray):
+    """States and covariances of tracks born from measurements (x, z, yaw) [M, 3] with white noise
+    [M, 3, 3] along rays [M, 2] whose depth bias has variance bias_var [M]: at rest, with the given
+    uncertainty of the velocity and yaw rate, the bias 0 (its mean) and the position knowing it only as
+    the measurement does (p = measured - b u: its covariance the white noise plus the bias's along u)."""
     m = len(measured)
     state = np.zeros((m, STATE_SIZE))
     state[:, MEASURED] = measured
     cov = np.zeros((m, STATE_SIZE, STATE_SIZE))
     cov[:, MEASURED[:, None], MEASURED[None, :]] = noise
+    uu = ray[:, :, None] * ray[:, None, :]
+    cov[:, :2, :2] += bias_var[:, None, None] * uu
+    cov[:, BIAS, :2] = cov[:, :2, BIAS] = -bias_var[:, None] * ray
+    cov[:, BIAS, BIAS] = bias_var
     cov[:, VX, VX] = cov[:, VZ, VZ] = np.square(speed_sigma)
     cov[:, YAW_RATE, YAW_RATE] = np.square(yaw_rate_sigma)
     return state, cov
 
 
-def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.ndarray):
-    """Posterior states and covariances given measurements (x, z, yaw) [K, 3] with noise [K, 3, 3].
+def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.ndarray, ray: np.ndarray):
+    """Posterior states and covariances given measurements (x, z, yaw) [K, 3] with white noise [K, 3, 3]
+    along unit ground-plane rays [K, 2] (measurement_matrix).
 
     The yaw innovation is wrapped (the measurements' yaw must already be on the track's side of the
     heading ambiguity, rtm3d_core.tracking.heading). The covariance is P - K H P, symmetrised: the
@@ -82,16 +125,10 @@ def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.n
     good as Joseph's here."""
     if len(state) == 0:
         return state, cov
-    PHt = cov[:, :, MEASURED]  # [K, 6, 3]
-    HP = PHt.transpose(0, 2, 1)
-    S = HP[:, :, MEASURED] + noise
-    K = np.linalg.solve(S, HP).transpose(0, 2, 1)  # P H^T S^-1 (S symmetric)
-    innovation = measured - state[:, MEASURED]
-    innovation[:, 2] = wrap_angle(innovation[:, 2])
-    state = state + (K @ innovation[:, :, None])[:, :, 0]
-    state[:, YAW] = wrap_angle(state[:, YAW])
-    cov = cov - K @ HP
-    return state, 0.5 * (cov + cov.transpose(0, 2, 1))
+    H = measurement_matrix(ray)
+    innovation = measured - (H @ state[:, :, None])[:, :, 0]
+    innovation[:, 2] = wrap_angle(measured[:, 2] - state[:, YAW])
+    return update_linear(state, cov, H, innovation, noise)
 
 
 def predict_height(variance: np.ndarray, dt: float, walk_sigma: float) -> np.ndarray:
@@ -106,9 +143,9 @@ def update_height(height: np.ndarray, variance: np.ndarray, measured: np.ndarray
 
 
 def update_linear(state: np.ndarray, cov: np.ndarray, H: np.ndarray, innovation: np.ndarray, noise: np.ndarray):
-    """Posterior states [K, 6] and covariances given linear measurements with Jacobians H [K, m, 6],
-    innovations [K, m] and noise covariances [K, m, m] (of quantities that do not wrap: not the yaw)."""
-    PHt = cov @ H.transpose(0, 2, 1)  # [K, 6, m]
+    """Posterior states [K, 7] and covariances given linear measurements with Jacobians H [K, m, 7],
+    innovations [K, m] (a yaw's already wrapped) and noise covariances [K, m, m]."""
+    PHt = cov @ H.transpose(0, 2, 1)  # [K, 7, m]
     S = H @ PHt + noise
     K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # P H^T S^-1 (S symmetric)
     state = state + (K @ innovation[:, :, None])[:, :, 0]

@@ -4,6 +4,8 @@ The noise of a detection is its own covariance (Detection.covariance, over the b
 and rotation_y; x and z are the bottom-face centre's too, and y is taken for the bottom face's,
 ignoring the height's share), raised to per-axis floors. A detection without one (the paper's
 energy, a failed fit) gets a default ellipse along its viewing ray whose size grows with range.
+config.depth_bias_share of its variance along its viewing ray is the persistent depth bias's
+(kalman.py), the rest white.
 """
 from __future__ import annotations
 
@@ -32,7 +34,9 @@ class Measurements:
     score: np.ndarray  # [M]
     box2d: np.ndarray  # [M, 4]
     ground: np.ndarray  # [M, 3] (x, z, yaw): what the ground-plane filter measures
-    ground_noise: np.ndarray  # [M, 3, 3] the (x, z, yaw) block of the covariance
+    ground_noise: np.ndarray  # [M, 3, 3] the (x, z, yaw) block of the covariance less the depth bias's share
+    ray: np.ndarray  # [M, 2] unit (x, z) direction from the camera to the detection
+    bias_var: np.ndarray  # [M] the depth bias's share of the variance along it
 
     def __len__(self) -> int:
         return len(self.class_names)
@@ -114,9 +118,26 @@ def measure(detections: Sequence[Detection], config: TrackerConfig,
     cov = detection_covariances(detections, position, config)
     position, yaw, cov = to_tracking(transform, position, yaw, cov)
     ground = np.stack([position[:, 0], position[:, 2], yaw], axis=1)
+    ground_noise = cov[:, GROUND_AXES[:, None], GROUND_AXES[None, :]]
+    ray = rays(ground[:, :2], transform)
+    # The variance along the ray in the information sense, 1 / (u^T R^-1 u): about the along-ray variance for the
+    # usual ellipse along the ray, and never more than R holds in that direction (R - b u u^T stays positive
+    # definite for a share < 1, where a share of u^T R u would not for an ellipse turned off the ray).
+    along = np.einsum("mi,mi->m", ray, np.linalg.solve(ground_noise[:, :2, :2], ray[:, :, None])[:, :, 0])
+    bias_var = config.depth_bias_share / along
+    if config.depth_bias_share > 0.0:
+        ground_noise = ground_noise.copy()
+        ground_noise[:, :2, :2] -= bias_var[:, None, None] * ray[:, :, None] * ray[:, None, :]
     return Measurements(
         class_names=[d.class_name for d in detections], position=position, yaw=yaw, covariance=cov, dimensions=dims,
         score=np.array([d.score for d in detections], dtype=np.float64),
         box2d=np.array([d.box2d for d in detections], dtype=np.float64).reshape(n, 4), ground=ground,
-        ground_noise=cov[:, GROUND_AXES[:, None], GROUND_AXES[None, :]],
+        ground_noise=ground_noise, ray=ray, bias_var=bias_var,
     )
+
+
+def rays(xz: np.ndarray, transform: Optional[FrameTransform]) -> np.ndarray:
+    """[M, 2] unit (x, z) directions from this frame's camera to points (x, z) [M, 2] of the tracking frame."""
+    centre = np.zeros(2) if transform is None else transform.translation[[0, 2]]
+    d = xz - centre
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)

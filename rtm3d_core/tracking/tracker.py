@@ -24,7 +24,7 @@ from rtm3d_core.tracking.bank import TrackBank
 from rtm3d_core.tracking.config import TrackerConfig
 from rtm3d_core.tracking.frames import FrameTransform, check_pose, rigid_inverse, tracking_from_camera
 from rtm3d_core.tracking.heading import against_motion, nearest_heading
-from rtm3d_core.tracking.measurement import Measurements, measure
+from rtm3d_core.tracking.measurement import Measurements, measure, rays
 from rtm3d_core.tracking.box_flow import measure_box_flow, to_gray
 from rtm3d_core.tracking.track import Track, build_tracks
 
@@ -78,6 +78,7 @@ class ClassTable:
     yaw_rate_sigma: np.ndarray
     turns_around: np.ndarray  # bool: the class is in config.heading_from_motion_classes
     flow: np.ndarray  # bool: the class is in config.flow_classes
+    birth_min_score: np.ndarray  # config.birth_min_score's, 0 for a class not listed
 
 
 class Tracker:
@@ -86,7 +87,7 @@ class Tracker:
     def __init__(self, config: Optional[TrackerConfig] = None) -> None:
         self.config = config if config is not None else TrackerConfig()
         self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
-                                   np.zeros(0, bool))
+                                   np.zeros(0, bool), np.zeros(0))
         self._next_id = 0
         self.stats = FrameStats(0, 0, 0, float("nan"), False)
         self.reset()
@@ -120,7 +121,7 @@ class Tracker:
         meas = measure(detections, self.config, transform)
         codes = self._codes(meas.class_names)
         self._predict(dt)
-        assoc = self._associate(meas, codes)
+        assoc = self._associate(meas, codes, transform)
         self._correct(meas, assoc)
         matched = np.full(len(self._bank), -1, np.int64)
         matched[assoc.matches[:, 0]] = assoc.matches[:, 1]
@@ -128,10 +129,12 @@ class Tracker:
         if transform is not None:
             self._turn_around()
         deleted = self._prune()
-        born = self._spawn(meas, codes, assoc.unmatched_detections)
+        free = assoc.unmatched_detections
+        seeds = free[meas.score[free] >= self._classes.birth_min_score[codes[free]]]
+        born = self._spawn(meas, codes, seeds)
         if self._frames and len(born):  # this frame is the newborn tracks' first key frame
             flow = self._classes.flow[self._bank.class_index[born]]
-            self._set_key_frames(born[flow], self._frame_index, transform, assoc.unmatched_detections[flow])
+            self._set_key_frames(born[flow], self._frame_index, transform, seeds[flow])
         self._record_trail()
         self._bank.confirmed |= self._bank.streak >= self.config.min_hits
         self.stats = FrameStats(len(assoc.matches), len(assoc.unmatched_detections), deleted, assoc.mean_cost,
@@ -171,6 +174,7 @@ class Tracker:
             table.yaw_rate_sigma = np.append(table.yaw_rate_sigma, motion.initial_yaw_rate_sigma)
             table.turns_around = np.append(table.turns_around, name in self.config.heading_from_motion_classes)
             table.flow = np.append(table.flow, name in self.config.flow_classes)
+            table.birth_min_score = np.append(table.birth_min_score, self.config.birth_min_score.get(name, 0.0))
         codes = table.codes
         return np.array([codes[name] for name in names], dtype=np.int64)
 
@@ -178,19 +182,19 @@ class Tracker:
         """Every track ``dt`` seconds on; a frame older in each."""
         b = self._bank
         b.state, b.cov = kalman.predict(b.state, b.cov, dt, b.velocity_walk * np.sqrt(b.noise_scale),
-                                        b.yaw_rate_walk)
+                                        b.yaw_rate_walk, b.bias_var, self.config.depth_bias_time_s)
         b.height_var = kalman.predict_height(b.height_var, dt, self.config.height_walk_sigma)
         b.age = b.age + 1
         b.updated = np.zeros(len(b), bool)
 
-    def _associate(self, meas: Measurements, codes: np.ndarray) -> Association:
+    def _associate(self, meas: Measurements, codes: np.ndarray, transform: Optional[FrameTransform]) -> Association:
         """Confirmed tracks first, then a second chance for those left without a detection, then the
-        tentative tracks (association.py)."""
+        tentative tracks (association.py), each track's detection expected along its own ray."""
         b, cfg = self._bank, self.config
         rounds = [(b.confirmed, cfg.gate_mahalanobis_sq), (b.confirmed, cfg.recapture_gate_mahalanobis_sq),
                   (~b.confirmed, cfg.gate_mahalanobis_sq)]
-        return associate(b.state[:, :2], b.cov[:, :2, :2], b.class_index, meas.ground[:, :2],
-                         meas.ground_noise[:, :2, :2], codes, rounds)
+        xz, cov = kalman.predicted_position(b.state, b.cov, rays(b.state[:, [kalman.X, kalman.Z]], transform))
+        return associate(xz, cov, b.class_index, meas.ground[:, :2], meas.ground_noise[:, :2, :2], codes, rounds)
 
     def _correct(self, meas: Measurements, assoc: Association) -> None:
         """Update the matched tracks with their detections; count a miss for the others."""
@@ -199,14 +203,16 @@ class Tracker:
         t, d = assoc.matches[order, 0], assoc.matches[order, 1]
         if len(t) == len(b):
             t = slice(None)  # every track matched (the usual case): whole arrays, in order
-        z, noise = meas.ground[d], meas.ground_noise[d]
+        z, noise, ray = meas.ground[d], meas.ground_noise[d], meas.ray[d]
         state, cov = b.state[t], b.cov[t]
         z[:, 2] = nearest_heading(z[:, 2], state[:, kalman.YAW])
-        innovation = maneuver.whitened(z[:, :2] - state[:, :2], cov[:, :2, :2] + noise[:, :2, :2])
+        xz, xz_cov = kalman.predicted_position(state, cov, ray)
+        innovation = maneuver.whitened(z[:, :2] - xz, xz_cov + noise[:, :2, :2])
         b.noise_scale[t], b.innovation_mean[t] = maneuver.adapt(
             b.noise_scale[t], b.innovation_mean[t], innovation, cfg.maneuver_memory, cfg.maneuver_threshold,
             cfg.max_noise_scale)
-        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise)
+        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise, ray)
+        b.bias_var[t] = meas.bias_var[d]
         b.height[t], b.height_var[t] = kalman.update_height(b.height[t], b.height_var[t], meas.position[d, 1],
                                                             meas.covariance[d, 1, 1])
         weight = np.maximum(1.0 / (b.hits[t] + 1.0), 1.0 / max(cfg.dimension_window, 1))
@@ -345,13 +351,14 @@ class Tracker:
             return np.zeros(0, np.int64)
         c, table, k = codes[index], self._classes, len(index)
         state, cov = kalman.initial(meas.ground[index], meas.ground_noise[index], table.speed_sigma[c],
-                                    table.yaw_rate_sigma[c])
+                                    table.yaw_rate_sigma[c], meas.ray[index], meas.bias_var[index])
         ones, zeros = np.ones(k, np.int64), np.zeros(k, np.int64)
         born = TrackBank(
             ids=np.arange(self._next_id, self._next_id + k, dtype=np.int64), class_index=c, state=state, cov=cov,
             height=meas.position[index, 1], height_var=meas.covariance[index, 1, 1],
             dimensions=meas.dimensions[index], box2d=meas.box2d[index], velocity_walk=table.velocity_walk[c],
-            yaw_rate_walk=table.yaw_rate_walk[c], noise_scale=np.ones(k), innovation_mean=np.zeros((k, 2)),
+            yaw_rate_walk=table.yaw_rate_walk[c], bias_var=meas.bias_var[index], noise_scale=np.ones(k),
+            innovation_mean=np.zeros((k, 2)),
             hits=ones, streak=ones.copy(), misses=zeros, age=zeros.copy(), confirmed=np.zeros(k, bool),
             updated=np.ones(k, bool), score=meas.score[index],
             trail=np.zeros((k, self.config.trail_length, 3)), trail_count=zeros.copy(),
