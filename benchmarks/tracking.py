@@ -21,6 +21,9 @@ with the ego poses and without them, and prints, per-frame boxes against tracked
 * the tracker's time per frame (median), including the flow of the cars' boxes between frames (the
   images go to the tracker: TrackerConfig.flow_classes; ``--no-flow``: the boxes alone).
 
+``--white-depth`` and ``--any-birth`` turn off the filter's depth-bias state and the Car birth threshold
+(TrackerConfig.depth_bias_share, birth_min_score): the tracker before them, for comparison.
+
 ``--oracle-noise S`` replaces the Detector by the labelled cars with white depth noise of S m at 30 m
 (scaled with the depth) and the matching covariance: the tracking chain (tracker, poses, this script's
 ground truth) alone, which should give velocities near exact.
@@ -107,11 +110,12 @@ def oracle_boxes(objects, noise: float, rng: np.random.Generator) -> List[Detect
 
 def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames: int, gt_dir: Path,
                  pred_dirs: Dict[str, Path], stats: Dict[str, list], oracle_noise: Optional[float] = None,
-                 flow: bool = True) -> None:
+                 flow: bool = True, config: Optional[TrackerConfig] = None) -> None:
     """Detect and track one drive; predictions per frame into ``pred_dirs``, errors into ``stats``, the
     drive's tracking labels and tracking results into ``gt_dir.parent / 'tracking'``. With ``flow``
     the trackers get the images too (TrackerConfig.flow_classes)."""
-    trackers = {"tracked": Tracker(TrackerConfig()), "tracked_no_pose": Tracker(TrackerConfig())}
+    config = config or TrackerConfig()
+    trackers = {"tracked": Tracker(config), "tracked_no_pose": Tracker(config)}
     rows, results = [], {kind: [] for kind in trackers}  # KITTI tracking labels; (frame, tracks) per kind
     labelled = []  # per frame: ({track id: bottom-centre location}, pose 3x4) of the labelled Cars
     outputs = []  # per frame: {kind: boxes}, {kind: tracks}
@@ -237,7 +241,13 @@ def main() -> int:
                    help="track the labelled cars (depth noise S m at 30 m) instead of the model's boxes")
     p.add_argument("--no-flow", action="store_true",
                    help="track the boxes alone (no images for the flow of the cars' boxes between frames)")
+    p.add_argument("--white-depth", action="store_true",
+                   help="no depth-bias state in the filter (TrackerConfig.depth_bias_share 0: white depth noise)")
+    p.add_argument("--any-birth", action="store_true",
+                   help="tracks start from any detection (TrackerConfig.birth_min_score {})")
     args = p.parse_args()
+    config = TrackerConfig(**({"depth_bias_share": 0.0} if args.white_depth else {}),
+                           **({"birth_min_score": {}} if args.any_birth else {}))
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detector = Detector.from_checkpoint(args.checkpoint)
     stats: Dict[str, list] = {k: [] for k in ("err_frame", "err_track", "v_world", "v_rel", "tracker_ms",
@@ -249,13 +259,14 @@ def main() -> int:
             d.mkdir()
         for s in range(args.sequences):
             run_sequence(detector, args.seed, s, args.frames, gt, preds, stats, args.oracle_noise,
-                         not args.no_flow)
+                         not args.no_flow, config)
         ap = {k: evaluate(gt, d) for k, d in preds.items()}
         metrics = tracking_metrics(Path(tmp) / "tracking")
     print(f"\n{args.checkpoint}: {args.sequences} drives x {args.frames} frames (seed {args.seed}, 10 fps), "
           + (f"oracle boxes, depth noise {args.oracle_noise:g} m at 30 m" if args.oracle_noise is not None
              else detector.backend_description)
-          + ("; boxes alone" if args.no_flow else "; with the flow of the cars' boxes (images)"))
+          + ("; boxes alone" if args.no_flow else "; with the flow of the cars' boxes (images)")
+          + ("; no depth-bias state" if args.white_depth else "") + ("; births from any box" if args.any_birth else ""))
     e_f, e_t = np.median(stats["err_frame"]), np.median(stats["err_track"])
     print(f"cars beyond 20 m found by both ({len(stats['err_frame'])}): median ground-plane centre error "
           f"per-frame {e_f:.2f} m, tracked {e_t:.2f} m ({100 * (1 - e_t / e_f):+.1f} % lower; target >= 20 %)")

@@ -106,8 +106,10 @@ class TrackerConfig:
     # Chosen on the tuning drives (seeds 9300, 9500, with the box flow) from shares 0.3-0.7 and times
     # 0.1-3 s: longer times lost tracks and centre accuracy; 0.7 / 0.2 s took the velocity RMSE from 1.11 /
     # 1.02 to 1.06 / 0.93 m/s (README, Figures, Tracking).
+    # Only for the classes listed: with it the tuning drives' Cyclist tracks lost up to 11 points of AP_BEV.
     depth_bias_share: float = 0.7
     depth_bias_time_s: float = 0.2
+    depth_bias_classes: Tuple[str, ...] = ("Car",)
     # Floors on a detection's standard deviations (the solver's covariance can be over-confident): the
     # covariance is scaled per axis to at least these, keeping its correlations.
     position_sigma_floor: float = 0.1  # m, each of x, y, z

@@ -90,9 +90,12 @@ def measurement_matrix(ray: np.ndarray) -> np.ndarray:
 
 def predicted_position(state: np.ndarray, cov: np.ndarray, ray: np.ndarray):
     """(x, z) [N, 2] a detection along ``ray`` [N, 2] is expected at, and its covariance [N, 2, 2]."""
-    H = measurement_matrix(ray)[:, :2]
     xz = state[:, [X, Z]] + state[:, BIAS, None] * ray
-    return xz, H @ cov @ H.transpose(0, 2, 1)
+    # H P H^T with H = [I | u] over (x, z, b), written out: P_pp + u P_bp + P_pb u^T + P_bb u u^T.
+    pb = cov[:, [X, Z], BIAS]  # [N, 2]
+    cross = pb[:, :, None] * ray[:, None, :]
+    return xz, (cov[:, [X, Z]][:, :, [X, Z]] + cross + cross.transpose(0, 2, 1)
+                + cov[:, BIAS, BIAS, None, None] * ray[:, :, None] * ray[:, None, :])
 
 
 def initial(measured: np.ndarray, noise: np.ndarray, speed_sigma: np.ndarray, yaw_rate_sigma: np.ndarray,
