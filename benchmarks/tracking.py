@@ -21,8 +21,8 @@ with the ego poses and without them, and prints, per-frame boxes against tracked
 * the tracker's time per frame (median), including the flow of the cars' boxes between frames (the
   images go to the tracker: TrackerConfig.flow_classes; ``--no-flow``: the boxes alone).
 
-``--white-depth`` and ``--any-birth`` turn off the filter's depth-bias state and the Car birth threshold
-(TrackerConfig.depth_bias_share, birth_min_score): the tracker before them, for comparison.
+``--any-birth`` lets any detection start a track (TrackerConfig.birth_min_score {}: the tracker before the
+Car birth threshold); ``--depth-bias 0.7`` turns on the filter's depth-bias state (depth_bias_share).
 
 ``--oracle-noise S`` replaces the Detector by the labelled cars with white depth noise of S m at 30 m
 (scaled with the depth) and the matching covariance: the tracking chain (tracker, poses, this script's
@@ -241,12 +241,12 @@ def main() -> int:
                    help="track the labelled cars (depth noise S m at 30 m) instead of the model's boxes")
     p.add_argument("--no-flow", action="store_true",
                    help="track the boxes alone (no images for the flow of the cars' boxes between frames)")
-    p.add_argument("--white-depth", action="store_true",
-                   help="no depth-bias state in the filter (TrackerConfig.depth_bias_share 0: white depth noise)")
+    p.add_argument("--depth-bias", type=float, default=None, metavar="SHARE",
+                   help="the filter's depth-bias state with this share (TrackerConfig.depth_bias_share; default off)")
     p.add_argument("--any-birth", action="store_true",
                    help="tracks start from any detection (TrackerConfig.birth_min_score {})")
     args = p.parse_args()
-    config = TrackerConfig(**({"depth_bias_share": 0.0} if args.white_depth else {}),
+    config = TrackerConfig(**({"depth_bias_share": args.depth_bias} if args.depth_bias is not None else {}),
                            **({"birth_min_score": {}} if args.any_birth else {}))
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detector = Detector.from_checkpoint(args.checkpoint)
@@ -266,7 +266,7 @@ def main() -> int:
           + (f"oracle boxes, depth noise {args.oracle_noise:g} m at 30 m" if args.oracle_noise is not None
              else detector.backend_description)
           + ("; boxes alone" if args.no_flow else "; with the flow of the cars' boxes (images)")
-          + ("; no depth-bias state" if args.white_depth else "") + ("; births from any box" if args.any_birth else ""))
+          + (f"; depth-bias state, share {args.depth_bias:g}" if args.depth_bias is not None else "") + ("; births from any box" if args.any_birth else ""))
     e_f, e_t = np.median(stats["err_frame"]), np.median(stats["err_track"])
     print(f"cars beyond 20 m found by both ({len(stats['err_frame'])}): median ground-plane centre error "
           f"per-frame {e_f:.2f} m, tracked {e_t:.2f} m ({100 * (1 - e_t / e_f):+.1f} % lower; target >= 20 %)")

@@ -395,14 +395,13 @@ def _persistent_depth_error_run(config: TrackerConfig, seed: int, frames: int = 
 
 
 def test_a_persistent_depth_error_is_told_from_motion_by_the_depth_bias_state():
-    """Detections whose depth error persists over frames as the default bias model says (share 0.7, 0.2 s): the
+    """Detections whose depth error persists over frames as the bias model says (share 0.7, 0.2 s): the
     white-noise filter (depth_bias_share 0) reads part of it as motion and is surer of its velocity than it
     should be; with the bias in the state the velocity error over 60 drives is no larger and its covariance
     fits it better (median NEES of 2 dof nearer 1.39). Manoeuvre adaptation off, to see the filter alone."""
     white = dataclasses.replace(TrackerConfig(), depth_bias_share=0.0, reported_velocity_variance_scale=1.0,
                                 max_noise_scale=1.0)
-    biased = dataclasses.replace(white, depth_bias_share=TrackerConfig().depth_bias_share,
-                                 depth_bias_time_s=TrackerConfig().depth_bias_time_s)
+    biased = dataclasses.replace(white, depth_bias_share=0.7, depth_bias_time_s=0.2)
     runs = {name: np.array([_persistent_depth_error_run(cfg, seed) for seed in range(60)])
             for name, cfg in (("white", white), ("biased", biased))}
     for r in runs.values():
@@ -433,3 +432,14 @@ def test_low_scoring_detections_update_tracks_but_start_none():
         tracks = tracker.update([detection(0.0, 20.0 + 0.5 * k, score=0.9 if k == 0 else 0.05)], k * DT)
     (track,) = tracks
     assert track.hits == 5 and track.velocity[2] > 2.0
+
+
+def test_the_depth_bias_state_is_only_for_its_classes():
+    """depth_bias_classes (Car): a Pedestrian's track keeps no bias, a Car's carries its share of the depth variance."""
+    rng = np.random.default_rng(4)
+    tracker = Tracker(TrackerConfig(depth_bias_share=0.7, depth_bias_classes=("Car",)))
+    for k in range(5):
+        tracker.update([noisy(rng, -3.0, 20.0), noisy(rng, 3.0, 15.0, cls="Pedestrian")], k * DT)
+    names = [tracker._classes.names[c] for c in tracker._bank.class_index]
+    bias_var = dict(zip(names, tracker._bank.bias_var))
+    assert bias_var["Pedestrian"] == 0.0 and 0.5 * 0.3 ** 2 < bias_var["Car"] < 0.3 ** 2

@@ -1,5 +1,6 @@
 """3D multi-object tracking of the detector's monocular boxes (pure numpy/scipy): per-track Kalman
-filters on the ground plane fed with each detection's own covariance, class-gated Mahalanobis
+filters on the ground plane fed with each detection's own covariance (part of a car's depth error a
+persistent bias the state carries), class-gated Mahalanobis
 assignment, the pi heading ambiguity, and ego-motion compensation from ego poses.
 
     tracker = Tracker(TrackerConfig())

@@ -69,9 +69,10 @@ class TrackerConfig:
     # centre's times the fit's quality and depth certainty (decode.py), so far and doubtful boxes score
     # 0.04-0.2: among them false cars beside real ones, whose tracks lived on low-score boxes, took the real
     # car's detection when its own track lagged, and held the largest velocity errors. Car 0.15, chosen
-    # on the tuning drives (seeds 9300, 9500, 9700) from 0.1-0.3: velocity RMSE 1.06 / 0.93 / 1.21 ->
-    # 0.86 / 0.72 / 0.97 m/s, tracked Car AP_BEV unchanged (+0.2 / +0.2 / +0.3); for every class it cost
-    # Cyclists 6.7 points on seed 9500, so Cyclists and Pedestrians start from any detection.
+    # on the tuning drives (seeds 9300, 9500, 9700, with the box flow) from 0.1-0.3: velocity RMSE 1.11 /
+    # 1.02 / 1.13 -> 0.91 / 0.79 / 1.03 m/s, Car MOTA +1.4 / +0.1 / 0, tracked Car AP_BEV +0.1 / +1.7 /
+    # -0.2 (without poses -2.8 / +1.9 / -0.4); for every class it cost Cyclists 6.7 points on seed 9500,
+    # so Cyclists and Pedestrians start from any detection.
     birth_min_score: Dict[str, float] = field(default_factory=lambda: {"Car": 0.15})
     # A track is output once it has been matched in this many consecutive frames.
     min_hits: int = 3
@@ -101,13 +102,14 @@ class TrackerConfig:
     reported_velocity_variance_scale: float = 2.0
     # The persistent part of the detections' depth error (kalman.py): this share of each detection's variance
     # along its viewing ray is a bias the state estimates, decaying with this time constant; the rest is
-    # white. 0: the white-noise filter. The lag-1 autocorrelation it implies at 10 fps, share *
-    # exp(-0.1 s / time) = 0.42, is at the low end of the shipped model's cars' (0.4-0.6 at every range).
-    # Chosen on the tuning drives (seeds 9300, 9500, with the box flow) from shares 0.3-0.7 and times
-    # 0.1-3 s: longer times lost tracks and centre accuracy; 0.7 / 0.2 s took the velocity RMSE from 1.11 /
-    # 1.02 to 1.06 / 0.93 m/s (README, Figures, Tracking).
-    # Only for the classes listed: with it the tuning drives' Cyclist tracks lost up to 11 points of AP_BEV.
-    depth_bias_share: float = 0.7
+    # white. 0 (default): the white-noise filter. 0.7 / 0.2 s (lag-1 autocorrelation share * exp(-0.1 s /
+    # time) = 0.42, the low end of the shipped model's cars' 0.4-0.6) was the best of shares 0.3-0.7 and
+    # times 0.1-3 s on the tuning drives (seeds 9300, 9500, 9700, with the box flow and birth_min_score):
+    # velocity RMSE 0.91 / 0.79 / 1.03 -> 0.86 / 0.72 / 0.97 m/s, but Car MOTA -1.8 / +2.7 / -2.2 and,
+    # without ego poses, tracked Car AP_BEV -5.4 / -0.3 / +0.6; on unseen drives (seed 9100) tracking
+    # without poses lost 6 points of Car MOTA. A mixed result, so off (README, Figures, Tracking). Only
+    # for the classes listed: on Cyclists it cost up to 11 points of AP_BEV.
+    depth_bias_share: float = 0.0
     depth_bias_time_s: float = 0.2
     depth_bias_classes: Tuple[str, ...] = ("Car",)
     # Floors on a detection's standard deviations (the solver's covariance can be over-confident): the
