@@ -266,7 +266,8 @@ def main() -> int:
           + (f"oracle boxes, depth noise {args.oracle_noise:g} m at 30 m" if args.oracle_noise is not None
              else detector.backend_description)
           + ("; boxes alone" if args.no_flow else "; with the flow of the cars' boxes (images)")
-          + (f"; depth-bias state, share {args.depth_bias:g}" if args.depth_bias is not None else "") + ("; births from any box" if args.any_birth else ""))
+          + (f"; depth-bias state, share {args.depth_bias:g}" if args.depth_bias is not None else "")
+          + ("; births from any box" if args.any_birth else ""))
     e_f, e_t = np.median(stats["err_frame"]), np.median(stats["err_track"])
     print(f"cars beyond 20 m found by both ({len(stats['err_frame'])}): median ground-plane centre error "
           f"per-frame {e_f:.2f} m, tracked {e_t:.2f} m ({100 * (1 - e_t / e_f):+.1f} % lower; target >= 20 %)")

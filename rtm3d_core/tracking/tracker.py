@@ -4,8 +4,9 @@ assignment, track birth after ``min_hits`` consecutive hits and death after ``ma
 One :meth:`Tracker.update` per frame, with the frame's detections and stamp (and, for ego-motion
 compensation, the ego pose). The order inside a frame: predict every track to the stamp, associate,
 update the matched tracks, delete the dead, start tentative tracks from the unmatched detections that
-score at least their class's ``birth_min_score``, confirm, output. Given the frame's image too, the tracks matched in this frame and the last one are
-then updated with their box's motion between the two frames measured from the images' flow (box_flow.py).
+score at least their class's ``birth_min_score``, confirm, output. Given the frame's image too, the
+tracks matched in this frame and the last one are then updated with their box's motion between the two
+frames measured from the images' flow (box_flow.py).
 """
 from __future__ import annotations
 
