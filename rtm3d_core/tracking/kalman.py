@@ -128,10 +128,21 @@ def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.n
     good as Joseph's here."""
     if len(state) == 0:
         return state, cov
-    H = measurement_matrix(ray)
-    innovation = measured - (H @ state[:, :, None])[:, :, 0]
-    innovation[:, 2] = wrap_angle(measured[:, 2] - state[:, YAW])
-    return update_linear(state, cov, H, innovation, noise)
+    # H (measurement_matrix) is a selection plus the ray in the bias column: P H^T and H P H^T written out,
+    # which costs a third of the batched products.
+    PHt = cov[:, :, MEASURED]  # [K, 7, 3]
+    PHt[:, :, :2] += cov[:, :, BIAS, None] * ray[:, None, :]
+    HP = PHt.transpose(0, 2, 1)  # [K, 3, 7]
+    S = HP[:, :, MEASURED] + noise
+    S[:, :, :2] += HP[:, :, BIAS, None] * ray[:, None, :]
+    K = np.linalg.solve(S, HP).transpose(0, 2, 1)  # P H^T S^-1 (S symmetric)
+    innovation = measured - state[:, MEASURED]
+    innovation[:, :2] -= state[:, BIAS, None] * ray
+    innovation[:, 2] = wrap_angle(innovation[:, 2])
+    state = state + (K @ innovation[:, :, None])[:, :, 0]
+    state[:, YAW] = wrap_angle(state[:, YAW])
+    cov = cov - K @ HP
+    return state, 0.5 * (cov + cov.transpose(0, 2, 1))
 
 
 def predict_height(variance: np.ndarray, dt: float, walk_sigma: float) -> np.ndarray:

@@ -125,8 +125,8 @@ def measure(detections: Sequence[Detection], config: TrackerConfig,
     # definite for a share < 1, where a share of u^T R u would not for an ellipse turned off the ray).
     a, b, c = ground_noise[:, 0, 0], ground_noise[:, 0, 1], ground_noise[:, 1, 1]
     along = (c * ray[:, 0] ** 2 - 2.0 * b * ray[:, 0] * ray[:, 1] + a * ray[:, 1] ** 2) / (a * c - b * b)
-    share = np.array([config.depth_bias_share if d.class_name in config.depth_bias_classes else 0.0
-                      for d in detections])
+    share = (np.array([config.depth_bias_share if d.class_name in config.depth_bias_classes else 0.0
+                       for d in detections]) if config.depth_bias_share > 0.0 else np.zeros(n))
     bias_var = share / along
     if share.any():
         ground_noise = ground_noise.copy()

@@ -194,7 +194,10 @@ class Tracker:
         b, cfg = self._bank, self.config
         rounds = [(b.confirmed, cfg.gate_mahalanobis_sq), (b.confirmed, cfg.recapture_gate_mahalanobis_sq),
                   (~b.confirmed, cfg.gate_mahalanobis_sq)]
-        xz, cov = kalman.predicted_position(b.state, b.cov, rays(b.state[:, [kalman.X, kalman.Z]], transform))
+        if self.config.depth_bias_share > 0.0:
+            xz, cov = kalman.predicted_position(b.state, b.cov, rays(b.state[:, [kalman.X, kalman.Z]], transform))
+        else:  # no bias anywhere: the position itself (X, Z are the state's first two), no copies
+            xz, cov = b.state[:, :2], b.cov[:, :2, :2]
         return associate(xz, cov, b.class_index, meas.ground[:, :2], meas.ground_noise[:, :2, :2], codes, rounds)
 
     def _correct(self, meas: Measurements, assoc: Association) -> None:
@@ -207,7 +210,8 @@ class Tracker:
         z, noise, ray = meas.ground[d], meas.ground_noise[d], meas.ray[d]
         state, cov = b.state[t], b.cov[t]
         z[:, 2] = nearest_heading(z[:, 2], state[:, kalman.YAW])
-        xz, xz_cov = kalman.predicted_position(state, cov, ray)
+        xz, xz_cov = (kalman.predicted_position(state, cov, ray) if cfg.depth_bias_share > 0.0
+                      else (state[:, :2], cov[:, :2, :2]))
         innovation = maneuver.whitened(z[:, :2] - xz, xz_cov + noise[:, :2, :2])
         b.noise_scale[t], b.innovation_mean[t] = maneuver.adapt(
             b.noise_scale[t], b.innovation_mean[t], innovation, cfg.maneuver_memory, cfg.maneuver_threshold,
