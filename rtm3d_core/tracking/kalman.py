@@ -19,6 +19,8 @@ track's height says nothing of its motion on the road).
 """
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 
 from rtm3d_core.core.geometry import wrap_angle
@@ -118,9 +120,10 @@ def initial(measured: np.ndarray, noise: np.ndarray, speed_sigma: np.ndarray, ya
     return state, cov
 
 
-def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.ndarray, ray: np.ndarray):
+def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.ndarray,
+           ray: Optional[np.ndarray] = None):
     """Posterior states and covariances given measurements (x, z, yaw) [K, 3] with white noise [K, 3, 3]
-    along unit ground-plane rays [K, 2] (measurement_matrix).
+    along unit ground-plane rays [K, 2] (measurement_matrix; None: no track has a depth bias, H selects).
 
     The yaw innovation is wrapped (the measurements' yaw must already be on the track's side of the
     heading ambiguity, rtm3d_core.tracking.heading). The covariance is P - K H P, symmetrised: the
@@ -131,13 +134,16 @@ def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.n
     # H (measurement_matrix) is a selection plus the ray in the bias column: P H^T and H P H^T written out,
     # which costs a third of the batched products.
     PHt = cov[:, :, MEASURED]  # [K, 7, 3]
-    PHt[:, :, :2] += cov[:, :, BIAS, None] * ray[:, None, :]
+    if ray is not None:
+        PHt[:, :, :2] += cov[:, :, BIAS, None] * ray[:, None, :]
     HP = PHt.transpose(0, 2, 1)  # [K, 3, 7]
     S = HP[:, :, MEASURED] + noise
-    S[:, :, :2] += HP[:, :, BIAS, None] * ray[:, None, :]
+    if ray is not None:
+        S[:, :, :2] += HP[:, :, BIAS, None] * ray[:, None, :]
     K = np.linalg.solve(S, HP).transpose(0, 2, 1)  # P H^T S^-1 (S symmetric)
     innovation = measured - state[:, MEASURED]
-    innovation[:, :2] -= state[:, BIAS, None] * ray
+    if ray is not None:
+        innovation[:, :2] -= state[:, BIAS, None] * ray
     innovation[:, 2] = wrap_angle(innovation[:, 2])
     state = state + (K @ innovation[:, :, None])[:, :, 0]
     state[:, YAW] = wrap_angle(state[:, YAW])

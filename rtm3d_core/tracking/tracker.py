@@ -216,7 +216,7 @@ class Tracker:
         b.noise_scale[t], b.innovation_mean[t] = maneuver.adapt(
             b.noise_scale[t], b.innovation_mean[t], innovation, cfg.maneuver_memory, cfg.maneuver_threshold,
             cfg.max_noise_scale)
-        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise, ray)
+        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise, ray if cfg.depth_bias_share > 0.0 else None)
         b.bias_var[t] = meas.bias_var[d]
         b.height[t], b.height_var[t] = kalman.update_height(b.height[t], b.height_var[t], meas.position[d, 1],
                                                             meas.covariance[d, 1, 1])
