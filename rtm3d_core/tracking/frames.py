@@ -93,11 +93,17 @@ def to_tracking(transform: Optional[FrameTransform], position: np.ndarray, yaw: 
             congruence(J, covariance))
 
 
+def pose_to_camera(transform: Optional[FrameTransform], position: np.ndarray, yaw: np.ndarray):
+    """Tracking-frame positions [M, 3] and yaws [M] in the current camera frame (no covariances)."""
+    if transform is None:
+        return position, yaw
+    return (position - transform.translation) @ transform.rotation, yaw - transform.yaw
+
+
 def to_camera(transform: Optional[FrameTransform], position: np.ndarray, yaw: np.ndarray,
               covariance: np.ndarray):
     """The inverse of :func:`to_tracking`."""
     if transform is None:
         return position, yaw, covariance
-    Rt = transform.rotation.T
-    J = pose_jacobian(Rt)
-    return (position - transform.translation) @ Rt.T, yaw - transform.yaw, congruence(J, covariance)
+    position, yaw = pose_to_camera(transform, position, yaw)
+    return position, yaw, congruence(pose_jacobian(transform.rotation.T), covariance)

@@ -123,12 +123,13 @@ def measure(detections: Sequence[Detection], config: TrackerConfig,
     # The variance along the ray in the information sense, 1 / (u^T R^-1 u): about the along-ray variance for the
     # usual ellipse along the ray, and never more than R holds in that direction (R - b u u^T stays positive
     # definite for a share < 1, where a share of u^T R u would not for an ellipse turned off the ray).
-    a, b, c = ground_noise[:, 0, 0], ground_noise[:, 0, 1], ground_noise[:, 1, 1]
-    along = (c * ray[:, 0] ** 2 - 2.0 * b * ray[:, 0] * ray[:, 1] + a * ray[:, 1] ** 2) / (a * c - b * b)
+    bias_var = np.zeros(n)
     share = (np.array([config.depth_bias_share if d.class_name in config.depth_bias_classes else 0.0
-                       for d in detections]) if config.depth_bias_share > 0.0 else np.zeros(n))
-    bias_var = share / along
-    if share.any():
+                       for d in detections]) if config.depth_bias_share > 0.0 else bias_var)
+    if share.any():  # the default (no share) skips this per frame
+        a, b, c = ground_noise[:, 0, 0], ground_noise[:, 0, 1], ground_noise[:, 1, 1]
+        along = (c * ray[:, 0] ** 2 - 2.0 * b * ray[:, 0] * ray[:, 1] + a * ray[:, 1] ** 2) / (a * c - b * b)
+        bias_var = share / along
         ground_noise = ground_noise.copy()
         ground_noise[:, :2, :2] -= bias_var[:, None, None] * ray[:, :, None] * ray[:, None, :]
     return Measurements(

@@ -23,7 +23,8 @@ from rtm3d_core.tracking import kalman, maneuver
 from rtm3d_core.tracking.association import Association, associate
 from rtm3d_core.tracking.bank import TrackBank
 from rtm3d_core.tracking.config import TrackerConfig
-from rtm3d_core.tracking.frames import FrameTransform, check_pose, rigid_inverse, tracking_from_camera
+from rtm3d_core.tracking.frames import (FrameTransform, check_pose, pose_to_camera, rigid_inverse,
+                                        tracking_from_camera)
 from rtm3d_core.tracking.heading import against_motion, nearest_heading
 from rtm3d_core.tracking.measurement import Measurements, measure, rays
 from rtm3d_core.tracking.box_flow import measure_box_flow, to_gray
@@ -60,10 +61,7 @@ class KeyFrame:
 
 def camera_boxes(meas: Measurements, transform: Optional[FrameTransform]) -> np.ndarray:
     """[M, 7] the detections' boxes in the camera frame: x, y, z (bottom-face centre), h, w, l, rotation_y."""
-    position, yaw = meas.position, meas.yaw
-    if transform is not None:
-        position = (position - transform.translation) @ transform.rotation
-        yaw = yaw - transform.yaw
+    position, yaw = pose_to_camera(transform, meas.position, meas.yaw)
     return np.column_stack([position, meas.dimensions, yaw])
 
 
@@ -279,10 +277,7 @@ class Tracker:
         if len(rows) == 0:
             return
         position = np.stack([b.state[rows, kalman.X], b.height[rows], b.state[rows, kalman.Z]], axis=1)
-        yaw = b.state[rows, kalman.YAW]
-        if transform is not None:
-            position = (position - transform.translation) @ transform.rotation
-            yaw = yaw - transform.yaw
+        position, yaw = pose_to_camera(transform, position, b.state[rows, kalman.YAW])
         b.key_frame[rows] = frame
         b.key_box[rows] = b.box2d[rows]
         b.key_box3d[rows] = np.column_stack([position, b.dimensions[rows], yaw])
