@@ -24,6 +24,11 @@ with the ego poses and without them, and prints, per-frame boxes against tracked
 ``--any-birth`` lets any detection start a track (TrackerConfig.birth_min_score {}: the tracker before the
 Car birth threshold); ``--depth-bias 0.7`` turns on the filter's depth-bias state (depth_bias_share).
 
+``--set NAME=VALUE`` (repeatable) sets any other TrackerConfig field, e.g. ``--set maneuver_threshold=6``
+(the value a Python literal). ``--cache DIR`` keeps each drive's rendered left images, labels and detections
+there (keyed by the checkpoint's contents, the seed, the drive and its length) and reads them back on the
+next run: the network then costs nothing and a tracker variant runs in about a minute.
+
 ``--oracle-noise S`` replaces the Detector by the labelled cars with white depth noise of S m at 30 m
 (scaled with the depth) and the matching covariance: the tracking chain (tracker, poses, this script's
 ground truth) alone, which should give velocities near exact.
@@ -31,17 +36,22 @@ ground truth) alone, which should give velocities near exact.
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
+import hashlib
 import os
+import pickle
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, Iterator, List, Optional, Tuple
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import cv2
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -52,7 +62,7 @@ from rtm3d_core.inference.detector import Detector
 from rtm3d_core.evaluation.tracking import KittiTrackingRules, TrackingEvalConfig, evaluate_tracking, make_similarity
 from rtm3d_core.kitti import write_label
 from rtm3d_core.kitti.tracking import KittiTracks, write_tracking_label, write_tracking_results
-from rtm3d_core.synth.sequences import render_drive
+from rtm3d_core.synth.sequences import DriveFrame, render_drive
 from rtm3d_core.tracking import Tracker, TrackerConfig
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -108,25 +118,55 @@ def oracle_boxes(objects, noise: float, rng: np.random.Generator) -> List[Detect
     return out
 
 
+def checkpoint_digest(path: Path) -> str:
+    """A short hash of the checkpoint's bytes (the cache's key: a retrained model's boxes are not reused)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def detected_frames(detector: Optional[Detector], seed: int, sequence: int, frames: int, oracle_noise: Optional[float],
+                    cache: Optional[Path]) -> Iterator[Tuple[DriveFrame, List[Detection]]]:
+    """(frame, its detections) of one drive (the frames without their right image), read from ``cache``
+    (a file there) when it is given and present, else rendered, detected and, with ``cache``, saved."""
+    if cache is not None and cache.exists():
+        with open(cache, "rb") as f:
+            for png, rest, dets in pickle.load(f):
+                yield DriveFrame(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), None, *rest), dets
+        return
+    saved = []
+    for k, frame in enumerate(tqdm(render_drive(seed, sequence, frames, FPS), total=frames, leave=False,
+                                   desc=f"drive {sequence}")):
+        if oracle_noise is None:
+            dets, _ = detector.detect(frame.image_left, frame.calib.P2)
+        else:
+            dets = oracle_boxes(frame.objects, oracle_noise, np.random.default_rng([seed, sequence, k]))
+        if cache is not None:
+            saved.append((cv2.imencode(".png", frame.image_left)[1].tobytes(), tuple(frame[2:]), dets))
+        yield frame, dets
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        with open(cache.with_suffix(".tmp"), "wb") as f:
+            pickle.dump(saved, f)
+        cache.with_suffix(".tmp").replace(cache)
+
+
 def run_sequence(detector: Optional[Detector], seed: int, sequence: int, frames: int, gt_dir: Path,
                  pred_dirs: Dict[str, Path], stats: Dict[str, list], oracle_noise: Optional[float] = None,
-                 flow: bool = True, config: Optional[TrackerConfig] = None) -> None:
+                 flow: bool = True, config: Optional[TrackerConfig] = None, cache: Optional[Path] = None) -> None:
     """Detect and track one drive; predictions per frame into ``pred_dirs``, errors into ``stats``, the
     drive's tracking labels and tracking results into ``gt_dir.parent / 'tracking'``. With ``flow``
-    the trackers get the images too (TrackerConfig.flow_classes)."""
+    the trackers get the images too (TrackerConfig.flow_classes); ``cache``: detected_frames'."""
     config = config or TrackerConfig()
     trackers = {"tracked": Tracker(config), "tracked_no_pose": Tracker(config)}
     rows, results = [], {kind: [] for kind in trackers}  # KITTI tracking labels; (frame, tracks) per kind
     labelled = []  # per frame: ({track id: bottom-centre location}, pose 3x4) of the labelled Cars
     outputs = []  # per frame: {kind: boxes}, {kind: tracks}
-    for k, frame in enumerate(tqdm(render_drive(seed, sequence, frames, FPS), total=frames, leave=False,
-                                   desc=f"drive {sequence}")):
+    for k, (frame, dets) in enumerate(detected_frames(detector, seed, sequence, frames, oracle_noise, cache)):
         name = f"{sequence:02d}{k:04d}"
         write_label(gt_dir / f"{name}.txt", frame.objects)
-        if oracle_noise is None:
-            dets, _ = detector.detect(frame.image_left, frame.calib.P2)
-        else:
-            dets = oracle_boxes(frame.objects, oracle_noise, np.random.default_rng([seed, sequence, k]))
         pose = np.vstack([frame.pose, [0.0, 0.0, 0.0, 1.0]])
         image = frame.image_left if flow else None
         t0 = time.perf_counter()
@@ -245,11 +285,30 @@ def main() -> int:
                    help="the filter's depth-bias state with this share (TrackerConfig.depth_bias_share; default off)")
     p.add_argument("--any-birth", action="store_true",
                    help="tracks start from any detection (TrackerConfig.birth_min_score {})")
+    p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"),
+                   help="the network's precision (default auto: bf16 where the CPU has it natively)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a TrackerConfig field (a Python literal), e.g. --set maneuver_threshold=6; repeatable")
+    p.add_argument("--cache", type=Path, default=None, metavar="DIR",
+                   help="keep the drives' images, labels and detections here and reuse them on the next run")
     args = p.parse_args()
+    overrides = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in {f.name for f in dataclasses.fields(TrackerConfig)}:
+            p.error(f"--set {item}: TrackerConfig has no field {name!r}")
+        try:
+            overrides[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            p.error(f"--set {item}: {value!r} is not a Python literal")
     config = TrackerConfig(**({"depth_bias_share": args.depth_bias} if args.depth_bias is not None else {}),
-                           **({"birth_min_score": {}} if args.any_birth else {}))
+                           **({"birth_min_score": {}} if args.any_birth else {}), **overrides)
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
-    detector = Detector.from_checkpoint(args.checkpoint)
+    detector = Detector.from_checkpoint(args.checkpoint, precision=args.precision)
+    # The cache's key: the checkpoint's bytes and the backend (bf16 and fp32 boxes differ).
+    backend = hashlib.sha256(detector.backend_description.encode()).hexdigest()[:8]
+    kind = (f"oracle{args.oracle_noise:g}" if args.oracle_noise is not None
+            else f"{checkpoint_digest(args.checkpoint)}-{backend}")
     stats: Dict[str, list] = {k: [] for k in ("err_frame", "err_track", "v_world", "v_rel", "tracker_ms",
                                               "flow_updates", "nees_position", "nees_v_world", "nees_v_rel")}
     with tempfile.TemporaryDirectory() as tmp:
@@ -258,8 +317,10 @@ def main() -> int:
         for d in [gt, *preds.values()]:
             d.mkdir()
         for s in range(args.sequences):
+            cache = (args.cache / f"{kind}-seed{args.seed}-drive{s}-{args.frames}.pkl"
+                     if args.cache is not None else None)
             run_sequence(detector, args.seed, s, args.frames, gt, preds, stats, args.oracle_noise,
-                         not args.no_flow, config)
+                         not args.no_flow, config, cache)
         ap = {k: evaluate(gt, d) for k, d in preds.items()}
         metrics = tracking_metrics(Path(tmp) / "tracking")
     print(f"\n{args.checkpoint}: {args.sequences} drives x {args.frames} frames (seed {args.seed}, 10 fps), "
@@ -267,7 +328,8 @@ def main() -> int:
              else detector.backend_description)
           + ("; boxes alone" if args.no_flow else "; with the flow of the cars' boxes (images)")
           + (f"; depth-bias state, share {args.depth_bias:g}" if args.depth_bias is not None else "")
-          + ("; births from any box" if args.any_birth else ""))
+          + ("; births from any box" if args.any_birth else "")
+          + "".join(f"; {k} = {v!r}" for k, v in overrides.items()))
     e_f, e_t = np.median(stats["err_frame"]), np.median(stats["err_track"])
     print(f"cars beyond 20 m found by both ({len(stats['err_frame'])}): median ground-plane centre error "
           f"per-frame {e_f:.2f} m, tracked {e_t:.2f} m ({100 * (1 - e_t / e_f):+.1f} % lower; target >= 20 %)")

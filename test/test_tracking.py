@@ -411,12 +411,22 @@ def test_a_persistent_depth_error_is_told_from_motion_by_the_depth_bias_state():
     assert rmse["biased"] <= rmse["white"], rmse
     assert nees["white"] > 2.2 and abs(np.log(nees["biased"] / 1.39)) < abs(np.log(nees["white"] / 1.39)), nees
 
-def test_without_a_depth_bias_share_the_bias_state_stays_zero():
-    """depth_bias_share 0 is the white-noise filter: the bias and its variance stay 0."""
-    rng, tracker = np.random.default_rng(3), Tracker(TrackerConfig(depth_bias_share=0.0))
+def test_without_a_depth_bias_share_the_filter_has_six_states_and_tracks_as_seven_with_a_zero_bias():
+    """depth_bias_share 0 is the white-noise filter, run without the bias column (kalman.GROUND_SIZE): its
+    tracks are those of the seven-state filter whose bias has variance 0 (a share, but no class given it)."""
+    six, seven = Tracker(TrackerConfig(depth_bias_share=0.0)), Tracker(
+        TrackerConfig(depth_bias_share=0.7, depth_bias_classes=()))
+    rng = np.random.default_rng(3)
     for k in range(15):
-        tracker.update([noisy(rng, 1.0, 20.0 + 0.5 * k)], k * DT)
-    assert np.all(tracker._bank.state[:, kalman.BIAS] == 0.0) and np.all(tracker._bank.cov[:, kalman.BIAS] == 0.0)
+        dets = [noisy(rng, 1.0, 20.0 + 0.5 * k), noisy(rng, -4.0, 35.0 - 0.8 * k)]
+        out6, out7 = six.update(dets, k * DT), seven.update(dets, k * DT)
+        assert [t.id for t in out6] == [t.id for t in out7]
+        for t6, t7 in zip(out6, out7):
+            np.testing.assert_allclose(t6.box.location, t7.box.location, atol=1e-9)
+            np.testing.assert_allclose(t6.velocity, t7.velocity, atol=1e-9)
+            np.testing.assert_allclose(t6.velocity_covariance, t7.velocity_covariance, atol=1e-9)
+    assert six._bank.state.shape[1] == kalman.GROUND_SIZE and seven._bank.state.shape[1] == kalman.STATE_SIZE
+    assert len(out6) == 2 and np.all(seven._bank.cov[:, kalman.BIAS] == 0.0)
 
 
 def test_low_scoring_detections_update_tracks_but_start_none():

@@ -15,8 +15,8 @@ class TrackBank:
 
     ids: np.ndarray  # [N] int64, never reused in a tracker's life
     class_index: np.ndarray  # [N] int64, into the tracker's class-name table
-    state: np.ndarray  # [N, 6] ground-plane filter (rtm3d_core.tracking.kalman)
-    cov: np.ndarray  # [N, 6, 6]
+    state: np.ndarray  # [N, S] ground-plane filter, S 7 with the depth bias and 6 without (kalman.py)
+    cov: np.ndarray  # [N, S, S]
     height: np.ndarray  # [N] bottom-face y
     height_var: np.ndarray  # [N]
     dimensions: np.ndarray  # [N, 3] (h, w, l), running mean
@@ -45,16 +45,17 @@ class TrackBank:
     key_detection: np.ndarray  # [N] int64: the track's own detection in that frame (not an occluder), -1 none
 
     @classmethod
-    def empty(cls) -> "TrackBank":
-        """No tracks (every field its own array: the tracker updates fields in place)."""
+    def empty(cls, state_size: int = kalman.STATE_SIZE) -> "TrackBank":
+        """No tracks, their filters of ``state_size`` (every field its own array: the tracker updates
+        fields in place)."""
         def ints():
             return np.zeros(0, np.int64)
 
         def floats(*shape):
             return np.zeros((0, *shape))
 
-        return cls(ids=ints(), class_index=ints(), state=floats(kalman.STATE_SIZE),
-                   cov=floats(kalman.STATE_SIZE, kalman.STATE_SIZE), height=floats(), height_var=floats(),
+        return cls(ids=ints(), class_index=ints(), state=floats(state_size),
+                   cov=floats(state_size, state_size), height=floats(), height_var=floats(),
                    dimensions=floats(3), box2d=floats(4), velocity_walk=floats(), yaw_rate_walk=floats(),
                    bias_var=floats(), noise_scale=floats(), innovation_mean=floats(2),
                    hits=ints(), streak=ints(), misses=ints(), age=ints(), confirmed=np.zeros(0, bool),

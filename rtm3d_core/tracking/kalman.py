@@ -12,7 +12,9 @@ motion. So the state also holds b, the detections' present error along their vie
 first-order Gauss-Markov process (b' = a b + w, a = exp(-dt / tau)) whose stationary variance is a
 share of each detection's depth variance; a detection measures (x, z) + b u, u its unit ray direction
 on the ground plane, with the rest of its depth variance as white noise. Its share 0 (the state's
-variance 0): the white-noise filter.
+variance 0): the white-noise filter. With no class given a share (the default), the state stops at the
+yaw rate (GROUND_SIZE, six): every function here takes its size from the arrays it is given, and a
+six-state filter costs what it did before the bias existed.
 
 Height filter: the bottom-face height y as a scalar random walk, apart from the ground plane (a
 track's height says nothing of its motion on the road).
@@ -27,24 +29,31 @@ from rtm3d_core.core.geometry import wrap_angle
 
 STATE_SIZE = 7
 X, Z, VX, VZ, YAW, YAW_RATE, BIAS = range(STATE_SIZE)
+GROUND_SIZE = 6  # the state without the depth bias
+
+
+def state_size(depth_bias: bool) -> int:
+    """The state's length with or without the depth-bias state."""
+    return STATE_SIZE if depth_bias else GROUND_SIZE
 # State indices of the measured quantities (x, z, yaw), in measurement order.
 MEASURED = np.array([X, Z, YAW])
 
 
-def transition(dt: float, bias_decay: float = 1.0) -> np.ndarray:
-    """F [7, 7]: position += velocity dt, yaw += yaw_rate dt, depth bias *= bias_decay."""
-    F = np.eye(STATE_SIZE)
+def transition(dt: float, bias_decay: float = 1.0, size: int = STATE_SIZE) -> np.ndarray:
+    """F [size, size]: position += velocity dt, yaw += yaw_rate dt, depth bias (if any) *= bias_decay."""
+    F = np.eye(size)
     F[X, VX] = F[Z, VZ] = F[YAW, YAW_RATE] = dt
-    F[BIAS, BIAS] = bias_decay
+    if size > BIAS:
+        F[BIAS, BIAS] = bias_decay
     return F
 
 
-def unit_process_noise(dt: float):
-    """(Q of the ground plane, Q of the yaw) [7, 7] for a unit walk: [[dt^3 / 3, dt^2 / 2],
+def unit_process_noise(dt: float, size: int = STATE_SIZE):
+    """(Q of the ground plane, Q of the yaw) [size, size] for a unit walk: [[dt^3 / 3, dt^2 / 2],
     [dt^2 / 2, dt]] over each (value, rate) pair, the discretised continuous white noise on the rate's
     derivative. Continuous, not per-step, noise: stamps are not evenly spaced, and two steps of dt / 2
     must add up to one of dt."""
-    ground, yaw = np.zeros((STATE_SIZE, STATE_SIZE)), np.zeros((STATE_SIZE, STATE_SIZE))
+    ground, yaw = np.zeros((size, size)), np.zeros((size, size))
     for value, rate, q in ((X, VX, ground), (Z, VZ, ground), (YAW, YAW_RATE, yaw)):
         q[value, value] = dt ** 3 / 3.0
         q[value, rate] = q[rate, value] = dt ** 2 / 2.0
@@ -53,14 +62,15 @@ def unit_process_noise(dt: float):
 
 
 def process_noise(dt: float, velocity_walk: np.ndarray, yaw_rate_walk: np.ndarray,
-                  bias_var: np.ndarray, bias_decay: float) -> np.ndarray:
-    """Q [N, 7, 7] for the walks [N] of the velocity (m/s per sqrt(s)) and the yaw rate (rad/s per
+                  bias_var: np.ndarray, bias_decay: float, size: int = STATE_SIZE) -> np.ndarray:
+    """Q [N, size, size] for the walks [N] of the velocity (m/s per sqrt(s)) and the yaw rate (rad/s per
     sqrt(s)): the change of each over one second; and for the depth biases of stationary variances
     bias_var [N]: (1 - a^2) of it, which keeps their variance where it is."""
-    ground, yaw = unit_process_noise(dt)
+    ground, yaw = unit_process_noise(dt, size)
     Q = (np.square(velocity_walk)[:, None, None] * ground
          + np.square(yaw_rate_walk)[:, None, None] * yaw)
-    Q[:, BIAS, BIAS] = (1.0 - bias_decay ** 2) * bias_var
+    if size > BIAS:
+        Q[:, BIAS, BIAS] = (1.0 - bias_decay ** 2) * bias_var
     return Q
 
 
@@ -71,14 +81,15 @@ def decay(dt: float, bias_time_s: float) -> float:
 
 def predict(state: np.ndarray, cov: np.ndarray, dt: float, velocity_walk: np.ndarray,
             yaw_rate_walk: np.ndarray, bias_var: np.ndarray, bias_time_s: float):
-    """States [N, 7] and covariances [N, 7, 7] ``dt`` seconds later."""
+    """States [N, S] and covariances [N, S, S] ``dt`` seconds later (S: 7 with the depth bias, 6 without)."""
     if len(state) == 0 or dt == 0.0:
         return state, cov
+    size = state.shape[1]
     a = decay(dt, bias_time_s)
-    F = transition(dt, a)
+    F = transition(dt, a, size)
     state = state @ F.T
     state[:, YAW] = wrap_angle(state[:, YAW])
-    return state, F @ cov @ F.T + process_noise(dt, velocity_walk, yaw_rate_walk, bias_var, a)
+    return state, F @ cov @ F.T + process_noise(dt, velocity_walk, yaw_rate_walk, bias_var, a, size)
 
 
 def measurement_matrix(ray: np.ndarray) -> np.ndarray:
@@ -101,20 +112,22 @@ def predicted_position(state: np.ndarray, cov: np.ndarray, ray: np.ndarray):
 
 
 def initial(measured: np.ndarray, noise: np.ndarray, speed_sigma: np.ndarray, yaw_rate_sigma: np.ndarray,
-            ray: np.ndarray, bias_var: np.ndarray):
+            ray: np.ndarray, bias_var: np.ndarray, size: int = STATE_SIZE):
     """States and covariances of tracks born from measurements (x, z, yaw) [M, 3] with white noise
     [M, 3, 3] along rays [M, 2] whose depth bias has variance bias_var [M]: at rest, with the given
     uncertainty of the velocity and yaw rate, the bias 0 (its mean) and the position knowing it only as
-    the measurement does (p = measured - b u: its covariance the white noise plus the bias's along u)."""
+    the measurement does (p = measured - b u: its covariance the white noise plus the bias's along u). ``size``
+GROUND_SIZE: no bias state (ray and bias_var unused)."""
     m = len(measured)
-    state = np.zeros((m, STATE_SIZE))
+    state = np.zeros((m, size))
     state[:, MEASURED] = measured
-    cov = np.zeros((m, STATE_SIZE, STATE_SIZE))
+    cov = np.zeros((m, size, size))
     cov[:, MEASURED[:, None], MEASURED[None, :]] = noise
-    uu = ray[:, :, None] * ray[:, None, :]
-    cov[:, :2, :2] += bias_var[:, None, None] * uu
-    cov[:, BIAS, :2] = cov[:, :2, BIAS] = -bias_var[:, None] * ray
-    cov[:, BIAS, BIAS] = bias_var
+    if size > BIAS:
+        uu = ray[:, :, None] * ray[:, None, :]
+        cov[:, :2, :2] += bias_var[:, None, None] * uu
+        cov[:, BIAS, :2] = cov[:, :2, BIAS] = -bias_var[:, None] * ray
+        cov[:, BIAS, BIAS] = bias_var
     cov[:, VX, VX] = cov[:, VZ, VZ] = np.square(speed_sigma)
     cov[:, YAW_RATE, YAW_RATE] = np.square(yaw_rate_sigma)
     return state, cov
@@ -123,7 +136,8 @@ def initial(measured: np.ndarray, noise: np.ndarray, speed_sigma: np.ndarray, ya
 def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.ndarray,
            ray: Optional[np.ndarray] = None):
     """Posterior states and covariances given measurements (x, z, yaw) [K, 3] with white noise [K, 3, 3]
-    along unit ground-plane rays [K, 2] (measurement_matrix; None: no track has a depth bias, H selects).
+    along unit ground-plane rays [K, 2] (measurement_matrix; None: no depth-bias term, H selects; a
+    six-state filter has no bias and takes None).
 
     The yaw innovation is wrapped (the measurements' yaw must already be on the track's side of the
     heading ambiguity, rtm3d_core.tracking.heading). The covariance is P - K H P, symmetrised: the
@@ -133,10 +147,10 @@ def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.n
         return state, cov
     # H (measurement_matrix) is a selection plus the ray in the bias column: P H^T and H P H^T written out,
     # which costs a third of the batched products.
-    PHt = cov[:, :, MEASURED]  # [K, 7, 3]
+    PHt = cov[:, :, MEASURED]  # [K, S, 3]
     if ray is not None:
         PHt[:, :, :2] += cov[:, :, BIAS, None] * ray[:, None, :]
-    HP = PHt.transpose(0, 2, 1)  # [K, 3, 7]
+    HP = PHt.transpose(0, 2, 1)  # [K, 3, S]
     S = HP[:, :, MEASURED] + noise
     if ray is not None:
         S[:, :, :2] += HP[:, :, BIAS, None] * ray[:, None, :]
@@ -163,7 +177,7 @@ def update_height(height: np.ndarray, variance: np.ndarray, measured: np.ndarray
 
 
 def update_linear(state: np.ndarray, cov: np.ndarray, H: np.ndarray, innovation: np.ndarray, noise: np.ndarray):
-    """Posterior states [K, 7] and covariances given linear measurements with Jacobians H [K, m, 7],
+    """Posterior states [K, S] and covariances given linear measurements with Jacobians H [K, m, S],
     innovations [K, m] (a yaw's already wrapped) and noise covariances [K, m, m]."""
     PHt = cov @ H.transpose(0, 2, 1)  # [K, 7, m]
     S = H @ PHt + noise

@@ -85,6 +85,8 @@ class Tracker:
 
     def __init__(self, config: Optional[TrackerConfig] = None) -> None:
         self.config = config if config is not None else TrackerConfig()
+        # The depth-bias state only where some class has a share (kalman.py): six states cost ~0.85x seven.
+        self._depth_bias = self.config.depth_bias_share > 0.0
         self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
                                    np.zeros(0, bool), np.zeros(0))
         self._next_id = 0
@@ -93,7 +95,7 @@ class Tracker:
 
     def reset(self) -> None:
         """Forget every track (ids keep counting: a new track never gets an old id)."""
-        self._bank = TrackBank.empty()
+        self._bank = TrackBank.empty(kalman.state_size(self._depth_bias))
         self._last_stamp: Optional[float] = None
         self._anchor: Optional[np.ndarray] = None
         self._anchor_inverse: Optional[np.ndarray] = None
@@ -192,7 +194,7 @@ class Tracker:
         b, cfg = self._bank, self.config
         rounds = [(b.confirmed, cfg.gate_mahalanobis_sq), (b.confirmed, cfg.recapture_gate_mahalanobis_sq),
                   (~b.confirmed, cfg.gate_mahalanobis_sq)]
-        if self.config.depth_bias_share > 0.0:
+        if self._depth_bias:
             xz, cov = kalman.predicted_position(b.state, b.cov, rays(b.state[:, [kalman.X, kalman.Z]], transform))
         else:  # no bias anywhere: the position itself (X, Z are the state's first two), no copies
             xz, cov = b.state[:, :2], b.cov[:, :2, :2]
@@ -208,13 +210,13 @@ class Tracker:
         z, noise, ray = meas.ground[d], meas.ground_noise[d], meas.ray[d]
         state, cov = b.state[t], b.cov[t]
         z[:, 2] = nearest_heading(z[:, 2], state[:, kalman.YAW])
-        xz, xz_cov = (kalman.predicted_position(state, cov, ray) if cfg.depth_bias_share > 0.0
+        xz, xz_cov = (kalman.predicted_position(state, cov, ray) if self._depth_bias
                       else (state[:, :2], cov[:, :2, :2]))
         innovation = maneuver.whitened(z[:, :2] - xz, xz_cov + noise[:, :2, :2])
         b.noise_scale[t], b.innovation_mean[t] = maneuver.adapt(
             b.noise_scale[t], b.innovation_mean[t], innovation, cfg.maneuver_memory, cfg.maneuver_threshold,
             cfg.max_noise_scale)
-        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise, ray if cfg.depth_bias_share > 0.0 else None)
+        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise, ray if self._depth_bias else None)
         b.bias_var[t] = meas.bias_var[d]
         b.height[t], b.height_var[t] = kalman.update_height(b.height[t], b.height_var[t], meas.position[d, 1],
                                                             meas.covariance[d, 1, 1])
@@ -311,7 +313,7 @@ class Tracker:
         variance = cfg.flow_sigma_scale ** 2 * np.array([measured[j].covariance[2, 2] for j in found])
         dt = now.stamp - np.array([k.stamp for k in keys])
         ego = np.array([now.rotation[:, 2] @ (k.translation - now.translation) for k in keys])
-        H = np.zeros((len(rows), 1, kalman.STATE_SIZE))
+        H = np.zeros((len(rows), 1, b.state.shape[1]))
         H[:, 0, kalman.VX] = dt * now.rotation[0, 2]  # row 2 of R_now^T, ground-plane components (vy = 0)
         H[:, 0, kalman.VZ] = dt * now.rotation[2, 2]
         state, cov = b.state[rows], b.cov[rows]
@@ -351,7 +353,8 @@ class Tracker:
             return np.zeros(0, np.int64)
         c, table, k = codes[index], self._classes, len(index)
         state, cov = kalman.initial(meas.ground[index], meas.ground_noise[index], table.speed_sigma[c],
-                                    table.yaw_rate_sigma[c], meas.ray[index], meas.bias_var[index])
+                                    table.yaw_rate_sigma[c], meas.ray[index], meas.bias_var[index],
+                                    kalman.state_size(self._depth_bias))
         ones, zeros = np.ones(k, np.int64), np.zeros(k, np.int64)
         born = TrackBank(
             ids=np.arange(self._next_id, self._next_id + k, dtype=np.int64), class_index=c, state=state, cov=cov,
