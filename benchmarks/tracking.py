@@ -64,6 +64,7 @@ from rtm3d_core.kitti import write_label
 from rtm3d_core.kitti.tracking import KittiTracks, write_tracking_label, write_tracking_results
 from rtm3d_core.synth.sequences import DriveFrame, render_drive
 from rtm3d_core.tracking import Tracker, TrackerConfig
+from rtm3d_core.tracking.config import MotionNoise
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 FPS = 10.0
@@ -116,6 +117,38 @@ def oracle_boxes(objects, noise: float, rng: np.random.Generator) -> List[Detect
                              np.asarray(objects.dimensions[i], np.float64), float(objects.rotation_y[i]), 0.0,
                              covariance=np.diag([0.1, 0.05, sigma, 0.05]) ** 2))
     return out
+
+
+def parse_overrides(items: List[str]) -> Dict[str, object]:
+    """{field path: value} of ``--set`` items NAME=VALUE, the value a Python literal; a path into a class's
+    motion noise is motion.CLASS.FIELD (e.g. motion.Car.velocity_walk=0.15). ValueError names a bad one."""
+    fields = {f.name for f in dataclasses.fields(TrackerConfig)}
+    motion = {f.name for f in dataclasses.fields(MotionNoise)}
+    out = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        parts = name.split(".")
+        if not (parts[0] in fields and (len(parts) == 1 or (len(parts) == 3 and parts[0] == "motion"
+                                                             and parts[2] in motion))):
+            raise ValueError(f"--set {item}: TrackerConfig has no field {name!r}")
+        try:
+            out[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise ValueError(f"--set {item}: {value!r} is not a Python literal") from None
+    return out
+
+
+def apply_overrides(config: TrackerConfig, overrides: Dict[str, object]) -> TrackerConfig:
+    """``config`` with parse_overrides' values set (TrackerConfig validates them)."""
+    for name, value in overrides.items():
+        parts = name.split(".")
+        if len(parts) == 1:
+            config = dataclasses.replace(config, **{name: value})
+        else:
+            motion = dict(config.motion)
+            motion[parts[1]] = dataclasses.replace(config.motion_of(parts[1]), **{parts[2]: value})
+            config = dataclasses.replace(config, motion=motion)
+    return config
 
 
 def checkpoint_digest(path: Path) -> str:
@@ -292,17 +325,13 @@ def main() -> int:
     p.add_argument("--cache", type=Path, default=None, metavar="DIR",
                    help="keep the drives' images, labels and detections here and reuse them on the next run")
     args = p.parse_args()
-    overrides = {}
-    for item in args.set:
-        name, _, value = item.partition("=")
-        if name not in {f.name for f in dataclasses.fields(TrackerConfig)}:
-            p.error(f"--set {item}: TrackerConfig has no field {name!r}")
-        try:
-            overrides[name] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            p.error(f"--set {item}: {value!r} is not a Python literal")
-    config = TrackerConfig(**({"depth_bias_share": args.depth_bias} if args.depth_bias is not None else {}),
-                           **({"birth_min_score": {}} if args.any_birth else {}), **overrides)
+    try:
+        overrides = parse_overrides(args.set)
+    except ValueError as exc:
+        p.error(str(exc))
+    config = apply_overrides(TrackerConfig(**({"depth_bias_share": args.depth_bias} if args.depth_bias is not None
+                                              else {}), **({"birth_min_score": {}} if args.any_birth else {})),
+                             overrides)
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     detector = Detector.from_checkpoint(args.checkpoint, precision=args.precision)
     # The cache's key: the checkpoint's bytes and the backend (bf16 and fp32 boxes differ).
