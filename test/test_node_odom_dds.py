@@ -51,7 +51,8 @@ class ParkedAndFollowing(StubDetector):
         k = len(self.calls)
         self.detections = [
             Detection("Car", 0.9, np.array([10.0, 20.0, 60.0, 70.0]), np.array([x, 1.65, z]),
-                      np.array([1.5, 1.6, 3.9]), 0.0, 0.0, covariance=np.diag([0.2, 0.05, 0.5, 0.05]) ** 2)
+                      np.array([1.5, 1.6, 3.9]), -np.pi / 2, 0.0,  # heading along +z, the road
+                      covariance=np.diag([0.2, 0.05, 0.5, 0.05]) ** 2)
             for x, z in ((-3.0, 40.0 - SPEED * 0.1 * k), (3.0, 15.0))]
         return super().detect(image, P, decode)
 

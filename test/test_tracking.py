@@ -336,9 +336,10 @@ def test_reported_covariances_are_the_filters_times_the_configured_factors():
     the filter: the same detections give the same boxes and velocities with the factors at 1, and with
     white detection noise (the model of the filter without its depth bias state) the factor-1 covariances
     are the consistent ones."""
+    # Without the heading constraint: its pseudo-measurement is information beyond the white-noise model.
     plain = TrackerConfig(reported_position_variance_scale=1.0, reported_velocity_variance_scale=1.0,
-                          depth_bias_share=0.0)
-    default = TrackerConfig(depth_bias_share=0.0)
+                          depth_bias_share=0.0, heading_velocity_classes=())
+    default = TrackerConfig(depth_bias_share=0.0, heading_velocity_classes=())
     assert default.reported_position_variance_scale > 1.0 and default.reported_velocity_variance_scale > 1.0
     ellipse_86 = -2.0 * np.log(1.0 - 0.8647)  # chi-square 2 dof
     inside = {"own": [], "scaled": []}
@@ -453,3 +454,52 @@ def test_the_depth_bias_state_is_only_for_its_classes():
     names = [tracker._classes.names[c] for c in tracker._bank.class_index]
     bias_var = dict(zip(names, tracker._bank.bias_var))
     assert bias_var["Pedestrian"] == 0.0 and 0.5 * 0.3 ** 2 < bias_var["Car"] < 0.3 ** 2
+
+
+def _crossing_car_velocity_errors(config: TrackerConfig, seed: int, posed: bool = True) -> np.ndarray:
+    """Velocity errors [frames, 2] of a car crossing the view at 8 m/s along x at 30 m, its heading along
+    its motion (rotation_y 0), with a monocular box's depth noise (sigma 1.5 m, x 0.2 m): the depth noise is
+    sideways to the car's heading. After 15 frames to settle."""
+    rng, tracker, errors = np.random.default_rng(seed), Tracker(config), []
+    for k in range(40):
+        det = noisy(rng, -16.0 + 8.0 * k * DT, 30.0, yaw=0.0, sigma=(0.2, 0.05, 1.5, 0.05))
+        tracks = tracker.update([det], k * DT, ego_pose=np.eye(4) if posed else None)
+        if k >= 15 and tracks:
+            errors.append(tracks[0].velocity[[0, 2]] - [8.0, 0.0])
+    return np.array(errors)
+
+
+def test_a_car_is_held_to_its_heading_which_takes_out_the_sideways_depth_noise():
+    """With ego poses the car's velocity along its normal is held near 0 (heading_velocity_classes): its
+    velocity error, mostly the depth noise read as motion along z, shrinks to well under half."""
+    free = dataclasses.replace(TrackerConfig(), heading_velocity_classes=())
+    held = TrackerConfig()
+    assert "Car" in held.heading_velocity_classes
+    err = {name: np.concatenate([_crossing_car_velocity_errors(cfg, seed) for seed in range(8)])
+           for name, cfg in (("free", free), ("held", held))}
+    rmse = {name: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))) for name, e in err.items()}
+    sideways = {name: float(np.sqrt(np.mean(e[:, 1] ** 2))) for name, e in err.items()}
+    assert sideways["held"] < 0.4 * sideways["free"], sideways
+    assert rmse["held"] < 0.6 * rmse["free"], rmse
+    assert np.sqrt(np.mean(err["held"][:, 0] ** 2)) < 1.0  # the speed along the heading is kept
+
+
+def test_without_ego_poses_the_heading_does_not_hold_the_velocity():
+    """An ego-relative velocity does not follow the object's heading: without poses the constraint is off,
+    the tracks are those of a tracker without it."""
+    free = dataclasses.replace(TrackerConfig(), heading_velocity_classes=())
+    a = _crossing_car_velocity_errors(TrackerConfig(), 2, posed=False)
+    b = _crossing_car_velocity_errors(free, 2, posed=False)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_a_wrong_yaw_does_not_turn_a_well_measured_motion():
+    """The gate: a car driving along x whose every box says it points along z (a 90 degree yaw error, sure
+    of itself) keeps the velocity its positions show, not one forced onto the wrong heading."""
+    rng, tracker = np.random.default_rng(6), Tracker()
+    for k in range(40):
+        det = noisy(rng, -16.0 + 8.0 * k * DT, 20.0, yaw=np.pi / 2, sigma=(0.1, 0.05, 0.3, 0.05))
+        tracks = tracker.update([det], k * DT, ego_pose=np.eye(4))
+    (track,) = tracks
+    assert track.id == 0
+    np.testing.assert_allclose(track.velocity[[0, 2]], [8.0, 0.0], atol=1.0)

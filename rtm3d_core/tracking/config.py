@@ -134,6 +134,18 @@ class TrackerConfig:
     # None: off.
     heading_from_motion_min_speed: Optional[float] = 2.0
     heading_from_motion_classes: Tuple[str, ...] = ("Car", "Cyclist")
+    # With ego poses, the tracks of these classes have their velocity held to their heading (a car does not
+    # drive sideways; Tracker._constrain_to_heading): sideways speed 0 with this sigma (m/s: side slip, and the
+    # heading's own change within a frame), gated at this squared normalised innovation. Found by splitting
+    # the tuning drives' car velocity errors along and across the true heading: 14-32 % of the squared error
+    # was sideways, which a car cannot do. Sigma 0.2 chosen from 0.1 / 0.2 / 0.3 / 0.5 / 1.0 on the tuning
+    # drives (seeds 9300, 9500, 9700, with the box flow and the birth threshold): velocity RMSE 0.91 / 0.79 /
+    # 1.03 -> 0.90 / 0.70 / 0.77 m/s, Car MOTA 75.5 / 67.6 / 80.6 -> 78.1 / 67.1 / 85.4, tracked Car
+    # AP_BEV 72.4 / 70.9 / 77.0 -> 75.2 / 77.3 / 75.0; the gate (4 / 9 / 25) hardly mattered. For
+    # Cyclists it cost 3-7 points of AP_BEV (their boxes' yaw is less sure), so cars only. () : off.
+    heading_velocity_classes: Tuple[str, ...] = ("Car",)
+    heading_velocity_sigma: float = 0.2
+    heading_velocity_gate_sq: float = 9.0
 
     # The flow of the boxes (rtm3d_core.tracking.box_flow): tracks of these classes matched in this frame and
     # in their key frame are also updated with how far their box moved between the two images, when
@@ -171,6 +183,8 @@ class TrackerConfig:
              "flow_sigma_scale and flow_gate_sq must be > 0"),
             (not 0.0 <= self.depth_bias_share < 1.0 or not self.depth_bias_time_s > 0.0,
              "need 0 <= depth_bias_share < 1 and depth_bias_time_s > 0"),
+            (not (self.heading_velocity_sigma > 0.0 and self.heading_velocity_gate_sq > 0.0),
+             "heading_velocity_sigma and heading_velocity_gate_sq must be > 0"),
             (self.flow_baseline_frames < 1 or self.flow_max_gap_frames < 0,
              "need flow_baseline_frames >= 1 and flow_max_gap_frames >= 0"),
         ) if bad]

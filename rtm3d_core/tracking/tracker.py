@@ -3,10 +3,10 @@ assignment, track birth after ``min_hits`` consecutive hits and death after ``ma
 
 One :meth:`Tracker.update` per frame, with the frame's detections and stamp (and, for ego-motion
 compensation, the ego pose). The order inside a frame: predict every track to the stamp, associate,
-update the matched tracks, delete the dead, start tentative tracks from the unmatched detections that
-score at least their class's ``birth_min_score``, confirm, output. Given the frame's image too, the
-tracks matched in this frame and the last one are then updated with their box's motion between the two
-frames measured from the images' flow (box_flow.py).
+update the matched tracks (and, given the frame's image, those matched in this frame and the last one
+with their box's motion between the two frames measured from the images' flow, box_flow.py), hold the
+matched cars' velocities to their heading (with ego poses), delete the dead, start tentative tracks from
+the unmatched detections that score at least their class's ``birth_min_score``, confirm, output.
 """
 from __future__ import annotations
 
@@ -78,6 +78,7 @@ class ClassTable:
     turns_around: np.ndarray  # bool: the class is in config.heading_from_motion_classes
     flow: np.ndarray  # bool: the class is in config.flow_classes
     birth_min_score: np.ndarray  # config.birth_min_score's, 0 for a class not listed
+    follows_heading: np.ndarray  # bool: the class is in config.heading_velocity_classes
 
 
 class Tracker:
@@ -88,7 +89,7 @@ class Tracker:
         # The depth-bias state only where some class has a share (kalman.py): six states cost ~0.85x seven.
         self._depth_bias = self.config.depth_bias_share > 0.0
         self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
-                                   np.zeros(0, bool), np.zeros(0))
+                                   np.zeros(0, bool), np.zeros(0), np.zeros(0, bool))
         self._next_id = 0
         self.stats = FrameStats(0, 0, 0, float("nan"), False)
         self.reset()
@@ -128,6 +129,7 @@ class Tracker:
         matched[assoc.matches[:, 0]] = assoc.matches[:, 1]
         flow_counts = self._correct_flow(image, camera_matrix, transform, stamp_s, meas, matched)
         if transform is not None:
+            self._constrain_to_heading()
             self._turn_around()
         deleted = self._prune()
         free = assoc.unmatched_detections
@@ -176,6 +178,7 @@ class Tracker:
             table.turns_around = np.append(table.turns_around, name in self.config.heading_from_motion_classes)
             table.flow = np.append(table.flow, name in self.config.flow_classes)
             table.birth_min_score = np.append(table.birth_min_score, self.config.birth_min_score.get(name, 0.0))
+            table.follows_heading = np.append(table.follows_heading, name in self.config.heading_velocity_classes)
         codes = table.codes
         return np.array([codes[name] for name in names], dtype=np.int64)
 
@@ -324,6 +327,35 @@ class Tracker:
             b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_linear(state[ok], cov[ok], H[ok], innovation[ok],
                                                                       variance[ok, None, None])
         return int(ok.sum())
+
+    def _constrain_to_heading(self) -> None:
+        """A vehicle drives where it points: the matched tracks of config.heading_velocity_classes are
+        updated with the pseudo-measurement 0 = v . n(yaw) of sigma heading_velocity_sigma, n = (sin yaw,
+        cos yaw) the normal to the heading (cos yaw, -sin yaw) on the ground plane, linearised at the state
+        (an extended Kalman update of the velocity and the yaw). The depth noise of a monocular box moves
+        its track sideways to its heading as much as along it; this takes the sideways part out (and
+        corrects the yaw of a moving track from its velocity's direction). Either heading of the pi
+        ambiguity gives the same normal. Absolute velocities only (ego poses): an ego-relative velocity
+        does not follow the object's heading. Gated: a track whose velocity is far off its heading (a
+        wrong yaw, a skid) is left to its detections."""
+        cfg, b = self.config, self._bank
+        if not cfg.heading_velocity_classes or len(b) == 0:
+            return
+        rows = np.flatnonzero(b.updated & self._classes.follows_heading[b.class_index])
+        if len(rows) == 0:
+            return
+        state, cov = b.state[rows], b.cov[rows]
+        yaw, vx, vz = state[:, kalman.YAW], state[:, kalman.VX], state[:, kalman.VZ]
+        s, c = np.sin(yaw), np.cos(yaw)
+        H = np.zeros((len(rows), 1, state.shape[1]))
+        H[:, 0, kalman.VX], H[:, 0, kalman.VZ], H[:, 0, kalman.YAW] = s, c, vx * c - vz * s
+        innovation = -(vx * s + vz * c)
+        variance = np.full(len(rows), cfg.heading_velocity_sigma ** 2)
+        S = np.einsum("kj,kij,ki->k", H[:, 0], cov, H[:, 0]) + variance
+        ok = innovation ** 2 <= cfg.heading_velocity_gate_sq * S
+        if ok.any():
+            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_linear(
+                state[ok], cov[ok], H[ok], innovation[ok, None], variance[ok, None, None])
 
     def _turn_around(self) -> None:
         """Turn the heading of vehicles clearly moving backwards (heading.py, rule 2)."""
