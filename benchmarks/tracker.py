@@ -47,12 +47,12 @@ def cpu_model() -> str:
 
 def simulate(rng: np.random.Generator, objects: int, frames: int, dt: float):
     """Per frame, the detections of ``objects`` cars spread on a grid (so they stay apart) moving at
-    constant velocity; their covariance's sigma grows with depth."""
+    constant velocity, heading where they go; their covariance's sigma grows with depth."""
     grid = int(np.ceil(np.sqrt(objects)))
     cells = np.stack(np.meshgrid(np.arange(grid), np.arange(grid)), -1).reshape(-1, 2)[:objects]
     start = np.stack([-30.0 + 60.0 * (cells[:, 0] + 0.5) / grid, 5.0 + 60.0 * (cells[:, 1] + 0.5) / grid], 1)
     velocity = rng.uniform(-1.0, 1.0, (objects, 2))
-    yaw = rng.uniform(-np.pi, np.pi, objects)
+    yaw = np.arctan2(-velocity[:, 1], velocity[:, 0])  # cars head where they go: heading (cos yaw, -sin yaw)
     out = []
     for k in range(frames):
         xz = start + velocity * dt * k

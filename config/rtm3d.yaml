@@ -70,7 +70,7 @@
     track_trail_length: 20
     # The x, z variances of a track's box and its velocity variance are the filter's times these: the filter
     # takes detection errors for white, a monocular model's persist over frames (README, Tracking) (read-only).
-    track_position_variance_scale: 4.5
+    track_position_variance_scale: 6.5
     track_velocity_variance_scale: 2.0
     # Cars are also updated with how far their box moved between frames, fitted to the optical flow of its
     # pixels: a range-rate cue independent of the network's depth (README, Tracking); false = the boxes

@@ -64,9 +64,10 @@ def drive(tmp_path_factory):
 def _play(bag: Path) -> subprocess.Popen:
     # Half speed, and half the frames asked for below: on a 2-core AMD EPYC the node took 250-500 ms for some
     # frames with this stub detector (stalls inside trivial numpy calls, with the collector off too), dropping
-    # 30-60 % of the frames at 10 Hz; the ids over dropped frames are what this test is about, not throughput.
+    # 30-60 % of the frames at 10 Hz; ids kept over dropped frames are what this test is about, not speed.
     return subprocess.Popen([sys.executable, "-m", "rtm3d_ros.play", str(bag), "--delay", "2", "--rate", "0.5"],
-                            cwd=REPO, env=ros_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            cwd=REPO, env=ros_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
 
 
 def _received(context, detector, bag: Path) -> List[Detection3DArray]:

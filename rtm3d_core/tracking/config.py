@@ -94,11 +94,14 @@ class TrackerConfig:
     # than the error. The reported covariances (Track.box.covariance's x and z rows and columns,
     # Track.velocity_covariance) are the filter's times these factors (variance units); the filter itself is
     # unchanged (inflating its measurement noise instead made the boxes and velocities worse). Measured with
-    # the shipped model on tuning drives (seed 9300, 4 x 100 frames; cars within 40 m, tracks >= 10 frames):
-    # the median normalised error (NEES, 2 dof, ideal 1.39) was 6.4 for the position and 2.3 / 2.9 for the
-    # velocity with / without ego poses, i.e. factors 4.6 and 1.7 / 2.1 (benchmarks/tracking.py prints
-    # the coverage for a model of yours). 1.0: the filter's own covariances.
-    reported_position_variance_scale: float = 4.5
+    # the shipped model on the tuning drives (seeds 9300, 9500, 9700, 4 x 100 frames each; cars within 40 m,
+    # tracks >= 10 frames), the default tracker (with the heading constraint): the median normalised error
+    # (NEES, 2 dof, ideal 1.39) was 7.4 / 10.4 / 9.4 for the position and 2.4 / 1.0 / 2.2 for the velocity
+    # with ego poses (3.4 / 2.1 / 3.0 without), i.e. factors 5.3-7.5 and 0.7-1.7 (1.5-2.5): 6.5 and 2.0, the
+    # velocity's a compromise between tracking with poses and without (benchmarks/tracking.py prints the
+    # coverage for a model of yours). Before the heading constraint, seed 9300 alone: 4.5 and 2.0. 1.0: the
+    # filter's own covariances.
+    reported_position_variance_scale: float = 6.5
     reported_velocity_variance_scale: float = 2.0
     # The persistent part of the detections' depth error (kalman.py): this share of each detection's variance
     # along its viewing ray is a bias the state estimates, decaying with this time constant; the rest is

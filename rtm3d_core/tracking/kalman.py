@@ -176,13 +176,13 @@ def update_height(height: np.ndarray, variance: np.ndarray, measured: np.ndarray
     return height + gain * (measured - height), (1.0 - gain) * variance
 
 
-def update_linear(state: np.ndarray, cov: np.ndarray, H: np.ndarray, innovation: np.ndarray, noise: np.ndarray):
-    """Posterior states [K, S] and covariances given linear measurements with Jacobians H [K, m, S],
-    innovations [K, m] (a yaw's already wrapped) and noise covariances [K, m, m]."""
-    PHt = cov @ H.transpose(0, 2, 1)  # [K, 7, m]
-    S = H @ PHt + noise
-    K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # P H^T S^-1 (S symmetric)
-    state = state + (K @ innovation[:, :, None])[:, :, 0]
+def update_scalar(state: np.ndarray, cov: np.ndarray, h: np.ndarray, innovation: np.ndarray, variance: np.ndarray):
+    """Posterior states [K, S] and covariances given one linear measurement each: Jacobian rows h [K, S],
+    innovations [K] (a yaw's already wrapped) and noise variances [K]. The scalar case written out
+    (S = h P h^T + r, K = P h^T / S): no batched solve or matrix products."""
+    Ph = np.einsum("kij,kj->ki", cov, h)  # P h^T [K, S]
+    gain = Ph / (np.einsum("ki,ki->k", h, Ph) + variance)[:, None]
+    state = state + gain * innovation[:, None]
     state[:, YAW] = wrap_angle(state[:, YAW])
-    cov = cov - K @ PHt.transpose(0, 2, 1)
+    cov = cov - gain[:, :, None] * Ph[:, None, :]
     return state, 0.5 * (cov + cov.transpose(0, 2, 1))

@@ -316,16 +316,16 @@ class Tracker:
         variance = cfg.flow_sigma_scale ** 2 * np.array([measured[j].covariance[2, 2] for j in found])
         dt = now.stamp - np.array([k.stamp for k in keys])
         ego = np.array([now.rotation[:, 2] @ (k.translation - now.translation) for k in keys])
-        H = np.zeros((len(rows), 1, b.state.shape[1]))
-        H[:, 0, kalman.VX] = dt * now.rotation[0, 2]  # row 2 of R_now^T, ground-plane components (vy = 0)
-        H[:, 0, kalman.VZ] = dt * now.rotation[2, 2]
+        h = np.zeros((len(rows), b.state.shape[1]))
+        h[:, kalman.VX] = dt * now.rotation[0, 2]  # row 2 of R_now^T, ground-plane components (vy = 0)
+        h[:, kalman.VZ] = dt * now.rotation[2, 2]
         state, cov = b.state[rows], b.cov[rows]
-        innovation = (t - ego - np.einsum("kj,kj->k", H[:, 0], state))[:, None]
-        S = np.einsum("kj,kij,ki->k", H[:, 0], cov, H[:, 0]) + variance
-        ok = innovation[:, 0] ** 2 <= cfg.flow_gate_sq * S
+        innovation = t - ego - np.einsum("kj,kj->k", h, state)
+        S = np.einsum("kj,kij,ki->k", h, cov, h) + variance
+        ok = innovation ** 2 <= cfg.flow_gate_sq * S
         if ok.any():
-            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_linear(state[ok], cov[ok], H[ok], innovation[ok],
-                                                                      variance[ok, None, None])
+            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_scalar(state[ok], cov[ok], h[ok], innovation[ok],
+                                                                      variance[ok])
         return int(ok.sum())
 
     def _constrain_to_heading(self) -> None:
@@ -347,15 +347,15 @@ class Tracker:
         state, cov = b.state[rows], b.cov[rows]
         yaw, vx, vz = state[:, kalman.YAW], state[:, kalman.VX], state[:, kalman.VZ]
         s, c = np.sin(yaw), np.cos(yaw)
-        H = np.zeros((len(rows), 1, state.shape[1]))
-        H[:, 0, kalman.VX], H[:, 0, kalman.VZ], H[:, 0, kalman.YAW] = s, c, vx * c - vz * s
+        h = np.zeros((len(rows), state.shape[1]))
+        h[:, kalman.VX], h[:, kalman.VZ], h[:, kalman.YAW] = s, c, vx * c - vz * s
         innovation = -(vx * s + vz * c)
         variance = np.full(len(rows), cfg.heading_velocity_sigma ** 2)
-        S = np.einsum("kj,kij,ki->k", H[:, 0], cov, H[:, 0]) + variance
+        S = np.einsum("kj,kij,ki->k", h, cov, h) + variance
         ok = innovation ** 2 <= cfg.heading_velocity_gate_sq * S
         if ok.any():
-            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_linear(
-                state[ok], cov[ok], H[ok], innovation[ok, None], variance[ok, None, None])
+            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_scalar(state[ok], cov[ok], h[ok], innovation[ok],
+                                                                      variance[ok])
 
     def _turn_around(self) -> None:
         """Turn the heading of vehicles clearly moving backwards (heading.py, rule 2)."""
