@@ -86,7 +86,7 @@ class Tracker:
 
     def __init__(self, config: Optional[TrackerConfig] = None) -> None:
         self.config = config if config is not None else TrackerConfig()
-        # The depth-bias state only where some class has a share (kalman.py): six states cost ~0.85x seven.
+        # The depth-bias state only where some class has a share (kalman.py): the seventh state cost 1.1-1.2x.
         self._depth_bias = self.config.depth_bias_share > 0.0
         self._classes = ClassTable([], {}, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool),
                                    np.zeros(0, bool), np.zeros(0), np.zeros(0, bool))
