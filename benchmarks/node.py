@@ -150,7 +150,7 @@ def per_frame(args, detector: Detector) -> Dict[str, float]:
 def over_dds(args, detector: Detector) -> Dict[str, float]:
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -179,7 +179,9 @@ def over_dds(args, detector: Detector) -> Dict[str, float]:
     pub_img = peer.create_publisher(Image, "image", qos_profile_sensor_data)
     pub_info = peer.create_publisher(CameraInfo, "camera_info", qos_profile_sensor_data)
     peer.create_subscription(Detection3DArray, "detections", on_detections, QoSProfile(depth=100))
-    executor = MultiThreadedExecutor(num_threads=3, context=ctx)
+    # The node's own executor (rtm3d_ros.node.main). rclpy's MultiThreadedExecutor (3 threads), used here before,
+    # starved the node's worker on a 2-core AMD EPYC: 2 of 240 frames processed, 5 s latency (demo model).
+    executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     executor.add_node(peer)
     spinner = threading.Thread(target=executor.spin, daemon=True)

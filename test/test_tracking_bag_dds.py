@@ -23,7 +23,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
@@ -62,12 +62,8 @@ def drive(tmp_path_factory):
 
 
 def _play(bag: Path) -> subprocess.Popen:
-    # Half speed, and half the frames asked for below: on a 2-core AMD EPYC the node took 250-500 ms for some
-    # frames with this stub detector (stalls inside trivial numpy calls, with the collector off too), dropping
-    # 30-60 % of the frames at 10 Hz; ids kept over dropped frames are what this test is about, not speed.
-    return subprocess.Popen([sys.executable, "-m", "rtm3d_ros.play", str(bag), "--delay", "2", "--rate", "0.5"],
-                            cwd=REPO, env=ros_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    return subprocess.Popen([sys.executable, "-m", "rtm3d_ros.play", str(bag), "--delay", "2"], cwd=REPO,
+                            env=ros_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 def _received(context, detector, bag: Path) -> List[Detection3DArray]:
@@ -83,7 +79,10 @@ def _received(context, detector, bag: Path) -> List[Detection3DArray]:
             arrays.append(msg)
 
     peer.create_subscription(Detection3DArray, "/camera/tracks", keep, QoSProfile(depth=100))
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    # The node's own executor (rtm3d_ros.node.main): with rclpy's MultiThreadedExecutor (3 threads) here the
+    # node's worker was starved on a 2-core AMD EPYC (250-500 ms for some frames with this stub detector,
+    # 30-60 % of the frames dropped at 10 Hz).
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     executor.add_node(peer)
     thread = threading.Thread(target=executor.spin, daemon=True)
@@ -131,7 +130,7 @@ def test_node_keeps_track_ids_over_a_played_drive(context, drive):
     root, bag = drive
     detector = TruthDetector(root)
     arrays = _received(context, detector, bag)
-    assert detector.unknown == 0 and len(detector.frames_seen) >= FRAMES * 0.5, detector.frames_seen
+    assert detector.unknown == 0 and len(detector.frames_seen) >= FRAMES * 0.8, detector.frames_seen
     assert len(arrays) == len(detector.frames_seen)  # one tracks array per processed frame
     assert all(a.header.frame_id == "camera_optical_frame" for a in arrays)
     followed = {car: ids for car, ids in _followed_by(root, detector, arrays).items() if len(ids) >= MIN_FRAMES}
