@@ -1,7 +1,7 @@
 """3D multi-object tracking of the detector's monocular boxes (pure numpy/scipy): per-track Kalman
-filters on the ground plane fed with each detection's own covariance (part of a car's depth error a
-persistent bias the state carries), class-gated Mahalanobis
-assignment, the pi heading ambiguity, and ego-motion compensation from ego poses.
+filters on the ground plane fed with each detection's own covariance (optionally part of a car's depth
+error a persistent bias the state carries), class-gated Mahalanobis assignment, the pi heading
+ambiguity, ego-motion compensation from ego poses and, with them, cars' velocities held to their heading.
 
     tracker = Tracker(TrackerConfig())
     tracks = tracker.update(detections, stamp_s, ego_pose=None)  # List[Track], camera frame
