@@ -421,7 +421,8 @@ class FrameProcessor:
             self._tracker = Tracker(TrackerConfig(**wanted))
         restarted = self._follow_odometry(ego, s)
         tracks = self._tracker.update(detections, stamp_to_seconds(header.stamp), ego_pose=ego.pose,
-                                      image=bgr if s.track_flow else None, camera_matrix=camera)
+                                      image=bgr if s.track_flow else None, camera_matrix=camera,
+                                      image_size=(bgr.shape[1], bgr.shape[0]))
         step = self._tracker.stats
         self.stats.tracking(len(tracks), step.born, step.deleted, step.mean_association_cost, step.reset or restarted,
                             step.flow_updates, step.flow_tried)

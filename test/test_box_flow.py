@@ -101,7 +101,8 @@ def closing_car_velocity_errors(config: TrackerConfig, with_images: bool, seed: 
         image, box2d = render(1.5, z, rng)
         bias = 0.8 * bias + 0.6 * rng.normal(0.0, 0.04 * z)  # AR(1): persists from frame to frame
         tracks = tracker.update([detection(1.5 + rng.normal(0, 0.1), z + bias, box2d)], 0.1 * k,
-                                image=image if with_images else None, camera_matrix=P)
+                                image=image if with_images else None, camera_matrix=P,
+                                image_size=(image.shape[1], image.shape[0]))  # the image's edge either way
         if k >= 10 and tracks:
             errors.append(abs(tracks[0].velocity[2] - vz))
     return np.array(errors)

@@ -503,3 +503,28 @@ def test_a_wrong_yaw_does_not_turn_a_well_measured_motion():
     (track,) = tracks
     assert track.id == 0
     np.testing.assert_allclose(track.velocity[[0, 2]], [8.0, 0.0], atol=1.0)
+
+
+def _parked_car_leaving_the_view(config: TrackerConfig, image_size) -> np.ndarray:
+    """Velocity [2] of a parked car at x = -12 m passed by the ego at 10 m/s (ego poses): 20 frames fully in
+    view, then 8 frames cut by the image's left edge whose boxes drift away (+0.6 m a frame of depth, as the
+    shipped model's do)."""
+    rng, tracker = np.random.default_rng(8), Tracker(config)
+    for k in range(28):
+        pose = np.eye(4)
+        pose[2, 3] = 1.0 * k  # the ego drives along z at 10 m/s
+        det = noisy(rng, -12.0, 40.0 - 1.0 * k + 0.6 * max(0, k - 19), yaw=-np.pi / 2, sigma=(0.1, 0.05, 0.4, 0.05))
+        if k >= 20:
+            det.box2d = np.array([0.0, 150.0, 90.0, 260.0])  # cut by the left edge
+        tracks = tracker.update([det], k * DT, ego_pose=pose, image_size=image_size)
+    (track,) = tracks
+    return track.velocity_world[[0, 2]]
+
+
+def test_boxes_cut_by_the_image_edge_leave_a_confirmed_tracks_velocity_alone():
+    """edge_holds_velocity: the drifting boxes of a parked car leaving the view move its track, not its
+    velocity; without the image's size (or with the option off) they make it drive off."""
+    held = _parked_car_leaving_the_view(TrackerConfig(), (1242, 375))
+    assert np.linalg.norm(held) < 0.5, held
+    for config, size in ((TrackerConfig(), None), (TrackerConfig(edge_holds_velocity=False), (1242, 375))):
+        assert np.linalg.norm(_parked_car_leaving_the_view(config, size)) > 1.5

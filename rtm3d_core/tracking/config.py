@@ -125,6 +125,19 @@ class TrackerConfig:
     default_lateral_sigma_per_m: float = 0.01
     default_height_sigma_per_m: float = 0.01
     default_yaw_sigma: float = 0.3  # rad
+    # A box cut by the image's left or right edge (its 2D box within edge_margin_px of it; the tracker needs the
+    # image or its size) updates a confirmed track's position and yaw but not its velocity: its keypoints lie
+    # outside the image, and as a car leaves the view its boxes drift (for the shipped model: away, a parked
+    # car read as driving off at 3-7 m/s; their covariances far too sure, median NEES 68 against 2 inside the
+    # image at 0-20 m). On the tuning drives (seeds 9300, 9500, 9700) such boxes were 6-10 % of the velocity
+    # samples and 10-31 % of the squared error; holding the velocity brought the RMSE 0.90 / 0.70 / 0.77 ->
+    # 0.86 / 0.55 / 0.77 m/s, Car AP_BEV 75.2 / 77.3 / 75.0 -> 75.2 / 77.8 / 75.0 (without poses 72.0 / 70.8 /
+    # 77.2 -> 72.0 / 71.6 / 76.5), MOTA within 0.6; the relative velocity without poses 1.06 / 0.85 / 1.04 ->
+    # 1.04 / 0.76 / 1.11. Holding it for new tracks too cost 2-5 points of Car AP
+    # (a car entering the view at its edge learned no velocity); 10-100x their noise instead cost 1-3.
+    # False: such boxes update everything.
+    edge_holds_velocity: bool = True
+    edge_margin_px: float = 2.0
     # Random walk of the bottom-face height (m / sqrt(s)): the road is not flat, the ego pitches.
     height_walk_sigma: float = 0.2
     # Dimensions are a running mean of the matched detections' over the last ~this many hits.

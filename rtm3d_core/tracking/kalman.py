@@ -37,6 +37,8 @@ def state_size(depth_bias: bool) -> int:
     return STATE_SIZE if depth_bias else GROUND_SIZE
 # State indices of the measured quantities (x, z, yaw), in measurement order.
 MEASURED = np.array([X, Z, YAW])
+# The rates: what a measurement with ``hold_rates`` leaves alone.
+RATES = np.array([VX, VZ, YAW_RATE])
 
 
 def transition(dt: float, bias_decay: float = 1.0, size: int = STATE_SIZE) -> np.ndarray:
@@ -92,12 +94,13 @@ def predict(state: np.ndarray, cov: np.ndarray, dt: float, velocity_walk: np.nda
     return state, F @ cov @ F.T + process_noise(dt, velocity_walk, yaw_rate_walk, bias_var, a, size)
 
 
-def measurement_matrix(ray: np.ndarray) -> np.ndarray:
-    """H [K, 3, 7] of the measurements (x, z, yaw) of detections whose unit ground-plane ray directions
-    are ``ray`` [K, 2]: position plus the depth bias along the ray, and the yaw."""
-    H = np.zeros((len(ray), 3, STATE_SIZE))
+def measurement_matrix(ray: np.ndarray, size: int = STATE_SIZE) -> np.ndarray:
+    """H [K, 3, size] of the measurements (x, z, yaw) of detections whose unit ground-plane ray directions
+    are ``ray`` [K, 2]: position plus the depth bias along the ray (if the state has it), and the yaw."""
+    H = np.zeros((len(ray), 3, size))
     H[:, 0, X] = H[:, 1, Z] = H[:, 2, YAW] = 1.0
-    H[:, 0, BIAS], H[:, 1, BIAS] = ray[:, 0], ray[:, 1]
+    if size > BIAS:
+        H[:, 0, BIAS], H[:, 1, BIAS] = ray[:, 0], ray[:, 1]
     return H
 
 
@@ -134,7 +137,7 @@ GROUND_SIZE: no bias state (ray and bias_var unused)."""
 
 
 def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.ndarray,
-           ray: Optional[np.ndarray] = None):
+           ray: Optional[np.ndarray] = None, hold_rates: Optional[np.ndarray] = None):
     """Posterior states and covariances given measurements (x, z, yaw) [K, 3] with white noise [K, 3, 3]
     along unit ground-plane rays [K, 2] (measurement_matrix; None: no depth-bias term, H selects; a
     six-state filter has no bias and takes None).
@@ -142,7 +145,11 @@ def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.n
     The yaw innovation is wrapped (the measurements' yaw must already be on the track's side of the
     heading ambiguity, rtm3d_core.tracking.heading). The covariance is P - K H P, symmetrised: the
     measurement noise has a floor (config.py), so S is well conditioned and the cheaper form is as
-    good as Joseph's here."""
+    good as Joseph's here.
+
+    ``hold_rates`` [K] bool: those measurements update the position, yaw (and bias) but not the velocity and
+    yaw rate (their gain rows zeroed, a Schmidt "consider" update; its covariance in Joseph's form, which
+    holds for any gain)."""
     if len(state) == 0:
         return state, cov
     # H (measurement_matrix) is a selection plus the ray in the bias column: P H^T and H P H^T written out,
@@ -159,10 +166,18 @@ def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.n
     if ray is not None:
         innovation[:, :2] -= state[:, BIAS, None] * ray
     innovation[:, 2] = wrap_angle(innovation[:, 2])
-    state = state + (K @ innovation[:, :, None])[:, :, 0]
-    state[:, YAW] = wrap_angle(state[:, YAW])
-    cov = cov - K @ HP
-    return state, 0.5 * (cov + cov.transpose(0, 2, 1))
+    if hold_rates is not None and hold_rates.any():
+        K = K.copy()
+        K[np.ix_(hold_rates, RATES)] = 0.0
+    new_state = state + (K @ innovation[:, :, None])[:, :, 0]
+    new_state[:, YAW] = wrap_angle(new_state[:, YAW])
+    new_cov = cov - K @ HP
+    if hold_rates is not None and hold_rates.any():
+        h = np.flatnonzero(hold_rates)
+        A = np.eye(state.shape[1]) - K[h] @ measurement_matrix(ray[h] if ray is not None else np.zeros((len(h), 2)),
+                                                               state.shape[1])
+        new_cov[h] = A @ cov[h] @ A.transpose(0, 2, 1) + K[h] @ noise[h] @ K[h].transpose(0, 2, 1)
+    return new_state, 0.5 * (new_cov + new_cov.transpose(0, 2, 1))
 
 
 def predict_height(variance: np.ndarray, dt: float, walk_sigma: float) -> np.ndarray:

@@ -10,7 +10,7 @@ config.depth_bias_share of its variance along its viewing ray is the persistent 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Optional, Sequence
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -37,6 +37,7 @@ class Measurements:
     ground_noise: np.ndarray  # [M, 3, 3] the (x, z, yaw) block of the covariance less the depth bias's share
     ray: np.ndarray  # [M, 2] unit (x, z) direction from the camera to the detection
     bias_var: np.ndarray  # [M] the depth bias's share of the variance along it
+    at_edge: np.ndarray  # [M] bool: the 2D box reaches the image's left or right edge (at_image_edge)
 
     def __len__(self) -> int:
         return len(self.class_names)
@@ -104,17 +105,26 @@ def detection_covariances(detections: Sequence[Detection], position: np.ndarray,
     return floored(cov, config)
 
 
-def measure(detections: Sequence[Detection], config: TrackerConfig,
-            transform: Optional[FrameTransform]) -> Measurements:
+def at_image_edge(box2d: np.ndarray, image_size: Optional[Tuple[int, int]], margin_px: float) -> np.ndarray:
+    """[M] bool: the 2D boxes [M, 4] reach within ``margin_px`` of the left or right border of an image of
+    ``image_size`` (width, height); all False without a size."""
+    if image_size is None:
+        return np.zeros(len(box2d), bool)
+    return (box2d[:, 0] <= margin_px) | (box2d[:, 2] >= image_size[0] - 1 - margin_px)
+
+
+def measure(detections: Sequence[Detection], config: TrackerConfig, transform: Optional[FrameTransform],
+            image_size: Optional[Tuple[int, int]] = None) -> Measurements:
     """The detections of one frame in the tracking frame; those with a non-finite box are dropped
-    (one NaN would poison every gating distance of its column)."""
+    (one NaN would poison every gating distance of its column). ``image_size`` (width, height) of the
+    image the 2D boxes are in marks the boxes cut by its left or right edge."""
     n = len(detections)
     position = np.array([d.location for d in detections], dtype=np.float64).reshape(n, 3)
     yaw = np.array([d.rotation_y for d in detections], dtype=np.float64)
     dims = np.array([d.dimensions for d in detections], dtype=np.float64).reshape(n, 3)
     finite = np.isfinite(position).all(axis=1) & np.isfinite(yaw) & np.isfinite(dims).all(axis=1)
     if not finite.all():
-        return measure([d for d, ok in zip(detections, finite.tolist()) if ok], config, transform)
+        return measure([d for d, ok in zip(detections, finite.tolist()) if ok], config, transform, image_size)
     cov = detection_covariances(detections, position, config)
     position, yaw, cov = to_tracking(transform, position, yaw, cov)
     ground = np.stack([position[:, 0], position[:, 2], yaw], axis=1)
@@ -132,11 +142,12 @@ def measure(detections: Sequence[Detection], config: TrackerConfig,
         bias_var = share / along
         ground_noise = ground_noise.copy()
         ground_noise[:, :2, :2] -= bias_var[:, None, None] * ray[:, :, None] * ray[:, None, :]
+    box2d = np.array([d.box2d for d in detections], dtype=np.float64).reshape(n, 4)
     return Measurements(
         class_names=[d.class_name for d in detections], position=position, yaw=yaw, covariance=cov, dimensions=dims,
-        score=np.array([d.score for d in detections], dtype=np.float64),
-        box2d=np.array([d.box2d for d in detections], dtype=np.float64).reshape(n, 4), ground=ground,
+        score=np.array([d.score for d in detections], dtype=np.float64), box2d=box2d, ground=ground,
         ground_noise=ground_noise, ray=ray, bias_var=bias_var,
+        at_edge=at_image_edge(box2d, image_size, config.edge_margin_px),
     )
 
 

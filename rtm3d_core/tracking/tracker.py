@@ -107,12 +107,15 @@ class Tracker:
 
     def update(self, detections: Sequence[Detection], stamp_s: float,
                ego_pose: Optional[np.ndarray] = None, image: Optional[np.ndarray] = None,
-               camera_matrix: Optional[np.ndarray] = None) -> List[Track]:
+               camera_matrix: Optional[np.ndarray] = None,
+               image_size: Optional[Tuple[int, int]] = None) -> List[Track]:
         """Track one frame: its detections (camera frame), its stamp in seconds and, optionally, the
         ego pose (4x4 world-from-camera transform of this frame) and the image the detections' 2D boxes
         are in (BGR or gray) with the 3x4 camera matrix that projects their 3D boxes into it, for the
         flow of the boxes of config.flow_classes between frames. Returns the confirmed tracks updated
-        this frame (and the coasting ones with ``config.output_coasting``), in the camera frame."""
+        this frame (and the coasting ones with ``config.output_coasting``), in the camera frame.
+        ``image_size`` (width, height; the image's own when it is given) marks the boxes cut by the image's
+        left or right edge (TrackerConfig.edge_holds_velocity)."""
         stamp_s = float(stamp_s)
         if not math.isfinite(stamp_s):
             raise ValueError(f"stamp_s must be finite, got {stamp_s}")
@@ -120,7 +123,9 @@ class Tracker:
         dt = 0.0 if self._last_stamp is None else stamp_s - self._last_stamp
         self._last_stamp, self._posed = stamp_s, ego_pose is not None
         transform = self._transform(ego_pose)
-        meas = measure(detections, self.config, transform)
+        if image is not None:
+            image_size = (image.shape[1], image.shape[0])
+        meas = measure(detections, self.config, transform, image_size)
         codes = self._codes(meas.class_names)
         self._predict(dt)
         assoc = self._associate(meas, codes, transform)
@@ -216,10 +221,15 @@ class Tracker:
         xz, xz_cov = (kalman.predicted_position(state, cov, ray) if self._depth_bias
                       else (state[:, :2], cov[:, :2, :2]))
         innovation = maneuver.whitened(z[:, :2] - xz, xz_cov + noise[:, :2, :2])
-        b.noise_scale[t], b.innovation_mean[t] = maneuver.adapt(
-            b.noise_scale[t], b.innovation_mean[t], innovation, cfg.maneuver_memory, cfg.maneuver_threshold,
-            cfg.max_noise_scale)
-        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise, ray if self._depth_bias else None)
+        # A confirmed track keeps its velocity through boxes cut by the image's edge (config.edge_holds_velocity);
+        # a new one still learns from them (a car entering the view at its edge would else have none).
+        hold = meas.at_edge[d] & b.confirmed[t] if cfg.edge_holds_velocity and meas.at_edge.any() else None
+        scale, mean = maneuver.adapt(b.noise_scale[t], b.innovation_mean[t], innovation, cfg.maneuver_memory,
+                                     cfg.maneuver_threshold, cfg.max_noise_scale)
+        if hold is not None:  # a cut box's drift is no manoeuvre
+            scale[hold], mean[hold] = b.noise_scale[t][hold], b.innovation_mean[t][hold]
+        b.noise_scale[t], b.innovation_mean[t] = scale, mean
+        b.state[t], b.cov[t] = kalman.update(state, cov, z, noise, ray if self._depth_bias else None, hold)
         b.bias_var[t] = meas.bias_var[d]
         b.height[t], b.height_var[t] = kalman.update_height(b.height[t], b.height_var[t], meas.position[d, 1],
                                                             meas.covariance[d, 1, 1])
