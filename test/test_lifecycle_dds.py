@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -61,7 +61,9 @@ class Manager:
         self.peer.create_subscription(Detection3DArray, "detections", self._on_detections, RELIABLE)
         self.diagnostics: List[str] = []  # the node's status messages, in order
         self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, QoSProfile(depth=10))
-        self.executor = MultiThreadedExecutor(num_threads=3, context=ctx)
+        # The node's own executor (rtm3d_ros.node.main); rclpy's MultiThreadedExecutor can starve its worker
+        # on a 2-core machine (test_tracking_bag_dds.py).
+        self.executor = SingleThreadedExecutor(context=ctx)
         self.executor.add_node(self.peer)
         self.spun = spin_node
         if spin_node is not None:

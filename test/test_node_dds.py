@@ -19,7 +19,7 @@ import pytest
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -81,7 +81,9 @@ class Harness:
         self.peer.create_subscription(Detection3DArray, "detections", self._on_detections, RELIABLE)
         self.peer.create_subscription(MarkerArray, "markers", self._on_markers, RELIABLE)
         self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, RELIABLE)
-        self.executor = MultiThreadedExecutor(num_threads=3, context=ctx)
+        # The node's own executor (rtm3d_ros.node.main); rclpy's MultiThreadedExecutor can starve its worker
+        # on a 2-core machine (test_tracking_bag_dds.py).
+        self.executor = SingleThreadedExecutor(context=ctx)
         self.executor.add_node(self.node)
         self.executor.add_node(self.peer)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -91,7 +91,9 @@ def test_odometry_in_tracked_objects_with_velocities_over_ground_out(context, P2
     pub_odom = peer.create_publisher(Odometry, "/odom", QoSProfile(depth=10))  # reliable, as most drivers
     peer.create_subscription(TrackedObject3DArray, "tracked_objects", keep(objects), RELIABLE)
     peer.create_subscription(MarkerArray, "track_markers", keep(markers), RELIABLE)
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    # The node's own executor (rtm3d_ros.node.main); rclpy's MultiThreadedExecutor can starve its worker
+    # on a 2-core machine (test_tracking_bag_dds.py).
+    executor = SingleThreadedExecutor(context=context)
     for n in (node, peer):
         executor.add_node(n)
     thread = threading.Thread(target=executor.spin, daemon=True)

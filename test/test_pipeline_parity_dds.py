@@ -17,7 +17,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("rosbags")
 
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
@@ -96,7 +96,9 @@ def _node_output(bag: Path, params: Path) -> Dict[int, Detection3DArray]:
         peer.create_subscription(Detection3DArray, "detections", on_detections, QoSProfile(depth=10))
         pub_info = peer.create_publisher(CameraInfo, "camera_info", qos_profile_sensor_data)
         pub_image = peer.create_publisher(Image, "image_raw", qos_profile_sensor_data)
-        executor = MultiThreadedExecutor(context=ctx)
+        # The node's own executor (rtm3d_ros.node.main); rclpy's MultiThreadedExecutor can starve its worker
+        # on a 2-core machine (test_tracking_bag_dds.py).
+        executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
         executor.add_node(peer)
         spinner = threading.Thread(target=executor.spin, daemon=True)
