@@ -166,17 +166,17 @@ def update(state: np.ndarray, cov: np.ndarray, measured: np.ndarray, noise: np.n
     if ray is not None:
         innovation[:, :2] -= state[:, BIAS, None] * ray
     innovation[:, 2] = wrap_angle(innovation[:, 2])
-    if hold_rates is not None and hold_rates.any():
+    held = np.flatnonzero(hold_rates) if hold_rates is not None else np.zeros(0, np.int64)
+    if len(held):
         K = K.copy()
-        K[np.ix_(hold_rates, RATES)] = 0.0
+        K[np.ix_(held, RATES)] = 0.0
     new_state = state + (K @ innovation[:, :, None])[:, :, 0]
     new_state[:, YAW] = wrap_angle(new_state[:, YAW])
     new_cov = cov - K @ HP
-    if hold_rates is not None and hold_rates.any():
-        h = np.flatnonzero(hold_rates)
-        A = np.eye(state.shape[1]) - K[h] @ measurement_matrix(ray[h] if ray is not None else np.zeros((len(h), 2)),
-                                                               state.shape[1])
-        new_cov[h] = A @ cov[h] @ A.transpose(0, 2, 1) + K[h] @ noise[h] @ K[h].transpose(0, 2, 1)
+    if len(held):
+        H = measurement_matrix(ray[held] if ray is not None else np.zeros((len(held), 2)), state.shape[1])
+        A = np.eye(state.shape[1]) - K[held] @ H
+        new_cov[held] = A @ cov[held] @ A.transpose(0, 2, 1) + K[held] @ noise[held] @ K[held].transpose(0, 2, 1)
     return new_state, 0.5 * (new_cov + new_cov.transpose(0, 2, 1))
 
 
@@ -191,13 +191,21 @@ def update_height(height: np.ndarray, variance: np.ndarray, measured: np.ndarray
     return height + gain * (measured - height), (1.0 - gain) * variance
 
 
-def update_scalar(state: np.ndarray, cov: np.ndarray, h: np.ndarray, innovation: np.ndarray, variance: np.ndarray):
-    """Posterior states [K, S] and covariances given one linear measurement each: Jacobian rows h [K, S],
-    innovations [K] (a yaw's already wrapped) and noise variances [K]. The scalar case written out
-    (S = h P h^T + r, K = P h^T / S): no batched solve or matrix products."""
+def gated_update_scalar(state: np.ndarray, cov: np.ndarray, h: np.ndarray, innovation: np.ndarray,
+                        variance: np.ndarray, gate_sq: float):
+    """(states [K, S], covariances, accepted [K] bool) after one linear measurement each: Jacobian rows
+    h [K, S], innovations [K] (a yaw's already wrapped), noise variances [K]; a measurement whose squared
+    innovation exceeds ``gate_sq`` times its variance S = h P h^T + r leaves its row as it was. The scalar
+    case written out (K = P h^T / S): no batched solve or matrix products."""
     Ph = np.einsum("kij,kj->ki", cov, h)  # P h^T [K, S]
-    gain = Ph / (np.einsum("ki,ki->k", h, Ph) + variance)[:, None]
-    state = state + gain * innovation[:, None]
-    state[:, YAW] = wrap_angle(state[:, YAW])
-    cov = cov - gain[:, :, None] * Ph[:, None, :]
-    return state, 0.5 * (cov + cov.transpose(0, 2, 1))
+    S = np.einsum("ki,ki->k", h, Ph) + variance
+    ok = innovation ** 2 <= gate_sq * S
+    if not ok.any():
+        return state, cov, ok
+    state, cov = state.copy(), cov.copy()
+    gain = Ph[ok] / S[ok, None]
+    state[ok] += gain * innovation[ok, None]
+    state[ok, YAW] = wrap_angle(state[ok, YAW])
+    updated = cov[ok] - gain[:, :, None] * Ph[ok, None, :]
+    cov[ok] = 0.5 * (updated + updated.transpose(0, 2, 1))
+    return state, cov, ok

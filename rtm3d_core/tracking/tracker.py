@@ -331,11 +331,8 @@ class Tracker:
         h[:, kalman.VZ] = dt * now.rotation[2, 2]
         state, cov = b.state[rows], b.cov[rows]
         innovation = t - ego - np.einsum("kj,kj->k", h, state)
-        S = np.einsum("kj,kij,ki->k", h, cov, h) + variance
-        ok = innovation ** 2 <= cfg.flow_gate_sq * S
-        if ok.any():
-            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_scalar(state[ok], cov[ok], h[ok], innovation[ok],
-                                                                      variance[ok])
+        b.state[rows], b.cov[rows], ok = kalman.gated_update_scalar(state, cov, h, innovation, variance,
+                                                                    cfg.flow_gate_sq)
         return int(ok.sum())
 
     def _constrain_to_heading(self) -> None:
@@ -361,11 +358,8 @@ class Tracker:
         h[:, kalman.VX], h[:, kalman.VZ], h[:, kalman.YAW] = s, c, vx * c - vz * s
         innovation = -(vx * s + vz * c)
         variance = np.full(len(rows), cfg.heading_velocity_sigma ** 2)
-        S = np.einsum("kj,kij,ki->k", h, cov, h) + variance
-        ok = innovation ** 2 <= cfg.heading_velocity_gate_sq * S
-        if ok.any():
-            b.state[rows[ok]], b.cov[rows[ok]] = kalman.update_scalar(state[ok], cov[ok], h[ok], innovation[ok],
-                                                                      variance[ok])
+        b.state[rows], b.cov[rows], _ = kalman.gated_update_scalar(state, cov, h, innovation, variance,
+                                                                   cfg.heading_velocity_gate_sq)
 
     def _turn_around(self) -> None:
         """Turn the heading of vehicles clearly moving backwards (heading.py, rule 2)."""
